@@ -1,0 +1,4 @@
+//! Command line.
+pub fn main() -> anyhow::Result<()> {
+    Ok(())
+}

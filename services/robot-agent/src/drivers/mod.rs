@@ -1,0 +1,1 @@
+//! Arm drivers: the trait the motion executor talks to, and its implementations.

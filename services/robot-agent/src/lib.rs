@@ -1,0 +1,12 @@
+//! GeminiPainter robot agent: turns a canvas plan into a safe joint trajectory and draws it.
+//!
+//! # Layout
+//! - [`motion`]: the planner's public face (plan → trajectory), used by the server and `plan`.
+//! - `kinematics`, `calibration`, `toolpath`, `timing`, `safety`: the motion stack.
+//! - [`render`]: ink rendering of what the pen tip pressed on the board.
+//! - `server`, [`drivers`]: gRPC and the arm drivers (`sim`, `motorcortex`).
+
+pub mod cli;
+pub mod drivers;
+pub mod motion;
+pub mod render;

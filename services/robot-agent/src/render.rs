@@ -1,0 +1,1 @@
+//! Ink rendering: a canvas-sized bitmap that the pen marks wherever its tip is pressed.

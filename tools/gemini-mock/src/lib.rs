@@ -1,0 +1,1 @@
+//! Loopback HTTP mock of the Gemini `generateContent` REST API.

@@ -1,0 +1,2 @@
+//! `gemini-mock` binary: serves the mock on a loopback port.
+fn main() {}
