@@ -1,1 +1,425 @@
-//! TODO(skeleton): face stage.
+//! Largest-face detection (OpenCV Haar cascade), square margin crop and CLAHE, as in the paper's
+//! "Live Face Detection" stage.
+//!
+//! Speed comes from bounding the search to what a selfie or kiosk frame holds: a face spans at
+//! least `min_face_fraction` of the shorter side, so the frame is shrunk until that smallest face
+//! is about the cascade's own 24 px window and `detectMultiScale` runs with matching min/max
+//! sizes. Only when that finds nothing does a slower pass look for smaller faces, and only to tell
+//! "face too small" from "no face" for the visitor.
+
+use std::{fmt, path::PathBuf, sync::Mutex};
+
+use image::GrayImage;
+use opencv::{
+    core::{self, Mat, Rect, Size, Vector},
+    imgproc,
+    objdetect::{CascadeClassifier, CascadeClassifierTrait, CascadeClassifierTraitConst},
+    prelude::{CLAHETrait, FileStorageTraitConst},
+};
+
+use super::decode::{
+    DecodeLimits, DecodedImage, ImageError, decode_image, gray_as_mat, mat_to_gray,
+};
+
+/// Tuning of the face stage.
+#[derive(Debug, Clone)]
+pub struct FaceConfig {
+    /// Haar cascade XML (OpenCV's frontal-face cascade by default).
+    pub cascade_path: PathBuf,
+    /// Fraction of the face box added on each side of the crop (clamped to the image).
+    pub margin: f64,
+    /// A face whose box is smaller than this fraction of the image's shorter side is refused.
+    pub min_face_fraction: f64,
+    /// Largest face box searched, as a fraction of the shorter side.
+    pub max_face_fraction: f64,
+    /// Side of the square output crop in pixels.
+    pub crop_size: u32,
+    /// CLAHE clip limit and tile grid (tiles per side).
+    pub clahe_clip: f64,
+    pub clahe_tiles: i32,
+    /// Pyramid step of the bounded search (OpenCV's usual is 1.1).
+    pub scale_factor: f64,
+    /// Overlapping raw detections needed to accept a face. On the shrunk frame a face covers
+    /// fewer window positions than at full size, so 2 here matches OpenCV's usual 3.
+    pub min_neighbors: i32,
+    /// Side in pixels the smallest accepted face is shrunk to before searching; the cascade's
+    /// window is 24 px, a little more keeps borderline faces detectable.
+    pub detect_face_px: f64,
+}
+
+impl Default for FaceConfig {
+    fn default() -> Self {
+        Self {
+            cascade_path: PathBuf::from(
+                "/usr/share/opencv4/haarcascades/haarcascade_frontalface_default.xml",
+            ),
+            margin: 0.3,
+            min_face_fraction: 0.15,
+            max_face_fraction: 1.0,
+            crop_size: 512,
+            clahe_clip: 2.0,
+            clahe_tiles: 8,
+            scale_factor: 1.1,
+            min_neighbors: 2,
+            detect_face_px: 26.0,
+        }
+    }
+}
+
+/// An axis-aligned box in original-image pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct FaceBox {
+    pub x: u32,
+    pub y: u32,
+    pub width: u32,
+    pub height: u32,
+}
+
+impl FaceBox {
+    /// Intersection over union with another box.
+    pub fn iou(&self, other: &FaceBox) -> f64 {
+        let x0 = self.x.max(other.x);
+        let y0 = self.y.max(other.y);
+        let x1 = (self.x + self.width).min(other.x + other.width);
+        let y1 = (self.y + self.height).min(other.y + other.height);
+        let inter = f64::from(x1.saturating_sub(x0)) * f64::from(y1.saturating_sub(y0));
+        let union = self.area() + other.area() - inter;
+        if union <= 0.0 { 0.0 } else { inter / union }
+    }
+
+    pub fn area(&self) -> f64 {
+        f64::from(self.width) * f64::from(self.height)
+    }
+}
+
+/// The chosen face: its enhanced square crop and where it came from.
+#[derive(Clone)]
+pub struct Face {
+    /// CLAHE-equalised, margin-cropped, `crop_size` square.
+    pub crop: GrayImage,
+    /// Detected face box (original px).
+    pub face_box: FaceBox,
+    /// Region the crop was cut from (original px).
+    pub crop_box: FaceBox,
+    /// Original image size after EXIF orientation.
+    pub image_width: u32,
+    pub image_height: u32,
+    /// Faces the detector found (the largest is used).
+    pub faces_found: usize,
+}
+
+impl fmt::Debug for Face {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Face")
+            .field("crop", &format_args!("{}×{}", self.crop.width(), self.crop.height()))
+            .field("face_box", &self.face_box)
+            .field("crop_box", &self.crop_box)
+            .field("image_width", &self.image_width)
+            .field("image_height", &self.image_height)
+            .field("faces_found", &self.faces_found)
+            .finish()
+    }
+}
+
+/// Why no usable face came out of a photo.
+#[derive(Debug, thiserror::Error)]
+pub enum FaceError {
+    #[error(transparent)]
+    Image(#[from] ImageError),
+    #[error(
+        "We couldn't find a face in this photo. Face the camera in good light, with your whole face in the picture, and try again."
+    )]
+    NoFace,
+    #[error(
+        "Your face is too small in this photo (about {face_px} px, we need at least {min_px} px). Move closer to the camera so your face fills more of the picture."
+    )]
+    FaceTooSmall { face_px: u32, min_px: u32 },
+    #[error("The face detector is not available: {0}")]
+    Cascade(String),
+    #[error("Face detection failed: {0}")]
+    Opencv(String),
+}
+
+impl FaceError {
+    /// Stable machine-readable code for API error bodies.
+    pub fn code(&self) -> &'static str {
+        match self {
+            FaceError::Image(e) => e.code(),
+            FaceError::NoFace => "no_face",
+            FaceError::FaceTooSmall { .. } => "face_too_small",
+            FaceError::Cascade(_) => "face_detector_unavailable",
+            FaceError::Opencv(_) => "face_detection_failed",
+        }
+    }
+}
+
+impl From<opencv::Error> for FaceError {
+    fn from(e: opencv::Error) -> Self {
+        FaceError::Opencv(e.message)
+    }
+}
+
+/// Finds the face to draw in a decoded photo.
+pub trait FaceDetector: Send + Sync {
+    fn detect(&self, image: &DecodedImage) -> Result<Face, FaceError>;
+}
+
+/// Decodes an upload and detects its largest face.
+pub fn detect_face(
+    bytes: &[u8],
+    limits: &DecodeLimits,
+    detector: &dyn FaceDetector,
+) -> Result<Face, FaceError> {
+    let decoded = decode_image(bytes, limits)?;
+    detector.detect(&decoded)
+}
+
+/// Haar-cascade detector, shareable across threads.
+///
+/// OpenCV's `CascadeClassifier` is `Send` but not `Sync` (detection mutates internal buffers),
+/// so each concurrent caller borrows one from a small pool; the pool grows to the peak
+/// concurrency, each new classifier parsed from the XML read once at construction.
+pub struct HaarFaceDetector {
+    cfg: FaceConfig,
+    cascade_xml: String,
+    pool: Mutex<Vec<CascadeClassifier>>,
+}
+
+impl fmt::Debug for HaarFaceDetector {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("HaarFaceDetector").field("cfg", &self.cfg).finish_non_exhaustive()
+    }
+}
+
+impl HaarFaceDetector {
+    pub fn new(cfg: FaceConfig) -> Result<Self, FaceError> {
+        let cascade_xml = std::fs::read_to_string(&cfg.cascade_path).map_err(|e| {
+            FaceError::Cascade(format!("cannot read {}: {e}", cfg.cascade_path.display()))
+        })?;
+        let first = parse_cascade(&cascade_xml, &cfg)?;
+        Ok(Self { cfg, cascade_xml, pool: Mutex::new(vec![first]) })
+    }
+
+    pub fn config(&self) -> &FaceConfig {
+        &self.cfg
+    }
+
+    fn with_cascade<T>(
+        &self,
+        f: impl FnOnce(&mut CascadeClassifier) -> Result<T, FaceError>,
+    ) -> Result<T, FaceError> {
+        let pooled = self.pool.lock().unwrap_or_else(|p| p.into_inner()).pop();
+        let mut cascade = match pooled {
+            Some(c) => c,
+            None => parse_cascade(&self.cascade_xml, &self.cfg)?,
+        };
+        let out = f(&mut cascade);
+        self.pool.lock().unwrap_or_else(|p| p.into_inner()).push(cascade);
+        out
+    }
+
+    /// Face boxes (original px) from the bounded search, largest first. Public for benches.
+    pub fn detect_boxes(&self, image: &DecodedImage) -> Result<Vec<FaceBox>, FaceError> {
+        let short = f64::from(image.gray.width().min(image.gray.height()));
+        // Search a little below the acceptance bound so a borderline face is reported as too
+        // small rather than not found.
+        let min_face = (0.9 * self.cfg.min_face_fraction * short).max(1.0);
+        let max_face = self.cfg.max_face_fraction * short;
+        self.search(image, min_face, max_face)
+    }
+
+    /// OpenCV's usual full-frame search (scale 1.1, 3 neighbours, min 30 px) on the decoded
+    /// image, largest first: the baseline the bench and tests compare against.
+    pub fn detect_boxes_baseline(&self, image: &DecodedImage) -> Result<Vec<FaceBox>, FaceError> {
+        let mat = gray_as_mat(&image.gray)?;
+        let rects = self.with_cascade(|c| {
+            let mut rects = Vector::<Rect>::new();
+            c.detect_multi_scale(&mat, &mut rects, 1.1, 3, 0, Size::new(30, 30), Size::default())?;
+            Ok(rects)
+        })?;
+        Ok(sorted_boxes(rects.iter(), 1.0 / image.scale, image))
+    }
+
+    /// Searches faces with sides in `[min_face, max_face]` gray px on a frame shrunk so
+    /// `min_face` becomes `detect_face_px`.
+    fn search(
+        &self,
+        image: &DecodedImage,
+        min_face: f64,
+        max_face: f64,
+    ) -> Result<Vec<FaceBox>, FaceError> {
+        let gray = gray_as_mat(&image.gray)?;
+        let shrink = (self.cfg.detect_face_px / min_face).min(1.0);
+        let small;
+        let det: &Mat = if shrink < 1.0 {
+            let w = ((f64::from(image.gray.width()) * shrink).round() as i32).max(1);
+            let h = ((f64::from(image.gray.height()) * shrink).round() as i32).max(1);
+            let mut m = Mat::default();
+            imgproc::resize(&gray, &mut m, Size::new(w, h), 0.0, 0.0, imgproc::INTER_AREA)?;
+            small = m;
+            &small
+        } else {
+            &gray
+        };
+        let min_px = ((min_face * shrink).floor() as i32).max(24);
+        let max_px = ((max_face * shrink).ceil() as i32).max(min_px);
+        let rects = self.with_cascade(|c| {
+            let mut rects = Vector::<Rect>::new();
+            c.detect_multi_scale(
+                det,
+                &mut rects,
+                self.cfg.scale_factor,
+                self.cfg.min_neighbors,
+                0,
+                Size::new(min_px, min_px),
+                Size::new(max_px, max_px),
+            )?;
+            Ok(rects)
+        })?;
+        // det px → gray px → original px.
+        let to_original = 1.0 / (shrink * image.scale);
+        Ok(sorted_boxes(rects.iter(), to_original, image))
+    }
+
+    fn crop(
+        &self,
+        image: &DecodedImage,
+        face_gray: Rect,
+    ) -> Result<(GrayImage, FaceBox), FaceError> {
+        let (gw, gh) = (image.gray.width() as i32, image.gray.height() as i32);
+        let side_want =
+            f64::from(face_gray.width.max(face_gray.height)) * (1.0 + 2.0 * self.cfg.margin);
+        // Keep the crop square (the sketch is 1:1): shrink it to fit and shift it inside the
+        // frame rather than cutting a non-square piece that would be stretched.
+        let side = (side_want.round() as i32).clamp(1, gw.min(gh));
+        let cx = f64::from(face_gray.x) + f64::from(face_gray.width) / 2.0;
+        let cy = f64::from(face_gray.y) + f64::from(face_gray.height) / 2.0;
+        let x = ((cx - f64::from(side) / 2.0).round() as i32).clamp(0, gw - side);
+        let y = ((cy - f64::from(side) / 2.0).round() as i32).clamp(0, gh - side);
+        let roi_rect = Rect::new(x, y, side, side);
+
+        let gray = gray_as_mat(&image.gray)?;
+        let roi = Mat::roi(&gray, roi_rect)?;
+        let n = self.cfg.crop_size as i32;
+        let interp = if side > n { imgproc::INTER_AREA } else { imgproc::INTER_CUBIC };
+        let mut resized = Mat::default();
+        imgproc::resize(&roi, &mut resized, Size::new(n, n), 0.0, 0.0, interp)?;
+        let tiles = self.cfg.clahe_tiles.max(1);
+        let mut clahe = imgproc::create_clahe(self.cfg.clahe_clip, Size::new(tiles, tiles))?;
+        let mut out = Mat::default();
+        clahe.apply(&resized, &mut out)?;
+        let crop = mat_to_gray(&out)?;
+
+        let crop_box = to_original_box(roi_rect, 1.0 / image.scale, image);
+        Ok((crop, crop_box))
+    }
+}
+
+impl FaceDetector for HaarFaceDetector {
+    fn detect(&self, image: &DecodedImage) -> Result<Face, FaceError> {
+        let (gw, gh) = image.gray.dimensions();
+        if gw < 24 || gh < 24 {
+            return Err(FaceError::NoFace);
+        }
+        let boxes = self.detect_boxes(image)?;
+        let short_orig = image.original_width.min(image.original_height);
+        let min_px = (self.cfg.min_face_fraction * f64::from(short_orig)).ceil() as u32;
+        let Some(best) = boxes.first().copied() else {
+            // Failure path only: look for faces below the bound so the visitor is told to move
+            // closer instead of "no face". Bounded to ≥ 24 px on a frame of at most ~480 px.
+            let short = f64::from(gw.min(gh));
+            let floor = (short / 480.0 * 24.0).max(24.0);
+            let upper = 0.9 * self.cfg.min_face_fraction * short;
+            if upper > floor {
+                let small = self.search(image, floor, upper)?;
+                if let Some(b) = small.first() {
+                    return Err(FaceError::FaceTooSmall { face_px: b.width.max(b.height), min_px });
+                }
+            }
+            return Err(FaceError::NoFace);
+        };
+        if best.width.max(best.height) < min_px {
+            return Err(FaceError::FaceTooSmall { face_px: best.width.max(best.height), min_px });
+        }
+        // Back to gray px for cropping (the gray image may be reduced).
+        let s = image.scale;
+        let face_gray = Rect::new(
+            (f64::from(best.x) * s).round() as i32,
+            (f64::from(best.y) * s).round() as i32,
+            ((f64::from(best.width) * s).round() as i32).max(1),
+            ((f64::from(best.height) * s).round() as i32).max(1),
+        );
+        let (crop, crop_box) = self.crop(image, face_gray)?;
+        tracing::debug!(faces = boxes.len(), ?best, ?crop_box, "face detected");
+        Ok(Face {
+            crop,
+            face_box: best,
+            crop_box,
+            image_width: image.original_width,
+            image_height: image.original_height,
+            faces_found: boxes.len(),
+        })
+    }
+}
+
+fn parse_cascade(xml: &str, cfg: &FaceConfig) -> Result<CascadeClassifier, FaceError> {
+    let bad = |m: String| FaceError::Cascade(format!("{}: {m}", cfg.cascade_path.display()));
+    let fs = core::FileStorage::new(xml, core::FileStorage_READ | core::FileStorage_MEMORY, "")
+        .map_err(|e| bad(e.message))?;
+    let mut cascade = CascadeClassifier::default().map_err(|e| bad(e.message))?;
+    let node = fs.get_first_top_level_node().map_err(|e| bad(e.message))?;
+    let ok = cascade.read(&node).map_err(|e| bad(e.message))?;
+    if !ok || cascade.empty().map_err(|e| bad(e.message))? {
+        return Err(bad("not a cascade classifier".into()));
+    }
+    Ok(cascade)
+}
+
+fn to_original_box(r: Rect, factor: f64, image: &DecodedImage) -> FaceBox {
+    let (w, h) = (image.original_width, image.original_height);
+    let x = ((f64::from(r.x) * factor).round().max(0.0) as u32).min(w.saturating_sub(1));
+    let y = ((f64::from(r.y) * factor).round().max(0.0) as u32).min(h.saturating_sub(1));
+    let bw = ((f64::from(r.width) * factor).round() as u32).clamp(1, w - x);
+    let bh = ((f64::from(r.height) * factor).round() as u32).clamp(1, h - y);
+    FaceBox { x, y, width: bw, height: bh }
+}
+
+fn sorted_boxes(
+    rects: impl Iterator<Item = Rect>,
+    factor: f64,
+    image: &DecodedImage,
+) -> Vec<FaceBox> {
+    let mut boxes: Vec<FaceBox> = rects.map(|r| to_original_box(r, factor, image)).collect();
+    boxes.sort_by(|a, b| b.area().total_cmp(&a.area()));
+    boxes
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn iou_of_boxes() {
+        let a = FaceBox { x: 0, y: 0, width: 10, height: 10 };
+        let b = FaceBox { x: 5, y: 0, width: 10, height: 10 };
+        assert!((a.iou(&a) - 1.0).abs() < 1e-12);
+        assert!((a.iou(&b) - 50.0 / 150.0).abs() < 1e-12);
+        let c = FaceBox { x: 20, y: 20, width: 5, height: 5 };
+        assert_eq!(a.iou(&c), 0.0);
+    }
+
+    #[test]
+    fn blank_image_has_no_face() {
+        let det = HaarFaceDetector::new(FaceConfig::default()).unwrap();
+        let img = DecodedImage::from_gray(GrayImage::from_pixel(320, 240, image::Luma([128])));
+        assert!(matches!(det.detect(&img), Err(FaceError::NoFace)));
+    }
+
+    #[test]
+    fn missing_cascade_is_a_typed_error() {
+        let cfg =
+            FaceConfig { cascade_path: "/nonexistent/cascade.xml".into(), ..FaceConfig::default() };
+        let err = HaarFaceDetector::new(cfg).unwrap_err();
+        assert_eq!(err.code(), "face_detector_unavailable");
+    }
+}

@@ -1,0 +1,326 @@
+//! Decode and face-stage properties on real photos and on images built at test time: the chosen
+//! face matches the ground truth and OpenCV's usual full search, bad uploads get typed errors,
+//! EXIF orientation is honoured, big JPEGs are decoded reduced.
+
+use std::{path::PathBuf, sync::Arc};
+
+use image::{GrayImage, ImageEncoder, Luma, codecs::jpeg::JpegEncoder};
+use portrait_service::pipeline::{
+    decode::{DecodeLimits, DecodedImage, ImageError, decode_image, sniff_image},
+    face::{FaceBox, FaceConfig, FaceDetector, FaceError, HaarFaceDetector, detect_face},
+};
+
+fn fixture(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures").join(name)
+}
+
+fn read(name: &str) -> Vec<u8> {
+    std::fs::read(fixture(name)).unwrap_or_else(|e| panic!("fixture {name}: {e}"))
+}
+
+fn detector() -> HaarFaceDetector {
+    HaarFaceDetector::new(FaceConfig::default()).expect("cascade")
+}
+
+/// Largest ground-truth box of a dlib/VOC photo.
+fn largest_truth(file: &str) -> FaceBox {
+    let csv = std::fs::read_to_string(fixture("dlib_voc_groundtruth.csv")).unwrap();
+    csv.lines()
+        .skip(1)
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[0] == file).then(|| FaceBox {
+                x: f[2].parse().unwrap(),
+                y: f[3].parse().unwrap(),
+                width: f[4].parse().unwrap(),
+                height: f[5].parse().unwrap(),
+            })
+        })
+        .max_by(|a, b| a.area().total_cmp(&b.area()))
+        .expect("ground truth row")
+}
+
+/// Photos whose largest face is big enough for a selfie/kiosk frame.
+const PORTRAITS: &[&str] = &[
+    "dlib_voc_2008_001009.jpg",
+    "dlib_voc_2008_001322.jpg",
+    "dlib_voc_2008_002506.jpg",
+    "dlib_voc_2009_004587.jpg",
+];
+
+#[test]
+fn chosen_face_overlaps_ground_truth() {
+    let det = detector();
+    for file in PORTRAITS {
+        let face = detect_face(&read(file), &DecodeLimits::default(), &det)
+            .unwrap_or_else(|e| panic!("{file}: {e}"));
+        let truth = largest_truth(file);
+        let iou = face.face_box.iou(&truth);
+        assert!(iou > 0.4, "{file}: chose {:?}, truth {truth:?}, IoU {iou:.2}", face.face_box);
+        assert_eq!(face.crop.dimensions(), (512, 512));
+        let fb = face.face_box;
+        let cb = face.crop_box;
+        assert!(cb.x <= fb.x && cb.y <= fb.y, "{file}: crop {cb:?} must contain face {fb:?}");
+        assert!(cb.x + cb.width >= fb.x + fb.width && cb.y + cb.height >= fb.y + fb.height);
+        assert!(cb.x + cb.width <= face.image_width && cb.y + cb.height <= face.image_height);
+    }
+}
+
+#[test]
+fn bounded_search_finds_the_same_largest_face_as_opencv_baseline() {
+    let det = detector();
+    let mut files: Vec<&str> = PORTRAITS.to_vec();
+    files.push("matplotlib_grace_hopper.jpg");
+    for file in files {
+        let img = decode_image(&read(file), &DecodeLimits::default()).unwrap();
+        let ours = det.detect_boxes(&img).unwrap();
+        let base = det.detect_boxes_baseline(&img).unwrap();
+        let (o, b) = (ours.first().expect("ours found a face"), base.first().expect("baseline"));
+        let iou = o.iou(b);
+        assert!(iou > 0.5, "{file}: ours {o:?} vs baseline {b:?}: IoU {iou:.2}");
+    }
+}
+
+#[test]
+fn grace_hopper_face_is_in_the_upper_middle() {
+    let face =
+        detect_face(&read("matplotlib_grace_hopper.jpg"), &DecodeLimits::default(), &detector())
+            .unwrap();
+    let b = face.face_box;
+    // 512×600 portrait; her face is centred horizontally in the upper half.
+    let cx = b.x + b.width / 2;
+    let cy = b.y + b.height / 2;
+    assert!((180..330).contains(&cx) && (120..330).contains(&cy), "{b:?}");
+    assert!(b.width > 120, "{b:?}");
+}
+
+#[test]
+fn crowd_of_small_faces_is_too_small() {
+    // Largest ground-truth face is 37 px in a 480×438 photo: 8 % of the shorter side.
+    let err = detect_face(&read("dlib_voc_2008_004176.jpg"), &DecodeLimits::default(), &detector())
+        .unwrap_err();
+    assert!(matches!(err, FaceError::FaceTooSmall { .. }), "{err:?}");
+    assert_eq!(err.code(), "face_too_small");
+    assert!(err.to_string().contains("closer"), "{err}");
+}
+
+#[test]
+fn noise_and_blank_images_have_no_face() {
+    let det = detector();
+    let mut state = 0x2545F4914F6CDD1Du64;
+    let noise = GrayImage::from_fn(640, 480, |_, _| {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        Luma([(state >> 56) as u8])
+    });
+    let blank = GrayImage::from_pixel(640, 480, Luma([200]));
+    for img in [noise, blank] {
+        let err = det.detect(&DecodedImage::from_gray(img)).unwrap_err();
+        assert!(matches!(err, FaceError::NoFace), "{err:?}");
+        assert_eq!(err.code(), "no_face");
+        assert!(err.to_string().contains("couldn't find a face"));
+    }
+}
+
+#[test]
+fn detector_is_shared_across_threads() {
+    let det = Arc::new(detector());
+    let bytes = Arc::new(read("dlib_voc_2008_002506.jpg"));
+    let expected = detect_face(&bytes, &DecodeLimits::default(), &*det).unwrap().face_box;
+    let handles: Vec<_> = (0..4)
+        .map(|_| {
+            let (det, bytes) = (det.clone(), bytes.clone());
+            std::thread::spawn(move || {
+                (0..3)
+                    .map(|_| detect_face(&bytes, &DecodeLimits::default(), &*det).unwrap().face_box)
+                    .collect::<Vec<_>>()
+            })
+        })
+        .collect();
+    for h in handles {
+        for b in h.join().unwrap() {
+            assert_eq!(b, expected);
+        }
+    }
+}
+
+#[test]
+fn text_is_not_an_image() {
+    let err =
+        detect_face(b"definitely not a photo", &DecodeLimits::default(), &detector()).unwrap_err();
+    assert_eq!(err.code(), "not_an_image");
+    assert!(matches!(err, FaceError::Image(ImageError::NotAnImage)));
+}
+
+#[test]
+fn truncated_jpeg_is_corrupt() {
+    let bytes = read("matplotlib_grace_hopper.jpg");
+    for cut in [bytes.len() * 6 / 10, bytes.len() - 2, 300] {
+        let err = decode_image(&bytes[..cut], &DecodeLimits::default()).unwrap_err();
+        assert_eq!(err.code(), "corrupt_image", "cut at {cut}: {err:?}");
+    }
+}
+
+fn crc32(data: &[u8]) -> u32 {
+    let mut crc = 0xFFFF_FFFFu32;
+    for &b in data {
+        crc ^= u32::from(b);
+        for _ in 0..8 {
+            crc = if crc & 1 != 0 { (crc >> 1) ^ 0xEDB8_8320 } else { crc >> 1 };
+        }
+    }
+    !crc
+}
+
+fn png_chunk(out: &mut Vec<u8>, kind: &[u8; 4], data: &[u8]) {
+    out.extend_from_slice(&(data.len() as u32).to_be_bytes());
+    let mut body = kind.to_vec();
+    body.extend_from_slice(data);
+    out.extend_from_slice(&body);
+    out.extend_from_slice(&crc32(&body).to_be_bytes());
+}
+
+#[test]
+fn decompression_bomb_is_refused_from_the_header() {
+    // A valid PNG header claiming 100 000 × 100 000 pixels with one tiny IDAT: decoding it would
+    // need 10 GB; the bound must trigger before any pixel is touched.
+    let mut png = b"\x89PNG\r\n\x1a\n".to_vec();
+    let mut ihdr = Vec::new();
+    ihdr.extend_from_slice(&100_000u32.to_be_bytes());
+    ihdr.extend_from_slice(&100_000u32.to_be_bytes());
+    ihdr.extend_from_slice(&[8, 0, 0, 0, 0]);
+    png_chunk(&mut png, b"IHDR", &ihdr);
+    png_chunk(&mut png, b"IDAT", &[0x78, 0x9C, 0x03, 0x00, 0x00, 0x00, 0x00, 0x01]);
+    png_chunk(&mut png, b"IEND", &[]);
+    assert_eq!(sniff_image(&png), Some("image/png"));
+    let err = decode_image(&png, &DecodeLimits::default()).unwrap_err();
+    assert!(matches!(err, ImageError::TooLarge { width: 100_000, height: 100_000, .. }), "{err:?}");
+    assert_eq!(err.code(), "image_too_large");
+}
+
+#[test]
+fn oversized_upload_is_refused() {
+    let bytes = read("matplotlib_grace_hopper.jpg");
+    let limits = DecodeLimits { max_bytes: 1000, ..DecodeLimits::default() };
+    assert_eq!(decode_image(&bytes, &limits).unwrap_err().code(), "image_too_large");
+}
+
+/// A grayscale JPEG with the dark square in its top-left corner, optionally tagged with an EXIF
+/// orientation (APP1 inserted right after SOI).
+fn marked_jpeg(w: u32, h: u32, orientation: Option<u16>) -> Vec<u8> {
+    let img =
+        GrayImage::from_fn(
+            w,
+            h,
+            |x, y| {
+                if x < w / 4 && y < h / 4 { Luma([10]) } else { Luma([240]) }
+            },
+        );
+    let mut jpeg = Vec::new();
+    JpegEncoder::new_with_quality(&mut jpeg, 90)
+        .write_image(img.as_raw(), w, h, image::ExtendedColorType::L8)
+        .unwrap();
+    let Some(o) = orientation else { return jpeg };
+    let mut exif = b"Exif\0\0MM\0\x2a\0\0\0\x08".to_vec();
+    exif.extend_from_slice(&[0, 1]); // one IFD entry
+    exif.extend_from_slice(&[0x01, 0x12, 0, 3, 0, 0, 0, 1]); // Orientation, SHORT, count 1
+    exif.extend_from_slice(&o.to_be_bytes());
+    exif.extend_from_slice(&[0, 0]);
+    exif.extend_from_slice(&[0, 0, 0, 0]); // no next IFD
+    let mut out = jpeg[..2].to_vec();
+    out.extend_from_slice(&[0xFF, 0xE1]);
+    out.extend_from_slice(&((exif.len() + 2) as u16).to_be_bytes());
+    out.extend_from_slice(&exif);
+    out.extend_from_slice(&jpeg[2..]);
+    out
+}
+
+fn dark_corner(img: &GrayImage) -> (bool, bool) {
+    // (is the dark square on the left, is it at the top)
+    let (w, h) = img.dimensions();
+    let mean = |x0: u32, y0: u32| {
+        let mut s = 0u64;
+        for y in y0..y0 + h / 8 {
+            for x in x0..x0 + w / 8 {
+                s += u64::from(img.get_pixel(x, y)[0]);
+            }
+        }
+        s / u64::from((w / 8) * (h / 8))
+    };
+    let corners = [
+        (mean(0, 0), (true, true)),
+        (mean(w - w / 8, 0), (false, true)),
+        (mean(0, h - h / 8), (true, false)),
+        (mean(w - w / 8, h - h / 8), (false, false)),
+    ];
+    corners.iter().min_by_key(|c| c.0).unwrap().1
+}
+
+#[test]
+fn exif_orientation_is_applied_full_size_and_reduced() {
+    // 400×200 decodes at full size; 2800×1400 decodes at 1/4 through libjpeg scaling.
+    for (w, h, factor) in [(400u32, 200u32, 1u32), (2800, 1400, 4)] {
+        let plain = decode_image(&marked_jpeg(w, h, None), &DecodeLimits::default()).unwrap();
+        assert_eq!(plain.gray.dimensions(), (w / factor, h / factor));
+        assert_eq!(dark_corner(&plain.gray), (true, true));
+
+        // 6 = rotate 90° clockwise to display: the top-left corner ends up top-right.
+        let rot = decode_image(&marked_jpeg(w, h, Some(6)), &DecodeLimits::default()).unwrap();
+        assert_eq!((rot.original_width, rot.original_height), (h, w));
+        assert_eq!(rot.gray.dimensions(), (h / factor, w / factor), "{w}×{h}");
+        assert_eq!(dark_corner(&rot.gray), (false, true), "{w}×{h} orientation 6");
+        assert!((rot.scale - 1.0 / f64::from(factor)).abs() < 1e-9);
+
+        // 3 = rotate 180°: dark square bottom-right.
+        let r180 = decode_image(&marked_jpeg(w, h, Some(3)), &DecodeLimits::default()).unwrap();
+        assert_eq!(r180.gray.dimensions(), (w / factor, h / factor));
+        assert_eq!(dark_corner(&r180.gray), (false, false), "{w}×{h} orientation 3");
+
+        // 8 = rotate 270° clockwise: top-left ends up bottom-left.
+        let r270 = decode_image(&marked_jpeg(w, h, Some(8)), &DecodeLimits::default()).unwrap();
+        assert_eq!(r270.gray.dimensions(), (h / factor, w / factor));
+        assert_eq!(dark_corner(&r270.gray), (true, false), "{w}×{h} orientation 8");
+    }
+}
+
+#[test]
+fn twelve_megapixel_jpeg_decodes_reduced() {
+    let (w, h) = (4000u32, 3000u32);
+    let img = GrayImage::from_fn(w, h, |x, y| Luma([((x / 50 + y / 50) % 2 * 200) as u8 + 20]));
+    let mut jpeg = Vec::new();
+    JpegEncoder::new_with_quality(&mut jpeg, 85)
+        .write_image(img.as_raw(), w, h, image::ExtendedColorType::L8)
+        .unwrap();
+    let d = decode_image(&jpeg, &DecodeLimits::default()).unwrap();
+    assert_eq!((d.original_width, d.original_height), (w, h));
+    // Longest side ≥ 640 keeps the 1/4 reduction: 1000×750 rather than 4000×3000.
+    assert_eq!(d.gray.dimensions(), (1000, 750));
+    assert!((d.scale - 0.25).abs() < 1e-9);
+    assert_eq!(d.format, "image/jpeg");
+    // The checkerboard survives the DCT scaling (it is a decode, not a blank buffer).
+    assert!(d.gray.get_pixel(5, 5)[0] < 60 && d.gray.get_pixel(17, 5)[0] > 180);
+}
+
+#[test]
+fn png_and_webp_decode() {
+    let img = GrayImage::from_fn(64, 48, |x, _| Luma([(x * 4) as u8]));
+    let mut png = Vec::new();
+    image::codecs::png::PngEncoder::new(&mut png)
+        .write_image(img.as_raw(), 64, 48, image::ExtendedColorType::L8)
+        .unwrap();
+    let d = decode_image(&png, &DecodeLimits::default()).unwrap();
+    assert_eq!(d.format, "image/png");
+    assert_eq!(d.gray.dimensions(), (64, 48));
+    assert_eq!(d.gray.get_pixel(10, 10)[0], 40);
+
+    let rgb = image::DynamicImage::ImageLuma8(img).to_rgb8();
+    let mut webp = Vec::new();
+    image::codecs::webp::WebPEncoder::new_lossless(&mut webp)
+        .write_image(rgb.as_raw(), 64, 48, image::ExtendedColorType::Rgb8)
+        .unwrap();
+    let d = decode_image(&webp, &DecodeLimits::default()).unwrap();
+    assert_eq!(d.format, "image/webp");
+    assert_eq!(d.gray.dimensions(), (64, 48));
+    assert!((i32::from(d.gray.get_pixel(10, 10)[0]) - 40).abs() <= 2);
+}
