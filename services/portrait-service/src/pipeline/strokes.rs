@@ -1,1 +1,0 @@
-//! TODO(skeleton): strokes stage.
