@@ -9,6 +9,7 @@
 mod contour;
 pub mod geom;
 pub mod graph;
+pub mod synth;
 pub mod thin;
 
 use crate::pipeline::Polyline;
