@@ -15,7 +15,8 @@
 //! **Determinism.** The search is bounded by a count of move evaluations, derived from
 //! `time_budget` at a fixed nominal rate ([`NOMINAL_EVALS_PER_MS`]) and capped per stroke,
 //! so the same input gives the same output on any machine. The wall clock only aborts a
-//! run that exceeds `SAFETY_FACTOR × time_budget` (a much slower or overloaded machine);
+//! run that exceeds `SAFETY_FACTOR × time_budget` (a much slower or overloaded machine,
+//! or an unoptimised build; see [`OrderConfig::wall_clock_cap`]);
 //! then, and only then, the result depends on timing (it is still valid and never worse
 //! than greedy or the input order).
 
@@ -26,8 +27,8 @@ use std::time::{Duration, Instant};
 /// Move evaluations per millisecond assumed when turning `time_budget` into a
 /// deterministic work budget (measured on the 2-core bench VM, release build).
 pub const NOMINAL_EVALS_PER_MS: u64 = 40_000;
-/// The wall clock aborts the search only after this multiple of `time_budget`.
-pub const SAFETY_FACTOR: u32 = 3;
+/// By default the wall clock aborts the search only after this multiple of `time_budget`.
+pub const SAFETY_FACTOR: u32 = 10;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct OrderConfig {
@@ -36,6 +37,9 @@ pub struct OrderConfig {
     /// Consecutive strokes whose ends are closer than this are merged with a pen-down
     /// connector (one lift fewer). Same unit as the points.
     pub join_tolerance: Option<f64>,
+    /// Wall-clock safety cap; `None` = `SAFETY_FACTOR × time_budget`. Only when it binds
+    /// does the result depend on the machine.
+    pub wall_clock_cap: Option<Duration>,
     /// Neighbour-list size of the local search.
     pub neighbours: usize,
     /// Upper bound on move evaluations per stroke (small inputs stop early).
@@ -51,6 +55,7 @@ impl Default for OrderConfig {
         OrderConfig {
             time_budget: Duration::from_millis(20),
             join_tolerance: None,
+            wall_clock_cap: None,
             neighbours: 8,
             max_evals_per_stroke: 4_000,
             exact_max_strokes: 10,
@@ -616,6 +621,9 @@ impl Search<'_, '_> {
         if p >= i as isize - 1 && p <= j as isize || p < -1 || p >= n {
             return false;
         }
+        if i == j && self.t.p.closed[self.t.order[i] as usize] {
+            return self.try_move_loop(i, p);
+        }
         for rev in [false, true] {
             self.evals += 1;
             if self.t.or_delta(i, j, p, rev) < -EPS {
@@ -631,6 +639,37 @@ impl Search<'_, '_> {
                 self.push_around(old_gap);
                 return true;
             }
+        }
+        false
+    }
+
+    /// Moves the loop at position `i` into the gap after `p`, entering it at the vertex
+    /// best for its new neighbours (moving and rotating separately can miss this).
+    fn try_move_loop(&mut self, i: usize, p: isize) -> bool {
+        let s = self.t.order[i] as usize;
+        let pts = &self.t.p.pts[s];
+        let a = self.t.ex_at(i as isize - 1);
+        let b = self.t.en_at(i as isize + 1);
+        let cur = pts[self.t.entry_v[s] as usize];
+        let removal = dist(a, cur) + dopt(cur, b) - dopt(a, b);
+        let c = self.t.ex_at(p);
+        let e = self.t.en_at(p + 1);
+        let mut best = (f64::INFINITY, 0usize);
+        for (v, &q) in pts[..pts.len() - 1].iter().enumerate() {
+            let d = dist(c, q) + dopt(q, e);
+            if d < best.0 {
+                best = (d, v);
+            }
+        }
+        self.evals += 1 + pts.len() as u64 / 8;
+        if best.0 - dopt(c, e) - removal < -EPS {
+            self.t.entry_v[s] = best.1 as u32;
+            self.t.or_apply(i, i, p, false);
+            let new_i = if p < i as isize { (p + 1) as usize } else { p as usize };
+            let old_gap = if p < i as isize { i as isize + 1 } else { i as isize - 1 };
+            self.push_around(new_i as isize);
+            self.push_around(old_gap);
+            return true;
         }
         false
     }
@@ -714,7 +753,7 @@ fn improve(t: &mut Tour<'_>, cfg: &OrderConfig) {
         evals: 0,
         max_evals,
         checks: 0,
-        deadline: start + cfg.time_budget * SAFETY_FACTOR,
+        deadline: start + cfg.wall_clock_cap.unwrap_or(cfg.time_budget * SAFETY_FACTOR),
         out_of_time: false,
         t,
     };
@@ -723,7 +762,7 @@ fn improve(t: &mut Tour<'_>, cfg: &OrderConfig) {
     // re-optimise around it, keep it only if the whole tour got shorter.
     let mut rng = Rng(cfg.seed);
     let mut cost = s.t.cost();
-    if n < 8 {
+    if n < 4 {
         return;
     }
     let max_seg = 30.min(n / 3).max(1);
