@@ -6,7 +6,14 @@
 //! - [`render`]: ink rendering of what the pen tip pressed on the board.
 //! - `server`, [`drivers`]: gRPC and the arm drivers (`sim`, `motorcortex`).
 
+pub mod calibration;
 pub mod cli;
+pub mod config;
 pub mod drivers;
+pub mod kinematics;
 pub mod motion;
+pub mod offline;
 pub mod render;
+pub mod safety;
+pub mod timing;
+pub mod toolpath;

@@ -1,0 +1,318 @@
+//! Four-point board calibration: taught corners (robot base frame) → board plane, canvas-mm ↔
+//! board-point mapping and the pen's lift and press offsets along the board normal.
+//!
+//! Mapping choice: an affine map fitted by least squares over the four corners (after projecting
+//! them onto the least-squares plane). The board is a rigid flat rectangle, so the true map is a
+//! similarity; teaching error is what makes the four points disagree. Least squares averages that
+//! error over all corners instead of baking each corner's error into a local distortion (as a
+//! bilinear or homography map through all four would), keeps straight lines straight and blend
+//! arcs planar, and has an exact, cheap inverse for the contact/ink computation. The residual
+//! (how far the corners are from a parallelogram) is reported and bounded.
+
+use nalgebra::{Matrix3, SymmetricEigen, Vector3};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Default bound on a corner's distance from the fitted plane (mm).
+pub const DEFAULT_PLANE_TOLERANCE_MM: f64 = 2.0;
+/// Default bound on the corners' distance from a parallelogram (mm).
+pub const DEFAULT_SHAPE_TOLERANCE_MM: f64 = 3.0;
+/// Taught edge lengths may differ from the stated canvas size by at most this fraction.
+pub const SCALE_TOLERANCE: f64 = 0.05;
+
+/// The calibration TOML (`--calibration FILE`): corners in metres, robot base frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CalibrationFile {
+    pub top_left: [f64; 3],
+    pub top_right: [f64; 3],
+    pub bottom_right: [f64; 3],
+    pub bottom_left: [f64; 3],
+    pub canvas_width_mm: f64,
+    pub canvas_height_mm: f64,
+    /// Pen lift above the board surface for travel (mm).
+    #[serde(default = "default_lift")]
+    pub lift_mm: f64,
+    /// How far the tip is driven into the board while drawing (mm; the holder has a spring).
+    #[serde(default = "default_press")]
+    pub press_mm: f64,
+    #[serde(default = "default_plane_tol")]
+    pub plane_tolerance_mm: f64,
+    #[serde(default = "default_shape_tol")]
+    pub shape_tolerance_mm: f64,
+}
+
+fn default_lift() -> f64 {
+    25.0
+}
+fn default_press() -> f64 {
+    3.0
+}
+fn default_plane_tol() -> f64 {
+    DEFAULT_PLANE_TOLERANCE_MM
+}
+fn default_shape_tol() -> f64 {
+    DEFAULT_SHAPE_TOLERANCE_MM
+}
+
+/// Spring travel of the pen holder (mm): pressing deeper would bottom it out.
+pub const SPRING_TRAVEL_MM: f64 = 15.0;
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CalibrationError {
+    #[error("calibration file {path}: {message}")]
+    File { path: String, message: String },
+    #[error("calibration: {0}")]
+    Invalid(String),
+    #[error(
+        "calibration: corner {corner} is {distance_mm:.2} mm off the best-fit board plane (tolerance {tolerance_mm} mm); re-teach it"
+    )]
+    NotPlanar { corner: &'static str, distance_mm: f64, tolerance_mm: f64 },
+    #[error(
+        "calibration: the four corners are {residual_mm:.2} mm from a parallelogram (tolerance {tolerance_mm} mm); are they taught in the order top_left, top_right, bottom_right, bottom_left?"
+    )]
+    NotRectangular { residual_mm: f64, tolerance_mm: f64 },
+    #[error(
+        "calibration: taught {edge} is {taught_mm:.1} mm but the canvas says {stated_mm:.1} mm (more than {pct}% off)"
+    )]
+    Scale { edge: &'static str, taught_mm: f64, stated_mm: f64, pct: f64 },
+}
+
+/// The calibrated board: an affine canvas map on a plane, plus pen offsets.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Board {
+    /// Board point of canvas (0, 0) (m).
+    pub origin: Vector3<f64>,
+    /// Board displacement per canvas mm along x (right) and y (down) (m/mm).
+    pub ex: Vector3<f64>,
+    pub ey: Vector3<f64>,
+    /// Unit normal pointing INTO the board (the pen's drawing direction).
+    pub normal: Vector3<f64>,
+    pub width_mm: f64,
+    pub height_mm: f64,
+    pub lift_mm: f64,
+    pub press_mm: f64,
+    /// Distance of each corner (TL, TR, BR, BL) from the fitted plane (mm).
+    pub plane_residual_mm: [f64; 4],
+    /// Distance of the corners from the fitted affine map (mm; the same for all four).
+    pub shape_residual_mm: f64,
+    // Inverse of the 2×2 Gram matrix of (ex, ey), for board → canvas.
+    gram_inv: [[f64; 2]; 2],
+}
+
+const CORNERS: [&str; 4] = ["top_left", "top_right", "bottom_right", "bottom_left"];
+
+impl Board {
+    /// Fits a board to taught corners. `shoulder` is a point on the robot's side (the J2 axis
+    /// origin), used to reject corner sets taught mirrored.
+    pub fn fit(c: &CalibrationFile, shoulder: Vector3<f64>) -> Result<Board, CalibrationError> {
+        let all = [c.top_left, c.top_right, c.bottom_right, c.bottom_left];
+        if all.iter().flatten().any(|v| !v.is_finite()) {
+            return Err(CalibrationError::Invalid(
+                "a corner coordinate is not a finite number".into(),
+            ));
+        }
+        let (w, h) = (c.canvas_width_mm, c.canvas_height_mm);
+        if !(w.is_finite() && h.is_finite() && w > 0.0 && h > 0.0) {
+            return Err(CalibrationError::Invalid(format!(
+                "canvas size {w} × {h} mm must be positive"
+            )));
+        }
+        if !(c.lift_mm.is_finite() && c.lift_mm > 0.0) {
+            return Err(CalibrationError::Invalid(format!("lift_mm {} must be > 0", c.lift_mm)));
+        }
+        if !(c.press_mm.is_finite() && c.press_mm >= 0.0 && c.press_mm < SPRING_TRAVEL_MM) {
+            return Err(CalibrationError::Invalid(format!(
+                "press_mm {} must be in [0, {SPRING_TRAVEL_MM}) mm (the pen holder's spring travel)",
+                c.press_mm
+            )));
+        }
+        if c.lift_mm <= c.press_mm {
+            tracing::warn!(lift_mm = c.lift_mm, "lift is not above the spring's press depth");
+        }
+        let p: Vec<Vector3<f64>> = all.iter().map(|v| Vector3::new(v[0], v[1], v[2])).collect();
+        let centroid = (p[0] + p[1] + p[2] + p[3]) / 4.0;
+        let mut cov = Matrix3::zeros();
+        for v in &p {
+            let d = v - centroid;
+            cov += d * d.transpose();
+        }
+        let eig = SymmetricEigen::new(cov);
+        let imin = eig.eigenvalues.imin();
+        let mut normal: Vector3<f64> = eig.eigenvectors.column(imin).into();
+        // Canvas x right and y down: x × y points into the board, seen from the drawing side.
+        let handed = (p[1] - p[0] + p[2] - p[3]).cross(&(p[3] - p[0] + p[2] - p[1]));
+        if handed.norm() < 1e-9 {
+            return Err(CalibrationError::Invalid("the corners are collinear or coincide".into()));
+        }
+        if normal.dot(&handed) < 0.0 {
+            normal = -normal;
+        }
+        let mut plane_residual_mm = [0.0; 4];
+        for (k, v) in p.iter().enumerate() {
+            let dist = (v - centroid).dot(&normal).abs() * 1000.0;
+            plane_residual_mm[k] = dist;
+            if dist > c.plane_tolerance_mm {
+                return Err(CalibrationError::NotPlanar {
+                    corner: CORNERS[k],
+                    distance_mm: dist,
+                    tolerance_mm: c.plane_tolerance_mm,
+                });
+            }
+        }
+        let q: Vec<Vector3<f64>> =
+            p.iter().map(|v| v - normal * (v - centroid).dot(&normal)).collect();
+        // Least squares over the 2×2 factorial design (0|W) × (0|H) has this closed form.
+        let ex = ((q[1] - q[0]) + (q[2] - q[3])) / (2.0 * w);
+        let ey = ((q[3] - q[0]) + (q[2] - q[1])) / (2.0 * h);
+        let origin = centroid - ex * (w / 2.0) - ey * (h / 2.0);
+        let shape_residual_mm = ((q[0] - q[1] + q[2] - q[3]) / 4.0).norm() * 1000.0;
+        if shape_residual_mm > c.shape_tolerance_mm {
+            return Err(CalibrationError::NotRectangular {
+                residual_mm: shape_residual_mm,
+                tolerance_mm: c.shape_tolerance_mm,
+            });
+        }
+        for (edge, taught, stated) in
+            [("width", ex.norm() * w * 1000.0, w), ("height", ey.norm() * h * 1000.0, h)]
+        {
+            if (taught - stated).abs() > SCALE_TOLERANCE * stated {
+                return Err(CalibrationError::Scale {
+                    edge,
+                    taught_mm: taught,
+                    stated_mm: stated,
+                    pct: SCALE_TOLERANCE * 100.0,
+                });
+            }
+        }
+        if (shoulder - centroid).dot(&normal) > 0.0 {
+            return Err(CalibrationError::Invalid(
+                "the robot is behind the board: seen from the robot the corners run mirrored \
+                 (expected top_left → top_right → bottom_right → bottom_left clockwise as seen from the pen side)"
+                    .into(),
+            ));
+        }
+        let skew = ex.normalize().dot(&ey.normalize()).abs();
+        if skew > 0.035 {
+            tracing::warn!(skew_deg = skew.asin().to_degrees(), "taught board is skewed");
+        }
+        Ok(Board::from_parts(
+            origin,
+            ex,
+            ey,
+            normal,
+            w,
+            h,
+            c.lift_mm,
+            c.press_mm,
+            plane_residual_mm,
+            shape_residual_mm,
+        ))
+    }
+
+    fn from_parts(
+        origin: Vector3<f64>,
+        ex: Vector3<f64>,
+        ey: Vector3<f64>,
+        normal: Vector3<f64>,
+        width_mm: f64,
+        height_mm: f64,
+        lift_mm: f64,
+        press_mm: f64,
+        plane_residual_mm: [f64; 4],
+        shape_residual_mm: f64,
+    ) -> Board {
+        let (a, b, d) = (ex.dot(&ex), ex.dot(&ey), ey.dot(&ey));
+        let det = a * d - b * b;
+        let gram_inv = [[d / det, -b / det], [-b / det, a / det]];
+        Board {
+            origin,
+            ex,
+            ey,
+            normal,
+            width_mm,
+            height_mm,
+            lift_mm,
+            press_mm,
+            plane_residual_mm,
+            shape_residual_mm,
+            gram_inv,
+        }
+    }
+
+    /// Reads and fits a calibration TOML.
+    pub fn load(path: &Path, shoulder: Vector3<f64>) -> Result<Board, CalibrationError> {
+        let text = std::fs::read_to_string(path).map_err(|e| CalibrationError::File {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        let file: CalibrationFile = toml::from_str(&text).map_err(|e| CalibrationError::File {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        Board::fit(&file, shoulder)
+    }
+
+    /// The board point (m) of a canvas point (mm), `depth_mm` along the normal into the board
+    /// (negative = above it).
+    #[inline]
+    pub fn point(&self, mm: [f64; 2], depth_mm: f64) -> Vector3<f64> {
+        self.origin + self.ex * mm[0] + self.ey * mm[1] + self.normal * (depth_mm * 1e-3)
+    }
+
+    /// A base-frame point → (canvas mm of its projection, depth into the board in mm).
+    #[inline]
+    pub fn locate(&self, p: &Vector3<f64>) -> ([f64; 2], f64) {
+        let d = p - self.origin;
+        let depth = d.dot(&self.normal);
+        let (bx, by) = (d.dot(&self.ex), d.dot(&self.ey));
+        let g = &self.gram_inv;
+        ([g[0][0] * bx + g[0][1] * by, g[1][0] * bx + g[1][1] * by], depth * 1000.0)
+    }
+
+    /// Canvas corners (mm) as a closed list TL, TR, BR, BL.
+    pub fn canvas_corners(&self) -> [[f64; 2]; 4] {
+        [[0.0, 0.0], [self.width_mm, 0.0], [self.width_mm, self.height_mm], [0.0, self.height_mm]]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn flat() -> CalibrationFile {
+        CalibrationFile {
+            top_left: [0.6, 0.105, 0.0],
+            top_right: [0.6, -0.105, 0.0],
+            bottom_right: [0.303, -0.105, 0.0],
+            bottom_left: [0.303, 0.105, 0.0],
+            canvas_width_mm: 210.0,
+            canvas_height_mm: 297.0,
+            lift_mm: 25.0,
+            press_mm: 3.0,
+            plane_tolerance_mm: 2.0,
+            shape_tolerance_mm: 3.0,
+        }
+    }
+
+    #[test]
+    fn horizontal_board_normal_points_down() {
+        let b = Board::fit(&flat(), Vector3::new(0.0, 0.0, 0.17)).unwrap();
+        assert!((b.normal - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-9);
+        let (mm, depth) = b.locate(&b.point([10.0, 20.0], 3.0));
+        assert!(
+            (mm[0] - 10.0).abs() < 1e-9
+                && (mm[1] - 20.0).abs() < 1e-9
+                && (depth - 3.0).abs() < 1e-9
+        );
+    }
+
+    #[test]
+    fn mirrored_corners_are_refused() {
+        let mut c = flat();
+        std::mem::swap(&mut c.top_left, &mut c.top_right);
+        std::mem::swap(&mut c.bottom_left, &mut c.bottom_right);
+        let e = Board::fit(&c, Vector3::new(0.0, 0.0, 0.17)).unwrap_err();
+        assert!(e.to_string().contains("behind the board"), "{e}");
+    }
+}

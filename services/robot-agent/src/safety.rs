@@ -1,0 +1,117 @@
+//! Safety checks of a finished trajectory: joint position, velocity and acceleration limits
+//! (finite differences on the controller-rate samples, exactly what the controller will see),
+//! the tool-speed cap and the reach envelope. It refuses; it never clips. The singularity
+//! thresholds used by the planner's per-point guards live here too.
+
+use crate::kinematics::{JointLimits, UrArm};
+use crate::motion::{JOINTS, Trajectory};
+use nalgebra::Vector3;
+
+/// Singularity guard thresholds (research note §7.2; MoveIt Servo's hard stop is 30).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SafetyThresholds {
+    pub min_sin_wrist: f64,
+    pub min_sin_elbow: f64,
+    /// Minimum distance (m) of the wrist centre outside the shoulder cylinder.
+    pub min_shoulder_m: f64,
+    /// Maximum condition number of the tip Jacobian (m, rad units).
+    pub max_condition: f64,
+}
+
+impl Default for SafetyThresholds {
+    fn default() -> Self {
+        SafetyThresholds {
+            min_sin_wrist: 0.1,
+            min_sin_elbow: 0.1,
+            min_shoulder_m: 0.05,
+            max_condition: 30.0,
+        }
+    }
+}
+
+/// The first limit a sampled trajectory breaks (sample index, 0-based joint).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Violation {
+    Position { sample: usize, joint: usize, value: f64, min: f64, max: f64 },
+    Velocity { sample: usize, joint: usize, value: f64, limit: f64 },
+    Acceleration { sample: usize, joint: usize, value: f64, limit: f64 },
+    ToolSpeed { sample: usize, value_mm_s: f64, limit_mm_s: f64 },
+    Reach { sample: usize, distance_m: f64, reach_m: f64 },
+}
+
+impl Violation {
+    pub fn sample(&self) -> usize {
+        match *self {
+            Violation::Position { sample, .. }
+            | Violation::Velocity { sample, .. }
+            | Violation::Acceleration { sample, .. }
+            | Violation::ToolSpeed { sample, .. }
+            | Violation::Reach { sample, .. } => sample,
+        }
+    }
+}
+
+/// Relative slack for floating-point noise in the finite differences.
+const REL_EPS: f64 = 1e-9;
+
+/// Re-checks every sample: positions within limits, |Δq/dt| ≤ v, |Δ²q/dt²| ≤ a, tip speed ≤ cap,
+/// tip within reach of the shoulder.
+pub fn check_samples(
+    arm: &UrArm,
+    limits: &JointLimits,
+    traj: &Trajectory,
+) -> Result<(), Violation> {
+    let q = &traj.joints;
+    let dt = traj.dt_s;
+    let n = q.len();
+    let reach = arm.max_reach_m();
+    let shoulder = Vector3::new(0.0, 0.0, arm.dh.d1);
+    for (i, row) in q.iter().enumerate() {
+        for j in 0..JOINTS {
+            let v = row[j];
+            let (lo, hi) = (limits.position_min[j], limits.position_max[j]);
+            if !(v >= lo && v <= hi) {
+                return Err(Violation::Position {
+                    sample: i,
+                    joint: j,
+                    value: v,
+                    min: lo,
+                    max: hi,
+                });
+            }
+        }
+    }
+    for i in 0..n.saturating_sub(1) {
+        for j in 0..JOINTS {
+            let v = (q[i + 1][j] - q[i][j]) / dt;
+            let lim = limits.velocity[j];
+            if v.abs() > lim * (1.0 + REL_EPS) {
+                return Err(Violation::Velocity { sample: i, joint: j, value: v, limit: lim });
+            }
+        }
+    }
+    for i in 1..n.saturating_sub(1) {
+        for j in 0..JOINTS {
+            let a = (q[i + 1][j] - 2.0 * q[i][j] + q[i - 1][j]) / (dt * dt);
+            let lim = limits.acceleration[j];
+            if a.abs() > lim * (1.0 + REL_EPS) {
+                return Err(Violation::Acceleration { sample: i, joint: j, value: a, limit: lim });
+            }
+        }
+    }
+    let cap = limits.tool_speed_mm_s;
+    for i in 0..traj.tcp.len() {
+        let p = Vector3::from(traj.tcp[i]);
+        let d = (p - shoulder).norm();
+        if d > reach {
+            return Err(Violation::Reach { sample: i, distance_m: d, reach_m: reach });
+        }
+        if i + 1 < traj.tcp.len() {
+            let v = (Vector3::from(traj.tcp[i + 1]) - p).norm() / dt * 1e3;
+            if v > cap * (1.0 + REL_EPS) {
+                return Err(Violation::ToolSpeed { sample: i, value_mm_s: v, limit_mm_s: cap });
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,259 @@
+//! Time parameterisation along a fixed path: a TOPP-style backward/forward pass over the path
+//! grid in x = ṡ² under joint velocity/acceleration limits (through dq/ds and d²q/ds² of the
+//! joint-space Hermite spline the trajectory is sampled from), a tool-speed cap and a Cartesian
+//! acceleration limit (tangential and centripetal), from rest to rest; plus the closed-form
+//! trapezoid used for the stop-and-go comparison.
+
+use crate::motion::{JOINTS, Joints};
+
+/// Limits the timing pass works with (already including planning margins).
+#[derive(Debug, Clone, Copy)]
+pub struct TimingLimits {
+    pub velocity: Joints,
+    pub acceleration: Joints,
+    /// m/s along the path.
+    pub speed: f64,
+    /// m/s², split evenly between tangential and centripetal so their sum stays bounded.
+    pub tool_accel: f64,
+}
+
+/// Per-grid-point joint-space spline data of one piece.
+#[derive(Debug, Clone, Default)]
+pub struct SplineData {
+    /// dq/ds at each grid point (rad/m), the Hermite tangents.
+    pub m: Vec<Joints>,
+    /// d²q/ds² at the start of interval k (index k) and at its end (index k+1), from the
+    /// Hermite cubic of that interval.
+    pub dd_start: Vec<Joints>,
+    pub dd_end: Vec<Joints>,
+}
+
+/// Fills Hermite tangents (non-uniform three-point derivative; one-sided at the ends) and the
+/// cubic's second derivatives at both ends of each interval.
+pub fn spline(s: &[f64], q: &[Joints], out: &mut SplineData) {
+    let n = s.len();
+    out.m.clear();
+    out.dd_start.clear();
+    out.dd_end.clear();
+    out.m.resize(n, [0.0; JOINTS]);
+    out.dd_start.resize(n, [0.0; JOINTS]);
+    out.dd_end.resize(n, [0.0; JOINTS]);
+    if n < 2 {
+        return;
+    }
+    for k in 0..n {
+        for j in 0..JOINTS {
+            out.m[k][j] = if k == 0 {
+                (q[1][j] - q[0][j]) / (s[1] - s[0])
+            } else if k == n - 1 {
+                (q[k][j] - q[k - 1][j]) / (s[k] - s[k - 1])
+            } else {
+                let h0 = s[k] - s[k - 1];
+                let h1 = s[k + 1] - s[k];
+                let d0 = (q[k][j] - q[k - 1][j]) / h0;
+                let d1 = (q[k + 1][j] - q[k][j]) / h1;
+                (h1 * d0 + h0 * d1) / (h0 + h1)
+            };
+        }
+    }
+    for k in 0..n - 1 {
+        let h = s[k + 1] - s[k];
+        for j in 0..JOINTS {
+            let d = (q[k + 1][j] - q[k][j]) / h;
+            out.dd_start[k][j] = (6.0 * d - 4.0 * out.m[k][j] - 2.0 * out.m[k + 1][j]) / h;
+            out.dd_end[k + 1][j] = (-6.0 * d + 2.0 * out.m[k][j] + 4.0 * out.m[k + 1][j]) / h;
+        }
+    }
+}
+
+/// Hermite evaluation of joints at arc length `s` inside interval `k`.
+#[inline]
+pub fn hermite(sg: &[f64], q: &[Joints], m: &[Joints], k: usize, s: f64) -> Joints {
+    let h = sg[k + 1] - sg[k];
+    let t = ((s - sg[k]) / h).clamp(0.0, 1.0);
+    let t2 = t * t;
+    let t3 = t2 * t;
+    let h00 = 2.0 * t3 - 3.0 * t2 + 1.0;
+    let h10 = t3 - 2.0 * t2 + t;
+    let h01 = -2.0 * t3 + 3.0 * t2;
+    let h11 = t3 - t2;
+    let mut out = [0.0; JOINTS];
+    for j in 0..JOINTS {
+        out[j] = h00 * q[k][j] + h10 * h * m[k][j] + h01 * q[k + 1][j] + h11 * h * m[k + 1][j];
+    }
+    out
+}
+
+/// Result of timing one piece: ṡ² and cumulative time at each grid point.
+#[derive(Debug, Clone, Default)]
+pub struct Profile {
+    pub x: Vec<f64>,
+    pub t: Vec<f64>,
+}
+
+/// Where a piece could not be timed (zero admissible speed on an interior interval).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stuck {
+    pub grid_index: usize,
+    pub joint: Option<usize>,
+}
+
+/// Admissible u = s̈ interval on interval k given the constraint rows `(coef_u, rest, limit)`
+/// meaning |coef_u·u + rest| ≤ limit.
+#[inline]
+fn u_bounds(rows: &[(f64, f64, f64)], tang: f64) -> (f64, f64) {
+    let (mut lo, mut hi) = (-tang, tang);
+    for &(a, b, lim) in rows {
+        if a.abs() < 1e-12 {
+            continue;
+        }
+        let u1 = (-lim - b) / a;
+        let u2 = (lim - b) / a;
+        let (l, h) = if a > 0.0 { (u1, u2) } else { (u2, u1) };
+        lo = lo.max(l);
+        hi = hi.min(h);
+    }
+    (lo, hi)
+}
+
+/// Times a piece from rest to rest. `kappa` is the path curvature (1/m), `speed_cap` the piece's
+/// own speed limit (m/s, ≤ `lim.speed`).
+pub fn time_piece(
+    s: &[f64],
+    kappa: &[f64],
+    sp: &SplineData,
+    lim: &TimingLimits,
+    speed_cap: f64,
+    out: &mut Profile,
+) -> Result<(), Stuck> {
+    let n = s.len();
+    out.x.clear();
+    out.t.clear();
+    out.x.resize(n, 0.0);
+    out.t.resize(n, 0.0);
+    if n < 2 {
+        return Ok(());
+    }
+    let cap = speed_cap.min(lim.speed);
+    let a_tan = lim.tool_accel * std::f64::consts::FRAC_1_SQRT_2;
+    let a_cen = a_tan;
+    // Maximum velocity curve: speed caps, joint velocity, centripetal, and the joint
+    // accelerations with s̈ = 0 (which keeps a feasible s̈ available at every grid point).
+    let mut xmax = vec![0.0; n];
+    let mut bind = vec![None; n];
+    for k in 0..n {
+        let mut x = cap * cap;
+        if kappa[k] > 0.0 {
+            x = x.min(a_cen / kappa[k]);
+        }
+        for j in 0..JOINTS {
+            let mj = sp.m[k][j].abs();
+            if mj > 0.0 {
+                let v = lim.velocity[j] / mj;
+                if v * v < x {
+                    x = v * v;
+                    bind[k] = Some(j);
+                }
+            }
+            let dd = sp.dd_start[k][j].abs().max(sp.dd_end[k][j].abs());
+            if dd > 0.0 {
+                let xa = lim.acceleration[j] / dd;
+                if xa < x {
+                    x = xa;
+                    bind[k] = Some(j);
+                }
+            }
+        }
+        xmax[k] = x;
+    }
+    xmax[0] = 0.0;
+    xmax[n - 1] = 0.0;
+    let mut rows = [(0.0, 0.0, 0.0); 2 * JOINTS];
+    // Backward: the largest x_k from which x_{k+1} can still be reached decelerating.
+    let x = &mut out.x;
+    x[n - 1] = 0.0;
+    for k in (0..n - 1).rev() {
+        let h = s[k + 1] - s[k];
+        let x1 = x[k + 1];
+        for j in 0..JOINTS {
+            let (m0, d0) = (sp.m[k][j], sp.dd_start[k][j]);
+            let (m1, d1) = (sp.m[k + 1][j], sp.dd_end[k + 1][j]);
+            // x_k = x1 − 2hu at the start; x1 at the end.
+            rows[2 * j] = (m0 - 2.0 * h * d0, d0 * x1, lim.acceleration[j]);
+            rows[2 * j + 1] = (m1, d1 * x1, lim.acceleration[j]);
+        }
+        let (lo, _) = u_bounds(&rows, a_tan);
+        x[k] = xmax[k].min((x1 - 2.0 * h * lo).max(0.0));
+    }
+    // Forward: accelerate as hard as allowed, never above the backward curve.
+    x[0] = 0.0;
+    for k in 0..n - 1 {
+        let h = s[k + 1] - s[k];
+        let x0 = x[k];
+        for j in 0..JOINTS {
+            let (m0, d0) = (sp.m[k][j], sp.dd_start[k][j]);
+            let (m1, d1) = (sp.m[k + 1][j], sp.dd_end[k + 1][j]);
+            rows[2 * j] = (m0, d0 * x0, lim.acceleration[j]);
+            rows[2 * j + 1] = (m1 + 2.0 * h * d1, d1 * x0, lim.acceleration[j]);
+        }
+        let (_, hi) = u_bounds(&rows, a_tan);
+        let fwd = (x0 + 2.0 * h * hi.max(0.0)).max(0.0);
+        x[k + 1] = x[k + 1].min(fwd);
+    }
+    out.t[0] = 0.0;
+    for k in 0..n - 1 {
+        let h = s[k + 1] - s[k];
+        let v = x[k].sqrt() + x[k + 1].sqrt();
+        if v <= 1e-9 {
+            let gi = if x[k] <= x[k + 1] { k } else { k + 1 };
+            return Err(Stuck { grid_index: gi, joint: bind[gi] });
+        }
+        out.t[k + 1] = out.t[k] + 2.0 * h / v;
+    }
+    Ok(())
+}
+
+/// Arc length and speed at time `tau` after grid point k (constant s̈ on the interval).
+#[inline]
+pub fn s_at(s: &[f64], x: &[f64], k: usize, tau: f64) -> f64 {
+    let h = s[k + 1] - s[k];
+    let v0 = x[k].sqrt();
+    let u = (x[k + 1] - x[k]) / (2.0 * h);
+    (s[k] + v0 * tau + 0.5 * u * tau * tau).clamp(s[k], s[k + 1])
+}
+
+/// Rest-to-rest time over `len` with speed cap `v` and acceleration `a` (trapezoid/triangle).
+pub fn trapezoid_time(len: f64, v: f64, a: f64) -> f64 {
+    if len <= 0.0 {
+        return 0.0;
+    }
+    if len >= v * v / a { len / v + v / a } else { 2.0 * (len / a).sqrt() }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn straight_line_reaches_cap_and_matches_trapezoid() {
+        // 1-joint-like linear map q = s on every joint.
+        let n = 201;
+        let s: Vec<f64> = (0..n).map(|k| k as f64 * 0.001).collect();
+        let q: Vec<Joints> = s.iter().map(|&v| [v * 0.1; 6]).collect();
+        let kappa = vec![0.0; n];
+        let mut sp = SplineData::default();
+        spline(&s, &q, &mut sp);
+        let lim = TimingLimits {
+            velocity: [10.0; 6],
+            acceleration: [100.0; 6],
+            speed: 0.25,
+            tool_accel: 2.0,
+        };
+        let mut pr = Profile::default();
+        time_piece(&s, &kappa, &sp, &lim, 0.25, &mut pr).unwrap();
+        let t = *pr.t.last().unwrap();
+        let ideal = trapezoid_time(0.2, 0.25, 2.0 * std::f64::consts::FRAC_1_SQRT_2);
+        assert!(t >= ideal * 0.999 && t < ideal * 1.05, "t {t} ideal {ideal}");
+        assert!(pr.x.iter().all(|&x| x.sqrt() <= 0.25 + 1e-12));
+    }
+}

@@ -1,0 +1,290 @@
+//! Tool-path geometry: corner blends on stroke polylines (Pilz-style radius rules, typed errors)
+//! and the sampled path grid (position, arc length, curvature) that IK and timing run on.
+//!
+//! A blend radius `r` at a corner is the distance from the corner at which the blend leaves the
+//! incoming segment and joins the outgoing one (UR / Pilz "blend sphere" semantics); the blend
+//! itself is the circular arc tangent to both segments there.
+
+use nalgebra::Vector3;
+
+/// Why a set of blend radii is refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BlendError {
+    #[error("blend radius {radius_mm} mm at point {point} is negative or not finite")]
+    Negative { point: usize, radius_mm: f64 },
+    #[error("blend radius at end point {point} must be 0, is {radius_mm} mm")]
+    EndNotZero { point: usize, radius_mm: f64 },
+    #[error(
+        "blend radius {radius_mm} mm at point {point} exceeds half the neighbouring segment ({limit_mm} mm)"
+    )]
+    ExceedsHalfSegment { point: usize, radius_mm: f64, limit_mm: f64 },
+    #[error(
+        "blends at points {point} and {} overlap: {radius_mm} + {next_radius_mm} mm > segment {segment_mm} mm",
+        point + 1
+    )]
+    Overlap { point: usize, radius_mm: f64, next_radius_mm: f64, segment_mm: f64 },
+    #[error("radius list has {got} entries for {points} points")]
+    Count { got: usize, points: usize },
+}
+
+impl BlendError {
+    /// The (0-based) polyline point the error is about.
+    pub fn point(&self) -> usize {
+        match *self {
+            BlendError::Negative { point, .. }
+            | BlendError::EndNotZero { point, .. }
+            | BlendError::ExceedsHalfSegment { point, .. }
+            | BlendError::Overlap { point, .. } => point,
+            BlendError::Count { .. } => 0,
+        }
+    }
+}
+
+/// Turning angles above this are treated as reversals: a stop, no arc (the arc would have ~0
+/// radius and an undefined plane).
+pub const REVERSAL_RAD: f64 = 179.0 * std::f64::consts::PI / 180.0;
+/// Turning angles below this are straight-through (no arc, no stop).
+pub const STRAIGHT_RAD: f64 = 1e-3;
+
+/// Checks radii (mm, one per point) against the Pilz/UR rules: r ≥ 0, r = 0 at both ends,
+/// r ≤ half of each neighbouring segment and r_i + r_{i+1} ≤ segment length.
+pub fn validate_radii(points_m: &[Vector3<f64>], radii_mm: &[f64]) -> Result<(), BlendError> {
+    let n = points_m.len();
+    if radii_mm.len() != n {
+        return Err(BlendError::Count { got: radii_mm.len(), points: n });
+    }
+    for (i, &r) in radii_mm.iter().enumerate() {
+        if !(r.is_finite() && r >= 0.0) {
+            return Err(BlendError::Negative { point: i, radius_mm: r });
+        }
+    }
+    if n == 0 {
+        return Ok(());
+    }
+    for &i in &[0, n - 1] {
+        if radii_mm[i] != 0.0 {
+            return Err(BlendError::EndNotZero { point: i, radius_mm: radii_mm[i] });
+        }
+    }
+    const EPS: f64 = 1e-9;
+    for i in 0..n.saturating_sub(1) {
+        let seg = (points_m[i + 1] - points_m[i]).norm() * 1000.0;
+        for &k in &[i, i + 1] {
+            if radii_mm[k] > seg / 2.0 + EPS {
+                return Err(BlendError::ExceedsHalfSegment {
+                    point: k,
+                    radius_mm: radii_mm[k],
+                    limit_mm: seg / 2.0,
+                });
+            }
+        }
+        if radii_mm[i] + radii_mm[i + 1] > seg + EPS {
+            return Err(BlendError::Overlap {
+                point: i,
+                radius_mm: radii_mm[i],
+                next_radius_mm: radii_mm[i + 1],
+                segment_mm: seg,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Radii (mm) the planner uses: as large as `max_mm`, at most half of each neighbouring segment,
+/// and small enough that the arc passes within `tolerance_mm` of the corner (deviation
+/// = r·tan(φ/4) for turning angle φ). Ends and reversals get 0.
+pub fn auto_radii(points_m: &[Vector3<f64>], max_mm: f64, tolerance_mm: f64, out: &mut Vec<f64>) {
+    out.clear();
+    let n = points_m.len();
+    out.resize(n, 0.0);
+    for i in 1..n.saturating_sub(1) {
+        let a = points_m[i] - points_m[i - 1];
+        let b = points_m[i + 1] - points_m[i];
+        let (la, lb) = (a.norm(), b.norm());
+        let cos = (a.dot(&b) / (la * lb)).clamp(-1.0, 1.0);
+        let phi = cos.acos();
+        if !(STRAIGHT_RAD..=REVERSAL_RAD).contains(&phi) {
+            continue;
+        }
+        let by_tol = tolerance_mm / (phi / 4.0).tan();
+        out[i] = max_mm.min(by_tol).min(la * 500.0).min(lb * 500.0).max(0.0);
+    }
+}
+
+/// The path of one timed piece: positions (m), arc length (m) and curvature (1/m) per grid
+/// point, and the index of the source polyline point each grid point belongs to.
+#[derive(Debug, Clone, Default)]
+pub struct PathGrid {
+    pub p: Vec<Vector3<f64>>,
+    pub s: Vec<f64>,
+    pub kappa: Vec<f64>,
+    pub source: Vec<u32>,
+}
+
+impl PathGrid {
+    pub fn clear(&mut self) {
+        self.p.clear();
+        self.s.clear();
+        self.kappa.clear();
+        self.source.clear();
+    }
+    pub fn len(&self) -> usize {
+        self.p.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.p.is_empty()
+    }
+    pub fn length(&self) -> f64 {
+        self.s.last().copied().unwrap_or(0.0)
+    }
+
+    fn push(&mut self, p: Vector3<f64>, kappa: f64, source: usize) {
+        if let Some(last) = self.p.last() {
+            let d = (p - last).norm();
+            if d < 1e-9 {
+                let k = self.kappa.len() - 1;
+                self.kappa[k] = self.kappa[k].max(kappa);
+                return;
+            }
+            let s = self.s[self.s.len() - 1] + d;
+            self.s.push(s);
+        } else {
+            self.s.push(0.0);
+        }
+        self.p.push(p);
+        self.kappa.push(kappa);
+        self.source.push(source as u32);
+    }
+
+    fn line_to(&mut self, to: Vector3<f64>, ds_max: f64, source: usize, min_intervals: usize) {
+        let from = *self.p.last().expect("line_to needs a start point");
+        let len = (to - from).norm();
+        let n = ((len / ds_max).ceil() as usize).max(min_intervals).max(1);
+        for k in 1..=n {
+            self.push(from + (to - from) * (k as f64 / n as f64), 0.0, source);
+        }
+    }
+}
+
+/// Max angle (rad) one arc grid interval may subtend.
+const ARC_STEP_RAD: f64 = 0.35;
+
+/// A straight piece from `a` to `b` with at least two intervals (timing needs an interior point).
+pub fn line_grid(a: Vector3<f64>, b: Vector3<f64>, ds_max: f64, source: usize, out: &mut PathGrid) {
+    out.clear();
+    out.push(a, 0.0, source);
+    out.line_to(b, ds_max, source, 2);
+}
+
+/// Splits a polyline into runs at its stop corners (r = 0 with a real turn): each run is timed
+/// from rest to rest. Returns `[start, end]` point index pairs (inclusive).
+pub fn runs(points_m: &[Vector3<f64>], radii_mm: &[f64], out: &mut Vec<(usize, usize)>) {
+    out.clear();
+    let n = points_m.len();
+    if n < 2 {
+        out.push((0, n.saturating_sub(1)));
+        return;
+    }
+    let mut start = 0;
+    for i in 1..n - 1 {
+        if radii_mm[i] > 0.0 {
+            continue;
+        }
+        let a = points_m[i] - points_m[i - 1];
+        let b = points_m[i + 1] - points_m[i];
+        let phi = (a.dot(&b) / (a.norm() * b.norm())).clamp(-1.0, 1.0).acos();
+        if phi > STRAIGHT_RAD {
+            out.push((start, i));
+            start = i;
+        }
+    }
+    out.push((start, n - 1));
+}
+
+/// The grid of a blended run `points[first..=last]` (radii already validated). Arcs are sampled
+/// every ≤ 20° and ≤ `ds_max`; lines every ≤ `ds_max`.
+pub fn blended_grid(
+    points_m: &[Vector3<f64>],
+    radii_mm: &[f64],
+    first: usize,
+    last: usize,
+    ds_max: f64,
+    out: &mut PathGrid,
+) {
+    out.clear();
+    out.push(points_m[first], 0.0, first);
+    if last == first {
+        return;
+    }
+    let min_int = if last - first == 1 { 2 } else { 1 };
+    for i in first + 1..last {
+        let r = radii_mm[i] * 1e-3;
+        let c = points_m[i];
+        let a = c - points_m[i - 1];
+        let b = points_m[i + 1] - c;
+        let (ua, ub) = (a.normalize(), b.normalize());
+        let phi = ua.dot(&ub).clamp(-1.0, 1.0).acos();
+        if r <= 0.0 || phi < STRAIGHT_RAD {
+            out.line_to(c, ds_max, i - 1, 1);
+            continue;
+        }
+        let t1 = c - ua * r;
+        let rho = r / (phi / 2.0).tan();
+        out.line_to(t1, ds_max, i - 1, 1);
+        let k = out.kappa.len() - 1;
+        out.kappa[k] = out.kappa[k].max(1.0 / rho);
+        // Centre is ρ from T1 along the in-plane normal towards the turn.
+        let inward = (ub - ua * ua.dot(&ub)).normalize();
+        let centre = t1 + inward * rho;
+        let e1 = (t1 - centre) / rho;
+        let steps = ((phi / ARC_STEP_RAD).ceil() as usize)
+            .max(((rho * phi) / ds_max).ceil() as usize)
+            .max(1);
+        for s in 1..=steps {
+            let th = phi * s as f64 / steps as f64;
+            let p = centre + (e1 * th.cos() + ua * th.sin()) * rho;
+            out.push(p, 1.0 / rho, i);
+        }
+    }
+    out.line_to(points_m[last], ds_max, last - 1, min_int);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn v(x: f64, y: f64) -> Vector3<f64> {
+        Vector3::new(x * 1e-3, y * 1e-3, 0.0)
+    }
+
+    #[test]
+    fn auto_radii_respect_half_segments_and_tolerance() {
+        let pts = [v(0.0, 0.0), v(10.0, 0.0), v(10.0, 3.0), v(20.0, 3.0)];
+        let mut r = Vec::new();
+        auto_radii(&pts, 5.0, 10.0, &mut r);
+        assert_eq!(r[0], 0.0);
+        assert_eq!(r[3], 0.0);
+        assert!((r[1] - 1.5).abs() < 1e-9 && (r[2] - 1.5).abs() < 1e-9, "{r:?}");
+        validate_radii(&pts, &r).unwrap();
+        auto_radii(&pts, 5.0, 0.1, &mut r);
+        // 90° turn: deviation r·tan(22.5°) ≤ 0.1 mm.
+        assert!((r[1] - 0.1 / (std::f64::consts::FRAC_PI_8).tan()).abs() < 1e-9);
+    }
+
+    #[test]
+    fn arc_is_tangent_and_within_radius_of_corner() {
+        let pts = [v(0.0, 0.0), v(10.0, 0.0), v(10.0, 10.0)];
+        let r = [0.0, 2.0, 0.0];
+        let mut g = PathGrid::default();
+        blended_grid(&pts, &r, 0, 2, 1e-3, &mut g);
+        let corner = pts[1];
+        for p in &g.p {
+            // Nothing may cut inside the blend sphere further than the arc itself.
+            let d = (p - corner).norm();
+            assert!(d >= 2e-3 * (1.0 - 1.0 / 2f64.sqrt()) * 0.99 - 1e-12 || d > 2e-3);
+        }
+        let rho = 2e-3;
+        assert!(g.kappa.iter().any(|k| (k - 1.0 / rho).abs() < 1e-6));
+        assert!((g.p.last().unwrap() - pts[2]).norm() < 1e-12);
+    }
+}
