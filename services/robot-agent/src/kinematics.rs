@@ -6,6 +6,9 @@
 //! of joint i is `θ_i = sign_i·q_i + offset_i`. The flange frame is the DH frame 6, optionally
 //! flipped by `Rx(π)` (ARM-95's URDF). The pen tip sits `tool_m` along the flange z axis.
 
+// Joint loops index several parallel arrays at once; iterator zips would hide that.
+#![allow(clippy::needless_range_loop)]
+
 use crate::motion::{JOINTS, Joints};
 use nalgebra::{Matrix3, Matrix6, Vector3};
 use std::f64::consts::{FRAC_PI_2, PI, TAU};
@@ -105,7 +108,9 @@ const COS_ALPHA: [f64; 6] = [0.0, 1.0, 1.0, 0.0, 0.0, 1.0];
 const SIN_ALPHA: [f64; 6] = [1.0, 0.0, 0.0, 1.0, -1.0, 0.0];
 
 impl UrArm {
-    /// ARM-95 from the numeric fit of the public URDF (research note §1.4).
+    /// ARM-95 from the numeric fit of the public URDF (research note §1.4). The limits are the
+    /// URDF's literal 3.14 / 6.28, not π / 2π.
+    #[allow(clippy::approx_constant)]
     pub fn arm95(tool_m: f64) -> Self {
         UrArm {
             name: "arm95",
@@ -302,7 +307,7 @@ impl UrArm {
         }
         let check = self.fk_dh(&q);
         let err = (check.pos - p).norm() + (check.rot - r).abs().max() * 0.1;
-        if !(err <= FK_CHECK_M) {
+        if err.is_nan() || err > FK_CHECK_M {
             return Err(IkFailure::FkMismatch { error_m: err });
         }
         Ok(IkSolution { q, branch, sin5: s5.abs(), sin3: s3.abs(), shoulder_m: rxy - d.d4.abs() })
@@ -403,10 +408,12 @@ mod tests {
     #[test]
     fn wrap_prefers_reference_neighbourhood() {
         let arm = UrArm::ur5e(0.0);
-        let v = arm.wrap_joint(0, 0.1, 6.0).unwrap();
-        assert!((v - (0.1 + TAU)).abs() < 1e-12);
+        let v = arm.wrap_joint(0, -0.1, 6.0).unwrap();
+        assert!((v - (TAU - 0.1)).abs() < 1e-12);
+        // The equivalent above 2π is out of range: fall back to the in-range one.
+        assert!((arm.wrap_joint(0, 0.1, 6.0).unwrap() - 0.1).abs() < 1e-12);
         // The elbow is limited to ±π: no 2π shift allowed there.
         assert!(arm.wrap_joint(2, 3.0, 3.0).is_some());
-        assert!(UrArm::arm95(0.0).wrap_joint(0, 3.141, 3.1).is_none());
+        assert!(UrArm::arm95(0.0).wrap_joint(0, 3.1415, 3.1).is_none());
     }
 }

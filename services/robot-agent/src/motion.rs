@@ -582,7 +582,7 @@ impl MotionPlanner {
             }
         }
         let (score, rot, branch) = best.expect("36×8 candidates");
-        if !(score > 1.0) {
+        if score.is_nan() || score <= 1.0 {
             return Err(MotionError::Calibration(format!(
                 "the {} cannot hold the pen along the board normal over the whole canvas with safe margins \
                  (best margin ratio {score:.2} < 1: a corner is unreachable, near a singularity or a joint limit); \
@@ -1024,7 +1024,7 @@ impl MotionPlanner {
                 && p[1] >= -CANVAS_SLACK_MM
                 && p[1] <= h + CANVAS_SLACK_MM
         };
-        if !(home_mm[0].is_finite() && home_mm[1].is_finite()) || !inside(home_mm) {
+        if !(home_mm[0].is_finite() && home_mm[1].is_finite() && inside(home_mm)) {
             return Err(bad(
                 None,
                 None,

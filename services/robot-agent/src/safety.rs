@@ -3,6 +3,9 @@
 //! the tool-speed cap and the reach envelope. It refuses; it never clips. The singularity
 //! thresholds used by the planner's per-point guards live here too.
 
+// Joint loops index several parallel arrays at once; iterator zips would hide that.
+#![allow(clippy::needless_range_loop)]
+
 use crate::kinematics::{JointLimits, UrArm};
 use crate::motion::{JOINTS, Trajectory};
 use nalgebra::Vector3;

@@ -4,6 +4,9 @@
 //! acceleration limit (tangential and centripetal), from rest to rest; plus the closed-form
 //! trapezoid used for the stop-and-go comparison.
 
+// Joint loops index several parallel arrays at once; iterator zips would hide that.
+#![allow(clippy::needless_range_loop)]
+
 use crate::motion::{JOINTS, Joints};
 
 /// Limits the timing pass works with (already including planning margins).
