@@ -1,1 +1,179 @@
 //! Arm drivers: the trait the motion executor talks to, and its implementations.
+//!
+//! The model is a streaming controller, as Motorcortex (`hostInJointVelocity` /
+//! `jointPositionsTarget`) and UR RTDE are: the host streams one joint set-point per controller
+//! cycle into a short look-ahead buffer, the controller consumes one per cycle and reports the
+//! actual joints of every cycle. A full buffer blocks the host, which is what paces the executor
+//! to the controller rate. Every blocking call takes a deadline, so a controller that stops
+//! answering is noticed by the caller's watchdog instead of hanging it.
+//!
+//! The trait is synchronous on purpose: the executor runs on its own thread at the controller
+//! rate, where an async runtime would only add scheduling jitter.
+
+pub mod motorcortex;
+pub mod sim;
+
+use std::fmt;
+use std::str::FromStr;
+use std::time::Instant;
+
+use crate::motion::{JOINTS, Joints};
+
+/// Which driver the agent runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DriverKind {
+    /// The simulated arm (default): follows set-points, checks limits, feeds back its joints.
+    Sim,
+    /// The ARM-95's Motorcortex controller (not available in this build).
+    Motorcortex,
+}
+
+impl DriverKind {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            DriverKind::Sim => "sim",
+            DriverKind::Motorcortex => "motorcortex",
+        }
+    }
+}
+
+impl fmt::Display for DriverKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for DriverKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "sim" => Ok(DriverKind::Sim),
+            "motorcortex" => Ok(DriverKind::Motorcortex),
+            other => Err(format!("unknown driver {other:?} (expected sim or motorcortex)")),
+        }
+    }
+}
+
+/// Joint limits a controller enforces on the commanded motion.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArmLimits {
+    pub position_min: Joints,
+    pub position_max: Joints,
+    /// rad/s
+    pub velocity: Joints,
+    /// rad/s²
+    pub acceleration: Joints,
+}
+
+impl ArmLimits {
+    /// Generous limits for unit tests of code that does not care about them.
+    pub fn wide() -> Self {
+        ArmLimits {
+            position_min: [-2.0 * std::f64::consts::TAU; JOINTS],
+            position_max: [2.0 * std::f64::consts::TAU; JOINTS],
+            velocity: [3.14; JOINTS],
+            acceleration: [6.28; JOINTS],
+        }
+    }
+}
+
+/// A fault the controller reports; it holds the arm and needs an acknowledgement (reset).
+#[derive(Debug, Clone, PartialEq)]
+pub struct DriverFault {
+    /// Machine-readable: `joint_fault`, `limit_violation`, …
+    pub code: &'static str,
+    pub message: String,
+}
+
+impl fmt::Display for DriverFault {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}: {}", self.code, self.message)
+    }
+}
+
+/// What the controller reports about one executed cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Feedback {
+    /// Sequence number of the set-point this cycle executed (as given to [`Driver::command`]).
+    pub seq: u64,
+    /// Actual joint positions (rad) at the end of the cycle.
+    pub q: Joints,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DriverError {
+    /// The controller did not accept a set-point or report a cycle before the deadline.
+    #[error("the arm stopped answering: {0}")]
+    Timeout(String),
+    #[error("controller fault: {0}")]
+    Fault(DriverFault),
+    #[error("not connected to the controller: {0}")]
+    Disconnected(String),
+    #[error("{0}")]
+    NotAvailable(String),
+    #[error("driver refused: {0}")]
+    Refused(String),
+}
+
+impl DriverError {
+    /// Stable code for the Failed event and the agent's fault reason.
+    pub fn code(&self) -> &'static str {
+        match self {
+            DriverError::Timeout(_) => "driver_timeout",
+            DriverError::Fault(f) => f.code,
+            DriverError::Disconnected(_) => "driver_disconnected",
+            DriverError::NotAvailable(_) => "driver_not_available",
+            DriverError::Refused(_) => "driver_refused",
+        }
+    }
+}
+
+/// A connection to one arm controller.
+///
+/// Sequence numbers are the caller's: each set-point carries one, and the feedback of the cycle
+/// that executed it carries it back, so the caller knows exactly how far the arm has got.
+pub trait Driver: Send {
+    /// `sim` or `motorcortex`.
+    fn kind(&self) -> DriverKind;
+
+    /// Connects if needed, acknowledges a pending fault and engages the arm for a set-point
+    /// stream with period `cycle_s`. Returns the actual joints.
+    fn engage(&mut self, cycle_s: f64, deadline: Instant) -> Result<Joints, DriverError>;
+
+    /// Queues a set-point for the next free controller cycle. Blocks while the look-ahead buffer
+    /// is full; fails with [`DriverError::Timeout`] if there is still no room at `deadline`.
+    fn command(&mut self, seq: u64, q: &Joints, deadline: Instant) -> Result<(), DriverError>;
+
+    /// Moves the reports of every cycle executed so far into `out`. With a deadline, waits until
+    /// at least one report is there or the deadline passes (then returns `Ok` with nothing new:
+    /// the caller's watchdog decides). A controller fault is returned as an error once the
+    /// reports before it have been delivered.
+    fn feedback(
+        &mut self,
+        out: &mut Vec<Feedback>,
+        deadline: Option<Instant>,
+    ) -> Result<(), DriverError>;
+
+    /// Controller-side stop: drop queued set-points and hold. Best effort; also called when the
+    /// link is dead, so it must not block.
+    fn stop(&mut self);
+
+    /// The last actual joints the controller reported, if any.
+    fn last_actual(&self) -> Option<Joints>;
+}
+
+/// Builds the configured driver. Fails at start for drivers this build cannot provide, so an
+/// operator learns it before the first job.
+pub fn create(
+    kind: DriverKind,
+    sim: sim::SimConfig,
+    home: Joints,
+) -> Result<Box<dyn Driver>, DriverError> {
+    match kind {
+        DriverKind::Sim => Ok(Box::new(sim::SimDriver::new(sim, home))),
+        DriverKind::Motorcortex => motorcortex::MotorcortexDriver::connect().map(|d| {
+            let d: Box<dyn Driver> = Box::new(d);
+            d
+        }),
+    }
+}
