@@ -8,5 +8,6 @@
 
 pub mod cli;
 pub mod drivers;
+pub mod executor;
 pub mod motion;
 pub mod render;
