@@ -1,0 +1,165 @@
+//! Shared helpers of the robot-agent integration tests: clients, plans, event collection and
+//! PNG ink checks.
+#![allow(dead_code)]
+
+use std::time::Duration;
+
+use painter_proto::v1 as pb;
+use painter_proto::v1::robot_agent_client::RobotAgentClient;
+use tokio_stream::StreamExt as _;
+use tonic::metadata::MetadataValue;
+use tonic::service::Interceptor;
+use tonic::transport::Channel;
+use tonic::{Request, Status};
+
+/// Adds `authorization: Bearer <token>` when a token is set.
+#[derive(Clone)]
+pub struct Token(pub Option<String>);
+
+impl Interceptor for Token {
+    fn call(&mut self, mut req: Request<()>) -> Result<Request<()>, Status> {
+        if let Some(t) = &self.0 {
+            let v: MetadataValue<_> = format!("Bearer {t}").parse().expect("ascii token");
+            req.metadata_mut().insert("authorization", v);
+        }
+        Ok(req)
+    }
+}
+
+pub type Client = RobotAgentClient<tonic::service::interceptor::InterceptedService<Channel, Token>>;
+
+pub async fn channel(url: &str) -> Channel {
+    let endpoint = tonic::transport::Endpoint::from_shared(url.to_string()).unwrap();
+    for _ in 0..100 {
+        if let Ok(c) = endpoint.connect().await {
+            return c;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    panic!("cannot connect to {url}");
+}
+
+pub async fn client(url: &str, token: Option<&str>) -> Client {
+    RobotAgentClient::with_interceptor(channel(url).await, Token(token.map(str::to_string)))
+}
+
+/// Canvas plan from point lists (mm) on the default A4 board.
+pub fn plan(strokes: &[Vec<[f64; 2]>]) -> pb::CanvasPlan {
+    pb::CanvasPlan {
+        width_mm: 210.0,
+        height_mm: 297.0,
+        strokes: strokes
+            .iter()
+            .map(|s| pb::Stroke { xy_mm: s.iter().flat_map(|p| [p[0], p[1]]).collect() })
+            .collect(),
+        home_x_mm: 105.0,
+        home_y_mm: 150.0,
+    }
+}
+
+pub fn draw_request(job_id: &str, strokes: &[Vec<[f64; 2]>]) -> pb::DrawRequest {
+    pb::DrawRequest { job_id: job_id.into(), plan: Some(plan(strokes)), pen: None }
+}
+
+/// A small drawing: a square, a diagonal and a horizontal line, well apart.
+pub fn small_strokes() -> Vec<Vec<[f64; 2]>> {
+    vec![
+        vec![[40.0, 40.0], [90.0, 40.0], [90.0, 90.0], [40.0, 90.0], [40.0, 40.0]],
+        vec![[120.0, 60.0], [170.0, 110.0]],
+        vec![[50.0, 200.0], [160.0, 200.0]],
+    ]
+}
+
+/// `n` horizontal lines, 20 mm apart from y = 30 mm, each `len` mm long.
+pub fn many_lines(n: usize, len: f64) -> Vec<Vec<[f64; 2]>> {
+    (0..n).map(|i| vec![[30.0, 30.0 + 20.0 * i as f64], [30.0 + len, 30.0 + 20.0 * i as f64]]).collect()
+}
+
+pub fn event_name(e: &pb::DrawEvent) -> &'static str {
+    use pb::draw_event::Event;
+    match e.event {
+        Some(Event::Planned(_)) => "planned",
+        Some(Event::StrokeStarted(_)) => "started",
+        Some(Event::StrokeFinished(_)) => "finished",
+        Some(Event::Done(_)) => "done",
+        Some(Event::Aborted(_)) => "aborted",
+        Some(Event::Failed(_)) => "failed",
+        None => "none",
+    }
+}
+
+/// Reads a Draw stream to its end (bounded).
+pub async fn collect(mut stream: tonic::Streaming<pb::DrawEvent>) -> Vec<pb::DrawEvent> {
+    let mut out = Vec::new();
+    let read = async {
+        while let Some(ev) = stream.next().await {
+            out.push(ev.expect("stream error"));
+        }
+    };
+    tokio::time::timeout(Duration::from_secs(120), read).await.expect("draw stream did not end");
+    out
+}
+
+/// Polls Info until `pred` holds (bounded).
+pub async fn wait_info(c: &mut Client, pred: impl Fn(&pb::InfoResponse) -> bool) -> pb::InfoResponse {
+    for _ in 0..200 {
+        let info = c.info(pb::InfoRequest {}).await.unwrap().into_inner();
+        if pred(&info) {
+            return info;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    panic!("agent never reached the expected state");
+}
+
+/// A decoded drawing with canvas-mm ink queries.
+pub struct Drawing {
+    img: image::GrayImage,
+    px_per_mm: f64,
+}
+
+impl Drawing {
+    pub fn decode(png: &[u8], width_mm: f64) -> Drawing {
+        let img = image::load_from_memory_with_format(png, image::ImageFormat::Png)
+            .expect("drawing is a PNG")
+            .to_luma8();
+        let px_per_mm = img.width() as f64 / width_mm;
+        Drawing { img, px_per_mm }
+    }
+
+    /// Any dark pixel within `r_mm` of the canvas point.
+    pub fn inked_near(&self, p: [f64; 2], r_mm: f64) -> bool {
+        let (cx, cy) = (p[0] * self.px_per_mm, p[1] * self.px_per_mm);
+        let r = (r_mm * self.px_per_mm).ceil() as i64;
+        for dy in -r..=r {
+            for dx in -r..=r {
+                let (x, y) = (cx as i64 + dx, cy as i64 + dy);
+                if x < 0 || y < 0 || x >= self.img.width() as i64 || y >= self.img.height() as i64 {
+                    continue;
+                }
+                if self.img.get_pixel(x as u32, y as u32)[0] < 128 {
+                    return true;
+                }
+            }
+        }
+        false
+    }
+
+    pub fn ink_pixels(&self) -> usize {
+        self.img.pixels().filter(|p| p[0] < 128).count()
+    }
+}
+
+/// Points every `step` mm along a polyline.
+pub fn along(stroke: &[[f64; 2]], step: f64) -> Vec<[f64; 2]> {
+    let mut out = vec![stroke[0]];
+    for w in stroke.windows(2) {
+        let d = ((w[1][0] - w[0][0]).powi(2) + (w[1][1] - w[0][1]).powi(2)).sqrt();
+        let n = (d / step).ceil().max(1.0) as usize;
+        for i in 1..=n {
+            let t = i as f64 / n as f64;
+            out.push([w[0][0] + t * (w[1][0] - w[0][0]), w[0][1] + t * (w[1][1] - w[0][1])]);
+        }
+    }
+    out
+}
