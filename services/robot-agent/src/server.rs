@@ -93,6 +93,37 @@ impl ArmModel for PlannerArm {
     fn limits(&self) -> ArmLimits {
         arm_limits(&self.0)
     }
+
+    /// Exact lift: the planner's IK branch and fixed tool orientation, 1 mm steps along the
+    /// board normal.
+    fn lift_path(&self, q: &Joints, clearance_mm: f64) -> Result<Vec<Joints>, String> {
+        let p = &self.0;
+        let c = p.contact(q);
+        let target = -clearance_mm.abs();
+        if c.depth_mm <= target {
+            return Ok(Vec::new());
+        }
+        let steps = (c.depth_mm - target).ceil().max(1.0) as usize;
+        let rot = p.flange_rotation();
+        let mut prev = *q;
+        let mut out = Vec::with_capacity(steps);
+        for s in 1..=steps {
+            let depth = c.depth_mm + (target - c.depth_mm) * s as f64 / steps as f64;
+            let tip = p.board().point(c.canvas_mm, depth);
+            let pose = p.arm().dh_target(&tip, &rot);
+            let sol = p
+                .arm()
+                .ik_branch(&pose, p.branch(), &prev)
+                .map_err(|e| format!("no IK solution lifting the pen to {depth:.1} mm: {e:?}"))?;
+            let jump = (0..prev.len()).map(|j| (sol.q[j] - prev[j]).abs()).fold(0.0, f64::max);
+            if jump > 0.2 {
+                return Err(format!("lifting the pen would swing a joint by {jump:.2} rad"));
+            }
+            prev = sol.q;
+            out.push(sol.q);
+        }
+        Ok(out)
+    }
 }
 
 fn arm_limits(p: &MotionPlanner) -> ArmLimits {
