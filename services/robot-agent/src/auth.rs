@@ -34,8 +34,9 @@ impl BearerAuth {
                 "missing bearer token: send `authorization: Bearer <token>`",
             ));
         };
-        let given = parse_bearer(value)
-            .ok_or_else(|| Status::unauthenticated("malformed authorization: expected `Bearer <token>`"))?;
+        let given = parse_bearer(value).ok_or_else(|| {
+            Status::unauthenticated("malformed authorization: expected `Bearer <token>`")
+        })?;
         if constant_time_eq(expected, given) {
             Ok(())
         } else {
@@ -92,7 +93,14 @@ mod tests {
         assert!(a.check(None).unwrap_err().message().contains("missing"));
         assert!(a.check(Some(b"Bearer s3cret")).is_ok());
         assert!(a.check(Some(b"bearer   s3cret ")).is_ok());
-        for bad in [&b"Bearer s3cre"[..], b"Bearer s3cret2", b"Bearer S3cret", b"s3cret", b"Basic s3cret", b"Bearer "] {
+        for bad in [
+            &b"Bearer s3cre"[..],
+            b"Bearer s3cret2",
+            b"Bearer S3cret",
+            b"s3cret",
+            b"Basic s3cret",
+            b"Bearer ",
+        ] {
             let e = a.check(Some(bad)).unwrap_err();
             assert_eq!(e.code(), Code::Unauthenticated, "{:?}", String::from_utf8_lossy(bad));
         }

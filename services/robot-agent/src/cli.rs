@@ -13,7 +13,11 @@ use crate::offline::PlanArgs;
 use crate::server::{ServeConfig, SimOptions};
 
 #[derive(Debug, Parser)]
-#[command(name = "robot-agent", version, about = "GeminiPainter robot agent: plans and draws portraits on one arm")]
+#[command(
+    name = "robot-agent",
+    version,
+    about = "GeminiPainter robot agent: plans and draws portraits on one arm"
+)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
@@ -106,7 +110,12 @@ where
 fn init_tracing() {
     use tracing_subscriber::EnvFilter;
     let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+    use std::io::IsTerminal as _;
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
+        .try_init();
 }
 
 async fn shutdown_signal() {
@@ -169,7 +178,6 @@ pub fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     init_tracing();
     if let Err(e) = run(cli) {
-        tracing::error!(error = format!("{e:#}"), "robot-agent failed");
         eprintln!("robot-agent: error: {e:#}");
         std::process::exit(1);
     }

@@ -29,7 +29,9 @@ use tracing::{Instrument as _, Span, info, info_span, warn};
 use crate::auth::BearerAuth;
 use crate::config::MotionArgs;
 use crate::drivers::{self, ArmLimits, Driver, DriverKind, sim::SimConfig};
-use crate::executor::{self, ArmModel, ExecSettings, Execution, Outcome, Progress, ProgressSink, StopSignal};
+use crate::executor::{
+    self, ArmModel, ExecSettings, Execution, Outcome, Progress, ProgressSink, StopSignal,
+};
 use crate::motion::{Contact, Joints, MotionError, MotionPlanner, PenOverrides, Trajectory};
 use crate::render::InkCanvas;
 
@@ -62,7 +64,12 @@ pub struct SimOptions {
 
 impl Default for SimOptions {
     fn default() -> Self {
-        SimOptions { speed: 1.0, fail_after_s: None, fail_after_cycles: None, joint_fault_after_s: None }
+        SimOptions {
+            speed: 1.0,
+            fail_after_s: None,
+            fail_after_cycles: None,
+            joint_fault_after_s: None,
+        }
     }
 }
 
@@ -290,7 +297,11 @@ impl ProgressSink for ChannelSink<'_> {
                 pb::draw_event::Event::StrokeStarted(pb::StrokeStarted { index, total, elapsed_s })
             }
             Progress::StrokeFinished { index, total, elapsed_s } => {
-                pb::draw_event::Event::StrokeFinished(pb::StrokeFinished { index, total, elapsed_s })
+                pb::draw_event::Event::StrokeFinished(pb::StrokeFinished {
+                    index,
+                    total,
+                    elapsed_s,
+                })
             }
         };
         let _ = self.0.send(Ok(pb::DrawEvent { event: Some(event) }));
@@ -318,7 +329,13 @@ impl Claim {
     }
 }
 
-fn run_job(agent: &Agent, job: &ActiveJob, traj: &Trajectory, settings: ExecSettings, tx: &EventTx) {
+fn run_job(
+    agent: &Agent,
+    job: &ActiveJob,
+    traj: &Trajectory,
+    settings: ExecSettings,
+    tx: &EventTx,
+) {
     let t0 = Instant::now();
     let mut driver = agent
         .driver
@@ -434,7 +451,9 @@ fn validate_request(
     let plan = req.plan.as_ref().ok_or_else(|| Status::invalid_argument("plan is missing"))?;
     for (name, v) in [("width_mm", plan.width_mm), ("height_mm", plan.height_mm)] {
         if !v.is_finite() || v < 0.0 {
-            return Err(Status::invalid_argument(format!("plan {name} is {v}; expected a size in mm")));
+            return Err(Status::invalid_argument(format!(
+                "plan {name} is {v}; expected a size in mm"
+            )));
         }
     }
     // A plan made for a bigger sheet than this robot's would be drawn cropped or scaled:
@@ -489,7 +508,10 @@ pub struct AgentService {
 
 #[tonic::async_trait]
 impl RobotAgent for AgentService {
-    async fn info(&self, _req: Request<pb::InfoRequest>) -> Result<Response<pb::InfoResponse>, Status> {
+    async fn info(
+        &self,
+        _req: Request<pb::InfoRequest>,
+    ) -> Result<Response<pb::InfoResponse>, Status> {
         let a = &self.agent;
         let p = &a.planner;
         let l = p.limits();
@@ -519,7 +541,10 @@ impl RobotAgent for AgentService {
 
     type DrawStream = UnboundedReceiverStream<Result<pb::DrawEvent, Status>>;
 
-    async fn draw(&self, req: Request<pb::DrawRequest>) -> Result<Response<Self::DrawStream>, Status> {
+    async fn draw(
+        &self,
+        req: Request<pb::DrawRequest>,
+    ) -> Result<Response<Self::DrawStream>, Status> {
         let req = req.into_inner();
         let agent = &self.agent;
         let (strokes, home, pen) = validate_request(&req, agent.planner.canvas_mm())?;
@@ -566,14 +591,20 @@ impl RobotAgent for AgentService {
         Ok(Response::new(UnboundedReceiverStream::new(rx)))
     }
 
-    async fn abort(&self, req: Request<pb::AbortRequest>) -> Result<Response<pb::AbortResponse>, Status> {
+    async fn abort(
+        &self,
+        req: Request<pb::AbortRequest>,
+    ) -> Result<Response<pb::AbortResponse>, Status> {
         let req = req.into_inner();
         let job = self.agent.lock().job.clone();
         let Some(job) = job.filter(|j| req.job_id.is_empty() || req.job_id == j.id) else {
             return Ok(Response::new(pb::AbortResponse { aborted: false }));
         };
-        let reason =
-            if req.reason.trim().is_empty() { "aborted by the client".to_string() } else { req.reason };
+        let reason = if req.reason.trim().is_empty() {
+            "aborted by the client".to_string()
+        } else {
+            req.reason
+        };
         info!(job_id = %job.id, %reason, "abort requested");
         job.stop.request(reason);
         // Answer once the arm is at rest with the pen up, so the caller can rely on it.
@@ -606,7 +637,10 @@ impl RobotAgent for AgentService {
         )))
     }
 
-    async fn reset(&self, _req: Request<pb::ResetRequest>) -> Result<Response<pb::ResetResponse>, Status> {
+    async fn reset(
+        &self,
+        _req: Request<pb::ResetRequest>,
+    ) -> Result<Response<pb::ResetResponse>, Status> {
         let agent = self.agent.clone();
         let claim = agent.claim("", true)?;
         let previous = agent.lock().fault.clone().unwrap_or_default();
@@ -651,7 +685,10 @@ pub struct App {
 
 impl std::fmt::Debug for App {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("App").field("robot_id", &self.agent.robot_id).field("addr", &self.addr).finish()
+        f.debug_struct("App")
+            .field("robot_id", &self.agent.robot_id)
+            .field("addr", &self.addr)
+            .finish()
     }
 }
 
@@ -672,7 +709,8 @@ impl App {
     /// Loads the motion planner and connects the driver; fails with the reason when either
     /// cannot work (bad calibration, a driver this build lacks).
     pub fn build(cfg: &ServeConfig, addr: SocketAddr) -> anyhow::Result<App> {
-        let planner = MotionPlanner::from_args(&cfg.motion).context("setting up the motion planner")?;
+        let planner =
+            MotionPlanner::from_args(&cfg.motion).context("setting up the motion planner")?;
         let planner = Arc::new(planner);
         if !(cfg.sim.speed.is_finite() && cfg.sim.speed > 0.0) {
             anyhow::bail!("--sim-speed must be a positive number, got {}", cfg.sim.speed);
@@ -718,14 +756,21 @@ impl App {
     }
 
     /// Serves until `shutdown` resolves; then stops any drawing (controlled) before draining.
-    pub async fn run(self, listener: TcpListener, shutdown: impl Future<Output = ()> + Send + 'static) -> anyhow::Result<()> {
+    pub async fn run(
+        self,
+        listener: TcpListener,
+        shutdown: impl Future<Output = ()> + Send + 'static,
+    ) -> anyhow::Result<()> {
         let (reporter, health_service) = tonic_health::server::health_reporter();
         let agent_name = <RobotAgentServer<AgentService> as NamedService>::NAME;
         let mut healthy = self.agent.health.subscribe();
         tokio::spawn(async move {
             loop {
-                let status =
-                    if *healthy.borrow_and_update() { ServingStatus::Serving } else { ServingStatus::NotServing };
+                let status = if *healthy.borrow_and_update() {
+                    ServingStatus::Serving
+                } else {
+                    ServingStatus::NotServing
+                };
                 reporter.set_service_status("", status).await;
                 reporter.set_service_status(agent_name, status).await;
                 if healthy.changed().await.is_err() {
@@ -854,9 +899,15 @@ mod tests {
         assert!(pen.lift_mm.is_none() && pen.draw_speed_mm_s.is_none());
         let mut r = req(vec![]);
         r.pen = Some(pb::PenSettings { draw_speed_mm_s: -1.0, ..Default::default() });
-        assert_eq!(validate_request(&r, [200.0, 200.0]).unwrap_err().code(), tonic::Code::InvalidArgument);
+        assert_eq!(
+            validate_request(&r, [200.0, 200.0]).unwrap_err().code(),
+            tonic::Code::InvalidArgument
+        );
         let mut r = req(vec![]);
         r.job_id = " ".into();
-        assert_eq!(validate_request(&r, [200.0, 200.0]).unwrap_err().code(), tonic::Code::InvalidArgument);
+        assert_eq!(
+            validate_request(&r, [200.0, 200.0]).unwrap_err().code(),
+            tonic::Code::InvalidArgument
+        );
     }
 }
