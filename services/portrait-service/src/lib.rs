@@ -2,7 +2,10 @@
 //!
 //! # Layout
 //! - [`pipeline`]: the image stages, each behind a small trait, usable offline (`plan`).
-//! - `api`, `store`, `workers`, `fleet`: the service (`serve`).
+//! - [`store`]: the SQLite job store (leases, fencing, events, artifacts).
+//! - [`api`]: the REST API (axum), [`workers`]: sketch/plan workers and the dispatcher,
+//!   [`fleet`]: the robot agents (gRPC clients, health).
 
 pub mod cli;
 pub mod pipeline;
+pub mod store;

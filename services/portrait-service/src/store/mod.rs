@@ -1,0 +1,102 @@
+//! The SQLite job store: one writer connection, a pool of readers, leases with fencing.
+//!
+//! Every state change goes through the single writer (`max_connections(1)`), so SQLite never
+//! sees two writers and `database is locked` cannot happen inside the service; readers run in
+//! WAL mode beside it. Work is claimed with one `UPDATE … WHERE seq=(SELECT …) RETURNING`
+//! statement that sets a lease (owner token + expiry); every later write of that job's
+//! progress names the owner token, so a worker whose lease was swept (or whose job was
+//! canceled) can never overwrite someone else's result.
+
+mod jobs;
+mod robots;
+
+pub use jobs::*;
+pub use robots::*;
+
+use std::str::FromStr;
+use std::time::Duration;
+
+use sqlx::SqlitePool;
+use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
+
+/// Errors of the store. Conflicts and missing rows are values the API maps to 404/409.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("database error: {0}")]
+    Db(#[from] sqlx::Error),
+    #[error("database migration failed: {0}")]
+    Migrate(#[from] sqlx::migrate::MigrateError),
+    #[error("invalid database URL {url:?}: {source}")]
+    Url { url: String, source: sqlx::Error },
+}
+
+/// Handle to the job database; cheap to clone.
+#[derive(Clone, Debug)]
+pub struct Store {
+    write: SqlitePool,
+    read: SqlitePool,
+}
+
+/// Milliseconds since the Unix epoch, the store's clock.
+pub fn now_ms() -> i64 {
+    let now =
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
+    now.as_millis() as i64
+}
+
+/// Accepts `sqlite://path`, `sqlite:path` or a bare file path.
+fn connect_options(url: &str) -> Result<SqliteConnectOptions, StoreError> {
+    let url_owned =
+        if url.starts_with("sqlite:") { url.to_string() } else { format!("sqlite://{url}") };
+    let opts = SqliteConnectOptions::from_str(&url_owned)
+        .map_err(|source| StoreError::Url { url: url.to_string(), source })?;
+    Ok(opts
+        .create_if_missing(true)
+        .journal_mode(SqliteJournalMode::Wal)
+        .synchronous(SqliteSynchronous::Normal)
+        .busy_timeout(Duration::from_secs(5))
+        .foreign_keys(true))
+}
+
+impl Store {
+    /// Opens (creating if missing) the database at `url` and applies the migrations.
+    pub async fn open(url: &str) -> Result<Self, StoreError> {
+        let opts = connect_options(url)?;
+        // The writer is opened first: switching to WAL takes an exclusive lock that
+        // busy_timeout cannot wait for, so no reader may be connected yet.
+        let write = SqlitePoolOptions::new()
+            .max_connections(1)
+            .min_connections(1)
+            .idle_timeout(None)
+            .max_lifetime(None)
+            .acquire_timeout(Duration::from_secs(30))
+            .connect_with(opts.clone())
+            .await?;
+        sqlx::migrate!("../../migrations").run(&write).await?;
+        let readers = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2) * 2;
+        let read = SqlitePoolOptions::new()
+            .max_connections(readers.max(4) as u32)
+            .min_connections(1)
+            .idle_timeout(None)
+            .max_lifetime(None)
+            .connect_with(opts.read_only(true))
+            .await?;
+        Ok(Store { write, read })
+    }
+
+    /// Closes both pools (checkpointing the WAL on the last connection).
+    pub async fn close(&self) {
+        self.read.close().await;
+        self.write.close().await;
+    }
+
+    /// The writer pool, for tests that inspect or tamper with rows directly.
+    pub fn writer(&self) -> &SqlitePool {
+        &self.write
+    }
+
+    /// A reader, for tests and read-only queries outside this module.
+    pub fn reader(&self) -> &SqlitePool {
+        &self.read
+    }
+}

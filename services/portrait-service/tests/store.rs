@@ -1,0 +1,247 @@
+//! Store tests on a temp-file SQLite: claims, leases, fencing, sweeps, idempotency, cancel.
+
+use portrait_service::store::*;
+
+async fn store() -> (tempfile::TempDir, Store) {
+    let dir = tempfile::tempdir().unwrap();
+    let url = format!("sqlite://{}", dir.path().join("jobs.db").display());
+    (dir, Store::open(&url).await.unwrap())
+}
+
+fn new_job(id: &str, key: Option<&str>) -> NewJob {
+    NewJob {
+        id: id.into(),
+        client: "c1".into(),
+        idempotency_key: key.map(Into::into),
+        face_ms: 3.0,
+        photo: vec![1, 2, 3],
+        photo_content_type: "image/jpeg".into(),
+        face_png: vec![4, 5],
+    }
+}
+
+fn sketch() -> SketchResult {
+    SketchResult {
+        png: vec![9; 10],
+        sketch_ms: 5.0,
+        backend: "local".into(),
+        fallback_reason: None,
+        delete_inputs: true,
+    }
+}
+
+fn lease(job: &JobRow) -> Lease {
+    Lease { job_id: job.id.clone(), owner: job.lease_owner.clone().unwrap() }
+}
+
+#[tokio::test]
+async fn claims_oldest_first_and_only_once() {
+    let (_d, s) = store().await;
+    for id in ["a", "b", "c"] {
+        s.insert_job(new_job(id, None)).await.unwrap();
+    }
+    let first =
+        s.claim(JobState::Queued, JobState::Sketching, "w1", 10_000).await.unwrap().unwrap();
+    assert_eq!(first.id, "a");
+    assert_eq!(first.state(), JobState::Sketching);
+    let second =
+        s.claim(JobState::Queued, JobState::Sketching, "w2", 10_000).await.unwrap().unwrap();
+    assert_eq!(second.id, "b");
+    let third =
+        s.claim(JobState::Queued, JobState::Sketching, "w3", 10_000).await.unwrap().unwrap();
+    assert_eq!(third.id, "c");
+    assert!(s.claim(JobState::Queued, JobState::Sketching, "w4", 10_000).await.unwrap().is_none());
+}
+
+#[tokio::test]
+async fn concurrent_claims_never_share_a_job() {
+    let (_d, s) = store().await;
+    for i in 0..20 {
+        s.insert_job(new_job(&format!("j{i:02}"), None)).await.unwrap();
+    }
+    let mut tasks = Vec::new();
+    for w in 0..8 {
+        let s = s.clone();
+        tasks.push(tokio::spawn(async move {
+            let mut got = Vec::new();
+            while let Some(j) = s
+                .claim(JobState::Queued, JobState::Sketching, &format!("w{w}"), 10_000)
+                .await
+                .unwrap()
+            {
+                got.push(j.id);
+            }
+            got
+        }));
+    }
+    let mut all = Vec::new();
+    for t in tasks {
+        all.extend(t.await.unwrap());
+    }
+    all.sort();
+    let before = all.len();
+    all.dedup();
+    assert_eq!(before, 20);
+    assert_eq!(all.len(), 20);
+}
+
+#[tokio::test]
+async fn fencing_rejects_a_stale_worker() {
+    let (_d, s) = store().await;
+    s.insert_job(new_job("a", None)).await.unwrap();
+    let j = s.claim(JobState::Queued, JobState::Sketching, "old", 0).await.unwrap().unwrap();
+    let stale = lease(&j);
+    tokio::time::sleep(std::time::Duration::from_millis(5)).await;
+    // Lease of 0 ms: already expired, so the sweep hands it back.
+    let swept = s.sweep_leases(false).await.unwrap();
+    assert_eq!(swept.sketching, 1);
+    let again =
+        s.claim(JobState::Queued, JobState::Sketching, "new", 10_000).await.unwrap().unwrap();
+    assert_eq!(again.id, "a");
+    assert!(!s.sketch_done(&stale, &sketch()).await.unwrap(), "stale owner must not finish");
+    assert!(!s.renew(&stale, 10_000).await.unwrap());
+    assert!(!s.fail(&stale, "x", "y").await.unwrap());
+    assert!(s.sketch_done(&lease(&again), &sketch()).await.unwrap());
+    let row = s.get_job("a").await.unwrap().unwrap();
+    assert_eq!(row.state(), JobState::Planning);
+    assert!(row.has_artifact(kind::SKETCH));
+    assert!(!row.has_artifact(kind::PHOTO), "photo deleted once the sketch exists");
+    assert!(!row.has_artifact(kind::FACE));
+}
+
+#[tokio::test]
+async fn sweep_keeps_live_leases_and_startup_sweep_takes_all() {
+    let (_d, s) = store().await;
+    s.insert_job(new_job("a", None)).await.unwrap();
+    s.claim(JobState::Queued, JobState::Sketching, "w", 60_000).await.unwrap().unwrap();
+    assert_eq!(s.sweep_leases(false).await.unwrap(), Swept::default());
+    let swept = s.sweep_leases(true).await.unwrap();
+    assert_eq!(swept.sketching, 1);
+    assert_eq!(s.get_job("a").await.unwrap().unwrap().state(), JobState::Queued);
+    let ev = s.events("a").await.unwrap();
+    assert!(ev.iter().any(|e| e.kind == "lease_expired"));
+}
+
+#[tokio::test]
+async fn idempotency_key_returns_the_same_job() {
+    let (_d, s) = store().await;
+    let a = s.insert_job(new_job("a", Some("k1"))).await.unwrap();
+    assert!(matches!(a, Inserted::Created(ref j) if j.id == "a"));
+    let b = s.insert_job(new_job("b", Some("k1"))).await.unwrap();
+    assert!(matches!(b, Inserted::Existing(ref j) if j.id == "a"));
+    // Another client may reuse the key for its own job.
+    let mut other = new_job("c", Some("k1"));
+    other.client = "c2".into();
+    assert!(matches!(s.insert_job(other).await.unwrap(), Inserted::Created(_)));
+    assert!(s.get_job("b").await.unwrap().is_none());
+}
+
+async fn make_ready(s: &Store, id: &str) {
+    s.insert_job(new_job(id, None)).await.unwrap();
+    let j = s.claim(JobState::Queued, JobState::Sketching, "w", 10_000).await.unwrap().unwrap();
+    assert!(s.sketch_done(&lease(&j), &sketch()).await.unwrap());
+    let j = s.claim(JobState::Planning, JobState::Planning, "p", 10_000).await.unwrap().unwrap();
+    let plan = PlanResult {
+        svg: "<svg/>".into(),
+        plan_json: "{}".into(),
+        strokes_ms: 1.0,
+        planning_ms: 1.0,
+        width_mm: 200.0,
+        height_mm: 200.0,
+        strokes_total: 7,
+    };
+    assert!(s.plan_done(&lease(&j), &plan).await.unwrap());
+}
+
+#[tokio::test]
+async fn drawing_requeues_then_fails_after_max_attempts() {
+    let (_d, s) = store().await;
+    make_ready(&s, "a").await;
+    for attempt in 1..=3 {
+        let ready = s.ready_jobs(10).await.unwrap();
+        assert_eq!(ready.len(), 1);
+        let d =
+            s.claim_for_robot("a", "r1", &format!("d{attempt}"), 10_000).await.unwrap().unwrap();
+        assert_eq!(d.attempts, attempt);
+        assert!(s.claim_for_robot("a", "r2", "other", 10_000).await.unwrap().is_none());
+        let out =
+            s.requeue_drawing(&lease(&d), "r1", "robot_lost", "agent gone", 3, true).await.unwrap();
+        if attempt < 3 {
+            assert_eq!(out, Requeue::Requeued);
+            let row = s.get_job("a").await.unwrap().unwrap();
+            assert_eq!(row.avoid_robot_id.as_deref(), Some("r1"));
+            assert_eq!(row.state(), JobState::Ready);
+        } else {
+            assert_eq!(out, Requeue::Failed);
+        }
+    }
+    let row = s.get_job("a").await.unwrap().unwrap();
+    assert_eq!(row.state(), JobState::Failed);
+    assert_eq!(row.error_code.as_deref(), Some("robot_lost"));
+    let dispatched = s.events("a").await.unwrap().iter().filter(|e| e.kind == "dispatched").count();
+    assert_eq!(dispatched, 3);
+}
+
+#[tokio::test]
+async fn drawing_done_is_fenced() {
+    let (_d, s) = store().await;
+    make_ready(&s, "a").await;
+    let d = s.claim_for_robot("a", "r1", "d1", 10_000).await.unwrap().unwrap();
+    assert!(s.draw_progress(&lease(&d), 3, Some(7), Some(12.0), Some(4.0)).await.unwrap());
+    let wrong = Lease { job_id: "a".into(), owner: "impostor".into() };
+    assert!(!s.draw_done(&wrong, 7, Some(b"png"), "r1").await.unwrap());
+    assert!(s.draw_done(&lease(&d), 7, Some(b"png"), "r1").await.unwrap());
+    let row = s.get_job("a").await.unwrap().unwrap();
+    assert_eq!(row.state(), JobState::Done);
+    assert_eq!((row.strokes_done, row.strokes_total), (7, 7));
+    assert_eq!(row.ik_ms, Some(4.0));
+    assert!(row.has_artifact(kind::DRAWING));
+}
+
+#[tokio::test]
+async fn cancel_works_in_every_non_final_state_and_conflicts_after() {
+    let (_d, s) = store().await;
+    s.insert_job(new_job("a", None)).await.unwrap();
+    let j = s.claim(JobState::Queued, JobState::Sketching, "w", 10_000).await.unwrap().unwrap();
+    match s.cancel("a").await.unwrap() {
+        CancelOutcome::Canceled { previous, .. } => assert_eq!(previous, JobState::Sketching),
+        other => panic!("{other:?}"),
+    }
+    // The worker that was sketching loses its lease.
+    assert!(!s.sketch_done(&lease(&j), &sketch()).await.unwrap());
+    assert!(matches!(s.cancel("a").await.unwrap(), CancelOutcome::Final(_)));
+    assert!(matches!(s.cancel("nope").await.unwrap(), CancelOutcome::NotFound));
+    assert_eq!(s.get_job("a").await.unwrap().unwrap().state(), JobState::Canceled);
+}
+
+#[tokio::test]
+async fn list_is_newest_first_with_cursor_and_filter() {
+    let (_d, s) = store().await;
+    for i in 0..5 {
+        s.insert_job(new_job(&format!("j{i}"), None)).await.unwrap();
+    }
+    s.claim(JobState::Queued, JobState::Sketching, "w", 10_000).await.unwrap();
+    let page = s.list_jobs(None, None, 2).await.unwrap();
+    assert_eq!(page.iter().map(|j| j.id.as_str()).collect::<Vec<_>>(), ["j4", "j3"]);
+    let next = s.list_jobs(None, Some(page[1].seq), 10).await.unwrap();
+    assert_eq!(next.iter().map(|j| j.id.as_str()).collect::<Vec<_>>(), ["j2", "j1", "j0"]);
+    let sk = s.list_jobs(Some(JobState::Sketching), None, 10).await.unwrap();
+    assert_eq!(sk.len(), 1);
+    assert_eq!(sk[0].id, "j0");
+    assert_eq!(s.queue_position(s.get_job("j3").await.unwrap().unwrap().seq).await.unwrap(), 4);
+}
+
+#[tokio::test]
+async fn jobs_survive_reopening_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let url = format!("sqlite://{}", dir.path().join("jobs.db").display());
+    {
+        let s = Store::open(&url).await.unwrap();
+        s.insert_job(new_job("a", None)).await.unwrap();
+        s.claim(JobState::Queued, JobState::Sketching, "dead", 60_000).await.unwrap();
+        // No close: as if the process died.
+    }
+    let s = Store::open(&url).await.unwrap();
+    assert_eq!(s.sweep_leases(true).await.unwrap().sketching, 1);
+    assert_eq!(s.get_job("a").await.unwrap().unwrap().state(), JobState::Queued);
+}
