@@ -1,4 +1,174 @@
-//! Command line.
+//! Command line: `serve` (the job service) and `plan` (the pipeline offline for one photo).
+
+use std::net::SocketAddr;
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::{Args, Parser, Subcommand};
+
+use crate::config::{Config, RobotSpec, SketchBackendChoice};
+
+#[derive(Debug, Parser)]
+#[command(name = "portrait-service", version, about = "GeminiPainter portrait-job service")]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run the HTTP job service, its workers and the robot dispatcher.
+    Serve(ServeArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct ServeArgs {
+    /// Address to listen on (port 0 picks a free port; the chosen one is printed).
+    #[arg(long, env = "PAINTER_LISTEN", default_value = "127.0.0.1:8080")]
+    pub listen: SocketAddr,
+    /// SQLite database (created if missing).
+    #[arg(long, env = "PAINTER_DATABASE", default_value = "sqlite://painter.db")]
+    pub database: String,
+    /// A robot agent, `http://host:port` or `host:port`, optionally `URL#token`. Repeatable.
+    #[arg(long = "robot", env = "PAINTER_ROBOTS", value_delimiter = ',')]
+    pub robots: Vec<String>,
+    /// Bearer token for every `--robot` that does not carry its own `#token`.
+    #[arg(long, env = "PAINTER_ROBOT_TOKEN")]
+    pub robot_token: Option<String>,
+    /// Client API key (Bearer). Repeatable; none means uploads are open.
+    #[arg(long = "api-key", env = "PAINTER_API_KEYS", value_delimiter = ',')]
+    pub api_keys: Vec<String>,
+    /// Admin key required by the fleet endpoints (/v1/robots).
+    #[arg(long, env = "PAINTER_ADMIN_KEY")]
+    pub admin_key: Option<String>,
+    /// Largest accepted upload, in bytes.
+    #[arg(long, env = "PAINTER_MAX_UPLOAD_BYTES", default_value_t = 15 * 1024 * 1024)]
+    pub max_upload_bytes: usize,
+    /// Uploads per minute per client (0: no limit).
+    #[arg(long, env = "PAINTER_UPLOAD_RATE", default_value_t = 30)]
+    pub upload_rate: u32,
+    /// Uploads a client may send in a burst.
+    #[arg(long, env = "PAINTER_UPLOAD_BURST", default_value_t = 10)]
+    pub upload_burst: u32,
+    /// Other /v1 requests per second per client (0: no limit).
+    #[arg(long, env = "PAINTER_READ_RATE", default_value_t = 0)]
+    pub read_rate: u32,
+    /// Allowed CORS origin (`*` for any). Repeatable; none: no CORS headers.
+    #[arg(long = "cors-origin", env = "PAINTER_CORS_ORIGINS", value_delimiter = ',')]
+    pub cors_origins: Vec<String>,
+    /// Sketch generator: auto (Gemini when GEMINI_API_KEY is set), local or gemini.
+    #[arg(long, env = "PAINTER_SKETCH_BACKEND", value_enum, default_value = "auto")]
+    pub sketch_backend: SketchBackendChoice,
+    /// Sketches generated at once.
+    #[arg(long, env = "PAINTER_SKETCH_CONCURRENCY", default_value_t = 8)]
+    pub sketch_concurrency: usize,
+    /// Plans computed at once (default: the number of cores).
+    #[arg(long, env = "PAINTER_PLAN_CONCURRENCY")]
+    pub plan_concurrency: Option<usize>,
+    /// Lease length of a claimed job, in seconds (renewed while the work runs).
+    #[arg(long, env = "PAINTER_LEASE_SECS", default_value_t = 30.0)]
+    pub lease_secs: f64,
+    /// Seconds between robot health checks.
+    #[arg(long, env = "PAINTER_HEALTH_INTERVAL", default_value_t = 2.0)]
+    pub health_interval: f64,
+    /// Seconds an agent call (and connecting) may take.
+    #[arg(long, env = "PAINTER_RPC_TIMEOUT", default_value_t = 3.0)]
+    pub rpc_timeout: f64,
+    /// Seconds without any progress from a drawing robot before it counts as lost.
+    #[arg(long, env = "PAINTER_DRAW_STALL_SECS", default_value_t = 60.0)]
+    pub draw_stall_secs: f64,
+    /// Drawings started for one job before it fails.
+    #[arg(long, env = "PAINTER_MAX_DRAW_ATTEMPTS", default_value_t = 3)]
+    pub max_draw_attempts: i64,
+    /// Seconds to keep the photo and face crop once the sketch exists (0: delete at once).
+    #[arg(long, env = "PAINTER_PHOTO_RETENTION_SECS", default_value_t = 0)]
+    pub photo_retention_secs: u64,
+    /// Waiting jobs beyond which uploads are refused with 503.
+    #[arg(long, env = "PAINTER_MAX_BACKLOG", default_value_t = 1000)]
+    pub max_backlog: i64,
+    /// Seconds shutdown waits for in-flight work before handing leases back.
+    #[arg(long, env = "PAINTER_SHUTDOWN_GRACE", default_value_t = 10.0)]
+    pub shutdown_grace: f64,
+}
+
+fn secs(name: &str, v: f64) -> anyhow::Result<Duration> {
+    Duration::try_from_secs_f64(v)
+        .map_err(|_| anyhow::anyhow!("--{name} must be a positive number of seconds"))
+}
+
+impl ServeArgs {
+    pub fn into_config(self) -> anyhow::Result<Config> {
+        let robots = self
+            .robots
+            .iter()
+            .filter(|r| !r.trim().is_empty())
+            .map(|r| RobotSpec::parse(r, self.robot_token.as_deref()).map_err(anyhow::Error::msg))
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        if self.max_draw_attempts < 1 {
+            anyhow::bail!("--max-draw-attempts must be at least 1");
+        }
+        if self.lease_secs < 0.3 {
+            anyhow::bail!("--lease-secs must be at least 0.3");
+        }
+        let defaults = Config::default();
+        Ok(Config {
+            listen: self.listen,
+            database: self.database,
+            robots,
+            api_keys: self.api_keys.into_iter().filter(|k| !k.is_empty()).collect(),
+            admin_key: self.admin_key.filter(|k| !k.is_empty()),
+            max_upload_bytes: self.max_upload_bytes,
+            upload_rate_per_min: self.upload_rate,
+            upload_burst: self.upload_burst,
+            read_rate_per_sec: self.read_rate,
+            cors_origins: self.cors_origins.into_iter().filter(|o| !o.is_empty()).collect(),
+            sketch_backend: self.sketch_backend,
+            sketch_concurrency: self.sketch_concurrency.max(1),
+            plan_concurrency: self.plan_concurrency.unwrap_or(defaults.plan_concurrency).max(1),
+            lease: secs("lease-secs", self.lease_secs)?,
+            sweep_interval: secs("lease-secs", (self.lease_secs / 4.0).clamp(0.1, 5.0))?,
+            health_interval: secs("health-interval", self.health_interval)?,
+            rpc_timeout: secs("rpc-timeout", self.rpc_timeout)?,
+            draw_stall_timeout: secs("draw-stall-secs", self.draw_stall_secs)?,
+            max_draw_attempts: self.max_draw_attempts,
+            photo_retention: Duration::from_secs(self.photo_retention_secs),
+            max_backlog: self.max_backlog,
+            shutdown_grace: secs("shutdown-grace", self.shutdown_grace)?,
+        })
+    }
+}
+
+fn init_tracing() {
+    use tracing_subscriber::EnvFilter;
+    let filter = EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| EnvFilter::new("portrait_service=info,tower_http=warn,info"));
+    // Logs go to stderr: stdout carries only the `listening on` line harnesses wait for.
+    let _ =
+        tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+}
+
 pub fn main() -> anyhow::Result<()> {
-    Ok(())
+    let cli = Cli::parse();
+    init_tracing();
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    match cli.command {
+        Command::Serve(args) => runtime.block_on(serve(args)),
+    }
+}
+
+async fn serve(args: ServeArgs) -> anyhow::Result<()> {
+    let config = args.into_config()?;
+    let service = crate::app::Service::build(config).await?;
+    let addr = service.local_addr();
+    {
+        use std::io::Write;
+        let mut out = std::io::stdout().lock();
+        writeln!(out, "listening on http://{addr}").context("writing to stdout")?;
+        out.flush().context("writing to stdout")?;
+    }
+    tracing::info!(%addr, "portrait-service listening");
+    service.run_until_stopped().await
 }

@@ -1,0 +1,137 @@
+//! The job JSON (**contract**, design.md) and a cache of final jobs' rendered JSON.
+
+use std::collections::HashMap;
+use std::sync::RwLock;
+
+use bytes::Bytes;
+use serde::Serialize;
+
+use super::rfc3339;
+use crate::store::{JobRow, JobState, kind, now_ms};
+
+#[derive(Debug, Serialize)]
+pub struct Timings {
+    pub face: Option<f64>,
+    pub sketch: Option<f64>,
+    pub strokes: Option<f64>,
+    pub planning: Option<f64>,
+    pub ik: Option<f64>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct Progress {
+    pub strokes_done: i64,
+    pub strokes_total: i64,
+}
+
+#[derive(Debug, Serialize)]
+pub struct ErrorView {
+    pub code: String,
+    pub message: String,
+}
+
+#[derive(Debug, Serialize)]
+pub struct Links {
+    #[serde(rename = "self")]
+    pub this: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cancel: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sketch: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub plan: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub plan_json: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub drawing: Option<String>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct JobView {
+    pub id: String,
+    pub state: JobState,
+    pub created_at: String,
+    pub updated_at: String,
+    pub timings_ms: Timings,
+    pub robot_id: Option<String>,
+    pub progress: Progress,
+    /// 1-based place among jobs waiting (queued … ready); null once drawing or final.
+    pub queue_position: Option<i64>,
+    /// Seconds of drawing left (from the agent's estimate); null when unknown.
+    pub eta_s: Option<f64>,
+    pub attempts: i64,
+    pub sketch_backend: Option<String>,
+    pub fallback_reason: Option<String>,
+    pub error: Option<ErrorView>,
+    pub links: Links,
+}
+
+/// The JSON of `job`; `queue_position` comes from the store for waiting jobs.
+pub fn job_view(job: &JobRow, queue_position: Option<i64>) -> JobView {
+    let state = job.state();
+    let base = format!("/v1/jobs/{}", job.id);
+    let link = |k: &str, file: &str| job.has_artifact(k).then(|| format!("{base}/{file}"));
+    let eta_s = match (state, job.estimated_draw_s, job.draw_started_at) {
+        (JobState::Drawing, Some(est), Some(start)) => {
+            Some((est - (now_ms() - start) as f64 / 1000.0).max(0.0))
+        }
+        _ => None,
+    };
+    let error = match (&job.error_code, &job.error_message) {
+        (Some(code), msg) if state == JobState::Failed || state == JobState::Canceled => {
+            Some(ErrorView { code: code.clone(), message: msg.clone().unwrap_or_default() })
+        }
+        _ => None,
+    };
+    JobView {
+        id: job.id.clone(),
+        state,
+        created_at: rfc3339(job.created_at),
+        updated_at: rfc3339(job.updated_at),
+        timings_ms: Timings {
+            face: job.face_ms,
+            sketch: job.sketch_ms,
+            strokes: job.strokes_ms,
+            planning: job.planning_ms,
+            ik: job.ik_ms,
+        },
+        robot_id: job.robot_id.clone(),
+        progress: Progress { strokes_done: job.strokes_done, strokes_total: job.strokes_total },
+        queue_position,
+        eta_s,
+        attempts: job.attempts,
+        sketch_backend: job.sketch_backend.clone(),
+        fallback_reason: job.fallback_reason.clone(),
+        error,
+        links: Links {
+            cancel: (!state.is_final()).then(|| format!("{base}/cancel")),
+            sketch: link(kind::SKETCH, "sketch.png"),
+            plan: link(kind::PLAN_SVG, "plan.svg"),
+            plan_json: link(kind::PLAN_JSON, "plan.json"),
+            drawing: link(kind::DRAWING, "drawing.png"),
+            this: base,
+        },
+    }
+}
+
+/// Rendered JSON of final jobs: they never change, so polling them costs no query.
+#[derive(Debug, Default)]
+pub struct JobCache {
+    map: RwLock<HashMap<String, Bytes>>,
+}
+
+impl JobCache {
+    const MAX: usize = 20_000;
+
+    pub fn get(&self, id: &str) -> Option<Bytes> {
+        self.map.read().unwrap_or_else(|e| e.into_inner()).get(id).cloned()
+    }
+
+    pub fn put(&self, id: &str, json: Bytes) {
+        let mut m = self.map.write().unwrap_or_else(|e| e.into_inner());
+        if m.len() >= Self::MAX {
+            m.clear();
+        }
+        m.insert(id.to_string(), json);
+    }
+}

@@ -1,0 +1,149 @@
+//! gRPC client of one robot agent: lazy channel, bearer token, bounded calls.
+
+use std::time::Duration;
+
+use painter_proto::v1::robot_agent_client::RobotAgentClient;
+use painter_proto::v1::{
+    AbortRequest, DrawEvent, DrawRequest, GetDrawingRequest, GetDrawingResponse, InfoRequest,
+    InfoResponse,
+};
+use tonic::metadata::{AsciiMetadataValue, MetadataValue};
+use tonic::service::Interceptor;
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::{Channel, Endpoint};
+
+use super::{AgentState, CanvasView, InfoSummary};
+
+#[derive(Debug, thiserror::Error)]
+pub enum AgentError {
+    #[error("invalid robot address {0:?}")]
+    Address(String),
+    #[error("robot did not answer within {0:?}")]
+    Timeout(Duration),
+    #[error("robot answered {}: {}", .0.code(), .0.message())]
+    Status(tonic::Status),
+}
+
+impl AgentError {
+    pub fn status(&self) -> Option<&tonic::Status> {
+        match self {
+            AgentError::Status(s) => Some(s),
+            _ => None,
+        }
+    }
+}
+
+/// Adds `authorization: Bearer <token>` when the robot has a token.
+#[derive(Debug, Clone)]
+pub struct Bearer(Option<AsciiMetadataValue>);
+
+impl Interceptor for Bearer {
+    fn call(&mut self, mut req: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
+        if let Some(v) = &self.0 {
+            req.metadata_mut().insert("authorization", v.clone());
+        }
+        Ok(req)
+    }
+}
+
+pub type Grpc = RobotAgentClient<InterceptedService<Channel, Bearer>>;
+
+/// A cloneable client: clones share one HTTP/2 connection.
+#[derive(Debug, Clone)]
+pub struct AgentClient {
+    grpc: Grpc,
+    timeout: Duration,
+    has_token: bool,
+}
+
+impl AgentClient {
+    pub fn new(address: &str, token: Option<&str>, timeout: Duration) -> Result<Self, AgentError> {
+        let endpoint = Endpoint::from_shared(address.to_string())
+            .map_err(|_| AgentError::Address(address.to_string()))?
+            .connect_timeout(timeout)
+            // Keepalives turn a cut network into a stream error instead of a silent hang.
+            .http2_keep_alive_interval(Duration::from_secs(2))
+            .keep_alive_timeout(Duration::from_secs(3))
+            .keep_alive_while_idle(true)
+            .tcp_nodelay(true);
+        let bearer = match token {
+            Some(t) => Some(
+                MetadataValue::try_from(format!("Bearer {t}"))
+                    .map_err(|_| AgentError::Address(address.to_string()))?,
+            ),
+            None => None,
+        };
+        let grpc = RobotAgentClient::with_interceptor(endpoint.connect_lazy(), Bearer(bearer));
+        Ok(AgentClient { grpc, timeout, has_token: token.is_some() })
+    }
+
+    pub fn has_token(&self) -> bool {
+        self.has_token
+    }
+
+    async fn bounded<T>(
+        &self,
+        fut: impl std::future::Future<Output = Result<tonic::Response<T>, tonic::Status>>,
+    ) -> Result<T, AgentError> {
+        match tokio::time::timeout(self.timeout, fut).await {
+            Ok(Ok(r)) => Ok(r.into_inner()),
+            Ok(Err(s)) => Err(AgentError::Status(s)),
+            Err(_) => Err(AgentError::Timeout(self.timeout)),
+        }
+    }
+
+    pub async fn info_raw(&self) -> Result<InfoResponse, AgentError> {
+        let mut g = self.grpc.clone();
+        self.bounded(g.info(InfoRequest {})).await
+    }
+
+    pub async fn info(&self) -> Result<InfoSummary, AgentError> {
+        let i = self.info_raw().await?;
+        let state = match i.state() {
+            painter_proto::v1::AgentState::Idle => AgentState::Idle,
+            painter_proto::v1::AgentState::Busy => AgentState::Busy,
+            painter_proto::v1::AgentState::Fault => AgentState::Fault,
+            painter_proto::v1::AgentState::Unspecified => AgentState::Unknown,
+        };
+        Ok(InfoSummary {
+            state,
+            current_job: (!i.current_job_id.is_empty()).then(|| i.current_job_id.clone()),
+            canvas: CanvasView { width_mm: i.canvas_width_mm, height_mm: i.canvas_height_mm },
+            model: i.model,
+            driver: i.driver,
+            robot_id: i.robot_id,
+            calibrated: i.calibrated,
+            fault: (!i.fault.is_empty()).then_some(i.fault),
+        })
+    }
+
+    pub async fn abort(&self, job_id: &str, reason: &str) -> Result<bool, AgentError> {
+        let mut g = self.grpc.clone();
+        let r = self
+            .bounded(
+                g.abort(AbortRequest { job_id: job_id.to_string(), reason: reason.to_string() }),
+            )
+            .await?;
+        Ok(r.aborted)
+    }
+
+    pub async fn get_drawing(&self, job_id: &str) -> Result<GetDrawingResponse, AgentError> {
+        let mut g = self.grpc.clone();
+        self.bounded(g.get_drawing(GetDrawingRequest { job_id: job_id.to_string() })).await
+    }
+
+    /// Starts a drawing; the agent validates and plans it before answering, so the first
+    /// answer may take a while (bounded by `first_answer`).
+    pub async fn draw(
+        &self,
+        req: DrawRequest,
+        first_answer: Duration,
+    ) -> Result<tonic::Streaming<DrawEvent>, AgentError> {
+        let mut g = self.grpc.clone();
+        match tokio::time::timeout(first_answer, g.draw(req)).await {
+            Ok(Ok(r)) => Ok(r.into_inner()),
+            Ok(Err(s)) => Err(AgentError::Status(s)),
+            Err(_) => Err(AgentError::Timeout(first_answer)),
+        }
+    }
+}

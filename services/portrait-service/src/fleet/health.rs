@@ -1,0 +1,54 @@
+//! Periodic health checks: every robot's Info, so the dispatcher sees who is idle and alive.
+
+use std::time::Duration;
+
+use tokio_util::sync::CancellationToken;
+
+use super::Fleet;
+
+/// Checks every robot once; returns how many answered.
+pub async fn check_all(fleet: &Fleet) -> usize {
+    let checks = fleet.ids().into_iter().filter_map(|id| {
+        let client = fleet.client(&id)?;
+        Some(async move { (id, client.info().await) })
+    });
+    let results = futures::future::join_all(checks).await;
+    let mut ok = 0;
+    for (id, r) in results {
+        match r {
+            Ok(info) => {
+                ok += 1;
+                if fleet.record_ok(&id, &info) {
+                    tracing::info!(robot = %id, "robot answers again; healthy");
+                }
+            }
+            Err(e) => {
+                if fleet.record_failure(&id, &e.to_string()) {
+                    tracing::warn!(robot = %id, error = %e, "robot unhealthy");
+                }
+            }
+        }
+    }
+    ok
+}
+
+/// Runs [`check_all`] every `interval` until `stop`; `wake` is notified when a robot may
+/// have become available so the dispatcher looks again.
+pub async fn health_loop(
+    fleet: Fleet,
+    interval: Duration,
+    stop: CancellationToken,
+    wake: std::sync::Arc<tokio::sync::Notify>,
+) {
+    let mut tick = tokio::time::interval(interval);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        tokio::select! {
+            _ = stop.cancelled() => return,
+            _ = tick.tick() => {}
+        }
+        if check_all(&fleet).await > 0 {
+            wake.notify_one();
+        }
+    }
+}

@@ -1,0 +1,334 @@
+//! The robot fleet: registered agents, their health and availability, and gRPC clients.
+//!
+//! The fleet is the in-memory view the dispatcher decides on; the store only remembers which
+//! agents are registered. A robot is *available* when its last health check answered, the
+//! agent reported itself idle, and this service has not handed it a job since.
+
+mod client;
+mod health;
+
+pub use client::{AgentClient, AgentError};
+pub use health::{check_all, health_loop};
+
+use std::collections::HashMap;
+use std::sync::{Arc, RwLock};
+
+use serde::Serialize;
+
+use crate::store::now_ms;
+
+/// Health and state of one robot as the service last saw it.
+#[derive(Debug, Clone, Serialize)]
+pub struct RobotView {
+    pub id: String,
+    pub address: String,
+    /// `idle`, `drawing` (a job of ours), `busy` (the agent says so), `fault`, `unhealthy`
+    /// (no answer), `unknown` (not checked yet).
+    pub state: String,
+    pub healthy: bool,
+    pub current_job: Option<String>,
+    pub canvas: Option<CanvasView>,
+    pub model: Option<String>,
+    pub driver: Option<String>,
+    pub agent_robot_id: Option<String>,
+    pub calibrated: Option<bool>,
+    pub fault: Option<String>,
+    pub last_seen_at: Option<String>,
+    pub last_error: Option<String>,
+    pub consecutive_failures: u32,
+    pub source: String,
+    pub has_token: bool,
+}
+
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct CanvasView {
+    pub width_mm: f64,
+    pub height_mm: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AgentState {
+    Unknown,
+    Idle,
+    Busy,
+    Fault,
+}
+
+#[derive(Debug)]
+struct Robot {
+    id: String,
+    address: String,
+    source: String,
+    client: AgentClient,
+    healthy: bool,
+    checked: bool,
+    agent_state: AgentState,
+    agent_job: Option<String>,
+    /// The job this service is drawing on it (set before the Draw call).
+    local_job: Option<String>,
+    canvas: Option<CanvasView>,
+    model: Option<String>,
+    driver: Option<String>,
+    agent_robot_id: Option<String>,
+    calibrated: Option<bool>,
+    fault: Option<String>,
+    last_seen_ms: Option<i64>,
+    last_error: Option<String>,
+    failures: u32,
+    last_dispatch_ms: i64,
+}
+
+impl Robot {
+    fn view(&self) -> RobotView {
+        let state = if !self.checked {
+            "unknown"
+        } else if !self.healthy {
+            "unhealthy"
+        } else if self.local_job.is_some() {
+            "drawing"
+        } else {
+            match self.agent_state {
+                AgentState::Idle => "idle",
+                AgentState::Busy => "busy",
+                AgentState::Fault => "fault",
+                AgentState::Unknown => "unknown",
+            }
+        };
+        RobotView {
+            id: self.id.clone(),
+            address: self.address.clone(),
+            state: state.to_string(),
+            healthy: self.healthy,
+            current_job: self.local_job.clone().or_else(|| self.agent_job.clone()),
+            canvas: self.canvas,
+            model: self.model.clone(),
+            driver: self.driver.clone(),
+            agent_robot_id: self.agent_robot_id.clone(),
+            calibrated: self.calibrated,
+            fault: self.fault.clone(),
+            last_seen_at: self.last_seen_ms.map(crate::api::rfc3339),
+            last_error: self.last_error.clone(),
+            consecutive_failures: self.failures,
+            source: self.source.clone(),
+            has_token: self.client.has_token(),
+        }
+    }
+
+    fn available(&self) -> bool {
+        self.checked
+            && self.healthy
+            && self.agent_state == AgentState::Idle
+            && self.local_job.is_none()
+            && self.canvas.is_some()
+    }
+}
+
+/// A robot the dispatcher may use now.
+#[derive(Debug, Clone)]
+pub struct Candidate {
+    pub id: String,
+    pub canvas: CanvasView,
+    pub last_dispatch_ms: i64,
+}
+
+/// The registry of robots; cheap to clone.
+#[derive(Debug, Clone, Default)]
+pub struct Fleet {
+    robots: Arc<RwLock<HashMap<String, Robot>>>,
+    rpc_timeout: std::time::Duration,
+}
+
+/// What an Info call told us.
+#[derive(Debug, Clone)]
+pub struct InfoSummary {
+    pub state: AgentState,
+    pub current_job: Option<String>,
+    pub canvas: CanvasView,
+    pub model: String,
+    pub driver: String,
+    pub robot_id: String,
+    pub calibrated: bool,
+    pub fault: Option<String>,
+}
+
+impl Fleet {
+    pub fn new(rpc_timeout: std::time::Duration) -> Self {
+        Fleet { robots: Arc::default(), rpc_timeout }
+    }
+
+    fn write(&self) -> std::sync::RwLockWriteGuard<'_, HashMap<String, Robot>> {
+        // A panic while holding the lock leaves plain data behind: keep going with it.
+        self.robots.write().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn read(&self) -> std::sync::RwLockReadGuard<'_, HashMap<String, Robot>> {
+        self.robots.read().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Adds (or replaces the client of) a robot.
+    pub fn add(
+        &self,
+        id: &str,
+        address: &str,
+        token: Option<&str>,
+        source: &str,
+    ) -> Result<(), AgentError> {
+        let client = AgentClient::new(address, token, self.rpc_timeout)?;
+        let mut map = self.write();
+        let prev = map.remove(id);
+        let mut robot = Robot {
+            id: id.to_string(),
+            address: address.to_string(),
+            source: source.to_string(),
+            client,
+            healthy: false,
+            checked: false,
+            agent_state: AgentState::Unknown,
+            agent_job: None,
+            local_job: None,
+            canvas: None,
+            model: None,
+            driver: None,
+            agent_robot_id: None,
+            calibrated: None,
+            fault: None,
+            last_seen_ms: None,
+            last_error: None,
+            failures: 0,
+            last_dispatch_ms: 0,
+        };
+        if let Some(p) = prev {
+            robot.local_job = p.local_job;
+            robot.last_dispatch_ms = p.last_dispatch_ms;
+        }
+        map.insert(id.to_string(), robot);
+        Ok(())
+    }
+
+    pub fn remove(&self, id: &str) -> bool {
+        self.write().remove(id).is_some()
+    }
+
+    pub fn contains(&self, id: &str) -> bool {
+        self.read().contains_key(id)
+    }
+
+    pub fn id_for_address(&self, address: &str) -> Option<String> {
+        self.read().values().find(|r| r.address == address).map(|r| r.id.clone())
+    }
+
+    pub fn client(&self, id: &str) -> Option<AgentClient> {
+        self.read().get(id).map(|r| r.client.clone())
+    }
+
+    pub fn views(&self) -> Vec<RobotView> {
+        let mut v: Vec<RobotView> = self.read().values().map(Robot::view).collect();
+        v.sort_by(|a, b| a.id.cmp(&b.id));
+        v
+    }
+
+    pub fn view(&self, id: &str) -> Option<RobotView> {
+        self.read().get(id).map(Robot::view)
+    }
+
+    pub fn ids(&self) -> Vec<String> {
+        self.read().keys().cloned().collect()
+    }
+
+    /// Robots the dispatcher may hand a job now.
+    pub fn candidates(&self) -> Vec<Candidate> {
+        self.read()
+            .values()
+            .filter(|r| r.available())
+            .filter_map(|r| {
+                Some(Candidate {
+                    id: r.id.clone(),
+                    canvas: r.canvas?,
+                    last_dispatch_ms: r.last_dispatch_ms,
+                })
+            })
+            .collect()
+    }
+
+    /// Canvases of every robot that ever answered (a job no canvas fits cannot be drawn).
+    pub fn known_canvases(&self) -> Vec<CanvasView> {
+        self.read().values().filter_map(|r| r.canvas).collect()
+    }
+
+    /// Marks the robot as drawing `job` for us; false when it is not available any more.
+    pub fn reserve(&self, id: &str, job: &str) -> bool {
+        let mut map = self.write();
+        match map.get_mut(id) {
+            Some(r) if r.available() => {
+                r.local_job = Some(job.to_string());
+                r.last_dispatch_ms = now_ms();
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// The robot is no longer drawing `job` for us. Its agent state goes back to unknown
+    /// until the next health check says idle, so nothing is sent to a robot still stopping.
+    pub fn release(&self, id: &str, job: &str) {
+        if let Some(r) = self.write().get_mut(id) {
+            if r.local_job.as_deref() == Some(job) {
+                r.local_job = None;
+                r.agent_state = AgentState::Unknown;
+            }
+        }
+    }
+
+    /// The job this service is drawing on the robot.
+    pub fn local_job(&self, id: &str) -> Option<String> {
+        self.read().get(id).and_then(|r| r.local_job.clone())
+    }
+
+    pub fn record_ok(&self, id: &str, info: &InfoSummary) -> bool {
+        let mut map = self.write();
+        let Some(r) = map.get_mut(id) else { return false };
+        let was_unhealthy = r.checked && !r.healthy;
+        r.checked = true;
+        r.healthy = true;
+        r.agent_state = info.state;
+        r.agent_job = info.current_job.clone();
+        r.canvas = Some(info.canvas);
+        r.model = Some(info.model.clone());
+        r.driver = Some(info.driver.clone());
+        r.agent_robot_id = Some(info.robot_id.clone());
+        r.calibrated = Some(info.calibrated);
+        r.fault = info.fault.clone();
+        r.last_seen_ms = Some(now_ms());
+        r.last_error = None;
+        r.failures = 0;
+        was_unhealthy
+    }
+
+    /// A call failed: the robot is unhealthy until it answers again.
+    pub fn record_failure(&self, id: &str, error: &str) -> bool {
+        let mut map = self.write();
+        let Some(r) = map.get_mut(id) else { return false };
+        let was_healthy = r.healthy || !r.checked;
+        r.checked = true;
+        r.healthy = false;
+        r.agent_state = AgentState::Unknown;
+        r.last_error = Some(error.to_string());
+        r.failures = r.failures.saturating_add(1);
+        was_healthy
+    }
+
+    /// Robots per displayed state, for metrics.
+    pub fn state_counts(&self) -> Vec<(String, i64)> {
+        let mut counts: HashMap<String, i64> =
+            ["idle", "drawing", "busy", "fault", "unhealthy", "unknown"]
+                .into_iter()
+                .map(|s| (s.to_string(), 0))
+                .collect();
+        for v in self.views() {
+            *counts.entry(v.state).or_default() += 1;
+        }
+        let mut out: Vec<(String, i64)> = counts.into_iter().collect();
+        out.sort();
+        out
+    }
+}
