@@ -1,0 +1,22 @@
+# portrait-service + two simulated robot agents. `docker compose up --build`, then
+# open http://localhost:8080/. Set GEMINI_API_KEY in the environment to use Gemini.
+services:
+  agent-1:
+    build: { context: ., dockerfile: deploy/Dockerfile }
+    command: ["robot-agent", "serve", "--listen", "0.0.0.0:50051", "--driver", "sim", "--robot-id", "sim-1"]
+  agent-2:
+    build: { context: ., dockerfile: deploy/Dockerfile }
+    command: ["robot-agent", "serve", "--listen", "0.0.0.0:50051", "--driver", "sim", "--robot-id", "sim-2"]
+  portrait-service:
+    build: { context: ., dockerfile: deploy/Dockerfile }
+    command: ["portrait-service", "serve", "--listen", "0.0.0.0:8080",
+              "--database", "sqlite:///var/lib/painter/painter.db",
+              "--robot", "http://agent-1:50051", "--robot", "http://agent-2:50051"]
+    environment:
+      GEMINI_API_KEY: ${GEMINI_API_KEY:-}
+      RUST_LOG: info
+    ports: ["8080:8080"]
+    volumes: ["painter-data:/var/lib/painter"]
+    depends_on: [agent-1, agent-2]
+volumes:
+  painter-data: {}
