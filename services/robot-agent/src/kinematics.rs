@@ -414,6 +414,6 @@ mod tests {
         assert!((arm.wrap_joint(0, 0.1, 6.0).unwrap() - 0.1).abs() < 1e-12);
         // The elbow is limited to ±π: no 2π shift allowed there.
         assert!(arm.wrap_joint(2, 3.0, 3.0).is_some());
-        assert!(UrArm::arm95(0.0).wrap_joint(0, 3.1415, 3.1).is_none());
+        assert!(UrArm::arm95(0.0).wrap_joint(0, 3.1405, 3.1).is_none());
     }
 }

@@ -235,7 +235,10 @@ impl From<CalibrationError> for MotionError {
 /// Grid spacing of pen-down, travel and approach paths (m).
 const DS_TRACE: f64 = 0.004;
 const DS_TRAVEL: f64 = 0.010;
-const DS_APPROACH: f64 = 0.005;
+/// Largest blend radius of pen-up corners (mm).
+const AIR_BLEND_MM: f64 = 15.0;
+/// Within this distance above the board the pen moves at the approach speed (mm).
+const APPROACH_ZONE_MM: f64 = 6.0;
 /// Planning margins: the timing pass aims this far inside the limits the samples are checked
 /// against, absorbing the discretisation of the path grid.
 const VEL_MARGIN: f64 = 0.95;
@@ -278,14 +281,29 @@ struct Piece {
     end: usize, // exclusive
     phase: Phase,
     stroke: usize,
-    cap: f64,
+}
+
+/// A pen-up polyline and the role of each of its segments.
+struct AirMove {
+    points: Vec<Vector3<f64>>,
+    roles: Vec<Phase>,
+}
+
+/// Running totals of one `plan` call.
+#[derive(Debug, Default)]
+struct Estimates {
+    lower_bound: f64,
+    stop_and_go: f64,
+    pen_down_m: f64,
+    pen_up_m: f64,
+    ik_s: f64,
 }
 
 /// Reusable scratch buffers of one `plan` call.
 #[derive(Default)]
 struct Buffers {
     s: Vec<f64>,
-    p: Vec<Vector3<f64>>,
+    cap: Vec<f64>,
     kappa: Vec<f64>,
     source: Vec<u32>,
     q: Vec<Joints>,
@@ -616,29 +634,23 @@ impl MotionPlanner {
         let settings = self.settings(pen)?;
         self.validate_input(strokes, home_mm)?;
         let mut b = Buffers::default();
-        let mut ik_time = 0.0;
-        let mut lower_bound = 0.0;
-        let mut stop_and_go = 0.0;
-        let mut pen_down_len = 0.0;
-        let mut pen_up_len = 0.0;
-        let a_tan = self.timing.tool_accel * std::f64::consts::FRAC_1_SQRT_2;
+        let mut est = Estimates::default();
         let lift = settings.lift_mm;
         let press = settings.press_mm;
+        let n_strokes = strokes.len();
 
         let home_up = self.board.point(home_mm, -lift);
         let t_ik = Instant::now();
         let home_sol = self
             .solve(&home_up, &self.home_q)
             .map_err(|e| self.ik_error(e, &home_up, 0, 0, Phase::Home))?;
-        ik_time += t_ik.elapsed().as_secs_f64();
+        est.ik_s += t_ik.elapsed().as_secs_f64();
         let mut q_prev = home_sol.q;
-        let mut cur_up = home_up;
-
-        // Per stroke: travel (if needed), lower, trace runs, lift. Then return home.
-        let n_strokes = strokes.len();
-        let mut stroke_piece_range = Vec::with_capacity(n_strokes);
+        // Grid indices where lowering onto each stroke starts and lifting off it ends.
+        let mut touch = vec![0usize; n_strokes];
+        let mut leave = vec![0usize; n_strokes];
+        let mut prev: Option<(usize, usize, Vector3<f64>, Vector3<f64>)> = None;
         for (si, stroke) in strokes.iter().enumerate() {
-            // Board points of the stroke with consecutive duplicates removed.
             b.pts.clear();
             b.idx.clear();
             for (pi, mm) in stroke.iter().enumerate() {
@@ -649,115 +661,45 @@ impl MotionPlanner {
                 }
             }
             let first_up = self.board.point(stroke[0], -lift);
-            let first_piece = b.pieces.len();
-            let travel = (first_up - cur_up).norm();
-            if travel > 1e-7 {
-                let mut grid = std::mem::take(&mut b.grid);
-                toolpath::line_grid(cur_up, first_up, DS_TRAVEL, 0, &mut grid);
-                self.push_piece(
-                    &mut b,
-                    &grid,
-                    Phase::Travel,
-                    si,
-                    settings.travel,
-                    &mut q_prev,
-                    &mut ik_time,
-                    None,
-                )?;
-                b.grid = grid;
-                lower_bound += travel / settings.travel;
-                stop_and_go += timing::trapezoid_time(travel, settings.travel, a_tan);
-                pen_up_len += travel;
-            }
-            let approach = (lift + press) * 1e-3;
-            let mut grid = std::mem::take(&mut b.grid);
-            toolpath::line_grid(first_up, b.pts[0], DS_APPROACH, 0, &mut grid);
-            self.push_piece(
+            let first_down = b.pts[0];
+            let air = match prev {
+                None => AirMove {
+                    points: vec![home_up, first_up, first_down],
+                    roles: vec![Phase::Travel, Phase::Lower],
+                },
+                Some((_, _, down, up)) => AirMove {
+                    points: vec![down, up, first_up, first_down],
+                    roles: vec![Phase::Lift, Phase::Travel, Phase::Lower],
+                },
+            };
+            let prev_stroke = prev.map(|p| (p.0, p.1));
+            let (t_idx, l_idx) = self.push_air(
                 &mut b,
-                &grid,
-                Phase::Lower,
-                si,
-                self.approach_speed,
+                &air,
+                prev_stroke,
+                Some(si),
+                &settings,
                 &mut q_prev,
-                &mut ik_time,
-                None,
+                &mut est,
             )?;
-            lower_bound += 2.0 * approach / self.approach_speed;
-            stop_and_go += 2.0 * timing::trapezoid_time(approach, self.approach_speed, a_tan);
-            pen_up_len += 2.0 * approach;
+            touch[si] = t_idx;
+            if let (Some((pk, _, _, _)), Some(l)) = (prev, l_idx) {
+                leave[pk] = l;
+            }
             if b.pts.len() > 1 {
-                let mut radii = std::mem::take(&mut b.radii);
-                toolpath::auto_radii(&b.pts, settings.blend_mm, self.blend_tol_mm, &mut radii);
-                toolpath::validate_radii(&b.pts, &radii).map_err(|e| blend_error(si, &b.idx, e))?;
-                let mut runs = std::mem::take(&mut b.runs);
-                toolpath::runs(&b.pts, &radii, &mut runs);
-                let pts = std::mem::take(&mut b.pts);
-                for &(a, z) in &runs {
-                    toolpath::blended_grid(&pts, &radii, a, z, DS_TRACE, &mut grid);
-                    // Map grid sources back to the caller's point indices.
-                    for s in grid.source.iter_mut() {
-                        *s = b.idx[*s as usize] as u32;
-                    }
-                    pen_down_len += grid.length();
-                    self.push_piece(
-                        &mut b,
-                        &grid,
-                        Phase::Trace,
-                        si,
-                        settings.draw,
-                        &mut q_prev,
-                        &mut ik_time,
-                        None,
-                    )?;
-                }
-                for w in pts.windows(2) {
-                    stop_and_go +=
-                        timing::trapezoid_time((w[1] - w[0]).norm(), settings.draw, a_tan);
-                }
-                lower_bound +=
-                    pts.windows(2).map(|w| (w[1] - w[0]).norm()).sum::<f64>() / settings.draw;
-                b.pts = pts;
-                b.runs = runs;
-                b.radii = radii;
+                self.push_trace(&mut b, si, &settings, &mut q_prev, &mut est)?;
             }
-            let last_mm = stroke[stroke.len() - 1];
-            let last_up = self.board.point(last_mm, -lift);
-            let last_down = *b.pts.last().expect("non-empty stroke");
             let last_idx = stroke.len() - 1;
-            toolpath::line_grid(last_down, last_up, DS_APPROACH, last_idx, &mut grid);
-            self.push_piece(
-                &mut b,
-                &grid,
-                Phase::Lift,
-                si,
-                self.approach_speed,
-                &mut q_prev,
-                &mut ik_time,
-                None,
-            )?;
-            b.grid = grid;
-            cur_up = last_up;
-            stroke_piece_range.push((first_piece, b.pieces.len()));
+            let last_down = *b.pts.last().expect("non-empty stroke");
+            let last_up = self.board.point(stroke[last_idx], -lift);
+            prev = Some((si, last_idx, last_down, last_up));
         }
-        let back = (home_up - cur_up).norm();
-        if back > 1e-7 {
-            let mut grid = std::mem::take(&mut b.grid);
-            toolpath::line_grid(cur_up, home_up, DS_TRAVEL, 0, &mut grid);
-            self.push_piece(
-                &mut b,
-                &grid,
-                Phase::Return,
-                n_strokes - 1,
-                settings.travel,
-                &mut q_prev,
-                &mut ik_time,
-                None,
-            )?;
-            b.grid = grid;
-            lower_bound += back / settings.travel;
-            stop_and_go += timing::trapezoid_time(back, settings.travel, a_tan);
-            pen_up_len += back;
-        }
+        let (pk, plast, down, up) = prev.expect("validated: at least one stroke");
+        let air =
+            AirMove { points: vec![down, up, home_up], roles: vec![Phase::Lift, Phase::Return] };
+        let (_, l_idx) =
+            self.push_air(&mut b, &air, Some((pk, plast)), None, &settings, &mut q_prev, &mut est)?;
+        leave[pk] = l_idx.unwrap_or(b.s.len() - 1);
 
         // Time every piece, then sample the whole drawing at the controller rate.
         let total_grid = b.s.len();
@@ -778,7 +720,7 @@ impl MotionPlanner {
                 &b.kappa[r.clone()],
                 &b.spline,
                 &self.timing,
-                pc.cap,
+                &b.cap[r.clone()],
                 &mut b.profile,
             )
             .map_err(|st| {
@@ -847,15 +789,13 @@ impl MotionPlanner {
             tcp.push([p.x, p.y, p.z]);
             pen_down.push(depth > 0.0);
         }
-        let mut stroke_spans = Vec::with_capacity(n_strokes);
-        for &(a, z) in &stroke_piece_range {
-            // Pieces a..z of the stroke: sample range from the first sample at/after its start.
-            let ta = piece_t0[a];
-            let tz = piece_t0[z];
-            let sa = (ta / self.dt).ceil() as usize;
-            let sz = ((tz / self.dt).ceil() as usize).min(n_samples);
-            stroke_spans.push((sa.min(sz), sz));
-        }
+        let sample_at = |gi: usize| ((b.t[gi] / self.dt).round() as usize).min(n_samples);
+        let stroke_spans: Vec<(usize, usize)> = (0..n_strokes)
+            .map(|k| {
+                let (a, z) = (sample_at(touch[k]), sample_at(leave[k]));
+                (a.min(z), z)
+            })
+            .collect();
         let traj = Trajectory {
             model: self.model_name().to_string(),
             dt_s: self.dt,
@@ -864,14 +804,14 @@ impl MotionPlanner {
             pen_down,
             stroke_spans,
             duration_s: (n_samples - 1) as f64 * self.dt,
-            lower_bound_s: lower_bound,
-            stop_and_go_s: stop_and_go,
+            lower_bound_s: est.lower_bound,
+            stop_and_go_s: est.stop_and_go,
             board: self.board_frame(),
             planning_ms: 0.0,
-            ik_ms: ik_time * 1e3,
+            ik_ms: est.ik_s * 1e3,
             pen_down_s,
-            pen_down_mm: pen_down_len * 1e3,
-            pen_up_mm: pen_up_len * 1e3,
+            pen_down_mm: est.pen_down_m * 1e3,
+            pen_up_mm: est.pen_up_m * 1e3,
             branch: self.branch,
         };
         safety::check_samples(&self.arm, &self.limits, &traj).map_err(|v| {
@@ -894,46 +834,213 @@ impl MotionPlanner {
         Ok(traj)
     }
 
+    /// A pen-up move (lift, travel at lift height, lower) as one blended polyline: corners in
+    /// the air are rounded (radius ≤ half of each neighbouring segment), the ends on the board
+    /// are at rest. Returns the grid index where lowering starts and where lifting ends.
+    fn push_air(
+        &self,
+        b: &mut Buffers,
+        air: &AirMove,
+        prev: Option<(usize, usize)>,
+        next: Option<usize>,
+        st: &Settings,
+        q_prev: &mut Joints,
+        est: &mut Estimates,
+    ) -> Result<(usize, Option<usize>), MotionError> {
+        // Drop zero-length segments (a stroke starting where the last ended).
+        let mut pts: Vec<Vector3<f64>> = Vec::with_capacity(4);
+        let mut roles: Vec<Phase> = Vec::with_capacity(3);
+        pts.push(air.points[0]);
+        for (i, p) in air.points.iter().enumerate().skip(1) {
+            if (p - pts[pts.len() - 1]).norm() > 1e-9 {
+                pts.push(*p);
+                roles.push(air.roles[i - 1]);
+            }
+        }
+        let locate = |source: usize| -> (Phase, usize, usize) {
+            let role = roles.get(source).copied().unwrap_or(Phase::Travel);
+            match (role, prev, next) {
+                (Phase::Lift | Phase::Return, Some((s, p)), _) => (role, s, p),
+                (_, _, Some(s)) => (role, s, 0),
+                (_, Some((s, p)), None) => (role, s, p),
+                _ => (role, 0, 0),
+            }
+        };
+        let stroke_of_piece = next.or(prev.map(|p| p.0)).unwrap_or(0);
+        if pts.len() < 2 {
+            return Ok((b.s.len().saturating_sub(1), Some(b.s.len().saturating_sub(1))));
+        }
+        let mut radii = std::mem::take(&mut b.radii);
+        toolpath::auto_radii(&pts, AIR_BLEND_MM.min(st.lift_mm), st.lift_mm, &mut radii);
+        toolpath::validate_radii(&pts, &radii).map_err(|e| {
+            let (_, s, p) = locate(e.point());
+            blend_error(s, &[p], e)
+        })?;
+        let mut runs = std::mem::take(&mut b.runs);
+        toolpath::runs(&pts, &radii, &mut runs);
+        let mut grid = std::mem::take(&mut b.grid);
+        let zone = -APPROACH_ZONE_MM * 1e-3;
+        let mut touch = None;
+        let mut leave = None;
+        for &(a, z) in &runs {
+            toolpath::blended_grid(&pts, &radii, a, z, DS_TRAVEL, &mut grid);
+            let start = b.s.len();
+            let phase = locate(grid.source[grid.len() / 2] as usize).0;
+            self.push_grid(b, &grid, phase, stroke_of_piece, &locate, q_prev, est, |p| {
+                if (p - self.board.origin).dot(&self.board.normal) > zone {
+                    self.approach_speed
+                } else {
+                    st.travel
+                }
+            })?;
+            for gi in start..b.s.len() {
+                let role = roles.get(b.source[gi] as usize).copied();
+                if role == Some(Phase::Lower) && touch.is_none() {
+                    touch = Some(gi);
+                }
+                if role == Some(Phase::Lift) {
+                    leave = Some(gi);
+                }
+            }
+            // Stop-and-go at travel speed even near the board: an optimistic baseline.
+            self.stop_and_go_estimate(b, start, &pts, |_| st.travel, est);
+        }
+        for (i, w) in pts.windows(2).enumerate() {
+            let len = (w[1] - w[0]).norm();
+            est.pen_up_m += len;
+            est.lower_bound += if roles[i] == Phase::Travel || roles[i] == Phase::Return {
+                len / st.travel
+            } else {
+                let near = (APPROACH_ZONE_MM * 1e-3).min(len);
+                near / self.approach_speed + (len - near) / st.travel
+            };
+        }
+        b.grid = grid;
+        b.radii = radii;
+        b.runs = runs;
+        Ok((touch.unwrap_or(b.s.len() - 1), leave))
+    }
+
+    /// The pen-down part of a stroke (b.pts / b.idx hold its deduplicated board points).
+    fn push_trace(
+        &self,
+        b: &mut Buffers,
+        si: usize,
+        st: &Settings,
+        q_prev: &mut Joints,
+        est: &mut Estimates,
+    ) -> Result<(), MotionError> {
+        let mut radii = std::mem::take(&mut b.radii);
+        toolpath::auto_radii(&b.pts, st.blend_mm, self.blend_tol_mm, &mut radii);
+        toolpath::validate_radii(&b.pts, &radii).map_err(|e| blend_error(si, &b.idx, e))?;
+        let mut runs = std::mem::take(&mut b.runs);
+        toolpath::runs(&b.pts, &radii, &mut runs);
+        let pts = std::mem::take(&mut b.pts);
+        let idx = std::mem::take(&mut b.idx);
+        let mut grid = std::mem::take(&mut b.grid);
+        let locate = |source: usize| (Phase::Trace, si, source);
+        for &(a, z) in &runs {
+            toolpath::blended_grid(&pts, &radii, a, z, DS_TRACE, &mut grid);
+            for s in grid.source.iter_mut() {
+                *s = idx[*s as usize] as u32;
+            }
+            est.pen_down_m += grid.length();
+            let start = b.s.len();
+            self.push_grid(b, &grid, Phase::Trace, si, &locate, q_prev, est, |_| st.draw)?;
+            // Stop-and-go segments in deduplicated indices: map back through `idx`.
+            for g in &mut b.source[start..] {
+                *g = idx.partition_point(|&v| v < *g as usize) as u32;
+            }
+            self.stop_and_go_estimate(b, start, &pts, |_| st.draw, est);
+            for (g, v) in b.source[start..].iter_mut().zip(grid.source.iter()) {
+                *g = *v;
+            }
+        }
+        est.lower_bound += pts.windows(2).map(|w| (w[1] - w[0]).norm()).sum::<f64>() / st.draw;
+        b.pts = pts;
+        b.idx = idx;
+        b.grid = grid;
+        b.radii = radii;
+        b.runs = runs;
+        Ok(())
+    }
+
+    /// Adds the stop-and-go time of the polyline segments covered by the grid points from
+    /// `start` (their `source` = segment index into `pts`): each segment rest to rest, as slow as
+    /// the slower of its Cartesian trapezoid and the slowest joint's trapezoid over the joint
+    /// displacement the segment needs.
+    fn stop_and_go_estimate(
+        &self,
+        b: &Buffers,
+        start: usize,
+        pts: &[Vector3<f64>],
+        cap: impl Fn(usize) -> f64,
+        est: &mut Estimates,
+    ) {
+        let a_tan = self.timing.tool_accel * std::f64::consts::FRAC_1_SQRT_2;
+        let end = b.s.len();
+        let mut seg_start = start;
+        for gi in start + 1..=end {
+            if gi < end && b.source[gi] == b.source[seg_start] {
+                continue;
+            }
+            let last = (gi).min(end - 1);
+            let seg = b.source[seg_start] as usize;
+            let len = if seg + 1 < pts.len() { (pts[seg + 1] - pts[seg]).norm() } else { 0.0 };
+            let mut t = timing::trapezoid_time(len, cap(seg), a_tan);
+            for j in 0..JOINTS {
+                let dq = (b.q[last][j] - b.q[seg_start][j]).abs();
+                t = t.max(timing::trapezoid_time(
+                    dq,
+                    self.limits.velocity[j],
+                    self.limits.acceleration[j],
+                ));
+            }
+            est.stop_and_go += t;
+            seg_start = gi;
+        }
+    }
+
     /// IK on every grid point on the drawing's branch, with continuity and singularity guards,
-    /// appended to the flat buffers as one piece.
-    fn push_piece(
+    /// appended to the flat buffers as one timed piece.
+    fn push_grid(
         &self,
         b: &mut Buffers,
         grid: &PathGrid,
         phase: Phase,
         stroke: usize,
-        cap: f64,
+        locate: &dyn Fn(usize) -> (Phase, usize, usize),
         q_prev: &mut Joints,
-        ik_time: &mut f64,
-        _hint: Option<()>,
+        est: &mut Estimates,
+        cap: impl Fn(&Vector3<f64>) -> f64,
     ) -> Result<(), MotionError> {
         let start = b.s.len();
         let th = &self.thresholds;
         let t = Instant::now();
         for k in 0..grid.len() {
             let p = grid.p[k];
-            let point = grid.source[k] as usize;
-            let sol =
-                self.solve(&p, q_prev).map_err(|e| self.ik_error(e, &p, stroke, point, phase))?;
+            let fail = |make: &dyn Fn(Phase, usize, usize) -> MotionError| {
+                let (ph, s, pt) = locate(grid.source[k] as usize);
+                make(ph, s, pt)
+            };
+            let sol = match self.solve(&p, q_prev) {
+                Ok(s) => s,
+                Err(e) => return Err(fail(&|ph, s, pt| self.ik_error(e, &p, s, pt, ph))),
+            };
             let step = joint_distance(&sol.q, q_prev);
-            if step > MAX_GRID_STEP_RAD {
-                return Err(MotionError::Singularity {
+            let sing = |kind: SingularityKind, value: f64, threshold: f64| {
+                fail(&|phase, stroke, point| MotionError::Singularity {
                     stroke,
                     point,
                     phase,
-                    kind: SingularityKind::BranchSwitch,
-                    value: step,
-                    threshold: MAX_GRID_STEP_RAD,
-                });
-            }
-            let sing = |kind, value, threshold| MotionError::Singularity {
-                stroke,
-                point,
-                phase,
-                kind,
-                value,
-                threshold,
+                    kind,
+                    value,
+                    threshold,
+                })
             };
+            if step > MAX_GRID_STEP_RAD {
+                return Err(sing(SingularityKind::BranchSwitch, step, MAX_GRID_STEP_RAD));
+            }
             if sol.sin5 < th.min_sin_wrist {
                 return Err(sing(SingularityKind::Wrist, sol.sin5, th.min_sin_wrist));
             }
@@ -958,13 +1065,13 @@ impl MotionPlanner {
             }
             *q_prev = sol.q;
             b.q.push(sol.q);
-            b.p.push(p);
             b.s.push(grid.s[k]);
             b.kappa.push(grid.kappa[k]);
             b.source.push(grid.source[k]);
+            b.cap.push(cap(&p));
         }
-        *ik_time += t.elapsed().as_secs_f64();
-        b.pieces.push(Piece { start, end: b.s.len(), phase, stroke, cap });
+        est.ik_s += t.elapsed().as_secs_f64();
+        b.pieces.push(Piece { start, end: b.s.len(), phase, stroke });
         Ok(())
     }
 

@@ -29,6 +29,10 @@ pub struct SplineData {
     /// Hermite cubic of that interval.
     pub dd_start: Vec<Joints>,
     pub dd_end: Vec<Joints>,
+    /// dq/ds and d²q/ds² at the middle of interval k (the cubic's q' is quadratic there, so
+    /// limits checked only at the ends can be exceeded inside).
+    pub m_mid: Vec<Joints>,
+    pub dd_mid: Vec<Joints>,
 }
 
 /// Fills Hermite tangents (non-uniform three-point derivative; one-sided at the ends) and the
@@ -38,6 +42,10 @@ pub fn spline(s: &[f64], q: &[Joints], out: &mut SplineData) {
     out.m.clear();
     out.dd_start.clear();
     out.dd_end.clear();
+    out.m_mid.clear();
+    out.dd_mid.clear();
+    out.m_mid.resize(n, [0.0; JOINTS]);
+    out.dd_mid.resize(n, [0.0; JOINTS]);
     out.m.resize(n, [0.0; JOINTS]);
     out.dd_start.resize(n, [0.0; JOINTS]);
     out.dd_end.resize(n, [0.0; JOINTS]);
@@ -65,6 +73,8 @@ pub fn spline(s: &[f64], q: &[Joints], out: &mut SplineData) {
             let d = (q[k + 1][j] - q[k][j]) / h;
             out.dd_start[k][j] = (6.0 * d - 4.0 * out.m[k][j] - 2.0 * out.m[k + 1][j]) / h;
             out.dd_end[k + 1][j] = (-6.0 * d + 2.0 * out.m[k][j] + 4.0 * out.m[k + 1][j]) / h;
+            out.m_mid[k][j] = 1.5 * d - 0.25 * (out.m[k][j] + out.m[k + 1][j]);
+            out.dd_mid[k][j] = (out.m[k + 1][j] - out.m[k][j]) / h;
         }
     }
 }
@@ -119,14 +129,14 @@ fn u_bounds(rows: &[(f64, f64, f64)], tang: f64) -> (f64, f64) {
     (lo, hi)
 }
 
-/// Times a piece from rest to rest. `kappa` is the path curvature (1/m), `speed_cap` the piece's
-/// own speed limit (m/s, ≤ `lim.speed`).
+/// Times a piece from rest to rest. `kappa` is the path curvature (1/m), `speed_cap` the speed
+/// limit at each grid point (m/s, further capped by `lim.speed`).
 pub fn time_piece(
     s: &[f64],
     kappa: &[f64],
     sp: &SplineData,
     lim: &TimingLimits,
-    speed_cap: f64,
+    speed_cap: &[f64],
     out: &mut Profile,
 ) -> Result<(), Stuck> {
     let n = s.len();
@@ -137,7 +147,6 @@ pub fn time_piece(
     if n < 2 {
         return Ok(());
     }
-    let cap = speed_cap.min(lim.speed);
     let a_tan = lim.tool_accel * std::f64::consts::FRAC_1_SQRT_2;
     let a_cen = a_tan;
     // Maximum velocity curve: speed caps, joint velocity, centripetal, and the joint
@@ -145,6 +154,7 @@ pub fn time_piece(
     let mut xmax = vec![0.0; n];
     let mut bind = vec![None; n];
     for k in 0..n {
+        let cap = speed_cap[k].min(lim.speed);
         let mut x = cap * cap;
         if kappa[k] > 0.0 {
             x = x.min(a_cen / kappa[k]);
@@ -158,7 +168,20 @@ pub fn time_piece(
                     bind[k] = Some(j);
                 }
             }
-            let dd = sp.dd_start[k][j].abs().max(sp.dd_end[k][j].abs());
+            let mut dd = sp.dd_start[k][j].abs().max(sp.dd_end[k][j].abs());
+            for i in [k.saturating_sub(1), k] {
+                if i + 1 < n {
+                    dd = dd.max(sp.dd_mid[i][j].abs());
+                    let mm = sp.m_mid[i][j].abs();
+                    if mm > 0.0 {
+                        let v = lim.velocity[j] / mm;
+                        if v * v < x {
+                            x = v * v;
+                            bind[k] = Some(j);
+                        }
+                    }
+                }
+            }
             if dd > 0.0 {
                 let xa = lim.acceleration[j] / dd;
                 if xa < x {
@@ -171,22 +194,51 @@ pub fn time_piece(
     }
     xmax[0] = 0.0;
     xmax[n - 1] = 0.0;
-    let mut rows = [(0.0, 0.0, 0.0); 2 * JOINTS];
+    let mut rows = [(0.0, 0.0, 0.0); 3 * JOINTS];
     // Backward: the largest x_k from which x_{k+1} can still be reached decelerating.
     let x = &mut out.x;
     x[n - 1] = 0.0;
-    for k in (0..n - 1).rev() {
+    // The largest x_k reachable backwards from x1, or None when no s̈ connects any x_k ≥ 0 to
+    // x1 (x1 is too fast to be entered at all).
+    let back = |k: usize, x1: f64, rows: &mut [(f64, f64, f64); 3 * JOINTS]| -> Option<f64> {
         let h = s[k + 1] - s[k];
-        let x1 = x[k + 1];
         for j in 0..JOINTS {
             let (m0, d0) = (sp.m[k][j], sp.dd_start[k][j]);
             let (m1, d1) = (sp.m[k + 1][j], sp.dd_end[k + 1][j]);
             // x_k = x1 − 2hu at the start; x1 at the end.
-            rows[2 * j] = (m0 - 2.0 * h * d0, d0 * x1, lim.acceleration[j]);
-            rows[2 * j + 1] = (m1, d1 * x1, lim.acceleration[j]);
+            let (mm, dm) = (sp.m_mid[k][j], sp.dd_mid[k][j]);
+            let a = lim.acceleration[j];
+            rows[3 * j] = (m0 - 2.0 * h * d0, d0 * x1, a);
+            rows[3 * j + 1] = (m1, d1 * x1, a);
+            rows[3 * j + 2] = (mm - h * dm, dm * x1, a);
         }
-        let (lo, _) = u_bounds(&rows, a_tan);
-        x[k] = xmax[k].min((x1 - 2.0 * h * lo).max(0.0));
+        let (lo, hi) = u_bounds(rows, a_tan);
+        // x_k ≥ 0 needs u ≤ x1 / 2h.
+        if lo > hi.min(x1 / (2.0 * h)) { None } else { Some(x1 - 2.0 * h * lo) }
+    };
+    for k in (0..n - 1).rev() {
+        let x1 = x[k + 1];
+        let xk = match back(k, x1, &mut rows) {
+            Some(v) => v,
+            None => {
+                // Lower x_{k+1} (bisection) until it can be entered; x = 0 always can.
+                let (mut good, mut bad) = (0.0, x1);
+                for _ in 0..40 {
+                    let mid = 0.5 * (good + bad);
+                    if back(k, mid, &mut rows).is_some() {
+                        good = mid;
+                    } else {
+                        bad = mid;
+                    }
+                    if bad - good <= 1e-6 * x1 {
+                        break;
+                    }
+                }
+                x[k + 1] = good;
+                back(k, good, &mut rows).unwrap_or(0.0)
+            }
+        };
+        x[k] = xmax[k].min(xk.max(0.0));
     }
     // Forward: accelerate as hard as allowed, never above the backward curve.
     x[0] = 0.0;
@@ -196,12 +248,28 @@ pub fn time_piece(
         for j in 0..JOINTS {
             let (m0, d0) = (sp.m[k][j], sp.dd_start[k][j]);
             let (m1, d1) = (sp.m[k + 1][j], sp.dd_end[k + 1][j]);
-            rows[2 * j] = (m0, d0 * x0, lim.acceleration[j]);
-            rows[2 * j + 1] = (m1 + 2.0 * h * d1, d1 * x0, lim.acceleration[j]);
+            let (mm, dm) = (sp.m_mid[k][j], sp.dd_mid[k][j]);
+            let a = lim.acceleration[j];
+            rows[3 * j] = (m0, d0 * x0, a);
+            rows[3 * j + 1] = (m1 + 2.0 * h * d1, d1 * x0, a);
+            rows[3 * j + 2] = (mm + h * dm, dm * x0, a);
         }
         let (_, hi) = u_bounds(&rows, a_tan);
         let fwd = (x0 + 2.0 * h * hi.max(0.0)).max(0.0);
         x[k + 1] = x[k + 1].min(fwd);
+    }
+    if std::env::var("DBG_TOPP").is_ok() {
+        let mut worst: f64 = 0.0;
+        for k in 0..n - 1 {
+            let h = s[k + 1] - s[k];
+            let u = (x[k + 1] - x[k]) / (2.0 * h);
+            for j in 0..JOINTS {
+                let a0 = sp.m[k][j] * u + sp.dd_start[k][j] * x[k];
+                let a1 = sp.m[k + 1][j] * u + sp.dd_end[k + 1][j] * x[k + 1];
+                worst = worst.max(a0.abs().max(a1.abs()) / lim.acceleration[j]);
+            }
+        }
+        eprintln!("DBG worst grid accel ratio {worst:.3}");
     }
     out.t[0] = 0.0;
     for k in 0..n - 1 {
@@ -253,7 +321,7 @@ mod tests {
             tool_accel: 2.0,
         };
         let mut pr = Profile::default();
-        time_piece(&s, &kappa, &sp, &lim, 0.25, &mut pr).unwrap();
+        time_piece(&s, &kappa, &sp, &lim, &vec![0.25; n], &mut pr).unwrap();
         let t = *pr.t.last().unwrap();
         let ideal = trapezoid_time(0.2, 0.25, 2.0 * std::f64::consts::FRAC_1_SQRT_2);
         assert!(t >= ideal * 0.999 && t < ideal * 1.05, "t {t} ideal {ideal}");

@@ -119,3 +119,28 @@ fn outside_canvas_is_invalid_input_with_indices() {
     assert!(matches!(e, MotionError::InvalidPlan { stroke: Some(1), point: Some(1), .. }), "{e}");
     let _ = Phase::Trace;
 }
+
+#[path = "support/portrait.rs"]
+mod portrait;
+
+#[test]
+fn portrait_scale_plan_is_drawable_within_limits() {
+    let p = planner(RobotModel::Arm95);
+    let [w, h] = p.canvas_mm();
+    let plan = portrait::portrait(300, 10_000, w, h, 42);
+    let t = match p.plan(&plan, [0.0, 0.0], &PenOverrides::default()) {
+        Ok(t) => t,
+        Err(e) => {
+            if let Some(s) = e.stroke() {
+                eprintln!("stroke {s}: {:?}", plan[s]);
+            }
+            panic!("{e}");
+        }
+    };
+    eprintln!(
+        "portrait: {:.1} s (pen down {:.1} s), lower bound {:.1} s, stop-and-go {:.1} s, pen-down {:.0} mm, pen-up {:.0} mm",
+        t.duration_s, t.pen_down_s, t.lower_bound_s, t.stop_and_go_s, t.pen_down_mm, t.pen_up_mm
+    );
+    check_limits(&p, &t);
+    assert!(t.stop_and_go_s >= 2.0 * t.duration_s);
+}

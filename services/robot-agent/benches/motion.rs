@@ -1,0 +1,54 @@
+//! Motion benchmarks: full planning of a 300-stroke, 10,000-point portrait-like plan, single
+//! IK and FK calls. Numbers go to docs/bench-notes/motion.md.
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use robot_agent::config::MotionArgs;
+use robot_agent::motion::{MotionPlanner, PenOverrides};
+use std::hint::black_box;
+
+#[path = "../tests/support/portrait.rs"]
+mod portrait;
+use portrait::portrait;
+
+fn bench(c: &mut Criterion) {
+    let planner = MotionPlanner::from_args(&MotionArgs::default()).expect("planner");
+    let [w, h] = planner.canvas_mm();
+    let plan = portrait(300, 10_000, w, h, 42);
+    let t = planner
+        .plan(&plan, [0.0, 0.0], &PenOverrides::default())
+        .expect("bench plan must be drawable");
+    eprintln!(
+        "portrait: {} strokes, {} points, {} samples; duration {:.1} s, pen-down {:.1} s, lower bound {:.1} s, stop-and-go {:.1} s; \
+         pen-down {:.0} mm, pen-up {:.0} mm; ratio to lower bound {:.2}, stop-and-go / blended {:.2}",
+        plan.len(),
+        plan.iter().map(|s| s.len()).sum::<usize>(),
+        t.joints.len(),
+        t.duration_s,
+        t.pen_down_s,
+        t.lower_bound_s,
+        t.stop_and_go_s,
+        t.pen_down_mm,
+        t.pen_up_mm,
+        t.duration_s / t.lower_bound_s,
+        t.stop_and_go_s / t.duration_s
+    );
+    c.bench_function("plan_portrait_300_strokes_10k_points", |b| {
+        b.iter(|| planner.plan(black_box(&plan), [0.0, 0.0], &PenOverrides::default()).unwrap())
+    });
+    let arm = planner.arm().clone();
+    let q = planner.home_joints();
+    let target = arm.fk_dh(&q);
+    let branch = planner.branch();
+    c.bench_function("ik_branch_one_pose", |b| {
+        b.iter(|| arm.ik_branch(black_box(&target), branch, &q).unwrap())
+    });
+    c.bench_function("ik_all_8_branches", |b| b.iter(|| arm.ik_all(black_box(&target), &q)));
+    c.bench_function("fk_tip", |b| b.iter(|| arm.fk_tip(black_box(&q))));
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().sample_size(30);
+    targets = bench
+}
+criterion_main!(benches);
