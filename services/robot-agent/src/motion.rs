@@ -72,6 +72,8 @@ pub struct Trajectory {
     pub pen_up_mm: f64,
     /// The IK branch (0..8) the whole drawing runs on.
     pub branch: u8,
+    /// Path grid points IK was solved on.
+    pub grid_points: usize,
 }
 
 /// Where the pen tip is relative to the board, for the sim's ink rendering.
@@ -303,6 +305,9 @@ struct Estimates {
 #[derive(Default)]
 struct Buffers {
     s: Vec<f64>,
+    p: Vec<Vector3<f64>>,
+    /// dp/ds at each grid point (Hermite tangents of the tip path).
+    pt: Vec<Vector3<f64>>,
     cap: Vec<f64>,
     kappa: Vec<f64>,
     source: Vec<u32>,
@@ -645,6 +650,17 @@ impl MotionPlanner {
             .solve(&home_up, &self.home_q)
             .map_err(|e| self.ik_error(e, &home_up, 0, 0, Phase::Home))?;
         est.ik_s += t_ik.elapsed().as_secs_f64();
+        let c = self.arm.condition_number(&home_sol.q);
+        if c > self.thresholds.max_condition {
+            return Err(MotionError::Singularity {
+                stroke: 0,
+                point: 0,
+                phase: Phase::Home,
+                kind: SingularityKind::Condition,
+                value: c,
+                threshold: self.thresholds.max_condition,
+            });
+        }
         let mut q_prev = home_sol.q;
         // Grid indices where lowering onto each stroke starts and lifting off it ends.
         let mut touch = vec![0usize; n_strokes];
@@ -709,6 +725,8 @@ impl MotionPlanner {
         b.x.resize(total_grid, 0.0);
         b.m.clear();
         b.m.resize(total_grid, [0.0; JOINTS]);
+        b.pt.clear();
+        b.pt.resize(total_grid, Vector3::zeros());
         let mut piece_t0 = Vec::with_capacity(b.pieces.len() + 1);
         let mut clock = 0.0;
         let mut pen_down_s = 0.0;
@@ -743,6 +761,7 @@ impl MotionPlanner {
                 }
             })?;
             piece_t0.push(clock);
+            path_tangents(&b.s[r.clone()], &b.p[r.clone()], &mut b.pt[r.clone()]);
             for (k, i) in r.clone().enumerate() {
                 b.t[i] = clock + b.profile.t[k];
                 b.x[i] = b.profile.x[k];
@@ -758,6 +777,8 @@ impl MotionPlanner {
 
         let n_samples = (clock / self.dt).ceil() as usize + 1;
         let mut joints = Vec::with_capacity(n_samples);
+        let mut tcp = Vec::with_capacity(n_samples);
+        let mut pen_down = Vec::with_capacity(n_samples);
         let mut piece_of_sample = Vec::with_capacity(n_samples);
         let mut pi = 0usize;
         let mut k = b.pieces.first().map(|p| p.start).unwrap_or(0);
@@ -778,16 +799,20 @@ impl MotionPlanner {
                 let s = timing::s_at(&b.s, &b.x, k, tau);
                 timing::hermite(&b.s, &b.q, &b.m, k, s)
             };
-            joints.push(q);
-            piece_of_sample.push(pi as u32);
-        }
-        let mut tcp = Vec::with_capacity(n_samples);
-        let mut pen_down = Vec::with_capacity(n_samples);
-        for q in &joints {
-            let p = self.arm.fk_tip(q);
+            // The tip follows the commanded path: cubic Hermite of the grid positions in s (the
+            // FK of the sampled joints agrees to micrometres; the tests check it).
+            let p = if t >= clock {
+                b.p[pc.end - 1]
+            } else {
+                let tau = (t - b.t[k]).max(0.0);
+                let s = timing::s_at(&b.s, &b.x, k, tau);
+                hermite3(&b.s, &b.p, &b.pt, k, s)
+            };
             let depth = (p - self.board.origin).dot(&self.board.normal);
+            joints.push(q);
             tcp.push([p.x, p.y, p.z]);
             pen_down.push(depth > 0.0);
+            piece_of_sample.push(pi as u32);
         }
         let sample_at = |gi: usize| ((b.t[gi] / self.dt).round() as usize).min(n_samples);
         let stroke_spans: Vec<(usize, usize)> = (0..n_strokes)
@@ -813,6 +838,7 @@ impl MotionPlanner {
             pen_down_mm: est.pen_down_m * 1e3,
             pen_up_mm: est.pen_up_m * 1e3,
             branch: self.branch,
+            grid_points: total_grid,
         };
         safety::check_samples(&self.arm, &self.limits, &traj).map_err(|v| {
             let pc = b.pieces[piece_of_sample[v.sample().min(piece_of_sample.len() - 1)] as usize];
@@ -1052,9 +1078,8 @@ impl MotionPlanner {
             }
             // The Jacobian determinant of a UR-type arm factors into exactly these three
             // margins, so the (costly) condition number is only evaluated where one of them
-            // is within twice its threshold, and at every piece start.
-            if k == 0
-                || sol.sin5 < 2.0 * th.min_sin_wrist
+            // is within twice its threshold, and once for the home pose.
+            if sol.sin5 < 2.0 * th.min_sin_wrist
                 || sol.sin3 < 2.0 * th.min_sin_elbow
                 || sol.shoulder_m < 2.0 * th.min_shoulder_m
             {
@@ -1069,6 +1094,7 @@ impl MotionPlanner {
             b.kappa.push(grid.kappa[k]);
             b.source.push(grid.source[k]);
             b.cap.push(cap(&p));
+            b.p.push(p);
         }
         est.ik_s += t.elapsed().as_secs_f64();
         b.pieces.push(Piece { start, end: b.s.len(), phase, stroke });
@@ -1174,6 +1200,34 @@ struct Settings {
     lift_mm: f64,
     press_mm: f64,
     blend_mm: f64,
+}
+
+/// Non-uniform three-point tangents of a path (one-sided at the ends).
+fn path_tangents(s: &[f64], p: &[Vector3<f64>], out: &mut [Vector3<f64>]) {
+    let n = s.len();
+    if n < 2 {
+        return;
+    }
+    out[0] = (p[1] - p[0]) / (s[1] - s[0]);
+    out[n - 1] = (p[n - 1] - p[n - 2]) / (s[n - 1] - s[n - 2]);
+    for k in 1..n - 1 {
+        let (h0, h1) = (s[k] - s[k - 1], s[k + 1] - s[k]);
+        let d0 = (p[k] - p[k - 1]) / h0;
+        let d1 = (p[k + 1] - p[k]) / h1;
+        out[k] = (d0 * h1 + d1 * h0) / (h0 + h1);
+    }
+}
+
+#[inline]
+fn hermite3(sg: &[f64], p: &[Vector3<f64>], m: &[Vector3<f64>], k: usize, s: f64) -> Vector3<f64> {
+    let h = sg[k + 1] - sg[k];
+    let t = ((s - sg[k]) / h).clamp(0.0, 1.0);
+    let t2 = t * t;
+    let t3 = t2 * t;
+    p[k] * (2.0 * t3 - 3.0 * t2 + 1.0)
+        + m[k] * ((t3 - 2.0 * t2 + t) * h)
+        + p[k + 1] * (-2.0 * t3 + 3.0 * t2)
+        + m[k + 1] * ((t3 - t2) * h)
 }
 
 fn blend_error(stroke: usize, idx: &[usize], e: BlendError) -> MotionError {

@@ -64,6 +64,14 @@ fn check_limits(p: &MotionPlanner, t: &Trajectory) {
             d / dt * 1e3
         );
     }
+    // The reported tip is the commanded path; the arm's FK of the sampled joints matches it.
+    let arm = p.arm();
+    let mut worst: f64 = 0.0;
+    for (q, tip) in t.joints.iter().zip(&t.tcp).step_by(7) {
+        worst = worst.max((arm.fk_tip(q) - nalgebra::Vector3::from(*tip)).norm());
+    }
+    assert!(worst < 50e-6, "FK of the samples is {worst} m from the reported tcp");
+    eprintln!("tcp vs FK {:.1} µm", worst * 1e6);
     eprintln!("peak velocity ratio {vmax:.3}, peak acceleration ratio {amax:.3}");
 }
 
