@@ -268,6 +268,7 @@ pub struct MotionPlanner {
     /// DH-6 orientation matching `flange_rot`.
     dh_rot: Matrix3<f64>,
     branch: u8,
+    coverage: (usize, usize),
     home_q: Joints,
     dt: f64,
     tool_speed: f64,
@@ -374,6 +375,7 @@ impl MotionPlanner {
             flange_rot: Matrix3::identity(),
             dh_rot: Matrix3::identity(),
             branch: 0,
+            coverage: (0, 0),
             home_q: [0.0; JOINTS],
             dt: 1.0 / args.controller_hz,
             tool_speed: args.tool_speed_mm_s * 1e-3,
@@ -450,6 +452,12 @@ impl MotionPlanner {
     /// The IK branch and flange orientation used for every drawing.
     pub fn branch(&self) -> u8 {
         self.branch
+    }
+
+    /// (safe, total) probe points of the canvas (corners, edge midpoints, centre; at press
+    /// depth and lift height) at planner construction.
+    pub fn canvas_coverage(&self) -> (usize, usize) {
+        self.coverage
     }
 
     pub fn flange_rotation(&self) -> Matrix3<f64> {
@@ -541,7 +549,10 @@ impl MotionPlanner {
         let e1 = (self.board.ex - n * n.dot(&self.board.ex)).normalize();
         let e2 = n.cross(&e1);
         let [w, h] = self.canvas_mm();
-        let mut probes = Vec::new();
+        let mut probes = vec![
+            self.board.point([0.5 * w, 0.5 * h], self.board.press_mm),
+            self.board.point([0.5 * w, 0.5 * h], -self.board.lift_mm),
+        ];
         for &depth in &[self.board.press_mm, -self.board.lift_mm] {
             for &(u, v) in &[
                 (0.0, 0.0),
@@ -552,13 +563,15 @@ impl MotionPlanner {
                 (0.5, 1.0),
                 (0.0, 1.0),
                 (0.0, 0.5),
-                (0.5, 0.5),
             ] {
                 probes.push(self.board.point([u * w, v * h], depth));
             }
         }
         let th = self.thresholds;
-        let mut best: Option<(f64, Matrix3<f64>, u8)> = None;
+        // Candidates are ranked by how many probes they serve safely, then by the worst margin
+        // among those; a board partly out of reach still loads (plans touching that part are
+        // refused with the stroke index), but its centre must be drawable.
+        let mut best: Option<((usize, f64), Matrix3<f64>, u8)> = None;
         for step in 0..36 {
             let phi = step as f64 * std::f64::consts::PI / 18.0;
             let x = e1 * phi.cos() + e2 * phi.sin();
@@ -568,10 +581,11 @@ impl MotionPlanner {
                 if self.arm.flange_flip { Matrix3::from_columns(&[x, -y, -n]) } else { rot };
             for branch in 0..8u8 {
                 let mut q_ref = self.neutral();
-                let mut score = f64::INFINITY;
-                for p in &probes {
+                let mut count = 0usize;
+                let mut worst = f64::INFINITY;
+                for (pi, p) in probes.iter().enumerate() {
                     let target = Pose { rot: dh_rot, pos: p - n * self.arm.tool_m };
-                    match self.arm.ik_branch(&target, branch, &q_ref) {
+                    let m = match self.arm.ik_branch(&target, branch, &q_ref) {
                         Ok(sol) => {
                             let mut jl = f64::INFINITY;
                             for j in 0..JOINTS {
@@ -579,40 +593,55 @@ impl MotionPlanner {
                                     .min(sol.q[j] - self.limits.position_min[j])
                                     .min(self.limits.position_max[j] - sol.q[j]);
                             }
-                            let cond = self.arm.condition_number(&sol.q);
                             let m = (sol.sin5 / th.min_sin_wrist)
                                 .min(sol.sin3 / th.min_sin_elbow)
                                 .min(sol.shoulder_m / th.min_shoulder_m)
-                                .min(jl / 0.3)
-                                .min(th.max_condition / cond);
-                            if joint_distance(&sol.q, &q_ref) > 2.0 && q_ref != self.neutral() {
-                                score = f64::NEG_INFINITY;
+                                .min(jl / 0.3);
+                            let m = if m > 1.0 {
+                                m.min(th.max_condition / self.arm.condition_number(&sol.q))
+                            } else {
+                                m
+                            };
+                            if pi == 0 || m > 1.0 {
+                                q_ref = sol.q;
                             }
-                            score = score.min(m);
-                            q_ref = sol.q;
+                            m
                         }
-                        Err(_) => {
-                            score = f64::NEG_INFINITY;
-                        }
-                    }
-                    if score == f64::NEG_INFINITY {
+                        Err(_) => 0.0,
+                    };
+                    // Probes 0 and 1 are the centre (press depth, lift height).
+                    if pi < 2 && m <= 1.0 {
+                        count = 0;
                         break;
                     }
+                    if m > 1.0 {
+                        count += 1;
+                        worst = worst.min(m);
+                    }
                 }
-                if best.as_ref().is_none_or(|b| score > b.0) {
-                    best = Some((score, rot, branch));
+                let key = (count, if count > 0 { worst } else { 0.0 });
+                if best.as_ref().is_none_or(|b| key.0 > b.0.0 || (key.0 == b.0.0 && key.1 > b.0.1))
+                {
+                    best = Some((key, rot, branch));
                 }
             }
         }
-        let (score, rot, branch) = best.expect("36×8 candidates");
-        if score.is_nan() || score <= 1.0 {
+        let ((count, score), rot, branch) = best.expect("36×8 candidates");
+        if count == 0 {
             return Err(MotionError::Calibration(format!(
-                "the {} cannot hold the pen along the board normal over the whole canvas with safe margins \
-                 (best margin ratio {score:.2} < 1: a corner is unreachable, near a singularity or a joint limit); \
-                 move the board closer to the robot's comfortable workspace",
+                "the {} cannot hold the pen along the board normal at the canvas centre with safe margins \
+                 (unreachable, near a singularity or a joint limit); move the board into the robot's workspace",
                 self.arm.name
             )));
         }
+        if count < probes.len() {
+            tracing::warn!(
+                reachable = count,
+                probes = probes.len(),
+                "part of the board is out of safe reach; plans using it will be refused"
+            );
+        }
+        self.coverage = (count, probes.len());
         self.flange_rot = rot;
         self.dh_rot = if self.arm.flange_flip {
             Matrix3::from_columns(&[
