@@ -64,6 +64,14 @@ fn check_limits(p: &MotionPlanner, t: &Trajectory) {
             d / dt * 1e3
         );
     }
+    // The reported tip is the commanded path; the arm's FK of the sampled joints matches it.
+    let arm = p.arm();
+    let mut worst: f64 = 0.0;
+    for (q, tip) in t.joints.iter().zip(&t.tcp).step_by(7) {
+        worst = worst.max((arm.fk_tip(q) - nalgebra::Vector3::from(*tip)).norm());
+    }
+    assert!(worst < 50e-6, "FK of the samples is {worst} m from the reported tcp");
+    eprintln!("tcp vs FK {:.1} µm", worst * 1e6);
     eprintln!("peak velocity ratio {vmax:.3}, peak acceleration ratio {amax:.3}");
 }
 
@@ -118,4 +126,29 @@ fn outside_canvas_is_invalid_input_with_indices() {
     assert!(e.is_invalid_input());
     assert!(matches!(e, MotionError::InvalidPlan { stroke: Some(1), point: Some(1), .. }), "{e}");
     let _ = Phase::Trace;
+}
+
+#[path = "support/portrait.rs"]
+mod portrait;
+
+#[test]
+fn portrait_scale_plan_is_drawable_within_limits() {
+    let p = planner(RobotModel::Arm95);
+    let [w, h] = p.canvas_mm();
+    let plan = portrait::portrait(300, 10_000, w, h, 42);
+    let t = match p.plan(&plan, [0.0, 0.0], &PenOverrides::default()) {
+        Ok(t) => t,
+        Err(e) => {
+            if let Some(s) = e.stroke() {
+                eprintln!("stroke {s}: {:?}", plan[s]);
+            }
+            panic!("{e}");
+        }
+    };
+    eprintln!(
+        "portrait: {:.1} s (pen down {:.1} s), lower bound {:.1} s, stop-and-go {:.1} s, pen-down {:.0} mm, pen-up {:.0} mm",
+        t.duration_s, t.pen_down_s, t.lower_bound_s, t.stop_and_go_s, t.pen_down_mm, t.pen_up_mm
+    );
+    check_limits(&p, &t);
+    assert!(t.stop_and_go_s >= 2.0 * t.duration_s);
 }
