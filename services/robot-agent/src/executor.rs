@@ -657,6 +657,10 @@ mod tests {
             board: BoardFrame { origin: [0.0; 3], normal: [0.0, 0.0, 1.0] },
             planning_ms: 0.0,
             ik_ms: 0.0,
+            pen_down_s: 0.0,
+            pen_down_mm: 0.0,
+            pen_up_mm: 0.0,
+            branch: 0,
             joints,
         }
     }

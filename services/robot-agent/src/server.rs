@@ -888,6 +888,38 @@ mod tests {
     }
 
     #[test]
+    fn planner_errors_map_to_the_contract_codes() {
+        use crate::motion::Phase;
+        let unreachable = MotionError::Unreachable {
+            stroke: 4,
+            point: 7,
+            phase: Phase::Trace,
+            reason: "beyond reach".into(),
+        };
+        let s = motion_status(&unreachable);
+        assert_eq!(s.code(), tonic::Code::OutOfRange);
+        assert!(s.message().contains("stroke 4 point 7"), "{}", s.message());
+        let joint = MotionError::JointLimit {
+            stroke: 1,
+            point: 2,
+            phase: Phase::Lower,
+            joint: 3,
+            value: 3.5,
+            min: -3.0,
+            max: 3.0,
+        };
+        let s = motion_status(&joint);
+        assert_eq!(s.code(), tonic::Code::OutOfRange);
+        assert!(s.message().contains("J3"), "{}", s.message());
+        let bad = MotionError::InvalidPlan { stroke: Some(0), point: None, reason: "empty".into() };
+        assert_eq!(motion_status(&bad).code(), tonic::Code::InvalidArgument);
+        assert_eq!(
+            motion_status(&MotionError::Calibration("off plane".into())).code(),
+            tonic::Code::FailedPrecondition
+        );
+    }
+
+    #[test]
     fn a_bigger_canvas_is_out_of_range() {
         let e = validate_request(&req(vec![]), [50.0, 200.0]).unwrap_err();
         assert_eq!(e.code(), tonic::Code::OutOfRange);

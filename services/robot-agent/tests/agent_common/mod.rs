@@ -72,7 +72,9 @@ pub fn small_strokes() -> Vec<Vec<[f64; 2]>> {
 
 /// `n` horizontal lines, 20 mm apart from y = 30 mm, each `len` mm long.
 pub fn many_lines(n: usize, len: f64) -> Vec<Vec<[f64; 2]>> {
-    (0..n).map(|i| vec![[30.0, 30.0 + 20.0 * i as f64], [30.0 + len, 30.0 + 20.0 * i as f64]]).collect()
+    (0..n)
+        .map(|i| vec![[30.0, 30.0 + 20.0 * i as f64], [30.0 + len, 30.0 + 20.0 * i as f64]])
+        .collect()
 }
 
 pub fn event_name(e: &pb::DrawEvent) -> &'static str {
@@ -101,7 +103,10 @@ pub async fn collect(mut stream: tonic::Streaming<pb::DrawEvent>) -> Vec<pb::Dra
 }
 
 /// Polls Info until `pred` holds (bounded).
-pub async fn wait_info(c: &mut Client, pred: impl Fn(&pb::InfoResponse) -> bool) -> pb::InfoResponse {
+pub async fn wait_info(
+    c: &mut Client,
+    pred: impl Fn(&pb::InfoResponse) -> bool,
+) -> pb::InfoResponse {
     for _ in 0..200 {
         let info = c.info(pb::InfoRequest {}).await.unwrap().into_inner();
         if pred(&info) {
