@@ -323,16 +323,25 @@ pub fn execute(
         next_finish: 0,
     };
 
-    let mut result = run.stream(&approach, true);
-    let mut traj_idx = 0usize;
-    if result.is_ok() {
-        run.traj_seq0 = Some(run.seq);
-        for (i, q) in traj.joints.iter().enumerate() {
+    // Where an interruption caught the arm: the path being streamed and its last commanded
+    // sample (None when the path had not started, i.e. the arm is at rest).
+    let mut result = Ok(());
+    let mut stopped_on: Option<(&[Joints], usize)> = None;
+    for (path, is_traj) in [(&approach[..], false), (&traj.joints[..], true)] {
+        if is_traj {
+            run.traj_seq0 = Some(run.seq);
+        }
+        let mut last = None;
+        for (i, q) in path.iter().enumerate() {
             if let Err(e) = run.step(q, true) {
                 result = Err(e);
                 break;
             }
-            traj_idx = i;
+            last = Some(i);
+        }
+        if result.is_err() {
+            stopped_on = last.map(|i| (path, i));
+            break;
         }
     }
     if result.is_ok() {
@@ -351,8 +360,7 @@ pub fn execute(
         Err(Interrupt::Stop(reason)) => {
             tracing::info!(%reason, "controlled stop");
             run.traj_seq_end = run.seq;
-            let from = if run.traj_seq0.is_some() { Some(traj_idx) } else { None };
-            match controlled_stop(&mut run, traj, from, &limits) {
+            match controlled_stop(&mut run, stopped_on, &limits) {
                 Ok(()) => Outcome::Aborted { reason },
                 Err(Interrupt::Driver(e)) => {
                     run.driver.stop();
@@ -369,17 +377,16 @@ fn driver_failure(e: DriverError) -> Outcome {
     Outcome::Failed { code: e.code().to_string(), message: e.to_string(), fault: true }
 }
 
-/// Decelerates along the trajectory from sample `from` (or holds during the approach), then
-/// lifts the pen and waits for the arm to settle.
+/// Decelerates along the path being streamed (from its last commanded sample), then lifts
+/// the pen and waits for the arm to settle.
 fn controlled_stop(
     run: &mut Run<'_>,
-    traj: &Trajectory,
-    from: Option<usize>,
+    stopped_on: Option<(&[Joints], usize)>,
     limits: &ArmLimits,
 ) -> Result<(), Interrupt> {
-    let ramp = match from {
-        Some(i) => stop_ramp(&traj.joints, i, traj.dt_s, limits, run.settings.limit_scale),
-        // The approach is a short generated move; finishing it is the controlled stop.
+    let dt = run.dt;
+    let ramp = match stopped_on {
+        Some((path, i)) => stop_ramp(path, i, dt, limits, run.settings.limit_scale),
         None => Vec::new(),
     };
     run.stream(&ramp, false)?;
@@ -388,7 +395,7 @@ fn controlled_stop(
         Ok(waypoints) if !waypoints.is_empty() => {
             let mut path = vec![q];
             path.extend(waypoints);
-            let lift = time_path(&path, traj.dt_s, limits, run.settings.limit_scale);
+            let lift = time_path(&path, dt, limits, run.settings.limit_scale);
             run.stream(&lift, false)?;
         }
         Ok(_) => {}
@@ -418,10 +425,11 @@ pub fn stop_ramp(
     while r > 0.0 {
         let k = (u.floor() as usize).min(n - 2);
         let k2 = (k + 2).min(n - 1);
+        let (q0, q1, q2) = (&joints[k], &joints[k + 1], &joints[k2]);
         let mut rdot = rdot_max;
         for j in 0..JOINTS {
-            let qd = (joints[k + 1][j] - joints[k][j]) / dt;
-            let qdd = (joints[k2][j] - 2.0 * joints[k + 1][j] + joints[k][j]) / (dt * dt);
+            let qd = (q1[j] - q0[j]) / dt;
+            let qdd = (q2[j] - 2.0 * q1[j] + q0[j]) / (dt * dt);
             if qd.abs() > 1e-9 {
                 let room = scale * limits.acceleration[j] - qdd.abs() * r * r;
                 rdot = rdot.min(room / qd.abs());
@@ -465,8 +473,7 @@ pub fn time_path(path: &[Joints], dt: f64, limits: &ArmLimits, scale: f64) -> Ve
     // q(s) = d·(1 − cos πs)/2: peak velocity π d / 2T, peak acceleration π² d / 2T².
     let pi = std::f64::consts::PI;
     let mut t: f64 = 0.0;
-    for j in 0..JOINTS {
-        let d = travel[j];
+    for (j, &d) in travel.iter().enumerate() {
         t = t.max(pi * d / (2.0 * scale * limits.velocity[j]));
         t = t.max((pi * pi * d / (2.0 * scale * limits.acceleration[j])).sqrt());
     }
@@ -794,6 +801,35 @@ mod tests {
     }
 
     #[test]
+    fn a_stop_during_the_approach_decelerates_too() {
+        struct CloseAfter(std::cell::Cell<usize>);
+        impl ProgressSink for CloseAfter {
+            fn send(&self, _: Progress) {}
+            fn closed(&self) -> bool {
+                self.0.set(self.0.get() + 1);
+                self.0.get() > 300
+            }
+        }
+        let mut d = SimDriver::new(
+            SimConfig { speed: 200.0, ..SimConfig::default() },
+            [0.4, 0.4, 0.02, 0.0, 0.0, 0.0],
+        );
+        let ex = execute(
+            &mut d,
+            &ToyArm,
+            &toy_traj(),
+            &StopSignal::default(),
+            &CloseAfter(std::cell::Cell::new(0)),
+            &mut |_, _| {},
+            ExecSettings { lift_clearance_mm: 5.0, ..ExecSettings::default() },
+        );
+        // An instant halt mid-move would be an acceleration violation in the sim.
+        assert!(matches!(ex.outcome, Outcome::Aborted { .. }), "{:?}", ex.outcome);
+        let q = d.last_actual().unwrap();
+        assert!(q[0] < 0.4 - 0.01 && q[0] > 0.1 + 0.01, "stopped part-way: {q:?}");
+    }
+
+    #[test]
     fn stop_ramp_respects_acceleration() {
         let traj = toy_traj();
         let lim = ArmLimits::wide();
@@ -803,8 +839,8 @@ mod tests {
         let mut all = traj.joints[from - 2..=from].to_vec();
         all.extend(ramp);
         for w in all.windows(3) {
-            for j in 0..JOINTS {
-                let a = (w[2][j] - 2.0 * w[1][j] + w[0][j]) / (DT * DT);
+            for (j, ((a0, a1), a2)) in w[0].iter().zip(&w[1]).zip(&w[2]).enumerate() {
+                let a = (a2 - 2.0 * a1 + a0) / (DT * DT);
                 assert!(a.abs() <= 0.5 * lim.acceleration[j] + 0.5, "joint {j}: {a}");
             }
         }

@@ -71,8 +71,8 @@ impl ArmLimits {
         ArmLimits {
             position_min: [-2.0 * std::f64::consts::TAU; JOINTS],
             position_max: [2.0 * std::f64::consts::TAU; JOINTS],
-            velocity: [3.14; JOINTS],
-            acceleration: [6.28; JOINTS],
+            velocity: [std::f64::consts::PI; JOINTS],
+            acceleration: [std::f64::consts::TAU; JOINTS],
         }
     }
 }
