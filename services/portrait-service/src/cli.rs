@@ -86,6 +86,12 @@ pub struct ServeArgs {
     /// Waiting jobs beyond which uploads are refused with 503.
     #[arg(long, env = "PAINTER_MAX_BACKLOG", default_value_t = 1000)]
     pub max_backlog: i64,
+    /// Width of the canvas plans are fitted to, in mm (default: A4 portrait, 210).
+    #[arg(long, env = "PAINTER_CANVAS_WIDTH_MM", requires = "canvas_height_mm")]
+    pub canvas_width_mm: Option<f64>,
+    /// Height of the canvas plans are fitted to, in mm (default: 297).
+    #[arg(long, env = "PAINTER_CANVAS_HEIGHT_MM", requires = "canvas_width_mm")]
+    pub canvas_height_mm: Option<f64>,
     /// Seconds shutdown waits for in-flight work before handing leases back.
     #[arg(long, env = "PAINTER_SHUTDOWN_GRACE", default_value_t = 10.0)]
     pub shutdown_grace: f64,
@@ -133,6 +139,7 @@ impl ServeArgs {
             max_draw_attempts: self.max_draw_attempts,
             photo_retention: Duration::from_secs(self.photo_retention_secs),
             max_backlog: self.max_backlog,
+            canvas_mm: self.canvas_width_mm.zip(self.canvas_height_mm),
             shutdown_grace: secs("shutdown-grace", self.shutdown_grace)?,
         })
     }

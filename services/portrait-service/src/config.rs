@@ -89,6 +89,9 @@ pub struct Config {
     pub photo_retention: Duration,
     /// Jobs waiting (queued … ready) beyond which uploads get 503.
     pub max_backlog: i64,
+    /// Canvas the plans are fitted to (mm); None: the planner's default (A4 portrait).
+    /// Only robots whose canvas is at least this large get the job.
+    pub canvas_mm: Option<(f64, f64)>,
     /// How long shutdown waits for in-flight stages before handing their leases back.
     pub shutdown_grace: Duration,
 }
@@ -118,6 +121,7 @@ impl Default for Config {
             max_draw_attempts: 3,
             photo_retention: Duration::ZERO,
             max_backlog: 1000,
+            canvas_mm: None,
             shutdown_grace: Duration::from_secs(10),
         }
     }

@@ -74,7 +74,9 @@ pub async fn client_auth(
             Client { id: "public".into(), bucket: peer(&req) }
         }
         None => {
-            return Err(ApiError::unauthorized("An API key is required (Authorization: Bearer …)."));
+            return Err(ApiError::unauthorized(
+                "An API key is required (Authorization: Bearer …).",
+            ));
         }
     };
     let upload = req.method() == http::Method::POST && req.uri().path() == "/v1/jobs";

@@ -172,13 +172,10 @@ pub async fn create(
     let id = uuid::Uuid::now_v7().to_string();
     let span = tracing::info_span!("job", job_id = %id, stage = "face");
     let stages = state.stages.clone();
-    let Some(content_type) = stages.face.sniff(&photo) else {
-        return Err(ApiError::new(
-            StatusCode::UNSUPPORTED_MEDIA_TYPE,
-            "not_an_image",
-            "That file is not a photo we can read; please send a JPEG, PNG or WebP picture.",
-        ));
-    };
+    let content_type = stages.face.sniff(&photo).map_err(|r| {
+        let status = StatusCode::from_u16(r.status).unwrap_or(StatusCode::UNSUPPORTED_MEDIA_TYPE);
+        ApiError::new(status, &r.code, r.message)
+    })?;
     let photo_for_detect = photo.clone();
     let detected = tokio::task::spawn_blocking({
         let span = span.clone();

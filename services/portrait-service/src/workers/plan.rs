@@ -101,6 +101,9 @@ async fn plan_job(state: &AppState, lease: &Lease) -> Result<(), StageError> {
         let _g = span.enter();
         let gray = image::load_from_memory(&png).map_err(|e| internal(&e))?.to_luma8();
         let out = stage.plan(&gray)?;
+        if out.plan.strokes.is_empty() {
+            return Err(StageError::new("empty_sketch", "The sketch has no lines to draw."));
+        }
         let json = serde_json::to_string(&out.plan).map_err(|e| internal(&e))?;
         Ok::<_, StageError>((out, json))
     })

@@ -48,8 +48,8 @@ pub struct FaceFound {
 
 /// Photo bytes → face crop. Blocking (OpenCV): called inside `spawn_blocking`.
 pub trait FaceStage: Send + Sync {
-    /// The MIME type when the bytes look like a supported image, else None (415).
-    fn sniff(&self, bytes: &[u8]) -> Option<String>;
+    /// The MIME type when the bytes look like a supported image, else why not (415).
+    fn sniff(&self, bytes: &[u8]) -> Result<String, Rejection>;
     fn detect(&self, bytes: &[u8]) -> Result<FaceFound, Rejection>;
 }
 
