@@ -41,12 +41,8 @@ fn largest_truth(file: &str) -> FaceBox {
 }
 
 /// Photos whose largest face is big enough for a selfie/kiosk frame.
-const PORTRAITS: &[&str] = &[
-    "dlib_voc_2008_001009.jpg",
-    "dlib_voc_2008_001322.jpg",
-    "dlib_voc_2008_002506.jpg",
-    "dlib_voc_2009_004587.jpg",
-];
+const PORTRAITS: &[&str] =
+    &["dlib_voc_2008_001009.jpg", "dlib_voc_2008_002506.jpg", "dlib_voc_2009_004587.jpg"];
 
 #[test]
 fn chosen_face_overlaps_ground_truth() {
@@ -69,16 +65,58 @@ fn chosen_face_overlaps_ground_truth() {
 #[test]
 fn bounded_search_finds_the_same_largest_face_as_opencv_baseline() {
     let det = detector();
-    let mut files: Vec<&str> = PORTRAITS.to_vec();
-    files.push("matplotlib_grace_hopper.jpg");
+    let files = [
+        "dlib_voc_2008_001009.jpg",
+        "dlib_voc_2008_002506.jpg",
+        "dlib_voc_2009_004587.jpg",
+        "matplotlib_grace_hopper.jpg",
+        "skimage_astronaut_eileen_collins.jpg",
+    ];
     for file in files {
         let img = decode_image(&read(file), &DecodeLimits::default()).unwrap();
         let ours = det.detect_boxes(&img).unwrap();
         let base = det.detect_boxes_baseline(&img).unwrap();
         let (o, b) = (ours.first().expect("ours found a face"), base.first().expect("baseline"));
         let iou = o.iou(b);
-        assert!(iou > 0.5, "{file}: ours {o:?} vs baseline {b:?}: IoU {iou:.2}");
+        assert!(iou > 0.6, "{file}: ours {o:?} vs baseline {b:?}: IoU {iou:.2}");
     }
+}
+
+#[test]
+fn marginal_largest_face_differs_from_baseline_but_is_a_real_face() {
+    // In this photo the baseline's largest box (the right-hand man) is a marginal Haar hit: it
+    // has 4 raw detections at full size and vanishes from the baseline itself once the photo is
+    // shrunk to 80 %. Our reduced search picks another, confidently detected face. Check both
+    // facts, so a change in either shows up here.
+    let det = detector();
+    let file = "dlib_voc_2008_001322.jpg";
+    let img = decode_image(&read(file), &DecodeLimits::default()).unwrap();
+    let base = det.detect_boxes_baseline(&img).unwrap();
+    let small = image::imageops::resize(&img.gray, 400, 300, image::imageops::FilterType::Triangle);
+    let base_small = det.detect_boxes_baseline(&DecodedImage::from_gray(small)).unwrap();
+    let scaled = |b: &FaceBox| FaceBox {
+        x: b.x * 5 / 4,
+        y: b.y * 5 / 4,
+        width: b.width * 5 / 4,
+        height: b.height * 5 / 4,
+    };
+    assert!(
+        base_small.iter().all(|b| scaled(b).iou(&base[0]) < 0.3),
+        "baseline's largest face is no longer marginal: {base:?} / {base_small:?}"
+    );
+    let ours = det.detect_boxes(&img).unwrap();
+    let chosen = ours.first().unwrap();
+    assert!(base.iter().any(|b| b.iou(chosen) > 0.6), "{chosen:?} not among {base:?}");
+    let csv = std::fs::read_to_string(fixture("dlib_voc_groundtruth.csv")).unwrap();
+    let truth: Vec<FaceBox> = csv
+        .lines()
+        .filter(|l| l.starts_with(file))
+        .map(|l| {
+            let f: Vec<u32> = l.split(',').skip(2).map(|v| v.parse().unwrap()).collect();
+            FaceBox { x: f[0], y: f[1], width: f[2], height: f[3] }
+        })
+        .collect();
+    assert!(truth.iter().any(|t| t.iou(chosen) > 0.4), "{chosen:?} is not a real face");
 }
 
 #[test]

@@ -11,7 +11,7 @@ use std::{fmt, path::PathBuf, sync::Mutex};
 
 use image::GrayImage;
 use opencv::{
-    core::{self, Mat, Rect, Size, Vector},
+    core::{self, Mat, MatTraitConst, Rect, Size, Vector},
     imgproc,
     objdetect::{CascadeClassifier, CascadeClassifierTrait, CascadeClassifierTraitConst},
     prelude::{CLAHETrait, FileStorageTraitConst},
@@ -37,13 +37,19 @@ pub struct FaceConfig {
     /// CLAHE clip limit and tile grid (tiles per side).
     pub clahe_clip: f64,
     pub clahe_tiles: i32,
-    /// Pyramid step of the bounded search (OpenCV's usual is 1.1).
+    /// Coarse pass: pyramid step and neighbours on the shrunk frame. A big step and a single
+    /// neighbour find every plausible face cheaply; the fine pass removes false ones.
+    pub coarse_scale_factor: f64,
+    pub coarse_min_neighbors: i32,
+    /// At most this many coarse candidates (largest first) are verified.
+    pub max_candidates: usize,
+    /// Fine pass: each candidate is re-detected with the face scaled to about this size, with
+    /// OpenCV's usual step and neighbours.
+    pub refine_face_px: f64,
     pub scale_factor: f64,
-    /// Overlapping raw detections needed to accept a face. On the shrunk frame a face covers
-    /// fewer window positions than at full size, so 2 here matches OpenCV's usual 3.
     pub min_neighbors: i32,
-    /// Side in pixels the smallest accepted face is shrunk to before searching; the cascade's
-    /// window is 24 px, a little more keeps borderline faces detectable.
+    /// Side in pixels the smallest accepted face is shrunk to for the coarse pass (the
+    /// cascade's own window is 24 px).
     pub detect_face_px: f64,
 }
 
@@ -59,9 +65,13 @@ impl Default for FaceConfig {
             crop_size: 512,
             clahe_clip: 2.0,
             clahe_tiles: 8,
+            coarse_scale_factor: 1.25,
+            coarse_min_neighbors: 1,
+            max_candidates: 8,
+            refine_face_px: 40.0,
             scale_factor: 1.1,
-            min_neighbors: 2,
-            detect_face_px: 26.0,
+            min_neighbors: 3,
+            detect_face_px: 24.0,
         }
     }
 }
@@ -104,7 +114,8 @@ pub struct Face {
     /// Original image size after EXIF orientation.
     pub image_width: u32,
     pub image_height: u32,
-    /// Faces the detector found (the largest is used).
+    /// Faces the detector found (the largest is used); faces much smaller than the largest are
+    /// counted from the coarse pass when it was confident, without verification.
     pub faces_found: usize,
 }
 
@@ -225,7 +236,7 @@ impl HaarFaceDetector {
         // small rather than not found.
         let min_face = (0.9 * self.cfg.min_face_fraction * short).max(1.0);
         let max_face = self.cfg.max_face_fraction * short;
-        self.search(image, min_face, max_face)
+        Ok(self.search(image, min_face, max_face)?.boxes)
     }
 
     /// OpenCV's usual full-frame search (scale 1.1, 3 neighbours, min 30 px) on the decoded
@@ -240,14 +251,19 @@ impl HaarFaceDetector {
         Ok(sorted_boxes(rects.iter(), 1.0 / image.scale, image))
     }
 
-    /// Searches faces with sides in `[min_face, max_face]` gray px on a frame shrunk so
-    /// `min_face` becomes `detect_face_px`.
+    /// Coarse-to-fine search for faces with sides in `[min_face, max_face]` gray px.
+    ///
+    /// Coarse: the frame shrunk so `min_face` becomes `detect_face_px`, a big pyramid step and a
+    /// single neighbour — cheap and high-recall, but boxes are rough and some are false.
+    /// Fine: each candidate is re-detected in a small window around it at `refine_face_px`
+    /// with OpenCV's usual step and neighbours, which confirms it and gives a box as accurate
+    /// as a full-frame search.
     fn search(
         &self,
         image: &DecodedImage,
         min_face: f64,
         max_face: f64,
-    ) -> Result<Vec<FaceBox>, FaceError> {
+    ) -> Result<SearchResult, FaceError> {
         let gray = gray_as_mat(&image.gray)?;
         let shrink = (self.cfg.detect_face_px / min_face).min(1.0);
         let small;
@@ -263,22 +279,136 @@ impl HaarFaceDetector {
         };
         let min_px = ((min_face * shrink).floor() as i32).max(24);
         let max_px = ((max_face * shrink).ceil() as i32).max(min_px);
-        let rects = self.with_cascade(|c| {
+        let (coarse, votes) = self.with_cascade(|c| {
             let mut rects = Vector::<Rect>::new();
-            c.detect_multi_scale(
+            let mut votes = Vector::<i32>::new();
+            c.detect_multi_scale2(
                 det,
                 &mut rects,
-                self.cfg.scale_factor,
-                self.cfg.min_neighbors,
+                &mut votes,
+                self.cfg.coarse_scale_factor,
+                self.cfg.coarse_min_neighbors,
                 0,
                 Size::new(min_px, min_px),
                 Size::new(max_px, max_px),
             )?;
+            Ok((rects, votes))
+        })?;
+        let k = 1.0 / shrink;
+        let mut candidates: Vec<(Rect, i32)> = coarse
+            .iter()
+            .zip(votes.iter())
+            .map(|(r, n)| {
+                let r = Rect::new(
+                    (f64::from(r.x) * k).round() as i32,
+                    (f64::from(r.y) * k).round() as i32,
+                    (f64::from(r.width) * k).round() as i32,
+                    (f64::from(r.height) * k).round() as i32,
+                );
+                (r, n)
+            })
+            .collect();
+        candidates.sort_by_key(|(r, _)| std::cmp::Reverse(r.area()));
+        candidates.truncate(self.cfg.max_candidates);
+
+        let mut found: Vec<Rect> = Vec::new();
+        let mut unverified = 0usize;
+        for (cand, n) in candidates {
+            // A candidate inside an already confirmed face is the same face.
+            if found.iter().any(|f| rect_iou(f, &cand) > 0.3) {
+                continue;
+            }
+            // Refinement moves a box by at most 1.45× in size: a candidate that cannot outgrow
+            // the largest confirmed face is not verified (only counted when the coarse pass was
+            // confident about it).
+            let largest = found.iter().map(|f| f.width).max().unwrap_or(0);
+            if f64::from(cand.width) * 1.45 < f64::from(largest) {
+                if n >= 3 {
+                    unverified += 1;
+                }
+                continue;
+            }
+            if let Some(r) = self.refine(&gray, cand, min_face, max_face)? {
+                if !found.iter().any(|f| rect_iou(f, &r) > 0.3) {
+                    found.push(r);
+                }
+            }
+        }
+        let boxes = sorted_boxes(found.into_iter(), 1.0 / image.scale, image);
+        Ok(SearchResult { boxes, unverified })
+    }
+
+    /// Re-detects one coarse candidate (gray px) in a window twice its size, scaled so the face
+    /// is about `refine_face_px`; `None` when the cascade does not confirm it.
+    fn refine(
+        &self,
+        gray: &Mat,
+        cand: Rect,
+        min_face: f64,
+        max_face: f64,
+    ) -> Result<Option<Rect>, FaceError> {
+        let (gw, gh) = (gray.cols(), gray.rows());
+        let side = f64::from(cand.width.max(cand.height));
+        let pad = (side * 0.5).round() as i32;
+        let x0 = (cand.x - pad).max(0);
+        let y0 = (cand.y - pad).max(0);
+        let x1 = (cand.x + cand.width + pad).min(gw);
+        let y1 = (cand.y + cand.height + pad).min(gh);
+        if x1 - x0 < 24 || y1 - y0 < 24 {
+            return Ok(None);
+        }
+        let roi = Mat::roi(gray, Rect::new(x0, y0, x1 - x0, y1 - y0))?;
+        let k = (self.cfg.refine_face_px / side).min(1.0);
+        let mut scaled = Mat::default();
+        let window: &Mat = if k < 1.0 {
+            let w = ((f64::from(x1 - x0) * k).round() as i32).max(24);
+            let h = ((f64::from(y1 - y0) * k).round() as i32).max(24);
+            imgproc::resize(&roi, &mut scaled, Size::new(w, h), 0.0, 0.0, imgproc::INTER_AREA)?;
+            &scaled
+        } else {
+            scaled = roi.try_clone()?;
+            &scaled
+        };
+        // Sizes around the candidate's, within the requested bounds.
+        let lo = (side * 0.7).max(min_face) * k;
+        let hi = (side * 1.45).min(max_face.max(side)) * k;
+        let lo = (lo.floor() as i32).max(24);
+        let hi = (hi.ceil() as i32).max(lo);
+        let rects = self.with_cascade(|c| {
+            let mut rects = Vector::<Rect>::new();
+            c.detect_multi_scale(
+                window,
+                &mut rects,
+                self.cfg.scale_factor,
+                self.cfg.min_neighbors,
+                0,
+                Size::new(lo, lo),
+                Size::new(hi, hi),
+            )?;
             Ok(rects)
         })?;
-        // det px → gray px → original px.
-        let to_original = 1.0 / (shrink * image.scale);
-        Ok(sorted_boxes(rects.iter(), to_original, image))
+        let cc = (
+            f64::from(cand.x - x0) + f64::from(cand.width) / 2.0,
+            f64::from(cand.y - y0) + f64::from(cand.height) / 2.0,
+        );
+        // The confirmed face nearest the candidate's centre (a neighbour's face can also show
+        // in the window).
+        let best = rects.iter().min_by(|a, b| {
+            let d = |r: &Rect| {
+                let cx = (f64::from(r.x) + f64::from(r.width) / 2.0) / k - cc.0;
+                let cy = (f64::from(r.y) + f64::from(r.height) / 2.0) / k - cc.1;
+                cx * cx + cy * cy
+            };
+            d(a).total_cmp(&d(b))
+        });
+        Ok(best.map(|r| {
+            Rect::new(
+                x0 + (f64::from(r.x) / k).round() as i32,
+                y0 + (f64::from(r.y) / k).round() as i32,
+                (f64::from(r.width) / k).round() as i32,
+                (f64::from(r.height) / k).round() as i32,
+            )
+        }))
     }
 
     fn crop(
@@ -321,18 +451,24 @@ impl FaceDetector for HaarFaceDetector {
         if gw < 24 || gh < 24 {
             return Err(FaceError::NoFace);
         }
-        let boxes = self.detect_boxes(image)?;
+        let short = f64::from(gw.min(gh));
+        let found = self.search(
+            image,
+            (0.9 * self.cfg.min_face_fraction * short).max(1.0),
+            self.cfg.max_face_fraction * short,
+        )?;
+        let faces_found = found.boxes.len() + found.unverified;
+        let boxes = found.boxes;
         let short_orig = image.original_width.min(image.original_height);
         let min_px = (self.cfg.min_face_fraction * f64::from(short_orig)).ceil() as u32;
         let Some(best) = boxes.first().copied() else {
             // Failure path only: look for faces below the bound so the visitor is told to move
             // closer instead of "no face". Bounded to ≥ 24 px on a frame of at most ~480 px.
-            let short = f64::from(gw.min(gh));
             let floor = (short / 480.0 * 24.0).max(24.0);
             let upper = 0.9 * self.cfg.min_face_fraction * short;
             if upper > floor {
                 let small = self.search(image, floor, upper)?;
-                if let Some(b) = small.first() {
+                if let Some(b) = small.boxes.first() {
                     return Err(FaceError::FaceTooSmall { face_px: b.width.max(b.height), min_px });
                 }
             }
@@ -350,14 +486,14 @@ impl FaceDetector for HaarFaceDetector {
             ((f64::from(best.height) * s).round() as i32).max(1),
         );
         let (crop, crop_box) = self.crop(image, face_gray)?;
-        tracing::debug!(faces = boxes.len(), ?best, ?crop_box, "face detected");
+        tracing::debug!(faces_found, ?best, ?crop_box, "face detected");
         Ok(Face {
             crop,
             face_box: best,
             crop_box,
             image_width: image.original_width,
             image_height: image.original_height,
-            faces_found: boxes.len(),
+            faces_found,
         })
     }
 }
@@ -373,6 +509,23 @@ fn parse_cascade(xml: &str, cfg: &FaceConfig) -> Result<CascadeClassifier, FaceE
         return Err(bad("not a cascade classifier".into()));
     }
     Ok(cascade)
+}
+
+/// Confirmed faces (largest first) and how many more the coarse pass was confident about
+/// without verifying them (they could not be the largest).
+struct SearchResult {
+    boxes: Vec<FaceBox>,
+    unverified: usize,
+}
+
+fn rect_iou(a: &Rect, b: &Rect) -> f64 {
+    let x0 = a.x.max(b.x);
+    let y0 = a.y.max(b.y);
+    let x1 = (a.x + a.width).min(b.x + b.width);
+    let y1 = (a.y + a.height).min(b.y + b.height);
+    let inter = f64::from((x1 - x0).max(0)) * f64::from((y1 - y0).max(0));
+    let union = f64::from(a.area()) + f64::from(b.area()) - inter;
+    if union <= 0.0 { 0.0 } else { inter / union }
 }
 
 fn to_original_box(r: Rect, factor: f64, image: &DecodedImage) -> FaceBox {
