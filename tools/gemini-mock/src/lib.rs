@@ -593,7 +593,7 @@ pub fn line_drawing_png(photo: &image::DynamicImage) -> Vec<u8> {
             };
             let gx = at(1, -1) + 2 * at(1, 0) + at(1, 1) - at(-1, -1) - 2 * at(-1, 0) - at(-1, 1);
             let gy = at(-1, 1) + 2 * at(0, 1) + at(1, 1) - at(-1, -1) - 2 * at(0, -1) - at(1, -1);
-            mag[y * n + x] = (gx.unsigned_abs() + gy.unsigned_abs()) as u32;
+            mag[y * n + x] = gx.unsigned_abs() + gy.unsigned_abs();
         }
     }
     let mut sorted = mag.clone();

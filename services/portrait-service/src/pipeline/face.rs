@@ -328,10 +328,10 @@ impl HaarFaceDetector {
                 }
                 continue;
             }
-            if let Some(r) = self.refine(&gray, cand, min_face, max_face)? {
-                if !found.iter().any(|f| rect_iou(f, &r) > 0.3) {
-                    found.push(r);
-                }
+            if let Some(r) = self.refine(&gray, cand, min_face, max_face)?
+                && !found.iter().any(|f| rect_iou(f, &r) > 0.3)
+            {
+                found.push(r);
             }
         }
         let boxes = sorted_boxes(found.into_iter(), 1.0 / image.scale, image);

@@ -92,10 +92,11 @@ impl GeminiConfig {
         if let Some(p) = var("GEMINI_PROMPT") {
             cfg.prompt = p;
         }
-        if let Some(t) = var("GEMINI_TIMEOUT_SECS").and_then(|t| t.parse::<f64>().ok()) {
-            if t.is_finite() && t > 0.0 {
-                cfg.timeout = Duration::from_secs_f64(t);
-            }
+        if let Some(t) = var("GEMINI_TIMEOUT_SECS").and_then(|t| t.parse::<f64>().ok())
+            && t.is_finite()
+            && t > 0.0
+        {
+            cfg.timeout = Duration::from_secs_f64(t);
         }
         if let Some(n) = var("GEMINI_MAX_ATTEMPTS").and_then(|n| n.parse().ok()) {
             cfg.max_attempts = n;
@@ -303,7 +304,7 @@ impl GeminiSketcher {
         // Strip the URL (no key in it, but keep messages short and safe anyway).
         let mut msg = e.to_string();
         if let Some(u) = e.url() {
-            msg = msg.replace(u.as_str(), &self.url.path().to_string());
+            msg = msg.replace(u.as_str(), self.url.path());
         }
         let kind = if e.is_timeout() {
             "timed out"
