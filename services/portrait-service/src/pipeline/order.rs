@@ -147,15 +147,15 @@ pub fn travel(strokes: &[Polyline], home: Point) -> f64 {
 fn join_close(strokes: Vec<Polyline>, tol: f64) -> Vec<Polyline> {
     let mut out: Vec<Polyline> = Vec::with_capacity(strokes.len());
     for s in strokes {
-        if let Some(last) = out.last_mut() {
-            if dist(last[last.len() - 1], s[0]) <= tol {
-                if last[last.len() - 1] == s[0] {
-                    last.extend_from_slice(&s[1..]);
-                } else {
-                    last.extend_from_slice(&s);
-                }
-                continue;
+        if let Some(last) = out.last_mut()
+            && dist(last[last.len() - 1], s[0]) <= tol
+        {
+            if last[last.len() - 1] == s[0] {
+                last.extend_from_slice(&s[1..]);
+            } else {
+                last.extend_from_slice(&s);
             }
+            continue;
         }
         out.push(s);
     }
@@ -186,8 +186,8 @@ impl<'a> Problem<'a> {
         let mut c = Vec::new();
         for (s, p) in self.pts.iter().enumerate() {
             if self.closed[s] {
-                for v in 0..self.loop_len(s) {
-                    c.push((p[v], s as u32, v as u32));
+                for (v, &q) in p[..self.loop_len(s)].iter().enumerate() {
+                    c.push((q, s as u32, v as u32));
                 }
             } else {
                 c.push((p[0], s as u32, 0));
@@ -467,10 +467,10 @@ fn greedy<'a>(p: &'a Problem<'a>) -> Tour<'a> {
                 }
             });
             scanned_cells += 8 * r.max(1);
-            if let Some(b) = best {
-                if b.0 <= grid.ring_reach(r) {
-                    break;
-                }
+            if let Some(b) = best
+                && b.0 <= grid.ring_reach(r)
+            {
+                break;
             }
             r += 1;
             if r > grid.max_ring() || scanned_cells > 4 * remaining_cands + 64 {
@@ -581,7 +581,7 @@ impl Search<'_, '_> {
             return true;
         }
         self.checks = self.checks.wrapping_add(1);
-        if self.checks % 128 == 0 && Instant::now() > self.deadline {
+        if self.checks.is_multiple_of(128) && Instant::now() > self.deadline {
             self.out_of_time = true;
         }
         self.out_of_time
@@ -817,8 +817,8 @@ fn held_karp<'a>(p: &'a Problem<'a>) -> Tour<'a> {
     let mut opts: Vec<(usize, Point, Point, u32)> = Vec::new();
     for (s, pts) in p.pts.iter().enumerate() {
         if p.closed[s] {
-            for v in 0..p.loop_len(s) {
-                opts.push((s, pts[v], pts[v], v as u32));
+            for (v, &q) in pts[..p.loop_len(s)].iter().enumerate() {
+                opts.push((s, q, q, v as u32));
             }
         } else {
             opts.push((s, pts[0], pts[pts.len() - 1], 0));

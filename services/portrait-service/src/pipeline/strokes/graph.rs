@@ -7,6 +7,9 @@ use super::thin::Padded;
 use crate::pipeline::Point;
 
 const NONE: u32 = u32::MAX;
+const INK: u8 = 1;
+const NODE: u8 = 2;
+const VISITED: u8 = 4;
 
 /// Tuning of the graph stage, in sketch pixels / degrees.
 #[derive(Debug, Clone, Copy)]
@@ -39,97 +42,110 @@ fn centre(i: usize, w: usize) -> Point {
     [(i % w) as f64 - 0.5, (i / w) as f64 - 0.5]
 }
 
-/// Traces a thinned image (`skeleton` = its pixels in raster order) into chains.
-pub fn trace(img: &Padded, skeleton: &[u32], cfg: &GraphConfig) -> Vec<Chain> {
+/// Traces a thinned image (`skeleton` = its pixels in raster order) into chains. Leaves
+/// tracing flags in `img` (bit 0 still marks the skeleton).
+pub fn trace(img: &mut Padded, skeleton: &[u32], cfg: &GraphConfig) -> Vec<Chain> {
     let w = img.width;
     let ring = img.ring();
-    let n = img.data.len();
-    let mut deg = vec![0u8; n];
-    for &i in skeleton {
-        deg[i as usize] = img.code(i as usize, &ring).count_ones() as u8;
-    }
-
+    // Per-pixel state lives in flag bits of the image itself: no image-sized side arrays
+    // (allocating and faulting in ~6 MB of them cost more than the tracing).
+    let deg_of = |img: &Padded, i: usize| img.code(i, &ring).count_ones();
     // Nodes: end pixels (degree 1) and clusters of junction pixels (degree ≥ 3).
-    let mut node_of = vec![NONE; n];
+    // `node_px` is sorted (raster order) so a node pixel's id is a binary search away.
+    let mut node_px: Vec<(u32, u32)> = Vec::new();
     let mut node_pos: Vec<Point> = Vec::new();
     let mut stack = Vec::new();
+    let mut cluster = Vec::new();
     for &i in skeleton {
         let i = i as usize;
-        if deg[i] == 2 || deg[i] == 0 || node_of[i] != NONE {
+        let d = deg_of(img, i);
+        if d == 2 || d == 0 || img.data[i] & NODE != 0 {
             continue;
         }
         let id = node_pos.len() as u32;
-        if deg[i] == 1 {
-            node_of[i] = id;
+        img.data[i] |= NODE;
+        if d == 1 {
+            node_px.push((i as u32, id));
             node_pos.push(centre(i, w));
             continue;
         }
         let (mut sx, mut sy, mut cnt) = (0.0, 0.0, 0.0);
-        node_of[i] = id;
         stack.push(i);
+        cluster.clear();
         while let Some(p) = stack.pop() {
+            cluster.push(p as u32);
             let c = centre(p, w);
             sx += c[0];
             sy += c[1];
             cnt += 1.0;
             for &o in &ring {
                 let q = (p as isize + o) as usize;
-                if img.data[q] == 1 && deg[q] >= 3 && node_of[q] == NONE {
-                    node_of[q] = id;
+                if img.data[q] & (INK | NODE) == INK && deg_of(img, q) >= 3 {
+                    img.data[q] |= NODE;
                     stack.push(q);
                 }
             }
         }
+        node_px.extend(cluster.iter().map(|&p| (p, id)));
         node_pos.push([sx / cnt, sy / cnt]);
     }
+    node_px.sort_unstable();
+    let node_of = |img: &Padded, i: usize| -> u32 {
+        if img.data[i] & NODE == 0 {
+            return NONE;
+        }
+        let k = node_px.binary_search_by_key(&(i as u32), |e| e.0).expect("node pixel is indexed");
+        node_px[k].1
+    };
 
     // Edges between nodes along degree-2 pixels.
     let mut edges: Vec<Edge> = Vec::new();
-    let mut visited = vec![false; n];
     for &i in skeleton {
         let i = i as usize;
-        let ni = node_of[i];
+        let ni = node_of(img, i);
         if ni == NONE {
             continue;
         }
         for &o in &ring {
             let j = (i as isize + o) as usize;
-            if img.data[j] == 0 {
+            if img.data[j] & INK == 0 {
                 continue;
             }
-            if node_of[j] != NONE {
-                if node_of[j] != ni && i < j {
-                    push_edge(&mut edges, &node_pos, ni, node_of[j], vec![i, j], w);
+            let nj = node_of(img, j);
+            if nj != NONE {
+                if nj != ni && i < j {
+                    push_edge(&mut edges, &node_pos, ni, nj, vec![i, j], w);
                 }
                 continue;
             }
-            if visited[j] {
+            if img.data[j] & VISITED != 0 {
                 continue;
             }
             let mut path = vec![i, j];
-            visited[j] = true;
+            img.data[j] |= VISITED;
             let (mut prev, mut cur) = (i, j);
             let end_node = loop {
                 let next = ring
                     .iter()
                     .map(|&o| (cur as isize + o) as usize)
-                    .find(|&k| img.data[k] == 1 && k != prev);
+                    .find(|&k| img.data[k] & INK != 0 && k != prev);
                 let Some(next) = next else {
                     // A degree-2 pixel always has a second neighbour; be safe anyway.
                     let id = node_pos.len() as u32;
                     node_pos.push(centre(cur, w));
                     break id;
                 };
-                if node_of[next] != NONE {
+                let nn = node_of(img, next);
+                if nn != NONE {
                     path.push(next);
-                    break node_of[next];
+                    break nn;
                 }
-                if visited[next] {
+                if img.data[next] & VISITED != 0 {
                     let id = node_pos.len() as u32;
                     node_pos.push(centre(cur, w));
                     break id;
                 }
-                visited[next] = true;
+                img.data[next] |= VISITED;
                 path.push(next);
                 prev = cur;
                 cur = next;
@@ -142,24 +158,23 @@ pub fn trace(img: &Padded, skeleton: &[u32], cfg: &GraphConfig) -> Vec<Chain> {
     // Pure loops (every pixel degree 2) never met a node.
     for &i in skeleton {
         let i = i as usize;
-        if deg[i] != 2 || node_of[i] != NONE || visited[i] {
+        if img.data[i] & (NODE | VISITED) != 0 || deg_of(img, i) != 2 {
             continue;
         }
         let mut pts = vec![centre(i, w)];
-        visited[i] = true;
+        img.data[i] |= VISITED;
         let (mut prev, mut cur) = (usize::MAX, i);
         loop {
-            let next = ring
-                .iter()
-                .map(|&o| (cur as isize + o) as usize)
-                .find(|&k| img.data[k] == 1 && k != prev && (!visited[k] || k == i));
+            let next = ring.iter().map(|&o| (cur as isize + o) as usize).find(|&k| {
+                img.data[k] & INK != 0 && k != prev && (img.data[k] & VISITED == 0 || k == i)
+            });
             match next {
                 Some(k) if k == i => {
                     pts.push(pts[0]);
                     break;
                 }
                 Some(k) => {
-                    visited[k] = true;
+                    img.data[k] |= VISITED;
                     pts.push(centre(k, w));
                     prev = cur;
                     cur = k;

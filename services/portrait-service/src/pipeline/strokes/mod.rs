@@ -119,7 +119,7 @@ fn centerline(sketch: &image::GrayImage, cfg: &StrokeConfig) -> Vec<Polyline> {
         max_turn_deg: cfg.max_turn_deg,
         join_gap_px: cfg.join_gap_px,
     };
-    let chains = graph::trace(&img, &skeleton, &gcfg);
+    let chains = graph::trace(&mut img, &skeleton, &gcfg);
     let mut out = Vec::with_capacity(chains.len());
     for mut c in chains {
         if c.len() < 2 || geom::length(&c) < cfg.min_stroke_len_px {
