@@ -322,6 +322,12 @@ fn thin_scalar(img: &mut Padded) -> (usize, Vec<u32>) {
     (ink, skeleton)
 }
 
+/// Two 4-neighbours that touch each other: N&E, E&S, S&W or W&N (code bits 0, 2, 4, 6).
+fn is_staircase(code: u8) -> bool {
+    let (n, e, s, w) = (code & 1 != 0, code & 4 != 0, code & 16 != 0, code & 64 != 0);
+    (n && e) || (e && s) || (s && w) || (w && n)
+}
+
 /// Deletes skeleton pixels that only make a 4-connected "staircase" (two 4-neighbours that
 /// touch each other diagonally), so every remaining pixel of a curve has exactly two
 /// neighbours and junctions are real ones. Only simple points (one neighbour component)
@@ -330,15 +336,13 @@ fn remove_staircases(img: &mut Padded, skeleton: &[u32]) {
     // `skeleton` is sorted, so the result does not depend on how the list grew.
     let comps = ring_components_table();
     let ring = img.ring();
-    // 4-neighbour pairs that touch: N&E, E&S, S&W, W&N (bits 0,2,4,6 of the code).
-    const PAIRS: [u8; 4] = [0b0000_0101, 0b0001_0100, 0b0101_0000, 0b0100_0001];
     for &i in skeleton {
         let i = i as usize;
         if img.data[i] == 0 {
             continue;
         }
         let code = img.code(i, &ring);
-        if comps[code as usize] == 1 && PAIRS.iter().fold(false, |hit, &pair| hit || code & pair == pair) {
+        if comps[code as usize] == 1 && is_staircase(code) {
             img.data[i] = 0;
         }
     }
