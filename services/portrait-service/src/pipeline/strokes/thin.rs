@@ -325,7 +325,8 @@ fn thin_scalar(img: &mut Padded) -> (usize, Vec<u32>) {
 /// Two 4-neighbours that touch each other: N&E, E&S, S&W or W&N (code bits 0, 2, 4, 6).
 fn is_staircase(code: u8) -> bool {
     let (n, e, s, w) = (code & 1 != 0, code & 4 != 0, code & 16 != 0, code & 64 != 0);
-    (n && e) || (e && s) || (s && w) || (w && n)
+    // Any vertical neighbour with any horizontal one.
+    (n || s) && (e || w)
 }
 
 /// Deletes skeleton pixels that only make a 4-connected "staircase" (two 4-neighbours that
