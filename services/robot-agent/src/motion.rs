@@ -384,7 +384,15 @@ impl MotionPlanner {
             blend_tol_mm: args.blend_tolerance_mm,
         };
         planner.choose_orientation()?;
-        planner.home_q = planner.home_joints_at([0.0, 0.0])?;
+        // Canvas (0, 0) is the rest point; a board whose corner is out of reach rests above its
+        // centre instead (always reachable after `choose_orientation`).
+        planner.home_q = match planner.home_joints_at([0.0, 0.0]) {
+            Ok(q) => q,
+            Err(_) => {
+                let [w, h] = planner.canvas_mm();
+                planner.home_joints_at([w / 2.0, h / 2.0])?
+            }
+        };
         tracing::info!(
             model = planner.model_name(),
             calibrated,
@@ -417,7 +425,7 @@ impl MotionPlanner {
         &self.limits
     }
 
-    /// The rest pose: pen lifted above canvas (0, 0).
+    /// The rest pose: pen lifted above canvas (0, 0) (above the centre if (0, 0) is out of reach).
     pub fn home_joints(&self) -> Joints {
         self.home_q
     }

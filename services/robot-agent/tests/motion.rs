@@ -152,3 +152,196 @@ fn portrait_scale_plan_is_drawable_within_limits() {
     check_limits(&p, &t);
     assert!(t.stop_and_go_s >= 2.0 * t.duration_s);
 }
+
+use nalgebra::Vector3;
+use robot_agent::toolpath::{BlendError, PathGrid, auto_radii, blended_grid, validate_radii};
+
+fn mm(points: &[[f64; 2]]) -> Vec<Vector3<f64>> {
+    points.iter().map(|p| Vector3::new(p[0] * 1e-3, p[1] * 1e-3, 0.0)).collect()
+}
+
+#[test]
+fn blend_radii_follow_the_pilz_rules() {
+    let pts = mm(&[[0.0, 0.0], [10.0, 0.0], [10.0, 4.0], [20.0, 4.0], [20.0, 30.0]]);
+    assert!(validate_radii(&pts, &[0.0, 2.0, 2.0, 2.0, 0.0]).is_ok());
+    assert!(matches!(
+        validate_radii(&pts, &[0.0, -1.0, 0.0, 0.0, 0.0]),
+        Err(BlendError::Negative { point: 1, .. })
+    ));
+    assert!(matches!(
+        validate_radii(&pts, &[0.0, 1.0, 1.0, 1.0, 0.5]),
+        Err(BlendError::EndNotZero { point: 4, .. })
+    ));
+    assert!(matches!(
+        validate_radii(&pts, &[0.3, 1.0, 1.0, 1.0, 0.0]),
+        Err(BlendError::EndNotZero { point: 0, .. })
+    ));
+    // 2.5 mm on a 4 mm segment is more than half of it.
+    match validate_radii(&pts, &[0.0, 2.5, 1.0, 1.0, 0.0]) {
+        Err(BlendError::ExceedsHalfSegment { point: 1, radius_mm, limit_mm }) => {
+            assert_eq!(radius_mm, 2.5);
+            assert!((limit_mm - 2.0).abs() < 1e-9);
+        }
+        other => panic!("{other:?}"),
+    }
+    assert!(matches!(validate_radii(&pts, &[0.0, 1.0, 1.0],), Err(BlendError::Count { .. })));
+    // Overlap on its own (half-segment rule satisfied on each side is impossible to break
+    // without also overlapping, so check the rule directly on a long/short pair).
+    let e = validate_radii(&mm(&[[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]]), &[0.0, 5.0, 0.0]);
+    assert!(e.is_ok(), "exactly half is allowed: {e:?}");
+    let mut r = Vec::new();
+    let wiggly =
+        mm(&[[0.0, 0.0], [3.0, 1.0], [3.5, 1.2], [9.0, 0.0], [9.0, 0.1], [15.0, 8.0], [0.0, 8.0]]);
+    auto_radii(&wiggly, 5.0, 0.5, &mut r);
+    validate_radii(&wiggly, &r).expect("automatic radii obey the rules");
+    for i in 1..wiggly.len() - 1 {
+        let a = (wiggly[i] - wiggly[i - 1]).norm() * 1e3;
+        let b = (wiggly[i + 1] - wiggly[i]).norm() * 1e3;
+        assert!(
+            r[i] <= a / 2.0 + 1e-12 && r[i] <= b / 2.0 + 1e-12,
+            "r[{i}] = {} for {a}, {b}",
+            r[i]
+        );
+        assert!(r[i] > 0.0);
+    }
+}
+
+#[test]
+fn blend_arc_stays_within_tolerance_of_the_corner() {
+    let pts = mm(&[[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]]);
+    let mut r = Vec::new();
+    auto_radii(&pts, 3.0, 0.2, &mut r);
+    let mut g = PathGrid::default();
+    blended_grid(&pts, &r, 0, 2, 1e-3, &mut g);
+    let corner = pts[1];
+    let closest = g.p.iter().map(|p| (p - corner).norm()).fold(f64::INFINITY, f64::min);
+    // The arc's midpoint is exactly the tolerance away; grid points are on the arc, never closer.
+    assert!(closest >= 0.2e-3 - 1e-9 && closest < 0.3e-3, "arc passes {closest} m from the corner");
+    // Curvature 1/ρ with ρ = r / tan(φ/2) = r for a right angle.
+    let rho = r[1] * 1e-3;
+    assert!(g.kappa.iter().any(|k| (k * rho - 1.0).abs() < 1e-9));
+}
+
+#[test]
+fn ink_follows_strokes_and_not_pen_up_moves() {
+    let p = planner(RobotModel::Arm95);
+    let plan = vec![
+        vec![[20.0, 20.0], [60.0, 20.0], [60.0, 60.0]],
+        vec![[150.0, 250.0], [190.0, 280.0]],
+        vec![[100.0, 150.0]],                              // a dot
+        vec![[30.0, 200.0], [80.0, 200.0], [30.0, 200.0]], // there and back: a reversal
+    ];
+    let t = p.plan(&plan, [0.0, 0.0], &PenOverrides::default()).unwrap();
+    check_limits(&p, &t);
+    let ink = render_trajectory(&p, &t);
+    let lerp =
+        |a: [f64; 2], b: [f64; 2], f: f64| [a[0] + (b[0] - a[0]) * f, a[1] + (b[1] - a[1]) * f];
+    for s in &plan {
+        for w in s.windows(2) {
+            for k in 0..=20 {
+                let q = lerp(w[0], w[1], k as f64 / 20.0);
+                assert!(ink.is_inked_near(q, 0.3), "no ink at {q:?}");
+            }
+        }
+        assert!(ink.is_inked_near(s[0], 0.3));
+    }
+    // Pen-up travel (end of one stroke → start of the next) leaves the paper white.
+    for (a, b) in [
+        ([60.0, 60.0], [150.0, 250.0]),
+        ([190.0, 280.0], [100.0, 150.0]),
+        ([100.0, 150.0], [30.0, 200.0]),
+    ] {
+        for k in 2..=18 {
+            let q = lerp(a, b, k as f64 / 20.0);
+            assert!(!ink.is_inked_near(q, 0.5), "ink along the pen-up move at {q:?}");
+        }
+    }
+    // Roughly pen width × pen-down length, nothing more.
+    // (The there-and-back stroke inks its 50 mm once.)
+    let expected = (40.0 + 40.0 + 50.0 + 50.0) * 0.7 / (210.0 * 297.0);
+    let f = ink.ink_fraction();
+    assert!(f > expected * 0.7 && f < expected * 1.4, "ink fraction {f} vs {expected}");
+    // Spans cover each stroke's pen-down samples.
+    for (k, &(a, z)) in t.stroke_spans.iter().enumerate() {
+        assert!(a < z, "stroke {k} span empty");
+        assert!(t.pen_down[a..z].iter().any(|&d| d), "stroke {k} span has no pen-down sample");
+    }
+    assert!(!t.pen_down[0] && !t.pen_down[t.pen_down.len() - 1]);
+}
+
+#[test]
+fn unreachable_strokes_are_refused_with_their_index() {
+    // A 1 m wide board running from in front of the robot far beyond its reach.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("big.toml");
+    std::fs::write(
+        &path,
+        "top_left = [1.30, 0.15, 0.0]\ntop_right = [1.30, -0.15, 0.0]\nbottom_right = [0.30, -0.15, 0.0]\n\
+         bottom_left = [0.30, 0.15, 0.0]\ncanvas_width_mm = 300.0\ncanvas_height_mm = 1000.0\n",
+    )
+    .unwrap();
+    let p =
+        MotionPlanner::from_args(&MotionArgs { calibration: Some(path), ..MotionArgs::default() })
+            .unwrap();
+    let (ok, total) = p.canvas_coverage();
+    assert!(ok < total, "the far end must be out of safe reach");
+    let near = vec![[100.0, 800.0], [200.0, 850.0]];
+    assert!(p.plan(&[near.clone()], [150.0, 900.0], &PenOverrides::default()).is_ok());
+    let far = vec![[150.0, 700.0], [150.0, 300.0], [150.0, 20.0]];
+    let e =
+        p.plan(&[near.clone(), near, far], [150.0, 900.0], &PenOverrides::default()).unwrap_err();
+    assert!(!e.is_invalid_input());
+    assert_eq!(e.stroke(), Some(2), "{e}");
+    assert!(
+        matches!(
+            e,
+            MotionError::Unreachable { .. }
+                | MotionError::Singularity { .. }
+                | MotionError::JointLimit { .. }
+        ),
+        "{e}"
+    );
+    assert!(e.to_string().contains("stroke 2"), "{e}");
+}
+
+#[test]
+fn bad_overrides_and_empty_input_are_invalid() {
+    let p = planner(RobotModel::Arm95);
+    let s = vec![vec![[10.0, 10.0], [20.0, 10.0]]];
+    for pen in [
+        PenOverrides { draw_speed_mm_s: Some(400.0), ..Default::default() },
+        PenOverrides { travel_speed_mm_s: Some(-1.0), ..Default::default() },
+        PenOverrides { press_mm: Some(16.0), ..Default::default() },
+        PenOverrides { lift_mm: Some(f64::NAN), ..Default::default() },
+    ] {
+        let e = p.plan(&s, [0.0, 0.0], &pen).unwrap_err();
+        assert!(e.is_invalid_input(), "{e}");
+    }
+    assert!(p.plan(&[], [0.0, 0.0], &PenOverrides::default()).unwrap_err().is_invalid_input());
+    let e = p.plan(&[vec![]], [0.0, 0.0], &PenOverrides::default()).unwrap_err();
+    assert!(matches!(e, MotionError::InvalidPlan { stroke: Some(0), point: None, .. }));
+    let e = p.plan(&[vec![[1.0, f64::NAN]]], [0.0, 0.0], &PenOverrides::default()).unwrap_err();
+    assert!(matches!(e, MotionError::InvalidPlan { stroke: Some(0), point: Some(0), .. }));
+    // Slower drawing takes longer and still respects the limits.
+    let slow = p
+        .plan(&s, [0.0, 0.0], &PenOverrides { draw_speed_mm_s: Some(20.0), ..Default::default() })
+        .unwrap();
+    let fast = p.plan(&s, [0.0, 0.0], &PenOverrides::default()).unwrap();
+    assert!(slow.pen_down_s > fast.pen_down_s * 3.0, "{} vs {}", slow.pen_down_s, fast.pen_down_s);
+    for w in slow.tcp.windows(2) {
+        let v = (Vector3::from(w[1]) - Vector3::from(w[0])).norm() / slow.dt_s * 1e3;
+        assert!(v <= 250.0 * (1.0 + 1e-9));
+    }
+}
+
+#[test]
+fn config_errors_are_config_errors() {
+    for args in [
+        MotionArgs { limit_scale: 1.5, ..MotionArgs::default() },
+        MotionArgs { tool_speed_mm_s: 400.0, ..MotionArgs::default() },
+        MotionArgs { controller_hz: 0.0, ..MotionArgs::default() },
+    ] {
+        let e = MotionPlanner::from_args(&args).unwrap_err();
+        assert!(matches!(e, MotionError::Config(_)), "{e}");
+    }
+}
