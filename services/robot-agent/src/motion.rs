@@ -829,21 +829,14 @@ impl MotionPlanner {
             while k + 2 < pc.end && t >= b.t[k + 1] {
                 k += 1;
             }
-            let q = if t >= clock {
-                b.q[pc.end - 1]
-            } else {
-                let tau = (t - b.t[k]).max(0.0);
-                let s = timing::s_at(&b.s, &b.x, k, tau);
-                timing::hermite(&b.s, &b.q, &b.m, k, s)
-            };
             // The tip follows the commanded path: cubic Hermite of the grid positions in s (the
             // FK of the sampled joints agrees to micrometres; the tests check it).
-            let p = if t >= clock {
-                b.p[pc.end - 1]
+            let (q, p) = if t >= clock {
+                (b.q[pc.end - 1], b.p[pc.end - 1])
             } else {
                 let tau = (t - b.t[k]).max(0.0);
                 let s = timing::s_at(&b.s, &b.x, k, tau);
-                hermite3(&b.s, &b.p, &b.pt, k, s)
+                (timing::hermite(&b.s, &b.q, &b.m, k, s), hermite3(&b.s, &b.p, &b.pt, k, s))
             };
             let depth = (p - self.board.origin).dot(&self.board.normal);
             joints.push(q);

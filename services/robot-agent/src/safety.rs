@@ -69,7 +69,16 @@ pub fn check_samples(
     let n = q.len();
     let reach = arm.max_reach_m();
     let shoulder = Vector3::new(0.0, 0.0, arm.dh.d1);
-    for (i, row) in q.iter().enumerate() {
+    let cap = limits.tool_speed_mm_s;
+    let (inv_dt, inv_dt2) = (1.0 / dt, 1.0 / (dt * dt));
+    let vlim = limits.velocity.map(|v| v * (1.0 + REL_EPS));
+    let alim = limits.acceleration.map(|a| a * (1.0 + REL_EPS));
+    let reach2 = reach * reach;
+    let cap_m = cap * 1e-3 * (1.0 + REL_EPS) * dt;
+    let cap_m2 = cap_m * cap_m;
+    // One pass over the samples: this runs on every plan, over ~10⁵ samples.
+    for i in 0..n {
+        let row = &q[i];
         for j in 0..JOINTS {
             let v = row[j];
             let (lo, hi) = (limits.position_min[j], limits.position_max[j]);
@@ -82,37 +91,44 @@ pub fn check_samples(
                     max: hi,
                 });
             }
-        }
-    }
-    for i in 0..n.saturating_sub(1) {
-        for j in 0..JOINTS {
-            let v = (q[i + 1][j] - q[i][j]) / dt;
-            let lim = limits.velocity[j];
-            if v.abs() > lim * (1.0 + REL_EPS) {
-                return Err(Violation::Velocity { sample: i, joint: j, value: v, limit: lim });
+            if i + 1 < n {
+                let vel = (q[i + 1][j] - v) * inv_dt;
+                if vel.abs() > vlim[j] {
+                    return Err(Violation::Velocity {
+                        sample: i,
+                        joint: j,
+                        value: vel,
+                        limit: limits.velocity[j],
+                    });
+                }
+                if i > 0 {
+                    let acc = (q[i + 1][j] - 2.0 * v + q[i - 1][j]) * inv_dt2;
+                    if acc.abs() > alim[j] {
+                        return Err(Violation::Acceleration {
+                            sample: i,
+                            joint: j,
+                            value: acc,
+                            limit: limits.acceleration[j],
+                        });
+                    }
+                }
             }
         }
-    }
-    for i in 1..n.saturating_sub(1) {
-        for j in 0..JOINTS {
-            let a = (q[i + 1][j] - 2.0 * q[i][j] + q[i - 1][j]) / (dt * dt);
-            let lim = limits.acceleration[j];
-            if a.abs() > lim * (1.0 + REL_EPS) {
-                return Err(Violation::Acceleration { sample: i, joint: j, value: a, limit: lim });
+        if let Some(tip) = traj.tcp.get(i) {
+            let p = Vector3::from(*tip);
+            let d2 = (p - shoulder).norm_squared();
+            if d2 > reach2 {
+                return Err(Violation::Reach { sample: i, distance_m: d2.sqrt(), reach_m: reach });
             }
-        }
-    }
-    let cap = limits.tool_speed_mm_s;
-    for i in 0..traj.tcp.len() {
-        let p = Vector3::from(traj.tcp[i]);
-        let d = (p - shoulder).norm();
-        if d > reach {
-            return Err(Violation::Reach { sample: i, distance_m: d, reach_m: reach });
-        }
-        if i + 1 < traj.tcp.len() {
-            let v = (Vector3::from(traj.tcp[i + 1]) - p).norm() / dt * 1e3;
-            if v > cap * (1.0 + REL_EPS) {
-                return Err(Violation::ToolSpeed { sample: i, value_mm_s: v, limit_mm_s: cap });
+            if let Some(next) = traj.tcp.get(i + 1) {
+                let step2 = (Vector3::from(*next) - p).norm_squared();
+                if step2 > cap_m2 {
+                    return Err(Violation::ToolSpeed {
+                        sample: i,
+                        value_mm_s: step2.sqrt() / dt * 1e3,
+                        limit_mm_s: cap,
+                    });
+                }
             }
         }
     }

@@ -223,14 +223,14 @@ pub fn time_piece(
             None => {
                 // Lower x_{k+1} (bisection) until it can be entered; x = 0 always can.
                 let (mut good, mut bad) = (0.0, x1);
-                for _ in 0..40 {
+                for _ in 0..16 {
                     let mid = 0.5 * (good + bad);
                     if back(k, mid, &mut rows).is_some() {
                         good = mid;
                     } else {
                         bad = mid;
                     }
-                    if bad - good <= 1e-6 * x1 {
+                    if bad - good <= 1e-4 * x1 {
                         break;
                     }
                 }
