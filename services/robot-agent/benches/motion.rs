@@ -18,11 +18,10 @@ fn bench(c: &mut Criterion) {
         .plan(&plan, [0.0, 0.0], &PenOverrides::default())
         .expect("bench plan must be drawable");
     eprintln!(
-        "portrait: {} strokes, {} points, {} grid points, {} samples; duration {:.1} s, pen-down {:.1} s, lower bound {:.1} s, stop-and-go {:.1} s; \
+        "portrait: {} strokes, {} points, {} samples; duration {:.1} s, pen-down {:.1} s, lower bound {:.1} s, stop-and-go {:.1} s; \
          pen-down {:.0} mm, pen-up {:.0} mm; ratio to lower bound {:.2}, stop-and-go / blended {:.2}",
         plan.len(),
         plan.iter().map(|s| s.len()).sum::<usize>(),
-        t.grid_points,
         t.joints.len(),
         t.duration_s,
         t.pen_down_s,

@@ -72,8 +72,6 @@ pub struct Trajectory {
     pub pen_up_mm: f64,
     /// The IK branch (0..8) the whole drawing runs on.
     pub branch: u8,
-    /// Path grid points IK was solved on.
-    pub grid_points: usize,
 }
 
 /// Where the pen tip is relative to the board, for the sim's ink rendering.
@@ -868,7 +866,6 @@ impl MotionPlanner {
             pen_down_mm: est.pen_down_m * 1e3,
             pen_up_mm: est.pen_up_m * 1e3,
             branch: self.branch,
-            grid_points: total_grid,
         };
         safety::check_samples(&self.arm, &self.limits, &traj).map_err(|v| {
             let pc = b.pieces[piece_of_sample[v.sample().min(piece_of_sample.len() - 1)] as usize];
