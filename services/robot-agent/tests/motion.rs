@@ -216,7 +216,7 @@ fn blend_arc_stays_within_tolerance_of_the_corner() {
     let corner = pts[1];
     let closest = g.p.iter().map(|p| (p - corner).norm()).fold(f64::INFINITY, f64::min);
     // The arc's midpoint is exactly the tolerance away; grid points are on the arc, never closer.
-    assert!(closest >= 0.2e-3 - 1e-9 && closest < 0.3e-3, "arc passes {closest} m from the corner");
+    assert!((0.2e-3 - 1e-9..0.3e-3).contains(&closest), "arc passes {closest} m from the corner");
     // Curvature 1/ρ with ρ = r / tan(φ/2) = r for a right angle.
     let rho = r[1] * 1e-3;
     assert!(g.kappa.iter().any(|k| (k * rho - 1.0).abs() < 1e-9));
@@ -286,7 +286,7 @@ fn unreachable_strokes_are_refused_with_their_index() {
     let (ok, total) = p.canvas_coverage();
     assert!(ok < total, "the far end must be out of safe reach");
     let near = vec![[100.0, 800.0], [200.0, 850.0]];
-    assert!(p.plan(&[near.clone()], [150.0, 900.0], &PenOverrides::default()).is_ok());
+    assert!(p.plan(std::slice::from_ref(&near), [150.0, 900.0], &PenOverrides::default()).is_ok());
     let far = vec![[150.0, 700.0], [150.0, 300.0], [150.0, 20.0]];
     let e =
         p.plan(&[near.clone(), near, far], [150.0, 900.0], &PenOverrides::default()).unwrap_err();
