@@ -32,6 +32,30 @@ fn bench(c: &mut Criterion) {
         t.duration_s / t.lower_bound_s,
         t.stop_and_go_s / t.duration_s
     );
+    // CPU time per plan (this thread's on-CPU ns from schedstat): the machine is shared, so wall
+    // time overstates the single-core cost.
+    let cpu_ns = || -> Option<u64> {
+        std::fs::read_to_string("/proc/thread-self/schedstat")
+            .ok()?
+            .split_whitespace()
+            .next()?
+            .parse()
+            .ok()
+    };
+    if let Some(before) = cpu_ns() {
+        let runs = 20;
+        let wall = std::time::Instant::now();
+        for _ in 0..runs {
+            black_box(planner.plan(&plan, [0.0, 0.0], &PenOverrides::default()).unwrap());
+        }
+        let wall = wall.elapsed().as_secs_f64() * 1e3 / runs as f64;
+        if let Some(after) = cpu_ns() {
+            eprintln!(
+                "plan: {:.2} ms CPU per plan ({wall:.2} ms wall) over {runs} runs",
+                (after - before) as f64 / 1e6 / runs as f64
+            );
+        }
+    }
     c.bench_function("plan_portrait_300_strokes_10k_points", |b| {
         b.iter(|| planner.plan(black_box(&plan), [0.0, 0.0], &PenOverrides::default()).unwrap())
     });

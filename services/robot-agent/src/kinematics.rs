@@ -199,6 +199,12 @@ impl UrArm {
     #[inline]
     fn link(&self, i: usize, theta: f64) -> Pose {
         let (s, c) = theta.sin_cos();
+        self.link_sc(i, s, c)
+    }
+
+    /// `link` from sin θ and cos θ already at hand (the IK has them).
+    #[inline]
+    fn link_sc(&self, i: usize, s: f64, c: f64) -> Pose {
         let (ca, sa) = (COS_ALPHA[i], SIN_ALPHA[i]);
         let a = self.dh_a(i);
         Pose {
@@ -271,7 +277,7 @@ impl UrArm {
         // z1 = (s1, −c1, 0): the common axis of J2..J4.
         let c5 = (z6.x * s1 - z6.y * c1).clamp(-1.0, 1.0);
         let th5 = if branch & 2 == 0 { c5.acos() } else { -c5.acos() };
-        let s5 = th5.sin();
+        let s5 = if branch & 2 == 0 { (1.0 - c5 * c5).sqrt() } else { -(1.0 - c5 * c5).sqrt() };
         let th6 = if s5.abs() < WRIST_EPS {
             self.sign[5] * q_ref[5] + self.offset[5]
         } else {
@@ -282,8 +288,8 @@ impl UrArm {
             (-zy / s5).atan2(zx / s5)
         };
         // T14 = T01⁻¹ · T06 · T56⁻¹ · T45⁻¹ leaves the planar J2-J3-J4 chain.
-        let t01 = self.link(0, th1);
-        let t45 = self.link(4, th5);
+        let t01 = self.link_sc(0, s1, c1);
+        let t45 = self.link_sc(4, s5, c5);
         let t56 = self.link(5, th6);
         let t14 = t01.inverse().mul(target).mul(&t56.inverse()).mul(&t45.inverse());
         let (px, py) = (t14.pos.x, t14.pos.y);
@@ -293,7 +299,7 @@ impl UrArm {
         }
         let c3 = c3.clamp(-1.0, 1.0);
         let th3 = if branch & 1 == 0 { c3.acos() } else { -c3.acos() };
-        let s3 = th3.sin();
+        let s3 = if branch & 1 == 0 { (1.0 - c3 * c3).sqrt() } else { -(1.0 - c3 * c3).sqrt() };
         let th2 = py.atan2(px) - (d.a3 * s3).atan2(d.a2 + d.a3 * c3);
         let th234 = t14.rot[(1, 0)].atan2(t14.rot[(0, 0)]);
         let th4 = th234 - th2 - th3;
