@@ -117,11 +117,13 @@ pub struct Stuck {
 fn u_bounds(rows: &[(f64, f64, f64)], tang: f64) -> (f64, f64) {
     let (mut lo, mut hi) = (-tang, tang);
     for &(a, b, lim) in rows {
-        if a.abs() < 1e-12 {
+        // A row that holds for every |u| ≤ tang cannot bind: skip it (and its division).
+        if a.abs() * tang + b.abs() <= lim || a.abs() < 1e-12 {
             continue;
         }
-        let u1 = (-lim - b) / a;
-        let u2 = (lim - b) / a;
+        let inv = 1.0 / a;
+        let u1 = (-lim - b) * inv;
+        let u2 = (lim - b) * inv;
         let (l, h) = if a > 0.0 { (u1, u2) } else { (u2, u1) };
         lo = lo.max(l);
         hi = hi.min(h);
