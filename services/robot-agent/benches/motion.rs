@@ -63,6 +63,22 @@ fn bench(c: &mut Criterion) {
     let q = planner.home_joints();
     let target = arm.fk_dh(&q);
     let branch = planner.branch();
+    if let Some(before) = cpu_ns() {
+        let n = 200_000;
+        for _ in 0..n {
+            black_box(arm.ik_branch(black_box(&target), branch, &q).unwrap());
+        }
+        let mid = cpu_ns().unwrap_or(before);
+        for _ in 0..n {
+            black_box(arm.fk_tip(black_box(&q)));
+        }
+        let end = cpu_ns().unwrap_or(mid);
+        eprintln!(
+            "ik_branch (with its FK check): {:.0} ns CPU per pose; fk_tip {:.0} ns CPU",
+            (mid - before) as f64 / n as f64,
+            (end - mid) as f64 / n as f64
+        );
+    }
     c.bench_function("ik_branch_one_pose", |b| {
         b.iter(|| arm.ik_branch(black_box(&target), branch, &q).unwrap())
     });
