@@ -170,7 +170,15 @@ pub fn time_piece(
                     bind[k] = Some(j);
                 }
             }
+            // Every row of both neighbouring intervals, so that s̈ = 0 at constant x is feasible
+            // on them (the backward pass then rarely has to search).
             let mut dd = sp.dd_start[k][j].abs().max(sp.dd_end[k][j].abs());
+            if k > 0 {
+                dd = dd.max(sp.dd_start[k - 1][j].abs());
+            }
+            if k + 1 < n {
+                dd = dd.max(sp.dd_end[k + 1][j].abs());
+            }
             for i in [k.saturating_sub(1), k] {
                 if i + 1 < n {
                     dd = dd.max(sp.dd_mid[i][j].abs());
@@ -223,16 +231,19 @@ pub fn time_piece(
         let xk = match back(k, x1, &mut rows) {
             Some(v) => v,
             None => {
-                // Lower x_{k+1} (bisection) until it can be entered; x = 0 always can.
-                let (mut good, mut bad) = (0.0, x1);
-                for _ in 0..16 {
+                // Lower x_{k+1} (bisection) until it can be entered; x = 0 always can, and so
+                // can x_k's own limit with s̈ = 0 (see `xmax`), which is tried first.
+                let at_rest = x1.min(xmax[k]);
+                let mut good = if back(k, at_rest, &mut rows).is_some() { at_rest } else { 0.0 };
+                let mut bad = x1;
+                for _ in 0..12 {
                     let mid = 0.5 * (good + bad);
                     if back(k, mid, &mut rows).is_some() {
                         good = mid;
                     } else {
                         bad = mid;
                     }
-                    if bad - good <= 1e-4 * x1 {
+                    if bad - good <= 1e-3 * x1 {
                         break;
                     }
                 }
