@@ -56,6 +56,28 @@ fn bench(c: &mut Criterion) {
             );
         }
     }
+    // The same plan with the full nominal joint limits (--limit-scale 1): shorter drawing,
+    // fewer controller samples.
+    let full = MotionPlanner::from_args(&MotionArgs { limit_scale: 1.0, ..MotionArgs::default() })
+        .expect("planner");
+    let tf = full.plan(&plan, [0.0, 0.0], &PenOverrides::default()).expect("plan at full limits");
+    if let Some(before) = cpu_ns() {
+        let runs = 20;
+        for _ in 0..runs {
+            black_box(full.plan(&plan, [0.0, 0.0], &PenOverrides::default()).unwrap());
+        }
+        if let Some(after) = cpu_ns() {
+            eprintln!(
+                "limit-scale 1: {} samples, duration {:.1} s (lower bound {:.1} s, stop-and-go {:.1} s, ratio {:.2}); {:.2} ms CPU per plan",
+                tf.joints.len(),
+                tf.duration_s,
+                tf.lower_bound_s,
+                tf.stop_and_go_s,
+                tf.stop_and_go_s / tf.duration_s,
+                (after - before) as f64 / 1e6 / runs as f64
+            );
+        }
+    }
     c.bench_function("plan_portrait_300_strokes_10k_points", |b| {
         b.iter(|| planner.plan(black_box(&plan), [0.0, 0.0], &PenOverrides::default()).unwrap())
     });

@@ -383,7 +383,19 @@ fn flip_x(t: &Pose) -> Pose {
 /// Wraps an angle to (−π, π].
 #[inline]
 pub fn wrap_pi(a: f64) -> f64 {
-    let mut x = a % TAU;
+    // IK differences are within a few turns: subtract instead of the (slow) fmod.
+    let mut x = if a.abs() <= 4.0 * TAU {
+        let mut v = a;
+        while v > PI {
+            v -= TAU;
+        }
+        while v <= -PI {
+            v += TAU;
+        }
+        return v;
+    } else {
+        a % TAU
+    };
     if x > PI {
         x -= TAU;
     } else if x <= -PI {
@@ -409,6 +421,15 @@ mod tests {
         // Rx(π/2) after Rz(0.3): the y axis of the new frame is the old z.
         assert!((l.rot.column(1) - Vector3::new(0.0, 0.0, 1.0)).norm() < 1e-12);
         assert!((l.pos.z - 0.1625).abs() < 1e-12);
+    }
+
+    #[test]
+    fn wrap_pi_lands_in_half_open_interval() {
+        for a in [0.0, PI, -PI, 3.0 * PI, 7.5, -7.5, 100.0, -100.0, 1e6] {
+            let w = wrap_pi(a);
+            assert!(w > -PI && w <= PI, "{a} → {w}");
+            assert!(((a - w) / TAU - ((a - w) / TAU).round()).abs() < 1e-9, "{a} → {w}");
+        }
     }
 
     #[test]
