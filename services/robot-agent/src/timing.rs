@@ -271,19 +271,6 @@ pub fn time_piece(
         let fwd = (x0 + 2.0 * h * hi.max(0.0)).max(0.0);
         x[k + 1] = x[k + 1].min(fwd);
     }
-    if std::env::var("DBG_TOPP").is_ok() {
-        let mut worst: f64 = 0.0;
-        for k in 0..n - 1 {
-            let h = s[k + 1] - s[k];
-            let u = (x[k + 1] - x[k]) / (2.0 * h);
-            for j in 0..JOINTS {
-                let a0 = sp.m[k][j] * u + sp.dd_start[k][j] * x[k];
-                let a1 = sp.m[k + 1][j] * u + sp.dd_end[k + 1][j] * x[k + 1];
-                worst = worst.max(a0.abs().max(a1.abs()) / lim.acceleration[j]);
-            }
-        }
-        eprintln!("DBG worst grid accel ratio {worst:.3}");
-    }
     out.t[0] = 0.0;
     for k in 0..n - 1 {
         let h = s[k + 1] - s[k];
@@ -295,6 +282,24 @@ pub fn time_piece(
         out.t[k + 1] = out.t[k] + 2.0 * h / v;
     }
     Ok(())
+}
+
+/// The largest |q̈_j| / limit_j the profile asks for at the ends and middle of any interval
+/// (≤ 1 when the passes kept every constraint on the grid).
+pub fn worst_accel_ratio(s: &[f64], sp: &SplineData, x: &[f64], lim: &TimingLimits) -> f64 {
+    let mut worst: f64 = 0.0;
+    for k in 0..s.len().saturating_sub(1) {
+        let h = s[k + 1] - s[k];
+        let u = (x[k + 1] - x[k]) / (2.0 * h);
+        let xm = 0.5 * (x[k] + x[k + 1]);
+        for j in 0..JOINTS {
+            let a0 = sp.m[k][j] * u + sp.dd_start[k][j] * x[k];
+            let a1 = sp.m[k + 1][j] * u + sp.dd_end[k + 1][j] * x[k + 1];
+            let am = sp.m_mid[k][j] * u + sp.dd_mid[k][j] * xm;
+            worst = worst.max(a0.abs().max(a1.abs()).max(am.abs()) / lim.acceleration[j]);
+        }
+    }
+    worst
 }
 
 /// Arc length and speed at time `tau` after grid point k (constant s̈ on the interval).
@@ -339,5 +344,39 @@ mod tests {
         let ideal = trapezoid_time(0.2, 0.25, 2.0 * std::f64::consts::FRAC_1_SQRT_2);
         assert!(t >= ideal * 0.999 && t < ideal * 1.05, "t {t} ideal {ideal}");
         assert!(pr.x.iter().all(|&x| x.sqrt() <= 0.25 + 1e-12));
+    }
+
+    #[test]
+    fn curved_joint_path_keeps_accelerations_on_the_grid() {
+        // A joint path with strong, uneven curvature on a non-uniform grid.
+        let mut s = vec![0.0];
+        for k in 1..300 {
+            s.push(s[k - 1] + 0.0005 + 0.0015 * ((k * 7) % 5) as f64 / 4.0);
+        }
+        let q: Vec<Joints> = s
+            .iter()
+            .map(|&v| {
+                let mut r = [0.0; 6];
+                for (j, x) in r.iter_mut().enumerate() {
+                    *x = (v * (40.0 + 13.0 * j as f64)).sin() * 0.05 + v * 0.3;
+                }
+                r
+            })
+            .collect();
+        let kappa = vec![20.0; s.len()];
+        let mut sp = SplineData::default();
+        spline(&s, &q, &mut sp);
+        let lim = TimingLimits {
+            velocity: [1.0; 6],
+            acceleration: [1.5; 6],
+            speed: 0.25,
+            tool_accel: 2.0,
+        };
+        let mut pr = Profile::default();
+        time_piece(&s, &kappa, &sp, &lim, &vec![0.25; s.len()], &mut pr).unwrap();
+        let r = worst_accel_ratio(&s, &sp, &pr.x, &lim);
+        assert!(r <= 1.0 + 1e-9, "grid acceleration ratio {r}");
+        assert!(r > 0.5, "the limit should be active somewhere ({r})");
+        assert!(pr.t.last().unwrap() > &0.0);
     }
 }
