@@ -72,8 +72,6 @@ pub struct Trajectory {
     pub pen_up_mm: f64,
     /// The IK branch (0..8) the whole drawing runs on.
     pub branch: u8,
-    /// Path grid points IK was solved on.
-    pub grid_points: usize,
 }
 
 /// Where the pen tip is relative to the board, for the sim's ink rendering.
@@ -384,7 +382,15 @@ impl MotionPlanner {
             blend_tol_mm: args.blend_tolerance_mm,
         };
         planner.choose_orientation()?;
-        planner.home_q = planner.home_joints_at([0.0, 0.0])?;
+        // Canvas (0, 0) is the rest point; a board whose corner is out of reach rests above its
+        // centre instead (always reachable after `choose_orientation`).
+        planner.home_q = match planner.home_joints_at([0.0, 0.0]) {
+            Ok(q) => q,
+            Err(_) => {
+                let [w, h] = planner.canvas_mm();
+                planner.home_joints_at([w / 2.0, h / 2.0])?
+            }
+        };
         tracing::info!(
             model = planner.model_name(),
             calibrated,
@@ -417,7 +423,7 @@ impl MotionPlanner {
         &self.limits
     }
 
-    /// The rest pose: pen lifted above canvas (0, 0).
+    /// The rest pose: pen lifted above canvas (0, 0) (above the centre if (0, 0) is out of reach).
     pub fn home_joints(&self) -> Joints {
         self.home_q
     }
@@ -821,21 +827,14 @@ impl MotionPlanner {
             while k + 2 < pc.end && t >= b.t[k + 1] {
                 k += 1;
             }
-            let q = if t >= clock {
-                b.q[pc.end - 1]
-            } else {
-                let tau = (t - b.t[k]).max(0.0);
-                let s = timing::s_at(&b.s, &b.x, k, tau);
-                timing::hermite(&b.s, &b.q, &b.m, k, s)
-            };
             // The tip follows the commanded path: cubic Hermite of the grid positions in s (the
             // FK of the sampled joints agrees to micrometres; the tests check it).
-            let p = if t >= clock {
-                b.p[pc.end - 1]
+            let (q, p) = if t >= clock {
+                (b.q[pc.end - 1], b.p[pc.end - 1])
             } else {
                 let tau = (t - b.t[k]).max(0.0);
                 let s = timing::s_at(&b.s, &b.x, k, tau);
-                hermite3(&b.s, &b.p, &b.pt, k, s)
+                (timing::hermite(&b.s, &b.q, &b.m, k, s), hermite3(&b.s, &b.p, &b.pt, k, s))
             };
             let depth = (p - self.board.origin).dot(&self.board.normal);
             joints.push(q);
@@ -867,7 +866,6 @@ impl MotionPlanner {
             pen_down_mm: est.pen_down_m * 1e3,
             pen_up_mm: est.pen_up_m * 1e3,
             branch: self.branch,
-            grid_points: total_grid,
         };
         safety::check_samples(&self.arm, &self.limits, &traj).map_err(|v| {
             let pc = b.pieces[piece_of_sample[v.sample().min(piece_of_sample.len() - 1)] as usize];
