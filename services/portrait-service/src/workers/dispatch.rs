@@ -63,6 +63,18 @@ pub async fn dispatch_once(state: &AppState, tracker: &TaskTracker) -> anyhow::R
                         draw(&st, claimed, lease.clone(), &robot_id, token).await;
                         st.draws.lock().unwrap_or_else(|e| e.into_inner()).remove(&lease.job_id);
                         st.fleet.release(&robot_id, &lease.job_id);
+                        // Look at the robot now rather than at the next health check, so
+                        // the next job starts as soon as the arm is idle.
+                        if let Some(c) = st.fleet.client(&robot_id) {
+                            match c.info().await {
+                                Ok(info) => {
+                                    st.fleet.record_ok(&robot_id, &info);
+                                }
+                                Err(e) => {
+                                    st.fleet.record_failure(&robot_id, &e.to_string());
+                                }
+                            }
+                        }
                         st.wake.dispatch.notify_one();
                     }
                     .instrument(span),
@@ -137,7 +149,17 @@ async fn draw(
     stop: CancellationToken,
 ) {
     let started = Instant::now();
-    let end = follow(state, &job, &lease, robot_id, &stop).await;
+    // The lease is renewed for as long as the drawing runs, including while the agent plans
+    // it; losing it (a cancel, or a sweep after a stall) stops the arm.
+    let end = tokio::select! {
+        end = follow(state, &job, &lease, robot_id, &stop) => end,
+        _ = super::keep_lease(state, &lease) => {
+            if let Some(c) = state.fleet.client(robot_id) {
+                let _ = c.abort(&job.id, "job canceled").await;
+            }
+            End::Canceled
+        }
+    };
     let m = &state.metrics;
     let max = state.config.max_draw_attempts;
     let (label, result) = match end {
@@ -298,24 +320,9 @@ async fn follow(
     let mut done: i64 = 0;
     let mut total: Option<i64> = None;
     let mut last_write = Instant::now();
-    let renew_every = state.config.lease / 3;
-    let mut renew =
-        tokio::time::interval_at(tokio::time::Instant::now() + renew_every, renew_every);
     loop {
         let msg = tokio::select! {
             _ = stop.cancelled() => return stopped(state, &client, job, stop).await,
-            _ = renew.tick() => {
-                match state.store.renew(lease, state.lease_ms()).await {
-                    Ok(true) => {}
-                    Ok(false) => {
-                        // Canceled (or swept): make sure the arm stops.
-                        let _ = client.abort(&job.id, "job canceled").await;
-                        return End::Canceled;
-                    }
-                    Err(e) => tracing::warn!(error = %e, "lease renewal failed"),
-                }
-                continue;
-            }
             m = tokio::time::timeout(state.config.draw_stall_timeout, stream.message()) => m,
         };
         let event = match msg {
