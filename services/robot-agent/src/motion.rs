@@ -235,7 +235,10 @@ impl From<CalibrationError> for MotionError {
 /// Grid spacing of pen-down, travel and approach paths (m).
 const DS_TRACE: f64 = 0.004;
 const DS_TRAVEL: f64 = 0.010;
-const DS_APPROACH: f64 = 0.005;
+/// Largest blend radius of pen-up corners (mm).
+const AIR_BLEND_MM: f64 = 15.0;
+/// Within this distance above the board the pen moves at the approach speed (mm).
+const APPROACH_ZONE_MM: f64 = 6.0;
 /// Planning margins: the timing pass aims this far inside the limits the samples are checked
 /// against, absorbing the discretisation of the path grid.
 const VEL_MARGIN: f64 = 0.95;
@@ -263,6 +266,7 @@ pub struct MotionPlanner {
     /// DH-6 orientation matching `flange_rot`.
     dh_rot: Matrix3<f64>,
     branch: u8,
+    coverage: (usize, usize),
     home_q: Joints,
     dt: f64,
     tool_speed: f64,
@@ -278,7 +282,22 @@ struct Piece {
     end: usize, // exclusive
     phase: Phase,
     stroke: usize,
-    cap: f64,
+}
+
+/// A pen-up polyline and the role of each of its segments.
+struct AirMove {
+    points: Vec<Vector3<f64>>,
+    roles: Vec<Phase>,
+}
+
+/// Running totals of one `plan` call.
+#[derive(Debug, Default)]
+struct Estimates {
+    lower_bound: f64,
+    stop_and_go: f64,
+    pen_down_m: f64,
+    pen_up_m: f64,
+    ik_s: f64,
 }
 
 /// Reusable scratch buffers of one `plan` call.
@@ -286,6 +305,9 @@ struct Piece {
 struct Buffers {
     s: Vec<f64>,
     p: Vec<Vector3<f64>>,
+    /// dp/ds at each grid point (Hermite tangents of the tip path).
+    pt: Vec<Vector3<f64>>,
+    cap: Vec<f64>,
     kappa: Vec<f64>,
     source: Vec<u32>,
     q: Vec<Joints>,
@@ -351,6 +373,7 @@ impl MotionPlanner {
             flange_rot: Matrix3::identity(),
             dh_rot: Matrix3::identity(),
             branch: 0,
+            coverage: (0, 0),
             home_q: [0.0; JOINTS],
             dt: 1.0 / args.controller_hz,
             tool_speed: args.tool_speed_mm_s * 1e-3,
@@ -359,7 +382,15 @@ impl MotionPlanner {
             blend_tol_mm: args.blend_tolerance_mm,
         };
         planner.choose_orientation()?;
-        planner.home_q = planner.home_joints_at([0.0, 0.0])?;
+        // Canvas (0, 0) is the rest point; a board whose corner is out of reach rests above its
+        // centre instead (always reachable after `choose_orientation`).
+        planner.home_q = match planner.home_joints_at([0.0, 0.0]) {
+            Ok(q) => q,
+            Err(_) => {
+                let [w, h] = planner.canvas_mm();
+                planner.home_joints_at([w / 2.0, h / 2.0])?
+            }
+        };
         tracing::info!(
             model = planner.model_name(),
             calibrated,
@@ -392,7 +423,7 @@ impl MotionPlanner {
         &self.limits
     }
 
-    /// The rest pose: pen lifted above canvas (0, 0).
+    /// The rest pose: pen lifted above canvas (0, 0) (above the centre if (0, 0) is out of reach).
     pub fn home_joints(&self) -> Joints {
         self.home_q
     }
@@ -427,6 +458,12 @@ impl MotionPlanner {
     /// The IK branch and flange orientation used for every drawing.
     pub fn branch(&self) -> u8 {
         self.branch
+    }
+
+    /// (safe, total) probe points of the canvas (corners, edge midpoints, centre; at press
+    /// depth and lift height) at planner construction.
+    pub fn canvas_coverage(&self) -> (usize, usize) {
+        self.coverage
     }
 
     pub fn flange_rotation(&self) -> Matrix3<f64> {
@@ -518,7 +555,10 @@ impl MotionPlanner {
         let e1 = (self.board.ex - n * n.dot(&self.board.ex)).normalize();
         let e2 = n.cross(&e1);
         let [w, h] = self.canvas_mm();
-        let mut probes = Vec::new();
+        let mut probes = vec![
+            self.board.point([0.5 * w, 0.5 * h], self.board.press_mm),
+            self.board.point([0.5 * w, 0.5 * h], -self.board.lift_mm),
+        ];
         for &depth in &[self.board.press_mm, -self.board.lift_mm] {
             for &(u, v) in &[
                 (0.0, 0.0),
@@ -529,13 +569,15 @@ impl MotionPlanner {
                 (0.5, 1.0),
                 (0.0, 1.0),
                 (0.0, 0.5),
-                (0.5, 0.5),
             ] {
                 probes.push(self.board.point([u * w, v * h], depth));
             }
         }
         let th = self.thresholds;
-        let mut best: Option<(f64, Matrix3<f64>, u8)> = None;
+        // Candidates are ranked by how many probes they serve safely, then by the worst margin
+        // among those; a board partly out of reach still loads (plans touching that part are
+        // refused with the stroke index), but its centre must be drawable.
+        let mut best: Option<((usize, f64), Matrix3<f64>, u8)> = None;
         for step in 0..36 {
             let phi = step as f64 * std::f64::consts::PI / 18.0;
             let x = e1 * phi.cos() + e2 * phi.sin();
@@ -545,10 +587,11 @@ impl MotionPlanner {
                 if self.arm.flange_flip { Matrix3::from_columns(&[x, -y, -n]) } else { rot };
             for branch in 0..8u8 {
                 let mut q_ref = self.neutral();
-                let mut score = f64::INFINITY;
-                for p in &probes {
+                let mut count = 0usize;
+                let mut worst = f64::INFINITY;
+                for (pi, p) in probes.iter().enumerate() {
                     let target = Pose { rot: dh_rot, pos: p - n * self.arm.tool_m };
-                    match self.arm.ik_branch(&target, branch, &q_ref) {
+                    let m = match self.arm.ik_branch(&target, branch, &q_ref) {
                         Ok(sol) => {
                             let mut jl = f64::INFINITY;
                             for j in 0..JOINTS {
@@ -556,40 +599,55 @@ impl MotionPlanner {
                                     .min(sol.q[j] - self.limits.position_min[j])
                                     .min(self.limits.position_max[j] - sol.q[j]);
                             }
-                            let cond = self.arm.condition_number(&sol.q);
                             let m = (sol.sin5 / th.min_sin_wrist)
                                 .min(sol.sin3 / th.min_sin_elbow)
                                 .min(sol.shoulder_m / th.min_shoulder_m)
-                                .min(jl / 0.3)
-                                .min(th.max_condition / cond);
-                            if joint_distance(&sol.q, &q_ref) > 2.0 && q_ref != self.neutral() {
-                                score = f64::NEG_INFINITY;
+                                .min(jl / 0.3);
+                            let m = if m > 1.0 {
+                                m.min(th.max_condition / self.arm.condition_number(&sol.q))
+                            } else {
+                                m
+                            };
+                            if pi == 0 || m > 1.0 {
+                                q_ref = sol.q;
                             }
-                            score = score.min(m);
-                            q_ref = sol.q;
+                            m
                         }
-                        Err(_) => {
-                            score = f64::NEG_INFINITY;
-                        }
-                    }
-                    if score == f64::NEG_INFINITY {
+                        Err(_) => 0.0,
+                    };
+                    // Probes 0 and 1 are the centre (press depth, lift height).
+                    if pi < 2 && m <= 1.0 {
+                        count = 0;
                         break;
                     }
+                    if m > 1.0 {
+                        count += 1;
+                        worst = worst.min(m);
+                    }
                 }
-                if best.as_ref().is_none_or(|b| score > b.0) {
-                    best = Some((score, rot, branch));
+                let key = (count, if count > 0 { worst } else { 0.0 });
+                if best.as_ref().is_none_or(|b| key.0 > b.0.0 || (key.0 == b.0.0 && key.1 > b.0.1))
+                {
+                    best = Some((key, rot, branch));
                 }
             }
         }
-        let (score, rot, branch) = best.expect("36×8 candidates");
-        if score.is_nan() || score <= 1.0 {
+        let ((count, score), rot, branch) = best.expect("36×8 candidates");
+        if count == 0 {
             return Err(MotionError::Calibration(format!(
-                "the {} cannot hold the pen along the board normal over the whole canvas with safe margins \
-                 (best margin ratio {score:.2} < 1: a corner is unreachable, near a singularity or a joint limit); \
-                 move the board closer to the robot's comfortable workspace",
+                "the {} cannot hold the pen along the board normal at the canvas centre with safe margins \
+                 (unreachable, near a singularity or a joint limit); move the board into the robot's workspace",
                 self.arm.name
             )));
         }
+        if count < probes.len() {
+            tracing::warn!(
+                reachable = count,
+                probes = probes.len(),
+                "part of the board is out of safe reach; plans using it will be refused"
+            );
+        }
+        self.coverage = (count, probes.len());
         self.flange_rot = rot;
         self.dh_rot = if self.arm.flange_flip {
             Matrix3::from_columns(&[
@@ -616,29 +674,34 @@ impl MotionPlanner {
         let settings = self.settings(pen)?;
         self.validate_input(strokes, home_mm)?;
         let mut b = Buffers::default();
-        let mut ik_time = 0.0;
-        let mut lower_bound = 0.0;
-        let mut stop_and_go = 0.0;
-        let mut pen_down_len = 0.0;
-        let mut pen_up_len = 0.0;
-        let a_tan = self.timing.tool_accel * std::f64::consts::FRAC_1_SQRT_2;
+        let mut est = Estimates::default();
         let lift = settings.lift_mm;
         let press = settings.press_mm;
+        let n_strokes = strokes.len();
 
         let home_up = self.board.point(home_mm, -lift);
         let t_ik = Instant::now();
         let home_sol = self
             .solve(&home_up, &self.home_q)
             .map_err(|e| self.ik_error(e, &home_up, 0, 0, Phase::Home))?;
-        ik_time += t_ik.elapsed().as_secs_f64();
+        est.ik_s += t_ik.elapsed().as_secs_f64();
+        let c = self.arm.condition_number(&home_sol.q);
+        if c > self.thresholds.max_condition {
+            return Err(MotionError::Singularity {
+                stroke: 0,
+                point: 0,
+                phase: Phase::Home,
+                kind: SingularityKind::Condition,
+                value: c,
+                threshold: self.thresholds.max_condition,
+            });
+        }
         let mut q_prev = home_sol.q;
-        let mut cur_up = home_up;
-
-        // Per stroke: travel (if needed), lower, trace runs, lift. Then return home.
-        let n_strokes = strokes.len();
-        let mut stroke_piece_range = Vec::with_capacity(n_strokes);
+        // Grid indices where lowering onto each stroke starts and lifting off it ends.
+        let mut touch = vec![0usize; n_strokes];
+        let mut leave = vec![0usize; n_strokes];
+        let mut prev: Option<(usize, usize, Vector3<f64>, Vector3<f64>)> = None;
         for (si, stroke) in strokes.iter().enumerate() {
-            // Board points of the stroke with consecutive duplicates removed.
             b.pts.clear();
             b.idx.clear();
             for (pi, mm) in stroke.iter().enumerate() {
@@ -649,115 +712,45 @@ impl MotionPlanner {
                 }
             }
             let first_up = self.board.point(stroke[0], -lift);
-            let first_piece = b.pieces.len();
-            let travel = (first_up - cur_up).norm();
-            if travel > 1e-7 {
-                let mut grid = std::mem::take(&mut b.grid);
-                toolpath::line_grid(cur_up, first_up, DS_TRAVEL, 0, &mut grid);
-                self.push_piece(
-                    &mut b,
-                    &grid,
-                    Phase::Travel,
-                    si,
-                    settings.travel,
-                    &mut q_prev,
-                    &mut ik_time,
-                    None,
-                )?;
-                b.grid = grid;
-                lower_bound += travel / settings.travel;
-                stop_and_go += timing::trapezoid_time(travel, settings.travel, a_tan);
-                pen_up_len += travel;
-            }
-            let approach = (lift + press) * 1e-3;
-            let mut grid = std::mem::take(&mut b.grid);
-            toolpath::line_grid(first_up, b.pts[0], DS_APPROACH, 0, &mut grid);
-            self.push_piece(
+            let first_down = b.pts[0];
+            let air = match prev {
+                None => AirMove {
+                    points: vec![home_up, first_up, first_down],
+                    roles: vec![Phase::Travel, Phase::Lower],
+                },
+                Some((_, _, down, up)) => AirMove {
+                    points: vec![down, up, first_up, first_down],
+                    roles: vec![Phase::Lift, Phase::Travel, Phase::Lower],
+                },
+            };
+            let prev_stroke = prev.map(|p| (p.0, p.1));
+            let (t_idx, l_idx) = self.push_air(
                 &mut b,
-                &grid,
-                Phase::Lower,
-                si,
-                self.approach_speed,
+                &air,
+                prev_stroke,
+                Some(si),
+                &settings,
                 &mut q_prev,
-                &mut ik_time,
-                None,
+                &mut est,
             )?;
-            lower_bound += 2.0 * approach / self.approach_speed;
-            stop_and_go += 2.0 * timing::trapezoid_time(approach, self.approach_speed, a_tan);
-            pen_up_len += 2.0 * approach;
+            touch[si] = t_idx;
+            if let (Some((pk, _, _, _)), Some(l)) = (prev, l_idx) {
+                leave[pk] = l;
+            }
             if b.pts.len() > 1 {
-                let mut radii = std::mem::take(&mut b.radii);
-                toolpath::auto_radii(&b.pts, settings.blend_mm, self.blend_tol_mm, &mut radii);
-                toolpath::validate_radii(&b.pts, &radii).map_err(|e| blend_error(si, &b.idx, e))?;
-                let mut runs = std::mem::take(&mut b.runs);
-                toolpath::runs(&b.pts, &radii, &mut runs);
-                let pts = std::mem::take(&mut b.pts);
-                for &(a, z) in &runs {
-                    toolpath::blended_grid(&pts, &radii, a, z, DS_TRACE, &mut grid);
-                    // Map grid sources back to the caller's point indices.
-                    for s in grid.source.iter_mut() {
-                        *s = b.idx[*s as usize] as u32;
-                    }
-                    pen_down_len += grid.length();
-                    self.push_piece(
-                        &mut b,
-                        &grid,
-                        Phase::Trace,
-                        si,
-                        settings.draw,
-                        &mut q_prev,
-                        &mut ik_time,
-                        None,
-                    )?;
-                }
-                for w in pts.windows(2) {
-                    stop_and_go +=
-                        timing::trapezoid_time((w[1] - w[0]).norm(), settings.draw, a_tan);
-                }
-                lower_bound +=
-                    pts.windows(2).map(|w| (w[1] - w[0]).norm()).sum::<f64>() / settings.draw;
-                b.pts = pts;
-                b.runs = runs;
-                b.radii = radii;
+                self.push_trace(&mut b, si, &settings, &mut q_prev, &mut est)?;
             }
-            let last_mm = stroke[stroke.len() - 1];
-            let last_up = self.board.point(last_mm, -lift);
-            let last_down = *b.pts.last().expect("non-empty stroke");
             let last_idx = stroke.len() - 1;
-            toolpath::line_grid(last_down, last_up, DS_APPROACH, last_idx, &mut grid);
-            self.push_piece(
-                &mut b,
-                &grid,
-                Phase::Lift,
-                si,
-                self.approach_speed,
-                &mut q_prev,
-                &mut ik_time,
-                None,
-            )?;
-            b.grid = grid;
-            cur_up = last_up;
-            stroke_piece_range.push((first_piece, b.pieces.len()));
+            let last_down = *b.pts.last().expect("non-empty stroke");
+            let last_up = self.board.point(stroke[last_idx], -lift);
+            prev = Some((si, last_idx, last_down, last_up));
         }
-        let back = (home_up - cur_up).norm();
-        if back > 1e-7 {
-            let mut grid = std::mem::take(&mut b.grid);
-            toolpath::line_grid(cur_up, home_up, DS_TRAVEL, 0, &mut grid);
-            self.push_piece(
-                &mut b,
-                &grid,
-                Phase::Return,
-                n_strokes - 1,
-                settings.travel,
-                &mut q_prev,
-                &mut ik_time,
-                None,
-            )?;
-            b.grid = grid;
-            lower_bound += back / settings.travel;
-            stop_and_go += timing::trapezoid_time(back, settings.travel, a_tan);
-            pen_up_len += back;
-        }
+        let (pk, plast, down, up) = prev.expect("validated: at least one stroke");
+        let air =
+            AirMove { points: vec![down, up, home_up], roles: vec![Phase::Lift, Phase::Return] };
+        let (_, l_idx) =
+            self.push_air(&mut b, &air, Some((pk, plast)), None, &settings, &mut q_prev, &mut est)?;
+        leave[pk] = l_idx.unwrap_or(b.s.len() - 1);
 
         // Time every piece, then sample the whole drawing at the controller rate.
         let total_grid = b.s.len();
@@ -767,6 +760,8 @@ impl MotionPlanner {
         b.x.resize(total_grid, 0.0);
         b.m.clear();
         b.m.resize(total_grid, [0.0; JOINTS]);
+        b.pt.clear();
+        b.pt.resize(total_grid, Vector3::zeros());
         let mut piece_t0 = Vec::with_capacity(b.pieces.len() + 1);
         let mut clock = 0.0;
         let mut pen_down_s = 0.0;
@@ -778,7 +773,7 @@ impl MotionPlanner {
                 &b.kappa[r.clone()],
                 &b.spline,
                 &self.timing,
-                pc.cap,
+                &b.cap[r.clone()],
                 &mut b.profile,
             )
             .map_err(|st| {
@@ -801,6 +796,7 @@ impl MotionPlanner {
                 }
             })?;
             piece_t0.push(clock);
+            path_tangents(&b.s[r.clone()], &b.p[r.clone()], &mut b.pt[r.clone()]);
             for (k, i) in r.clone().enumerate() {
                 b.t[i] = clock + b.profile.t[k];
                 b.x[i] = b.profile.x[k];
@@ -816,6 +812,8 @@ impl MotionPlanner {
 
         let n_samples = (clock / self.dt).ceil() as usize + 1;
         let mut joints = Vec::with_capacity(n_samples);
+        let mut tcp = Vec::with_capacity(n_samples);
+        let mut pen_down = Vec::with_capacity(n_samples);
         let mut piece_of_sample = Vec::with_capacity(n_samples);
         let mut pi = 0usize;
         let mut k = b.pieces.first().map(|p| p.start).unwrap_or(0);
@@ -829,33 +827,28 @@ impl MotionPlanner {
             while k + 2 < pc.end && t >= b.t[k + 1] {
                 k += 1;
             }
-            let q = if t >= clock {
-                b.q[pc.end - 1]
+            // The tip follows the commanded path: cubic Hermite of the grid positions in s (the
+            // FK of the sampled joints agrees to micrometres; the tests check it).
+            let (q, p) = if t >= clock {
+                (b.q[pc.end - 1], b.p[pc.end - 1])
             } else {
                 let tau = (t - b.t[k]).max(0.0);
                 let s = timing::s_at(&b.s, &b.x, k, tau);
-                timing::hermite(&b.s, &b.q, &b.m, k, s)
+                (timing::hermite(&b.s, &b.q, &b.m, k, s), hermite3(&b.s, &b.p, &b.pt, k, s))
             };
-            joints.push(q);
-            piece_of_sample.push(pi as u32);
-        }
-        let mut tcp = Vec::with_capacity(n_samples);
-        let mut pen_down = Vec::with_capacity(n_samples);
-        for q in &joints {
-            let p = self.arm.fk_tip(q);
             let depth = (p - self.board.origin).dot(&self.board.normal);
+            joints.push(q);
             tcp.push([p.x, p.y, p.z]);
             pen_down.push(depth > 0.0);
+            piece_of_sample.push(pi as u32);
         }
-        let mut stroke_spans = Vec::with_capacity(n_strokes);
-        for &(a, z) in &stroke_piece_range {
-            // Pieces a..z of the stroke: sample range from the first sample at/after its start.
-            let ta = piece_t0[a];
-            let tz = piece_t0[z];
-            let sa = (ta / self.dt).ceil() as usize;
-            let sz = ((tz / self.dt).ceil() as usize).min(n_samples);
-            stroke_spans.push((sa.min(sz), sz));
-        }
+        let sample_at = |gi: usize| ((b.t[gi] / self.dt).round() as usize).min(n_samples);
+        let stroke_spans: Vec<(usize, usize)> = (0..n_strokes)
+            .map(|k| {
+                let (a, z) = (sample_at(touch[k]), sample_at(leave[k]));
+                (a.min(z), z)
+            })
+            .collect();
         let traj = Trajectory {
             model: self.model_name().to_string(),
             dt_s: self.dt,
@@ -864,14 +857,14 @@ impl MotionPlanner {
             pen_down,
             stroke_spans,
             duration_s: (n_samples - 1) as f64 * self.dt,
-            lower_bound_s: lower_bound,
-            stop_and_go_s: stop_and_go,
+            lower_bound_s: est.lower_bound,
+            stop_and_go_s: est.stop_and_go,
             board: self.board_frame(),
             planning_ms: 0.0,
-            ik_ms: ik_time * 1e3,
+            ik_ms: est.ik_s * 1e3,
             pen_down_s,
-            pen_down_mm: pen_down_len * 1e3,
-            pen_up_mm: pen_up_len * 1e3,
+            pen_down_mm: est.pen_down_m * 1e3,
+            pen_up_mm: est.pen_up_m * 1e3,
             branch: self.branch,
         };
         safety::check_samples(&self.arm, &self.limits, &traj).map_err(|v| {
@@ -894,46 +887,213 @@ impl MotionPlanner {
         Ok(traj)
     }
 
+    /// A pen-up move (lift, travel at lift height, lower) as one blended polyline: corners in
+    /// the air are rounded (radius ≤ half of each neighbouring segment), the ends on the board
+    /// are at rest. Returns the grid index where lowering starts and where lifting ends.
+    fn push_air(
+        &self,
+        b: &mut Buffers,
+        air: &AirMove,
+        prev: Option<(usize, usize)>,
+        next: Option<usize>,
+        st: &Settings,
+        q_prev: &mut Joints,
+        est: &mut Estimates,
+    ) -> Result<(usize, Option<usize>), MotionError> {
+        // Drop zero-length segments (a stroke starting where the last ended).
+        let mut pts: Vec<Vector3<f64>> = Vec::with_capacity(4);
+        let mut roles: Vec<Phase> = Vec::with_capacity(3);
+        pts.push(air.points[0]);
+        for (i, p) in air.points.iter().enumerate().skip(1) {
+            if (p - pts[pts.len() - 1]).norm() > 1e-9 {
+                pts.push(*p);
+                roles.push(air.roles[i - 1]);
+            }
+        }
+        let locate = |source: usize| -> (Phase, usize, usize) {
+            let role = roles.get(source).copied().unwrap_or(Phase::Travel);
+            match (role, prev, next) {
+                (Phase::Lift | Phase::Return, Some((s, p)), _) => (role, s, p),
+                (_, _, Some(s)) => (role, s, 0),
+                (_, Some((s, p)), None) => (role, s, p),
+                _ => (role, 0, 0),
+            }
+        };
+        let stroke_of_piece = next.or(prev.map(|p| p.0)).unwrap_or(0);
+        if pts.len() < 2 {
+            return Ok((b.s.len().saturating_sub(1), Some(b.s.len().saturating_sub(1))));
+        }
+        let mut radii = std::mem::take(&mut b.radii);
+        toolpath::auto_radii(&pts, AIR_BLEND_MM.min(st.lift_mm), st.lift_mm, &mut radii);
+        toolpath::validate_radii(&pts, &radii).map_err(|e| {
+            let (_, s, p) = locate(e.point());
+            blend_error(s, &[p], e)
+        })?;
+        let mut runs = std::mem::take(&mut b.runs);
+        toolpath::runs(&pts, &radii, &mut runs);
+        let mut grid = std::mem::take(&mut b.grid);
+        let zone = -APPROACH_ZONE_MM * 1e-3;
+        let mut touch = None;
+        let mut leave = None;
+        for &(a, z) in &runs {
+            toolpath::blended_grid(&pts, &radii, a, z, DS_TRAVEL, &mut grid);
+            let start = b.s.len();
+            let phase = locate(grid.source[grid.len() / 2] as usize).0;
+            self.push_grid(b, &grid, phase, stroke_of_piece, &locate, q_prev, est, |p| {
+                if (p - self.board.origin).dot(&self.board.normal) > zone {
+                    self.approach_speed
+                } else {
+                    st.travel
+                }
+            })?;
+            for gi in start..b.s.len() {
+                let role = roles.get(b.source[gi] as usize).copied();
+                if role == Some(Phase::Lower) && touch.is_none() {
+                    touch = Some(gi);
+                }
+                if role == Some(Phase::Lift) {
+                    leave = Some(gi);
+                }
+            }
+            // Stop-and-go at travel speed even near the board: an optimistic baseline.
+            self.stop_and_go_estimate(b, start, &pts, |_| st.travel, est);
+        }
+        for (i, w) in pts.windows(2).enumerate() {
+            let len = (w[1] - w[0]).norm();
+            est.pen_up_m += len;
+            est.lower_bound += if roles[i] == Phase::Travel || roles[i] == Phase::Return {
+                len / st.travel
+            } else {
+                let near = (APPROACH_ZONE_MM * 1e-3).min(len);
+                near / self.approach_speed + (len - near) / st.travel
+            };
+        }
+        b.grid = grid;
+        b.radii = radii;
+        b.runs = runs;
+        Ok((touch.unwrap_or(b.s.len() - 1), leave))
+    }
+
+    /// The pen-down part of a stroke (b.pts / b.idx hold its deduplicated board points).
+    fn push_trace(
+        &self,
+        b: &mut Buffers,
+        si: usize,
+        st: &Settings,
+        q_prev: &mut Joints,
+        est: &mut Estimates,
+    ) -> Result<(), MotionError> {
+        let mut radii = std::mem::take(&mut b.radii);
+        toolpath::auto_radii(&b.pts, st.blend_mm, self.blend_tol_mm, &mut radii);
+        toolpath::validate_radii(&b.pts, &radii).map_err(|e| blend_error(si, &b.idx, e))?;
+        let mut runs = std::mem::take(&mut b.runs);
+        toolpath::runs(&b.pts, &radii, &mut runs);
+        let pts = std::mem::take(&mut b.pts);
+        let idx = std::mem::take(&mut b.idx);
+        let mut grid = std::mem::take(&mut b.grid);
+        let locate = |source: usize| (Phase::Trace, si, source);
+        for &(a, z) in &runs {
+            toolpath::blended_grid(&pts, &radii, a, z, DS_TRACE, &mut grid);
+            for s in grid.source.iter_mut() {
+                *s = idx[*s as usize] as u32;
+            }
+            est.pen_down_m += grid.length();
+            let start = b.s.len();
+            self.push_grid(b, &grid, Phase::Trace, si, &locate, q_prev, est, |_| st.draw)?;
+            // Stop-and-go segments in deduplicated indices: map back through `idx`.
+            for g in &mut b.source[start..] {
+                *g = idx.partition_point(|&v| v < *g as usize) as u32;
+            }
+            self.stop_and_go_estimate(b, start, &pts, |_| st.draw, est);
+            for (g, v) in b.source[start..].iter_mut().zip(grid.source.iter()) {
+                *g = *v;
+            }
+        }
+        est.lower_bound += pts.windows(2).map(|w| (w[1] - w[0]).norm()).sum::<f64>() / st.draw;
+        b.pts = pts;
+        b.idx = idx;
+        b.grid = grid;
+        b.radii = radii;
+        b.runs = runs;
+        Ok(())
+    }
+
+    /// Adds the stop-and-go time of the polyline segments covered by the grid points from
+    /// `start` (their `source` = segment index into `pts`): each segment rest to rest, as slow as
+    /// the slower of its Cartesian trapezoid and the slowest joint's trapezoid over the joint
+    /// displacement the segment needs.
+    fn stop_and_go_estimate(
+        &self,
+        b: &Buffers,
+        start: usize,
+        pts: &[Vector3<f64>],
+        cap: impl Fn(usize) -> f64,
+        est: &mut Estimates,
+    ) {
+        let a_tan = self.timing.tool_accel * std::f64::consts::FRAC_1_SQRT_2;
+        let end = b.s.len();
+        let mut seg_start = start;
+        for gi in start + 1..=end {
+            if gi < end && b.source[gi] == b.source[seg_start] {
+                continue;
+            }
+            let last = (gi).min(end - 1);
+            let seg = b.source[seg_start] as usize;
+            let len = if seg + 1 < pts.len() { (pts[seg + 1] - pts[seg]).norm() } else { 0.0 };
+            let mut t = timing::trapezoid_time(len, cap(seg), a_tan);
+            for j in 0..JOINTS {
+                let dq = (b.q[last][j] - b.q[seg_start][j]).abs();
+                t = t.max(timing::trapezoid_time(
+                    dq,
+                    self.limits.velocity[j],
+                    self.limits.acceleration[j],
+                ));
+            }
+            est.stop_and_go += t;
+            seg_start = gi;
+        }
+    }
+
     /// IK on every grid point on the drawing's branch, with continuity and singularity guards,
-    /// appended to the flat buffers as one piece.
-    fn push_piece(
+    /// appended to the flat buffers as one timed piece.
+    fn push_grid(
         &self,
         b: &mut Buffers,
         grid: &PathGrid,
         phase: Phase,
         stroke: usize,
-        cap: f64,
+        locate: &dyn Fn(usize) -> (Phase, usize, usize),
         q_prev: &mut Joints,
-        ik_time: &mut f64,
-        _hint: Option<()>,
+        est: &mut Estimates,
+        cap: impl Fn(&Vector3<f64>) -> f64,
     ) -> Result<(), MotionError> {
         let start = b.s.len();
         let th = &self.thresholds;
         let t = Instant::now();
         for k in 0..grid.len() {
             let p = grid.p[k];
-            let point = grid.source[k] as usize;
-            let sol =
-                self.solve(&p, q_prev).map_err(|e| self.ik_error(e, &p, stroke, point, phase))?;
+            let fail = |make: &dyn Fn(Phase, usize, usize) -> MotionError| {
+                let (ph, s, pt) = locate(grid.source[k] as usize);
+                make(ph, s, pt)
+            };
+            let sol = match self.solve(&p, q_prev) {
+                Ok(s) => s,
+                Err(e) => return Err(fail(&|ph, s, pt| self.ik_error(e, &p, s, pt, ph))),
+            };
             let step = joint_distance(&sol.q, q_prev);
-            if step > MAX_GRID_STEP_RAD {
-                return Err(MotionError::Singularity {
+            let sing = |kind: SingularityKind, value: f64, threshold: f64| {
+                fail(&|phase, stroke, point| MotionError::Singularity {
                     stroke,
                     point,
                     phase,
-                    kind: SingularityKind::BranchSwitch,
-                    value: step,
-                    threshold: MAX_GRID_STEP_RAD,
-                });
-            }
-            let sing = |kind, value, threshold| MotionError::Singularity {
-                stroke,
-                point,
-                phase,
-                kind,
-                value,
-                threshold,
+                    kind,
+                    value,
+                    threshold,
+                })
             };
+            if step > MAX_GRID_STEP_RAD {
+                return Err(sing(SingularityKind::BranchSwitch, step, MAX_GRID_STEP_RAD));
+            }
             if sol.sin5 < th.min_sin_wrist {
                 return Err(sing(SingularityKind::Wrist, sol.sin5, th.min_sin_wrist));
             }
@@ -945,9 +1105,8 @@ impl MotionPlanner {
             }
             // The Jacobian determinant of a UR-type arm factors into exactly these three
             // margins, so the (costly) condition number is only evaluated where one of them
-            // is within twice its threshold, and at every piece start.
-            if k == 0
-                || sol.sin5 < 2.0 * th.min_sin_wrist
+            // is within twice its threshold, and once for the home pose.
+            if sol.sin5 < 2.0 * th.min_sin_wrist
                 || sol.sin3 < 2.0 * th.min_sin_elbow
                 || sol.shoulder_m < 2.0 * th.min_shoulder_m
             {
@@ -958,13 +1117,14 @@ impl MotionPlanner {
             }
             *q_prev = sol.q;
             b.q.push(sol.q);
-            b.p.push(p);
             b.s.push(grid.s[k]);
             b.kappa.push(grid.kappa[k]);
             b.source.push(grid.source[k]);
+            b.cap.push(cap(&p));
+            b.p.push(p);
         }
-        *ik_time += t.elapsed().as_secs_f64();
-        b.pieces.push(Piece { start, end: b.s.len(), phase, stroke, cap });
+        est.ik_s += t.elapsed().as_secs_f64();
+        b.pieces.push(Piece { start, end: b.s.len(), phase, stroke });
         Ok(())
     }
 
@@ -1067,6 +1227,34 @@ struct Settings {
     lift_mm: f64,
     press_mm: f64,
     blend_mm: f64,
+}
+
+/// Non-uniform three-point tangents of a path (one-sided at the ends).
+fn path_tangents(s: &[f64], p: &[Vector3<f64>], out: &mut [Vector3<f64>]) {
+    let n = s.len();
+    if n < 2 {
+        return;
+    }
+    out[0] = (p[1] - p[0]) / (s[1] - s[0]);
+    out[n - 1] = (p[n - 1] - p[n - 2]) / (s[n - 1] - s[n - 2]);
+    for k in 1..n - 1 {
+        let (h0, h1) = (s[k] - s[k - 1], s[k + 1] - s[k]);
+        let d0 = (p[k] - p[k - 1]) / h0;
+        let d1 = (p[k + 1] - p[k]) / h1;
+        out[k] = (d0 * h1 + d1 * h0) / (h0 + h1);
+    }
+}
+
+#[inline]
+fn hermite3(sg: &[f64], p: &[Vector3<f64>], m: &[Vector3<f64>], k: usize, s: f64) -> Vector3<f64> {
+    let h = sg[k + 1] - sg[k];
+    let t = ((s - sg[k]) / h).clamp(0.0, 1.0);
+    let t2 = t * t;
+    let t3 = t2 * t;
+    p[k] * (2.0 * t3 - 3.0 * t2 + 1.0)
+        + m[k] * ((t3 - 2.0 * t2 + t) * h)
+        + p[k + 1] * (-2.0 * t3 + 3.0 * t2)
+        + m[k + 1] * ((t3 - t2) * h)
 }
 
 fn blend_error(stroke: usize, idx: &[usize], e: BlendError) -> MotionError {
