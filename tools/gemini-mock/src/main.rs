@@ -48,6 +48,22 @@ async fn main() -> anyhow::Result<()> {
         out.flush()?;
     }
     tracing::info!(url = %server.base_url(), ?scenario, "gemini mock listening");
+    shutdown_signal().await?;
+    Ok(())
+}
+
+/// Ctrl-C or (on Unix) SIGTERM, so `make run` and test harnesses can stop it cleanly.
+async fn shutdown_signal() -> anyhow::Result<()> {
+    #[cfg(unix)]
+    {
+        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+            .context("installing the SIGTERM handler")?;
+        tokio::select! {
+            r = tokio::signal::ctrl_c() => r.context("waiting for ctrl-c")?,
+            _ = term.recv() => {}
+        }
+    }
+    #[cfg(not(unix))]
     tokio::signal::ctrl_c().await.context("waiting for ctrl-c")?;
     Ok(())
 }
