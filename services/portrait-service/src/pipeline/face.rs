@@ -374,33 +374,37 @@ impl HaarFaceDetector {
         let hi = (side * 1.45).min(max_face.max(side)) * k;
         let lo = (lo.floor() as i32).max(24);
         let hi = (hi.ceil() as i32).max(lo);
-        let rects = self.with_cascade(|c| {
+        let (rects, votes) = self.with_cascade(|c| {
             let mut rects = Vector::<Rect>::new();
-            c.detect_multi_scale(
+            let mut votes = Vector::<i32>::new();
+            c.detect_multi_scale2(
                 window,
                 &mut rects,
+                &mut votes,
                 self.cfg.scale_factor,
                 self.cfg.min_neighbors,
                 0,
                 Size::new(lo, lo),
                 Size::new(hi, hi),
             )?;
-            Ok(rects)
+            Ok((rects, votes))
         })?;
         let cc = (
             f64::from(cand.x - x0) + f64::from(cand.width) / 2.0,
             f64::from(cand.y - y0) + f64::from(cand.height) / 2.0,
         );
-        // The confirmed face nearest the candidate's centre (a neighbour's face can also show
-        // in the window).
-        let best = rects.iter().min_by(|a, b| {
-            let d = |r: &Rect| {
-                let cx = (f64::from(r.x) + f64::from(r.width) / 2.0) / k - cc.0;
-                let cy = (f64::from(r.y) + f64::from(r.height) / 2.0) / k - cc.1;
-                cx * cx + cy * cy
-            };
-            d(a).total_cmp(&d(b))
-        });
+        // Grouping can leave a nested box or a neighbour's face in the window: take the most
+        // confident detection (most raw hits), then the one nearest the candidate's centre.
+        let dist = |r: &Rect| {
+            let cx = (f64::from(r.x) + f64::from(r.width) / 2.0) / k - cc.0;
+            let cy = (f64::from(r.y) + f64::from(r.height) / 2.0) / k - cc.1;
+            cx * cx + cy * cy
+        };
+        let best = rects
+            .iter()
+            .zip(votes.iter())
+            .max_by(|(ra, na), (rb, nb)| na.cmp(nb).then_with(|| dist(rb).total_cmp(&dist(ra))))
+            .map(|(r, _)| r);
         Ok(best.map(|r| {
             Rect::new(
                 x0 + (f64::from(r.x) / k).round() as i32,

@@ -58,8 +58,8 @@ impl Default for LocalSketchConfig {
             ellipse_rx: 0.34,
             ellipse_ry: 0.45,
             ellipse_cy: 0.52,
-            min_line_px: 28.0,
-            max_lines: 32,
+            min_line_px: 36.0,
+            max_lines: 28,
             line_width: 3.0,
         }
     }
@@ -162,8 +162,8 @@ fn ink_mask(face: &GrayImage, cfg: &LocalSketchConfig) -> opencv::Result<(Vec<u8
             let dx = (x as f64 - cx) / rx;
             let dy = (y as f64 - cy) / ry;
             let r = (dx * dx + dy * dy).sqrt();
-            // Full weight inside, fading to zero at 1.15 radii so the jaw and chin line survive.
-            let wgt = ((1.15 - r) / 0.15).clamp(0.0, 1.0) as f32;
+            // Full weight inside, fading to zero at 1.1 radii so the jaw and chin line survive.
+            let wgt = ((1.1 - r) / 0.1).clamp(0.0, 1.0) as f32;
             let i = y * w + x;
             let v = (g2[i] - g1[i]) * wgt;
             score[i] = v;
