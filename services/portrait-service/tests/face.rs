@@ -362,3 +362,28 @@ fn png_and_webp_decode() {
     assert_eq!(d.gray.dimensions(), (64, 48));
     assert!((i32::from(d.gray.get_pixel(10, 10)[0]) - 40).abs() <= 2);
 }
+
+#[test]
+fn reduced_decode_maps_the_face_back_to_original_pixels() {
+    // The same photo at 500×375 and upscaled to 4000×3000 (decoded at 1/4): the face box must
+    // come back in original pixels, 8× the small one.
+    let det = detector();
+    let small_bytes = read("dlib_voc_2008_002506.jpg");
+    let small = detect_face(&small_bytes, &DecodeLimits::default(), &det).unwrap();
+    let img = image::load_from_memory(&small_bytes).unwrap().to_luma8();
+    let big = image::imageops::resize(&img, 4000, 3000, image::imageops::FilterType::Triangle);
+    let mut jpeg = Vec::new();
+    JpegEncoder::new_with_quality(&mut jpeg, 90)
+        .write_image(big.as_raw(), 4000, 3000, image::ExtendedColorType::L8)
+        .unwrap();
+    let face = detect_face(&jpeg, &DecodeLimits::default(), &det).unwrap();
+    assert_eq!((face.image_width, face.image_height), (4000, 3000));
+    let s = small.face_box;
+    let expect = FaceBox { x: s.x * 8, y: s.y * 8, width: s.width * 8, height: s.height * 8 };
+    let iou = face.face_box.iou(&expect);
+    assert!(iou > 0.6, "{:?} vs {expect:?}: IoU {iou:.2}", face.face_box);
+    assert!(face.crop_box.x + face.crop_box.width <= 4000);
+    assert_eq!(face.crop.dimensions(), (512, 512));
+    // Three people in the photo; all are counted, the largest is used.
+    assert_eq!(small.faces_found, 3, "{small:?}");
+}
