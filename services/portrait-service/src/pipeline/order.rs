@@ -108,8 +108,11 @@ pub fn order_strokes(strokes: Vec<Polyline>, home: Point, cfg: &OrderConfig) -> 
             pen_lifts: 0,
         };
     }
+    let tg = Instant::now();
     let greedy = greedy(&prob);
     let pen_up_greedy = greedy.cost();
+    tracing::debug!(ms = tg.elapsed().as_secs_f64() * 1e3, "greedy");
+    if std::env::var_os("CPU_PROFILE").is_some() { eprintln!("DBG greedy {:?}", tg.elapsed()); }
     let best = if n <= cfg.exact_max_strokes && prob.options() <= 64 {
         held_karp(&prob)
     } else {
@@ -209,6 +212,9 @@ struct Tour<'a> {
     flip: Vec<bool>,
     /// Loops: entry vertex.
     entry_v: Vec<u32>,
+    /// Cached (first, last) point as drawn forward; for loops both are the entry vertex.
+    /// The search reads only this contiguous array, not the polylines.
+    ends: Vec<[Point; 2]>,
 }
 
 impl<'a> Tour<'a> {
@@ -220,31 +226,25 @@ impl<'a> Tour<'a> {
             pos: (0..n as u32).collect(),
             flip: vec![false; n],
             entry_v: vec![0; n],
+            ends: p.pts.iter().map(|q| [q[0], q[q.len() - 1]]).collect(),
         }
+    }
+    /// Sets the entry vertex of loop `s`.
+    #[inline]
+    fn set_entry(&mut self, s: usize, v: u32) {
+        self.entry_v[s] = v;
+        let q = self.p.pts[s][v as usize];
+        self.ends[s] = [q, q];
     }
     #[inline]
     fn entry(&self, s: u32) -> Point {
         let s = s as usize;
-        let pts = &self.p.pts[s];
-        if self.p.closed[s] {
-            pts[self.entry_v[s] as usize]
-        } else if self.flip[s] {
-            pts[pts.len() - 1]
-        } else {
-            pts[0]
-        }
+        self.ends[s][usize::from(self.flip[s])]
     }
     #[inline]
     fn exit(&self, s: u32) -> Point {
         let s = s as usize;
-        let pts = &self.p.pts[s];
-        if self.p.closed[s] {
-            pts[self.entry_v[s] as usize]
-        } else if self.flip[s] {
-            pts[0]
-        } else {
-            pts[pts.len() - 1]
-        }
+        self.ends[s][1 - usize::from(self.flip[s])]
     }
     /// Exit point at tour position `k`; position −1 is home.
     #[inline]
@@ -362,7 +362,7 @@ impl<'a> Tour<'a> {
                 best = (c, v);
             }
         }
-        self.entry_v[su] = best.1 as u32;
+        self.set_entry(su, best.1 as u32);
         old - best.0
     }
 }
@@ -490,7 +490,7 @@ fn greedy<'a>(p: &'a Problem<'a>) -> Tour<'a> {
         let (_, s, opt) = cands[k as usize];
         used[s as usize] = true;
         if p.closed[s as usize] {
-            t.entry_v[s as usize] = opt;
+            t.set_entry(s as usize, opt);
         } else {
             t.flip[s as usize] = opt == 1;
         }
@@ -515,10 +515,12 @@ fn neighbour_lists(p: &Problem<'_>, k: usize) -> Vec<Vec<u32>> {
     let grid = Grid::new(cands.iter().map(|c| c.0), 2.0);
     let n = p.pts.len();
     let mut best: Vec<Vec<(f64, u32)>> = vec![Vec::new(); n];
+    // Per query point: the k nearest other strokes, kept sorted by insertion.
+    let mut local: Vec<(f64, u32)> = Vec::with_capacity(k + 1);
     for c in &cands {
         let s = c.1;
-        let list = &mut best[s as usize];
         let cell = grid.cell_of(c.0);
+        local.clear();
         let mut r = 0;
         loop {
             grid.ring(cell, r, |j| {
@@ -527,21 +529,48 @@ fn neighbour_lists(p: &Problem<'_>, k: usize) -> Vec<Vec<u32>> {
                     return;
                 }
                 let d = dist(c.0, o.0);
-                if let Some(e) = list.iter_mut().find(|e| e.1 == o.1) {
-                    e.0 = e.0.min(d);
-                } else {
-                    list.push((d, o.1));
+                if local.len() == k && d >= local[k - 1].0 {
+                    return;
                 }
+                if let Some(e) = local.iter().position(|e| e.1 == o.1) {
+                    if d >= local[e].0 {
+                        return;
+                    }
+                    local.remove(e);
+                }
+                let at = local.partition_point(|e| (e.0, e.1) < (d, o.1));
+                local.insert(at, (d, o.1));
+                local.truncate(k);
             });
-            list.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-            list.truncate(k);
-            if (list.len() >= k && list[k - 1].0 <= grid.ring_reach(r)) || r > grid.max_ring() {
+            if (local.len() == k && local[k - 1].0 <= grid.ring_reach(r)) || r > grid.max_ring() {
                 break;
             }
             r += 1;
         }
+        let list = &mut best[s as usize];
+        for &(d, o) in &local {
+            match list.iter_mut().find(|e| e.1 == o) {
+                Some(e) => e.0 = e.0.min(d),
+                None => list.push((d, o)),
+            }
+        }
     }
-    best.into_iter().map(|l| l.into_iter().map(|e| e.1).collect()).collect()
+    best.into_iter()
+        .map(|mut l| {
+            l.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            l.truncate(k);
+            l.into_iter().map(|e| e.1).collect()
+        })
+        .collect()
+}
+
+/// How to take back an applied move (iterated local search rejects most kicks).
+#[derive(Clone, Copy)]
+enum Undo {
+    TwoOpt(usize, usize),
+    Or(usize, usize, isize, bool),
+    Entry(u32, u32),
+    Kick(usize, usize, usize),
 }
 
 struct Search<'t, 'a> {
@@ -549,11 +578,16 @@ struct Search<'t, 'a> {
     near: Vec<Vec<u32>>,
     queue: VecDeque<u32>,
     queued: Vec<bool>,
+    /// Work done, in move evaluations (applying a move counts its length / 8).
     evals: u64,
     max_evals: u64,
     checks: u32,
     deadline: Instant,
     out_of_time: bool,
+    /// Sum of the deltas applied since the last checkpoint, and how to undo them.
+    gained: f64,
+    journal: Vec<Undo>,
+    journaling: bool,
 }
 
 const EPS: f64 = 1e-9;
@@ -586,6 +620,43 @@ impl Search<'_, '_> {
         }
         self.out_of_time
     }
+    fn log(&mut self, u: Undo, delta: f64) {
+        self.gained += delta;
+        if self.journaling {
+            self.journal.push(u);
+        }
+    }
+    fn rollback(&mut self) {
+        while let Some(u) = self.journal.pop() {
+            match u {
+                Undo::TwoOpt(i, j) => self.t.two_opt_apply(i, j),
+                Undo::Or(i, j, p, rev) => self.t.or_apply(i, j, p, rev),
+                Undo::Entry(s, v) => self.t.set_entry(s as usize, v),
+                Undo::Kick(a, l1, l2) => {
+                    self.t.order[a..a + l1 + l2].rotate_right(l1);
+                    self.t.fix_pos(a, a + l1 + l2 - 1);
+                }
+            }
+        }
+        self.gained = 0.0;
+        while let Some(x) = self.queue.pop_front() {
+            self.queued[x as usize] = false;
+        }
+    }
+
+    /// Double bridge on positions a..a+l1+l2: the two segments swap places.
+    fn kick(&mut self, a: usize, l1: usize, l2: usize) {
+        let end = a + l1 + l2 - 1;
+        let before = local_cost(self.t, a, end + 1);
+        self.t.order[a..=end].rotate_left(l1);
+        self.t.fix_pos(a, end);
+        let kick = local_cost(self.t, a, end + 1) - before;
+        self.log(Undo::Kick(a, l1, l2), kick);
+        self.evals += (l1 + l2) as u64 / 4 + 1;
+        for k in [a, a + l2 - 1, a + l2, end] {
+            self.push_around(k as isize);
+        }
+    }
 
     /// Runs moves from the queue until it is empty (local optimum) or work runs out.
     fn descend(&mut self) {
@@ -605,8 +676,11 @@ impl Search<'_, '_> {
         if i > j {
             return false;
         }
-        if self.t.two_opt_delta(i, j) < -EPS {
+        let d = self.t.two_opt_delta(i, j);
+        if d < -EPS {
             self.t.two_opt_apply(i, j);
+            self.evals += ((j - i) / 8) as u64;
+            self.log(Undo::TwoOpt(i, j), d);
             self.push_around(i as isize - 1);
             self.push_around(j as isize + 1);
             self.push_pos(i as isize);
@@ -616,7 +690,25 @@ impl Search<'_, '_> {
         false
     }
 
-    fn try_or(&mut self, i: usize, j: usize, p: isize) -> bool {
+    /// Applies an Or-opt move and journals its inverse; returns the segment's new start.
+    fn apply_or(&mut self, i: usize, j: usize, p: isize, rev: bool, delta: f64) -> usize {
+        let len = j - i + 1;
+        self.t.or_apply(i, j, p, rev);
+        let (lo, hi) = if p < i as isize { ((p + 1) as usize, j) } else { (i, p as usize) };
+        self.evals += ((hi - lo) / 8) as u64;
+        let (new_i, inverse) = if p < i as isize {
+            let ni = (p + 1) as usize;
+            (ni, Undo::Or(ni, ni + len - 1, j as isize, rev))
+        } else {
+            let ni = p as usize + 1 - len;
+            (ni, Undo::Or(ni, p as usize, i as isize - 1, rev))
+        };
+        self.log(inverse, delta);
+        new_i
+    }
+
+    /// Or-opt into the gap after `p`; `only` restricts the orientation tried.
+    fn try_or(&mut self, i: usize, j: usize, p: isize, only: Option<bool>) -> bool {
         let n = self.t.order.len() as isize;
         if p >= i as isize - 1 && p <= j as isize || p < -1 || p >= n {
             return false;
@@ -625,15 +717,15 @@ impl Search<'_, '_> {
             return self.try_move_loop(i, p);
         }
         for rev in [false, true] {
+            if only.is_some_and(|r| r != rev) {
+                continue;
+            }
             self.evals += 1;
-            if self.t.or_delta(i, j, p, rev) < -EPS {
+            let d = self.t.or_delta(i, j, p, rev);
+            if d < -EPS {
                 let len = j - i + 1;
-                self.t.or_apply(i, j, p, rev);
-                let (new_i, old_gap) = if p < i as isize {
-                    ((p + 1) as usize, j as isize + 1)
-                } else {
-                    ((p as usize) + 1 - len, i as isize - 1)
-                };
+                let old_gap = if p < i as isize { j as isize + 1 } else { i as isize - 1 };
+                let new_i = self.apply_or(i, j, p, rev, d);
                 self.push_around(new_i as isize - 1);
                 self.push_around((new_i + len) as isize);
                 self.push_around(old_gap);
@@ -662,11 +754,13 @@ impl Search<'_, '_> {
             }
         }
         self.evals += 1 + pts.len() as u64 / 8;
-        if best.0 - dopt(c, e) - removal < -EPS {
-            self.t.entry_v[s] = best.1 as u32;
-            self.t.or_apply(i, i, p, false);
-            let new_i = if p < i as isize { (p + 1) as usize } else { p as usize };
+        let delta = best.0 - dopt(c, e) - removal;
+        if delta < -EPS {
+            let old_v = self.t.entry_v[s];
+            self.log(Undo::Entry(s as u32, old_v), 0.0);
+            self.t.set_entry(s, best.1 as u32);
             let old_gap = if p < i as isize { i as isize + 1 } else { i as isize - 1 };
+            let new_i = self.apply_or(i, i, p, false, delta);
             self.push_around(new_i as isize);
             self.push_around(old_gap);
             return true;
@@ -678,14 +772,20 @@ impl Search<'_, '_> {
         let n = self.t.order.len();
         let k = self.t.pos[x as usize] as usize;
         // Open-path end moves: prefix reversal (home → exit(x)), suffix reversals.
-        if self.try_two_opt(0, k) || self.try_two_opt(k + 1, n - 1) || self.try_two_opt(k, n - 1) {
+        if self.try_two_opt(0, k) || self.try_two_opt(k + 1, n - 1) || self.try_two_opt(k, n - 1)
+        {
             return true;
         }
-        if self.t.p.closed[x as usize] && self.t.rotate_loop(x) > EPS {
-            self.evals += 1;
-            let k = k as isize;
-            self.push_around(k);
-            return true;
+        if self.t.p.closed[x as usize] {
+            let old_v = self.t.entry_v[x as usize];
+            let gain = self.t.rotate_loop(x);
+            self.evals += 1 + self.t.p.pts[x as usize].len() as u64 / 8;
+            if gain > EPS {
+                self.log(Undo::Entry(x, old_v), -gain);
+                self.push_around(k as isize);
+                return true;
+            }
+            self.t.set_entry(x as usize, old_v);
         }
         for ci in 0..self.near[x as usize].len() {
             let c = self.near[x as usize][ci];
@@ -702,8 +802,9 @@ impl Search<'_, '_> {
             }
             // Or-opt: segments of 1–3 strokes starting or ending at x, into a gap next to c.
             for len in 1..=3usize {
-                for (which, (i, j)) in
-                    [(k, k + len - 1), (k.wrapping_sub(len - 1), k)].into_iter().enumerate()
+                for (which, (i, j)) in [(k, k + len - 1), (k.wrapping_sub(len - 1), k)]
+                    .into_iter()
+                    .enumerate()
                 {
                     if j >= n || i > j || (len == 1 && which == 1) {
                         continue;
@@ -711,8 +812,11 @@ impl Search<'_, '_> {
                     if m >= i && m <= j {
                         continue;
                     }
+                    // Only the insertions that make x's free end touch c: x first →
+                    // after c forward or before c reversed; x last → the other two.
                     let m = m as isize;
-                    if self.try_or(i, j, m - 1) || self.try_or(i, j, m) {
+                    let first = which == 0;
+                    if self.try_or(i, j, m, Some(!first)) || self.try_or(i, j, m - 1, Some(first)) {
                         return true;
                     }
                 }
@@ -737,6 +841,13 @@ impl Rng {
     }
 }
 
+/// Pen-up cost of the edges entering positions `from..=to` (position −1 = home side).
+fn local_cost(t: &Tour<'_>, from: usize, to: usize) -> f64 {
+    (from..=to.min(t.order.len() - 1))
+        .map(|k| dist(t.ex_at(k as isize - 1), t.entry(t.order[k])))
+        .sum()
+}
+
 fn improve(t: &mut Tour<'_>, cfg: &OrderConfig) {
     let n = t.order.len();
     if n < 2 {
@@ -746,8 +857,13 @@ fn improve(t: &mut Tour<'_>, cfg: &OrderConfig) {
     let max_evals = ((budget_ms * NOMINAL_EVALS_PER_MS as f64) as u64)
         .min(cfg.max_evals_per_stroke.saturating_mul(n as u64));
     let start = Instant::now();
+    let near = if max_evals > 0 {
+        neighbour_lists(t.p, cfg.neighbours.max(1))
+    } else {
+        vec![Vec::new(); n]
+    };
     let mut s = Search {
-        near: neighbour_lists(t.p, cfg.neighbours.max(1)),
+        near,
         queue: t.order.iter().copied().collect(),
         queued: vec![true; n],
         evals: 0,
@@ -755,52 +871,48 @@ fn improve(t: &mut Tour<'_>, cfg: &OrderConfig) {
         checks: 0,
         deadline: start + cfg.wall_clock_cap.unwrap_or(cfg.time_budget * SAFETY_FACTOR),
         out_of_time: false,
+        gained: 0.0,
+        journal: Vec::new(),
+        journaling: false,
         t,
     };
     s.descend();
+    let descent_evals = s.evals;
     // Iterated local search: a local double bridge (swap two adjacent short segments),
     // re-optimise around it, keep it only if the whole tour got shorter.
     let mut rng = Rng(cfg.seed);
-    let mut cost = s.t.cost();
-    if n < 4 {
-        return;
-    }
-    let max_seg = 30.min(n / 3).max(1);
-    let mut saved = s.t.clone();
-    while !s.exhausted() {
-        let l1 = 1 + rng.below(max_seg);
-        let l2 = 1 + rng.below(max_seg);
-        if l1 + l2 > n {
-            continue;
-        }
-        let a = rng.below(n - l1 - l2 + 1);
-        saved.order.copy_from_slice(&s.t.order);
-        saved.flip.copy_from_slice(&s.t.flip);
-        saved.entry_v.copy_from_slice(&s.t.entry_v);
-        s.t.order[a..a + l1 + l2].rotate_left(l1);
-        s.t.fix_pos(a, a + l1 + l2 - 1);
-        s.evals += (l1 + l2) as u64;
-        for k in [a, a + l2 - 1, a + l2, a + l1 + l2 - 1] {
-            s.push_around(k as isize);
-        }
-        s.descend();
-        let new_cost = s.t.cost();
-        s.evals += n as u64 / 16;
-        if new_cost < cost - EPS {
-            cost = new_cost;
-        } else {
-            s.t.order.copy_from_slice(&saved.order);
-            s.t.flip.copy_from_slice(&saved.flip);
-            s.t.entry_v.copy_from_slice(&saved.entry_v);
-            s.t.fix_pos(0, n - 1);
-            while let Some(x) = s.queue.pop_front() {
-                s.queued[x as usize] = false;
+    let (mut kicks, mut kept) = (0u64, 0u64);
+    if n >= 4 {
+        let max_seg = 10.min(n / 3).max(1);
+        s.journaling = true;
+        while !s.exhausted() {
+            let l1 = 1 + rng.below(max_seg);
+            let l2 = 1 + rng.below(max_seg);
+            if l1 + l2 > n {
+                continue;
+            }
+            let a = rng.below(n - l1 - l2 + 1);
+            kicks += 1;
+            s.journal.clear();
+            s.gained = 0.0;
+            s.kick(a, l1, l2);
+            s.descend();
+            if s.gained < -EPS {
+                kept += 1;
+            } else {
+                s.rollback();
             }
         }
+    }
+    if std::env::var_os("CPU_PROFILE").is_some() {
+        eprintln!("DBG n {n} evals {} descent {descent_evals} kicks {kicks} kept {kept} ms {:?}", s.evals, start.elapsed());
     }
     tracing::debug!(
         strokes = n,
         evals = s.evals,
+        descent_evals,
+        kicks,
+        kept,
         out_of_time = s.out_of_time,
         ms = start.elapsed().as_secs_f64() * 1e3,
         "stroke order search"
@@ -874,7 +986,7 @@ fn held_karp<'a>(p: &'a Problem<'a>) -> Tour<'a> {
     for &o in &seq {
         let (s, _, _, opt) = opts[o];
         if p.closed[s] {
-            t.entry_v[s] = opt;
+            t.set_entry(s, opt);
         } else {
             t.flip[s] = opt == 1;
         }
@@ -920,6 +1032,52 @@ mod tests {
         assert_eq!(o.strokes.len(), 1);
         assert_eq!(o.pen_lifts, 0);
         assert!(o.pen_up.abs() < 1e-12);
+    }
+
+    #[test]
+    fn rejected_kicks_roll_back_exactly() {
+        let mut rng = Rng(11);
+        let mut strokes = Vec::new();
+        for k in 0..60 {
+            let mut f = || (rng.next() % 1000) as f64 / 10.0;
+            if k % 4 == 0 {
+                let (x, y) = (f(), f());
+                strokes.push(vec![[x, y], [x + 3.0, y], [x + 3.0, y + 3.0], [x, y]]);
+            } else {
+                strokes.push(vec![[f(), f()], [f(), f()]]);
+            }
+        }
+        let p = Problem::new(&strokes, [0.0, 0.0]);
+        let mut t = greedy(&p);
+        let n = t.order.len();
+        let mut s = Search {
+            near: neighbour_lists(&p, 8),
+            queue: VecDeque::new(),
+            queued: vec![false; n],
+            evals: 0,
+            max_evals: u64::MAX,
+            checks: 0,
+            deadline: Instant::now() + Duration::from_secs(60),
+            out_of_time: false,
+            gained: 0.0,
+            journal: Vec::new(),
+            journaling: true,
+            t: &mut t,
+        };
+        for (a, l1, l2) in [(0, 5, 7), (10, 1, 1), (30, 20, 10), (50, 3, 7)] {
+            let saved = (s.t.order.clone(), s.t.flip.clone(), s.t.entry_v.clone());
+            let before = s.t.cost();
+            s.journal.clear();
+            s.gained = 0.0;
+            s.kick(a, l1, l2);
+            s.descend();
+            assert!((s.t.cost() - before - s.gained).abs() < 1e-6, "journaled gain is exact");
+            s.rollback();
+            assert_eq!((s.t.order.clone(), s.t.flip.clone(), s.t.entry_v.clone()), saved);
+            for (k, &x) in s.t.order.iter().enumerate() {
+                assert_eq!(s.t.pos[x as usize] as usize, k);
+            }
+        }
     }
 
     #[test]
