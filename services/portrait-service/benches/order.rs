@@ -60,20 +60,6 @@ fn bench(c: &mut Criterion) {
             100.0 * (o.pen_up / long.pen_up - 1.0),
             o.pen_lifts
         );
-        if std::env::var_os("CPU_PROFILE").is_some() {
-            let closed = strokes.iter().filter(|p| p.len() > 2 && p[0] == p[p.len() - 1]).count();
-            let pts: usize = strokes.iter().map(|p| p.len()).sum();
-            let t = std::time::Instant::now();
-            for _ in 0..5 {
-                black_box(order_strokes(strokes.clone(), [0.0, 0.0], &OrderConfig { time_budget: Duration::ZERO, ..OrderConfig::default() }));
-            }
-            let t1 = t.elapsed() / 5;
-            let t = std::time::Instant::now();
-            for _ in 0..5 {
-                black_box(strokes.clone());
-            }
-            eprintln!("DBG n {n} closed {closed} pts {pts} greedy-only {:?} clone {:?}", t1, t.elapsed() / 5);
-        }
         g.bench_function(format!("ours_{n}"), |b| {
             b.iter(|| order_strokes(black_box(strokes.clone()), [0.0, 0.0], &cfg))
         });

@@ -25,8 +25,11 @@ use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
 /// Move evaluations per millisecond assumed when turning `time_budget` into a
-/// deterministic work budget (measured on the 2-core bench VM, release build).
-pub const NOMINAL_EVALS_PER_MS: u64 = 40_000;
+/// deterministic work budget: what the shared 2-core bench VM did under load (release);
+/// an idle machine does several times more, so the budget then finishes early.
+pub const NOMINAL_EVALS_PER_MS: u64 = 12_000;
+/// Work floor of the search (a few ms at most), unless `time_budget` allows less.
+pub const MIN_EVALS: u64 = 20_000;
 /// By default the wall clock aborts the search only after this multiple of `time_budget`.
 pub const SAFETY_FACTOR: u32 = 10;
 
@@ -53,11 +56,11 @@ pub struct OrderConfig {
 impl Default for OrderConfig {
     fn default() -> Self {
         OrderConfig {
-            time_budget: Duration::from_millis(20),
+            time_budget: Duration::from_millis(40),
             join_tolerance: None,
             wall_clock_cap: None,
-            neighbours: 8,
-            max_evals_per_stroke: 4_000,
+            neighbours: 6,
+            max_evals_per_stroke: 150,
             exact_max_strokes: 10,
             seed: 0x9E37_79B9_7F4A_7C15,
         }
@@ -108,11 +111,8 @@ pub fn order_strokes(strokes: Vec<Polyline>, home: Point, cfg: &OrderConfig) -> 
             pen_lifts: 0,
         };
     }
-    let tg = Instant::now();
     let greedy = greedy(&prob);
     let pen_up_greedy = greedy.cost();
-    tracing::debug!(ms = tg.elapsed().as_secs_f64() * 1e3, "greedy");
-    if std::env::var_os("CPU_PROFILE").is_some() { eprintln!("DBG greedy {:?}", tg.elapsed()); }
     let best = if n <= cfg.exact_max_strokes && prob.options() <= 64 {
         held_karp(&prob)
     } else {
@@ -511,7 +511,23 @@ fn greedy<'a>(p: &'a Problem<'a>) -> Tour<'a> {
 
 /// K nearest other strokes of each stroke, by their closest entry candidates.
 fn neighbour_lists(p: &Problem<'_>, k: usize) -> Vec<Vec<u32>> {
-    let cands = p.candidates();
+    // Long loops (a head outline) would dominate the queries; up to 16 evenly spaced
+    // vertices per loop locate them well enough for proposing moves (greedy and the
+    // loop-entry moves still use every vertex).
+    let cands: Vec<(Point, u32, u32)> = {
+        let mut c = Vec::new();
+        for (s, q) in p.pts.iter().enumerate() {
+            if p.closed[s] {
+                let m = p.loop_len(s);
+                let step = m.div_ceil(16);
+                c.extend((0..m).step_by(step).map(|v| (q[v], s as u32, v as u32)));
+            } else {
+                c.push((q[0], s as u32, 0));
+                c.push((q[q.len() - 1], s as u32, 1));
+            }
+        }
+        c
+    };
     let grid = Grid::new(cands.iter().map(|c| c.0), 2.0);
     let n = p.pts.len();
     let mut best: Vec<Vec<(f64, u32)>> = vec![Vec::new(); n];
@@ -772,8 +788,7 @@ impl Search<'_, '_> {
         let n = self.t.order.len();
         let k = self.t.pos[x as usize] as usize;
         // Open-path end moves: prefix reversal (home → exit(x)), suffix reversals.
-        if self.try_two_opt(0, k) || self.try_two_opt(k + 1, n - 1) || self.try_two_opt(k, n - 1)
-        {
+        if self.try_two_opt(0, k) || self.try_two_opt(k + 1, n - 1) || self.try_two_opt(k, n - 1) {
             return true;
         }
         if self.t.p.closed[x as usize] {
@@ -802,9 +817,8 @@ impl Search<'_, '_> {
             }
             // Or-opt: segments of 1–3 strokes starting or ending at x, into a gap next to c.
             for len in 1..=3usize {
-                for (which, (i, j)) in [(k, k + len - 1), (k.wrapping_sub(len - 1), k)]
-                    .into_iter()
-                    .enumerate()
+                for (which, (i, j)) in
+                    [(k, k + len - 1), (k.wrapping_sub(len - 1), k)].into_iter().enumerate()
                 {
                     if j >= n || i > j || (len == 1 && which == 1) {
                         continue;
@@ -854,14 +868,16 @@ fn improve(t: &mut Tour<'_>, cfg: &OrderConfig) {
         return;
     }
     let budget_ms = cfg.time_budget.as_secs_f64() * 1e3;
+    // Small inputs get a floor: their moves are cheap and their optimum is within reach.
     let max_evals = ((budget_ms * NOMINAL_EVALS_PER_MS as f64) as u64)
-        .min(cfg.max_evals_per_stroke.saturating_mul(n as u64));
+        .min(cfg.max_evals_per_stroke.saturating_mul(n as u64).max(MIN_EVALS));
     let start = Instant::now();
     let near = if max_evals > 0 {
         neighbour_lists(t.p, cfg.neighbours.max(1))
     } else {
         vec![Vec::new(); n]
     };
+    let near_ms = start.elapsed().as_secs_f64() * 1e3;
     let mut s = Search {
         near,
         queue: t.order.iter().copied().collect(),
@@ -904,15 +920,13 @@ fn improve(t: &mut Tour<'_>, cfg: &OrderConfig) {
             }
         }
     }
-    if std::env::var_os("CPU_PROFILE").is_some() {
-        eprintln!("DBG n {n} evals {} descent {descent_evals} kicks {kicks} kept {kept} ms {:?}", s.evals, start.elapsed());
-    }
     tracing::debug!(
         strokes = n,
         evals = s.evals,
         descent_evals,
         kicks,
         kept,
+        near_ms,
         out_of_time = s.out_of_time,
         ms = start.elapsed().as_secs_f64() * 1e3,
         "stroke order search"
