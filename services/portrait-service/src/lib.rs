@@ -5,4 +5,5 @@
 //! - `api`, `store`, `workers`, `fleet`: the service (`serve`).
 
 pub mod cli;
+pub mod offline;
 pub mod pipeline;

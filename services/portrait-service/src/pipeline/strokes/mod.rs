@@ -126,7 +126,11 @@ fn centerline(sketch: &image::GrayImage, cfg: &StrokeConfig) -> Vec<Polyline> {
             continue;
         }
         geom::smooth(&mut c, cfg.smooth_passes);
-        out.push(geom::rdp(&c, cfg.rdp_epsilon_px));
+        let p = geom::rdp(&c, cfg.rdp_epsilon_px);
+        // Smoothing shrinks tiny loops (junction knots) to near points: still specks.
+        if geom::length(&p) >= cfg.min_stroke_len_px {
+            out.push(p);
+        }
     }
     out
 }
