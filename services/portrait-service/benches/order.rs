@@ -1,5 +1,5 @@
 //! Stroke ordering on strokes extracted from portrait-like sketches, in canvas mm:
-//! 300 strokes (one portrait) and 3,000 strokes (a sheet of six). One thread.
+//! 300 strokes (one portrait) and 3,000 strokes (a sheet of seven). One thread.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use portrait_service::pipeline::Polyline;
@@ -33,7 +33,7 @@ fn instance(n: usize, tiles: u32) -> Vec<Polyline> {
 }
 
 fn bench(c: &mut Criterion) {
-    let cases = [(300usize, 1u32), (3000, 6)];
+    let cases = [(300usize, 1u32), (3000, 7)];
     let mut g = c.benchmark_group("order");
     g.sample_size(20);
     for (n, tiles) in cases {

@@ -25,9 +25,9 @@ use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
 /// Move evaluations per millisecond assumed when turning `time_budget` into a
-/// deterministic work budget: what the shared 2-core bench VM did under load (release);
-/// an idle machine does several times more, so the budget then finishes early.
-pub const NOMINAL_EVALS_PER_MS: u64 = 12_000;
+/// deterministic work budget: about what the shared 2-core bench VM does (release; it
+/// ranged 12–25 k/ms with the other engineers' builds running).
+pub const NOMINAL_EVALS_PER_MS: u64 = 20_000;
 /// Work floor of the search (a few ms at most), unless `time_budget` allows less.
 pub const MIN_EVALS: u64 = 20_000;
 /// By default the wall clock aborts the search only after this multiple of `time_budget`.
@@ -60,7 +60,7 @@ impl Default for OrderConfig {
             join_tolerance: None,
             wall_clock_cap: None,
             neighbours: 6,
-            max_evals_per_stroke: 150,
+            max_evals_per_stroke: 250,
             exact_max_strokes: 10,
             seed: 0x9E37_79B9_7F4A_7C15,
         }
