@@ -60,7 +60,7 @@ impl Default for OrderConfig {
             join_tolerance: None,
             wall_clock_cap: None,
             neighbours: 6,
-            max_evals_per_stroke: 250,
+            max_evals_per_stroke: 200,
             exact_max_strokes: 10,
             seed: 0x9E37_79B9_7F4A_7C15,
         }
