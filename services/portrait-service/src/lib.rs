@@ -12,6 +12,7 @@ pub mod cli;
 pub mod config;
 pub mod fleet;
 pub mod metrics;
+pub mod offline;
 pub mod openapi;
 pub mod pipeline;
 pub mod store;
