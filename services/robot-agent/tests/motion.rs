@@ -290,6 +290,7 @@ fn unreachable_strokes_are_refused_with_their_index() {
     let far = vec![[150.0, 700.0], [150.0, 300.0], [150.0, 20.0]];
     let e =
         p.plan(&[near.clone(), near, far], [150.0, 900.0], &PenOverrides::default()).unwrap_err();
+    eprintln!("refusal: {e}");
     assert!(!e.is_invalid_input());
     assert_eq!(e.stroke(), Some(2), "{e}");
     assert!(
