@@ -6,6 +6,16 @@
 //! blends, lift) → IK on one branch (fixed tool orientation along the board normal) →
 //! singularity guards → time parameterisation (joint v/a, tool speed, Cartesian acceleration) →
 //! sampling at the controller rate → final safety check of the samples. All or nothing.
+//!
+//! Branch policy: the pen axis is fixed along the board normal, which leaves one free rotation
+//! about it. At construction the planner picks that rotation (10° steps) and one of the 8 IK
+//! branches for the best worst-case margin (singularities, joint limits, Jacobian condition)
+//! over probe points of the canvas, and keeps both for every drawing: each grid point is solved
+//! on that branch with joints wrapped nearest the previous point, so no stroke can switch branch;
+//! a joint step above 0.5 rad between neighbouring grid points (a flip through a singularity) is
+//! refused as `Singularity { kind: BranchSwitch }`.
+//!
+//! A trajectory starts and ends at rest above the plan's `home_mm` (its first row is that pose).
 
 use crate::calibration::{Board, CalibrationError};
 use crate::config::{MotionArgs, RobotModel, default_board};
