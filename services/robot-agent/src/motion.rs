@@ -824,7 +824,6 @@ impl MotionPlanner {
         let mut joints = Vec::with_capacity(n_samples);
         let mut tcp = Vec::with_capacity(n_samples);
         let mut pen_down = Vec::with_capacity(n_samples);
-        let mut piece_of_sample = Vec::with_capacity(n_samples);
         let mut pi = 0usize;
         let mut k = b.pieces.first().map(|p| p.start).unwrap_or(0);
         for n in 0..n_samples {
@@ -844,13 +843,13 @@ impl MotionPlanner {
             } else {
                 let tau = (t - b.t[k]).max(0.0);
                 let s = timing::s_at(&b.s, &b.x, k, tau);
-                (timing::hermite(&b.s, &b.q, &b.m, k, s), hermite3(&b.s, &b.p, &b.pt, k, s))
+                let w = timing::HermiteBasis::new(&b.s, k, s);
+                (w.joints(&b.q, &b.m, k), w.point(&b.p, &b.pt, k))
             };
             let depth = (p - self.board.origin).dot(&self.board.normal);
             joints.push(q);
             tcp.push([p.x, p.y, p.z]);
             pen_down.push(depth > 0.0);
-            piece_of_sample.push(pi as u32);
         }
         let sample_at = |gi: usize| ((b.t[gi] / self.dt).round() as usize).min(n_samples);
         let stroke_spans: Vec<(usize, usize)> = (0..n_strokes)
@@ -878,7 +877,11 @@ impl MotionPlanner {
             branch: self.branch,
         };
         safety::check_samples(&self.arm, &self.limits, &traj).map_err(|v| {
-            let pc = b.pieces[piece_of_sample[v.sample().min(piece_of_sample.len() - 1)] as usize];
+            // The piece running at the failing sample's time.
+            let t = v.sample() as f64 * self.dt;
+            let idx =
+                piece_t0.partition_point(|&t0| t0 <= t).saturating_sub(1).min(b.pieces.len() - 1);
+            let pc = b.pieces[idx];
             violation_error(v, pc.stroke, pc.phase, self.dt)
         })?;
         let mut traj = traj;
@@ -1253,18 +1256,6 @@ fn path_tangents(s: &[f64], p: &[Vector3<f64>], out: &mut [Vector3<f64>]) {
         let d1 = (p[k + 1] - p[k]) / h1;
         out[k] = (d0 * h1 + d1 * h0) / (h0 + h1);
     }
-}
-
-#[inline]
-fn hermite3(sg: &[f64], p: &[Vector3<f64>], m: &[Vector3<f64>], k: usize, s: f64) -> Vector3<f64> {
-    let h = sg[k + 1] - sg[k];
-    let t = ((s - sg[k]) / h).clamp(0.0, 1.0);
-    let t2 = t * t;
-    let t3 = t2 * t;
-    p[k] * (2.0 * t3 - 3.0 * t2 + 1.0)
-        + m[k] * ((t3 - 2.0 * t2 + t) * h)
-        + p[k + 1] * (-2.0 * t3 + 3.0 * t2)
-        + m[k + 1] * ((t3 - t2) * h)
 }
 
 fn blend_error(stroke: usize, idx: &[usize], e: BlendError) -> MotionError {

@@ -57,6 +57,47 @@ impl Violation {
 /// Relative slack for floating-point noise in the finite differences.
 const REL_EPS: f64 = 1e-9;
 
+/// Branch-free scan (it vectorises): true when no sample breaks a limit.
+fn all_within(
+    q: &[[f64; JOINTS]],
+    traj: &Trajectory,
+    limits: &JointLimits,
+    vlim: &[f64; JOINTS],
+    alim: &[f64; JOINTS],
+    inv_dt: f64,
+    inv_dt2: f64,
+    shoulder: Vector3<f64>,
+    reach2: f64,
+    cap_m2: f64,
+) -> bool {
+    let n = q.len();
+    let mut ok = true;
+    for i in 1..n - 1 {
+        let (a, b, c) = (&q[i - 1], &q[i], &q[i + 1]);
+        for j in 0..JOINTS {
+            let v = (c[j] - b[j]) * inv_dt;
+            let acc = (c[j] - 2.0 * b[j] + a[j]) * inv_dt2;
+            ok &= b[j] >= limits.position_min[j] && b[j] <= limits.position_max[j];
+            ok &= v.abs() <= vlim[j] && acc.abs() <= alim[j];
+        }
+    }
+    for j in 0..JOINTS {
+        for row in [&q[0], &q[n - 1]] {
+            ok &= row[j] >= limits.position_min[j] && row[j] <= limits.position_max[j];
+        }
+        ok &= ((q[1][j] - q[0][j]) * inv_dt).abs() <= vlim[j];
+    }
+    let tcp = &traj.tcp;
+    for i in 0..tcp.len() {
+        let p = Vector3::from(tcp[i]);
+        ok &= (p - shoulder).norm_squared() <= reach2;
+        if i + 1 < tcp.len() {
+            ok &= (Vector3::from(tcp[i + 1]) - p).norm_squared() <= cap_m2;
+        }
+    }
+    ok
+}
+
 /// Re-checks every sample: positions within limits, |Δq/dt| ≤ v, |Δ²q/dt²| ≤ a, tip speed ≤ cap,
 /// tip within reach of the shoulder.
 pub fn check_samples(
@@ -76,7 +117,12 @@ pub fn check_samples(
     let reach2 = reach * reach;
     let cap_m = cap * 1e-3 * (1.0 + REL_EPS) * dt;
     let cap_m2 = cap_m * cap_m;
-    // One pass over the samples: this runs on every plan, over ~10⁵ samples.
+    if n >= 3
+        && all_within(q, traj, limits, &vlim, &alim, inv_dt, inv_dt2, shoulder, reach2, cap_m2)
+    {
+        return Ok(());
+    }
+    // Something is off: find the first offending sample precisely.
     for i in 0..n {
         let row = &q[i];
         for j in 0..JOINTS {
@@ -133,4 +179,75 @@ pub fn check_samples(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::motion::BoardFrame;
+
+    fn traj(joints: Vec<[f64; JOINTS]>, arm: &UrArm) -> Trajectory {
+        let tcp = joints.iter().map(|q| arm.fk_tip(q).into()).collect();
+        let n = joints.len();
+        Trajectory {
+            model: "test".into(),
+            dt_s: 0.004,
+            joints,
+            tcp,
+            pen_down: vec![false; n],
+            stroke_spans: vec![],
+            duration_s: n as f64 * 0.004,
+            lower_bound_s: 0.0,
+            stop_and_go_s: 0.0,
+            board: BoardFrame { origin: [0.0; 3], normal: [0.0, 0.0, -1.0] },
+            planning_ms: 0.0,
+            ik_ms: 0.0,
+            pen_down_s: 0.0,
+            pen_down_mm: 0.0,
+            pen_up_mm: 0.0,
+            branch: 0,
+        }
+    }
+
+    fn limits(arm: &UrArm) -> JointLimits {
+        JointLimits { tool_speed_mm_s: 250.0, ..arm.limits.clone() }
+    }
+
+    #[test]
+    fn slow_motion_passes_and_each_violation_is_located() {
+        let arm = UrArm::arm95(0.15);
+        let base = [0.1, 0.2, 1.2, 0.3, 1.0, 0.2];
+        let slow: Vec<_> = (0..50)
+            .map(|i| {
+                let mut q = base;
+                q[0] += 1e-4 * i as f64;
+                q
+            })
+            .collect();
+        assert_eq!(check_samples(&arm, &limits(&arm), &traj(slow.clone(), &arm)), Ok(()));
+        // A 0.02 rad jump of J2 in one 4 ms sample: 5 rad/s > 3.14.
+        let mut jump = slow.clone();
+        for q in jump.iter_mut().skip(30) {
+            q[1] += 0.02;
+        }
+        match check_samples(&arm, &limits(&arm), &traj(jump, &arm)) {
+            Err(Violation::Velocity { sample: 29, joint: 1, .. }) => {}
+            other => panic!("{other:?}"),
+        }
+        // J6 ramps at 1 rad/s through its 3.14 limit: refused where it crosses, not clipped.
+        let mut out = slow.clone();
+        for (i, q) in out.iter_mut().enumerate() {
+            q[5] = 3.10 + 0.004 * i as f64;
+        }
+        assert!(matches!(
+            check_samples(&arm, &limits(&arm), &traj(out, &arm)),
+            Err(Violation::Position { sample: 11, joint: 5, .. })
+        ));
+        // Smooth in joints but the tip speed cap set very low.
+        let lim = JointLimits { tool_speed_mm_s: 1.0, ..limits(&arm) };
+        assert!(matches!(
+            check_samples(&arm, &lim, &traj(slow, &arm)),
+            Err(Violation::ToolSpeed { sample: 0, .. })
+        ));
+    }
 }

@@ -97,6 +97,53 @@ pub fn hermite(sg: &[f64], q: &[Joints], m: &[Joints], k: usize, s: f64) -> Join
     out
 }
 
+/// Cubic Hermite weights at arc length `s` in interval k, shared by joints and tip position.
+#[derive(Debug, Clone, Copy)]
+pub struct HermiteBasis {
+    h00: f64,
+    h10: f64,
+    h01: f64,
+    h11: f64,
+}
+
+impl HermiteBasis {
+    #[inline]
+    pub fn new(sg: &[f64], k: usize, s: f64) -> Self {
+        let h = sg[k + 1] - sg[k];
+        let t = ((s - sg[k]) / h).clamp(0.0, 1.0);
+        let t2 = t * t;
+        let t3 = t2 * t;
+        HermiteBasis {
+            h00: 2.0 * t3 - 3.0 * t2 + 1.0,
+            h10: (t3 - 2.0 * t2 + t) * h,
+            h01: -2.0 * t3 + 3.0 * t2,
+            h11: (t3 - t2) * h,
+        }
+    }
+
+    #[inline]
+    pub fn joints(&self, q: &[Joints], m: &[Joints], k: usize) -> Joints {
+        let mut out = [0.0; JOINTS];
+        for j in 0..JOINTS {
+            out[j] = self.h00 * q[k][j]
+                + self.h10 * m[k][j]
+                + self.h01 * q[k + 1][j]
+                + self.h11 * m[k + 1][j];
+        }
+        out
+    }
+
+    #[inline]
+    pub fn point(
+        &self,
+        p: &[nalgebra::Vector3<f64>],
+        m: &[nalgebra::Vector3<f64>],
+        k: usize,
+    ) -> nalgebra::Vector3<f64> {
+        p[k] * self.h00 + m[k] * self.h10 + p[k + 1] * self.h01 + m[k + 1] * self.h11
+    }
+}
+
 /// Result of timing one piece: ṡ² and cumulative time at each grid point.
 #[derive(Debug, Clone, Default)]
 pub struct Profile {
