@@ -1,0 +1,136 @@
+//! Agent-side costs: an Info round trip over loopback gRPC, the Draw admission latency (validate
+//! + plan + first event) and how fast the executor can stream a real trajectory through the
+//! simulated controller (headroom over the controller rate).
+
+use std::time::{Duration, Instant};
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use painter_proto::v1 as pb;
+use painter_proto::v1::robot_agent_client::RobotAgentClient;
+use robot_agent::config::MotionArgs;
+use robot_agent::drivers::ArmLimits;
+use robot_agent::drivers::sim::{SimConfig, SimDriver};
+use robot_agent::executor::{self, ArmModel, ExecSettings, Progress, ProgressSink, StopSignal};
+use robot_agent::motion::{Contact, Joints, MotionPlanner, PenOverrides};
+use robot_agent::server::{ServeConfig, spawn};
+use tokio_stream::StreamExt as _;
+
+fn strokes() -> Vec<Vec<[f64; 2]>> {
+    // A 20-stroke stand-in for a portrait: gentle waves, 40 points per stroke.
+    (0..20)
+        .map(|i| {
+            (0..40)
+                .map(|k| {
+                    let x = 30.0 + 3.5 * k as f64;
+                    [x, 30.0 + 12.0 * i as f64 + 4.0 * (x / 25.0 * std::f64::consts::TAU).sin()]
+                })
+                .collect()
+        })
+        .collect()
+}
+
+fn request(id: String) -> pb::DrawRequest {
+    pb::DrawRequest {
+        job_id: id,
+        plan: Some(pb::CanvasPlan {
+            width_mm: 210.0,
+            height_mm: 297.0,
+            strokes: strokes()
+                .iter()
+                .map(|s| pb::Stroke { xy_mm: s.iter().flat_map(|p| [p[0], p[1]]).collect() })
+                .collect(),
+            home_x_mm: 105.0,
+            home_y_mm: 150.0,
+        }),
+        pen: None,
+    }
+}
+
+fn grpc(c: &mut Criterion) {
+    let rt =
+        tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    let mut cfg = ServeConfig::new(MotionArgs::default());
+    cfg.sim.speed = 1000.0;
+    let agent = rt.block_on(spawn(cfg)).unwrap();
+    let mut client = rt.block_on(RobotAgentClient::connect(agent.url())).unwrap();
+
+    c.bench_function("agent/info_rpc", |b| {
+        b.iter(|| rt.block_on(client.info(pb::InfoRequest {})).unwrap());
+    });
+
+    let mut n = 0u64;
+    c.bench_function("agent/draw_admission_20_strokes_800_points", |b| {
+        b.iter_custom(|iters| {
+            let mut total = Duration::ZERO;
+            for _ in 0..iters {
+                n += 1;
+                let t0 = Instant::now();
+                let mut stream =
+                    rt.block_on(client.draw(request(format!("bench-{n}")))).expect("draw accepted").into_inner();
+                let first = rt.block_on(stream.next()).unwrap().unwrap();
+                total += t0.elapsed();
+                assert!(matches!(first.event, Some(pb::draw_event::Event::Planned(_))));
+                rt.block_on(client.abort(pb::AbortRequest::default())).unwrap();
+                rt.block_on(async { while stream.next().await.is_some() {} });
+            }
+            total
+        });
+    });
+    rt.block_on(agent.shutdown()).unwrap();
+}
+
+struct Arm(MotionPlanner);
+impl ArmModel for Arm {
+    fn contact(&self, q: &Joints) -> Contact {
+        self.0.contact(q)
+    }
+    fn limits(&self) -> ArmLimits {
+        let l = self.0.limits();
+        ArmLimits {
+            position_min: l.position_min,
+            position_max: l.position_max,
+            velocity: l.velocity,
+            acceleration: l.acceleration,
+        }
+    }
+}
+
+struct NoSink;
+impl ProgressSink for NoSink {
+    fn send(&self, _: Progress) {}
+    fn closed(&self) -> bool {
+        false
+    }
+}
+
+fn executor_throughput(c: &mut Criterion) {
+    let planner = MotionPlanner::from_args(&MotionArgs::default()).unwrap();
+    let traj = planner.plan(&strokes(), [105.0, 150.0], &PenOverrides::default()).unwrap();
+    let arm = Arm(planner);
+    let start = traj.joints[0];
+    let mut group = c.benchmark_group("agent");
+    group.throughput(criterion::Throughput::Elements(traj.joints.len() as u64));
+    group.sample_size(10);
+    group.bench_function("executor_sim_stream_unpaced", |b| {
+        b.iter(|| {
+            let cfg = SimConfig { speed: 1e9, limits: arm.limits(), ..SimConfig::default() };
+            let mut d = SimDriver::new(cfg, start);
+            let mut inked = 0usize;
+            let ex = executor::execute(
+                &mut d,
+                &arm,
+                &traj,
+                &StopSignal::default(),
+                &NoSink,
+                &mut |_, _| inked += 1,
+                ExecSettings::default(),
+            );
+            assert_eq!(ex.outcome, executor::Outcome::Done);
+            inked
+        });
+    });
+    group.finish();
+}
+
+criterion_group!(benches, grpc, executor_throughput);
+criterion_main!(benches);
