@@ -65,8 +65,10 @@ fn grpc(c: &mut Criterion) {
             for _ in 0..iters {
                 n += 1;
                 let t0 = Instant::now();
-                let mut stream =
-                    rt.block_on(client.draw(request(format!("bench-{n}")))).expect("draw accepted").into_inner();
+                let mut stream = rt
+                    .block_on(client.draw(request(format!("bench-{n}"))))
+                    .expect("draw accepted")
+                    .into_inner();
                 let first = rt.block_on(stream.next()).unwrap().unwrap();
                 total += t0.elapsed();
                 assert!(matches!(first.event, Some(pb::draw_event::Event::Planned(_))));

@@ -121,6 +121,10 @@ impl Default for ExecSettings {
     }
 }
 
+/// Share of the acceleration limit a controlled stop may use on top of nothing: the planned
+/// acceleration is part of it (see [`stop_ramp`]).
+const STOP_ACCEL_FRACTION: f64 = 0.9;
+
 /// Why streaming had to stop early.
 enum Interrupt {
     Stop(String),
@@ -405,7 +409,12 @@ fn controlled_stop(
 }
 
 /// Set-points that bring the motion of `joints` (sampled every `dt`) from sample `from` to
-/// rest along the same path.
+/// rest along the same path, with every joint's acceleration within `scale` of its limit.
+///
+/// With path time `u` advancing at rate `r` (1 = as planned) the joint acceleration is
+/// `q''(u)·r² − q'(u)·ṙ`, where `ṙ ≥ 0` is the deceleration of `r`. Each joint bounds `ṙ` to an
+/// interval (`q''·r²` is the planned acceleration, already within the limit, so `ṙ = 0` is
+/// always feasible); the ramp takes the fastest `ṙ` all joints allow.
 pub fn stop_ramp(
     joints: &[Joints],
     from: usize,
@@ -417,8 +426,9 @@ pub fn stop_ramp(
     if n < 2 || from + 1 >= n {
         return Vec::new();
     }
-    // Ramp between 20 ms and 0.5 s: faster is a jolt, slower drags the pen too far.
-    let (rdot_min, rdot_max): (f64, f64) = (1.0 / 0.5, 1.0 / 0.02);
+    // No faster than 20 ms (a jolt); a small floor so a ramp held back by planned
+    // acceleration still ends.
+    let (rdot_floor, rdot_max): (f64, f64) = (0.2, 1.0 / 0.02);
     let mut u = from as f64;
     let mut r = 1.0_f64;
     let mut out = Vec::new();
@@ -426,16 +436,24 @@ pub fn stop_ramp(
         let k = (u.floor() as usize).min(n - 2);
         let k2 = (k + 2).min(n - 1);
         let (q0, q1, q2) = (&joints[k], &joints[k + 1], &joints[k2]);
-        let mut rdot = rdot_max;
+        let (mut lo, mut hi) = (0.0_f64, rdot_max);
         for j in 0..JOINTS {
             let qd = (q1[j] - q0[j]) / dt;
             let qdd = (q2[j] - 2.0 * q1[j] + q0[j]) / (dt * dt);
-            if qd.abs() > 1e-9 {
-                let room = scale * limits.acceleration[j] - qdd.abs() * r * r;
-                rdot = rdot.min(room / qd.abs());
+            if qd.abs() < 1e-9 {
+                continue;
+            }
+            let a_max = scale * limits.acceleration[j];
+            // Linear interpolation between samples concentrates the planned velocity change
+            // in the tick that crosses a sample (anything from 0 to q''·r there), so the
+            // deceleration term must fit with both extremes.
+            for planned in [0.0, qdd * r] {
+                let (b0, b1) = ((planned - a_max) / qd, (planned + a_max) / qd);
+                lo = lo.max(b0.min(b1));
+                hi = hi.min(b0.max(b1));
             }
         }
-        let rdot = rdot.clamp(rdot_min, rdot_max);
+        let rdot = if hi >= rdot_floor.max(lo) { hi } else { lo.max(0.0).min(rdot_max) };
         r = (r - rdot * dt).max(0.0);
         u += r;
         if u >= (n - 1) as f64 {
@@ -443,6 +461,10 @@ pub fn stop_ramp(
             break;
         }
         out.push(interp(joints, u));
+        if out.len() > 100_000 {
+            // Cannot happen with the floor; a guard against a NaN trajectory looping forever.
+            break;
+        }
     }
     out
 }
@@ -830,11 +852,35 @@ mod tests {
     }
 
     #[test]
+    fn stop_ramp_stays_within_the_limit_while_the_plan_is_accelerating_hard() {
+        let lim = ArmLimits::wide();
+        // Peak planned acceleration at 85 % of the limit; stop at T/4, where the plan is still
+        // speeding up at 60 % of the limit with most of its speed.
+        let a_peak = 0.85 * lim.acceleration[0];
+        let d = a_peak * 2.0 / (std::f64::consts::PI * std::f64::consts::PI);
+        let path = seg([0.0; JOINTS], [d, 0.0, 0.0, 0.0, 0.0, 0.0], 1.0);
+        let from = path.len() / 4;
+        let ramp = stop_ramp(&path, from, DT, &lim, STOP_ACCEL_FRACTION);
+        let mut all = path[from - 2..=from].to_vec();
+        all.extend(&ramp);
+        let mut worst: f64 = 0.0;
+        for w in all.windows(3) {
+            let a = ((w[2][0] - 2.0 * w[1][0] + w[0][0]) / (DT * DT)).abs();
+            worst = worst.max(a);
+        }
+        assert!(worst <= STOP_ACCEL_FRACTION * lim.acceleration[0] * 1.02, "{worst}");
+        let n = all.len();
+        assert!(((all[n - 1][0] - all[n - 2][0]) / DT).abs() < 1e-9);
+        assert!(ramp.len() < 500, "{}", ramp.len());
+    }
+
+    #[test]
     fn stop_ramp_respects_acceleration() {
         let traj = toy_traj();
         let lim = ArmLimits::wide();
         let from = traj.stroke_spans[0].0 + 100;
         let ramp = stop_ramp(&traj.joints, from, DT, &lim, 0.5);
+        let n_ramp = ramp.len();
         assert!(ramp.len() > 5);
         let mut all = traj.joints[from - 2..=from].to_vec();
         all.extend(ramp);
@@ -844,6 +890,7 @@ mod tests {
                 assert!(a.abs() <= 0.5 * lim.acceleration[j] + 0.5, "joint {j}: {a}");
             }
         }
+        assert!(n_ramp < 500, "stops within a second: {n_ramp}");
         let n = all.len();
         let v_end = (all[n - 1][0] - all[n - 2][0]) / DT;
         assert!(v_end.abs() < 1e-9, "comes to rest: {v_end}");

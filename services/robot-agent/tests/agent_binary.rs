@@ -30,7 +30,7 @@ impl Drop for Agent {
 fn serve(args: &[&str]) -> Agent {
     let mut child = Command::new(BIN)
         .arg("serve")
-        .args(["--listen", "127.0.0.1:0"])
+        .args(["--listen", "127.0.0.1:0", "--watchdog-ms", "1000"])
         .args(args)
         .env_remove("AGENT_TOKEN")
         .env("RUST_LOG", "warn")

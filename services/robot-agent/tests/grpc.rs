@@ -17,6 +17,9 @@ fn config(speed: f64) -> ServeConfig {
     let mut cfg = ServeConfig::new(MotionArgs::default());
     cfg.sim.speed = speed;
     cfg.robot_id = Some("test-arm".into());
+    // A loaded 2-core CI machine can starve a thread for longer than the production 150 ms;
+    // the watchdog tests only need it to fire eventually.
+    cfg.watchdog = Duration::from_millis(1000);
     cfg
 }
 
