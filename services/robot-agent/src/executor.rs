@@ -329,6 +329,7 @@ pub fn execute(
 
     // Where an interruption caught the arm: the path being streamed and its last commanded
     // sample (None when the path had not started, i.e. the arm is at rest).
+    tracing::debug!(approach = approach.len(), samples = traj.joints.len(), "streaming");
     let mut result = Ok(());
     let mut stopped_on: Option<(&[Joints], usize)> = None;
     for (path, is_traj) in [(&approach[..], false), (&traj.joints[..], true)] {
@@ -390,9 +391,16 @@ fn controlled_stop(
 ) -> Result<(), Interrupt> {
     let dt = run.dt;
     let ramp = match stopped_on {
-        Some((path, i)) => stop_ramp(path, i, dt, limits, run.settings.limit_scale),
+        Some((path, i)) => stop_ramp(path, i, dt, limits, STOP_ACCEL_FRACTION),
         None => Vec::new(),
     };
+    tracing::debug!(
+        ramp = ramp.len(),
+        at_seq = run.seq,
+        path_len = stopped_on.map_or(0, |(p, _)| p.len()),
+        from = stopped_on.map_or(0, |(_, i)| i),
+        "stop ramp"
+    );
     run.stream(&ramp, false)?;
     let q = run.last_commanded;
     match run.arm.lift_path(&q, run.settings.lift_clearance_mm) {
@@ -400,6 +408,12 @@ fn controlled_stop(
             let mut path = vec![q];
             path.extend(waypoints);
             let lift = time_path(&path, dt, limits, run.settings.limit_scale);
+            tracing::debug!(
+                waypoints = path.len(),
+                samples = lift.len(),
+                at_seq = run.seq,
+                "pen lift"
+            );
             run.stream(&lift, false)?;
         }
         Ok(_) => {}
@@ -426,34 +440,39 @@ pub fn stop_ramp(
     if n < 2 || from + 1 >= n {
         return Vec::new();
     }
-    // No faster than 20 ms (a jolt); a small floor so a ramp held back by planned
-    // acceleration still ends.
-    let (rdot_floor, rdot_max): (f64, f64) = (0.2, 1.0 / 0.02);
+    // No faster than 20 ms: quicker would be a jolt even within the acceleration limit.
+    let rdot_max: f64 = 1.0 / 0.02;
     let mut u = from as f64;
     let mut r = 1.0_f64;
     let mut out = Vec::new();
     while r > 0.0 {
         let k = (u.floor() as usize).min(n - 2);
         let k2 = (k + 2).min(n - 1);
-        let (q0, q1, q2) = (&joints[k], &joints[k + 1], &joints[k2]);
+        let km = k.saturating_sub(1);
+        let (qm, q0, q1, q2) = (&joints[km], &joints[k], &joints[k + 1], &joints[k2]);
         let (mut lo, mut hi) = (0.0_f64, rdot_max);
         for j in 0..JOINTS {
             let qd = (q1[j] - q0[j]) / dt;
-            let qdd = (q2[j] - 2.0 * q1[j] + q0[j]) / (dt * dt);
             if qd.abs() < 1e-9 {
                 continue;
             }
+            // The velocity kinks of linear interpolation at the samples either side of `u`.
+            let kink_prev = if k > 0 { (q1[j] - 2.0 * q0[j] + qm[j]) / (dt * dt) } else { 0.0 };
+            let kink_next = (q2[j] - 2.0 * q1[j] + q0[j]) / (dt * dt);
             let a_max = scale * limits.acceleration[j];
-            // Linear interpolation between samples concentrates the planned velocity change
-            // in the tick that crosses a sample (anything from 0 to q''·r there), so the
-            // deceleration term must fit with both extremes.
-            for planned in [0.0, qdd * r] {
+            // Interpolating between samples concentrates the planned velocity change in the
+            // ticks that cross a sample: a tick carries anything from none of it to q''·r of
+            // the kink just passed or the one ahead, so the deceleration term must fit with
+            // each extreme.
+            for planned in [0.0, kink_prev * r, kink_next * r] {
                 let (b0, b1) = ((planned - a_max) / qd, (planned + a_max) / qd);
                 lo = lo.max(b0.min(b1));
                 hi = hi.min(b0.max(b1));
             }
         }
-        let rdot = if hi >= rdot_floor.max(lo) { hi } else { lo.max(0.0).min(rdot_max) };
+        // Infeasible (the plan itself uses more than `scale` of a limit here): keep following
+        // the plan unchanged, which is within the limits, until the ramp can resume.
+        let rdot = if lo > hi { 0.0 } else { hi.max(0.0) };
         r = (r - rdot * dt).max(0.0);
         u += r;
         if u >= (n - 1) as f64 {
@@ -462,7 +481,7 @@ pub fn stop_ramp(
         }
         out.push(interp(joints, u));
         if out.len() > 100_000 {
-            // Cannot happen with the floor; a guard against a NaN trajectory looping forever.
+            // A guard against a degenerate (NaN) trajectory looping forever.
             break;
         }
     }
@@ -500,11 +519,23 @@ pub fn time_path(path: &[Joints], dt: f64, limits: &ArmLimits, scale: f64) -> Ve
         t = t.max((pi * pi * d / (2.0 * scale * limits.acceleration[j])).sqrt());
     }
     let steps = ((t / dt).ceil() as usize).max(2);
-    let last = (path.len() - 1) as f64;
+    // Parameterised by joint-space arc length, so unevenly spaced waypoints do not turn into
+    // speed jumps.
+    let mut cum = Vec::with_capacity(path.len());
+    let mut total = 0.0;
+    cum.push(0.0);
+    for w in path.windows(2) {
+        total += (0..JOINTS).map(|j| (w[1][j] - w[0][j]).powi(2)).sum::<f64>().sqrt();
+        cum.push(total);
+    }
     (1..=steps)
         .map(|i| {
             let s = 0.5 * (1.0 - (pi * i as f64 / steps as f64).cos());
-            interp(path, s * last)
+            let target = s * total;
+            let k = cum.partition_point(|&c| c <= target).clamp(1, path.len() - 1) - 1;
+            let seg = cum[k + 1] - cum[k];
+            let f = if seg > 0.0 { ((target - cum[k]) / seg).clamp(0.0, 1.0) } else { 1.0 };
+            std::array::from_fn(|j| path[k][j] + f * (path[k + 1][j] - path[k][j]))
         })
         .collect()
 }

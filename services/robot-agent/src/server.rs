@@ -90,8 +90,8 @@ impl ServeConfig {
 
 const VERSION: &str = env!("CARGO_PKG_VERSION");
 
-/// The motion planner as the executor sees it.
-struct PlannerArm(Arc<MotionPlanner>);
+/// The motion planner as the executor sees it (exact IK for pen lifts).
+pub struct PlannerArm(pub Arc<MotionPlanner>);
 
 impl ArmModel for PlannerArm {
     fn contact(&self, q: &Joints) -> Contact {
@@ -112,22 +112,28 @@ impl ArmModel for PlannerArm {
         }
         let steps = (c.depth_mm - target).ceil().max(1.0) as usize;
         let rot = p.flange_rotation();
-        let mut prev = *q;
+        let solve = |depth: f64, q_ref: &Joints| {
+            let tip = p.board().point(c.canvas_mm, depth);
+            p.arm()
+                .ik_branch(&p.arm().dh_target(&tip, &rot), p.branch(), q_ref)
+                .map(|s| s.q)
+                .map_err(|e| format!("no IK solution lifting the pen to {depth:.1} mm: {e:?}"))
+        };
+        // Offsets from the IK pose of where the tip is now, applied to the commanded pose:
+        // the lift starts exactly where the arm is even if that differs from the planner's
+        // exact solution by interpolation.
+        let base = solve(c.depth_mm, q)?;
+        let mut prev = base;
         let mut out = Vec::with_capacity(steps);
         for s in 1..=steps {
             let depth = c.depth_mm + (target - c.depth_mm) * s as f64 / steps as f64;
-            let tip = p.board().point(c.canvas_mm, depth);
-            let pose = p.arm().dh_target(&tip, &rot);
-            let sol = p
-                .arm()
-                .ik_branch(&pose, p.branch(), &prev)
-                .map_err(|e| format!("no IK solution lifting the pen to {depth:.1} mm: {e:?}"))?;
-            let jump = (0..prev.len()).map(|j| (sol.q[j] - prev[j]).abs()).fold(0.0, f64::max);
+            let sol = solve(depth, &prev)?;
+            let jump = (0..prev.len()).map(|j| (sol[j] - prev[j]).abs()).fold(0.0, f64::max);
             if jump > 0.2 {
                 return Err(format!("lifting the pen would swing a joint by {jump:.2} rad"));
             }
-            prev = sol.q;
-            out.push(sol.q);
+            prev = sol;
+            out.push(std::array::from_fn(|j| q[j] + sol[j] - base[j]));
         }
         Ok(out)
     }

@@ -219,7 +219,8 @@ fn controller(shared: &Shared, cfg: &SimConfig, dt: f64, q0: Joints) {
                 break;
             }
         }
-        if let Some(message) = fault {
+        if let Some(mut message) = fault {
+            message.push_str(&format!(" (set-point #{seq})"));
             tracing::warn!(%message, "sim controller: limit violation, holding the arm");
             let mut st = shared.lock();
             st.fault = Some(DriverFault { code: "limit_violation", message });
