@@ -121,6 +121,10 @@ impl Default for ExecSettings {
     }
 }
 
+/// Share of the acceleration limit a controlled stop may use on top of nothing: the planned
+/// acceleration is part of it (see [`stop_ramp`]).
+const STOP_ACCEL_FRACTION: f64 = 0.9;
+
 /// Why streaming had to stop early.
 enum Interrupt {
     Stop(String),
@@ -325,6 +329,7 @@ pub fn execute(
 
     // Where an interruption caught the arm: the path being streamed and its last commanded
     // sample (None when the path had not started, i.e. the arm is at rest).
+    tracing::debug!(approach = approach.len(), samples = traj.joints.len(), "streaming");
     let mut result = Ok(());
     let mut stopped_on: Option<(&[Joints], usize)> = None;
     for (path, is_traj) in [(&approach[..], false), (&traj.joints[..], true)] {
@@ -386,9 +391,16 @@ fn controlled_stop(
 ) -> Result<(), Interrupt> {
     let dt = run.dt;
     let ramp = match stopped_on {
-        Some((path, i)) => stop_ramp(path, i, dt, limits, run.settings.limit_scale),
+        Some((path, i)) => stop_ramp(path, i, dt, limits, STOP_ACCEL_FRACTION),
         None => Vec::new(),
     };
+    tracing::debug!(
+        ramp = ramp.len(),
+        at_seq = run.seq,
+        path_len = stopped_on.map_or(0, |(p, _)| p.len()),
+        from = stopped_on.map_or(0, |(_, i)| i),
+        "stop ramp"
+    );
     run.stream(&ramp, false)?;
     let q = run.last_commanded;
     match run.arm.lift_path(&q, run.settings.lift_clearance_mm) {
@@ -396,6 +408,12 @@ fn controlled_stop(
             let mut path = vec![q];
             path.extend(waypoints);
             let lift = time_path(&path, dt, limits, run.settings.limit_scale);
+            tracing::debug!(
+                waypoints = path.len(),
+                samples = lift.len(),
+                at_seq = run.seq,
+                "pen lift"
+            );
             run.stream(&lift, false)?;
         }
         Ok(_) => {}
@@ -405,7 +423,12 @@ fn controlled_stop(
 }
 
 /// Set-points that bring the motion of `joints` (sampled every `dt`) from sample `from` to
-/// rest along the same path.
+/// rest along the same path, with every joint's acceleration within `scale` of its limit.
+///
+/// With path time `u` advancing at rate `r` (1 = as planned) the joint acceleration is
+/// `q''(u)·r² − q'(u)·ṙ`, where `ṙ ≥ 0` is the deceleration of `r`. Each joint bounds `ṙ` to an
+/// interval (`q''·r²` is the planned acceleration, already within the limit, so `ṙ = 0` is
+/// always feasible); the ramp takes the fastest `ṙ` all joints allow.
 pub fn stop_ramp(
     joints: &[Joints],
     from: usize,
@@ -417,25 +440,39 @@ pub fn stop_ramp(
     if n < 2 || from + 1 >= n {
         return Vec::new();
     }
-    // Ramp between 20 ms and 0.5 s: faster is a jolt, slower drags the pen too far.
-    let (rdot_min, rdot_max): (f64, f64) = (1.0 / 0.5, 1.0 / 0.02);
+    // No faster than 20 ms: quicker would be a jolt even within the acceleration limit.
+    let rdot_max: f64 = 1.0 / 0.02;
     let mut u = from as f64;
     let mut r = 1.0_f64;
     let mut out = Vec::new();
     while r > 0.0 {
         let k = (u.floor() as usize).min(n - 2);
         let k2 = (k + 2).min(n - 1);
-        let (q0, q1, q2) = (&joints[k], &joints[k + 1], &joints[k2]);
-        let mut rdot = rdot_max;
+        let km = k.saturating_sub(1);
+        let (qm, q0, q1, q2) = (&joints[km], &joints[k], &joints[k + 1], &joints[k2]);
+        let (mut lo, mut hi) = (0.0_f64, rdot_max);
         for j in 0..JOINTS {
             let qd = (q1[j] - q0[j]) / dt;
-            let qdd = (q2[j] - 2.0 * q1[j] + q0[j]) / (dt * dt);
-            if qd.abs() > 1e-9 {
-                let room = scale * limits.acceleration[j] - qdd.abs() * r * r;
-                rdot = rdot.min(room / qd.abs());
+            if qd.abs() < 1e-9 {
+                continue;
+            }
+            // The velocity kinks of linear interpolation at the samples either side of `u`.
+            let kink_prev = if k > 0 { (q1[j] - 2.0 * q0[j] + qm[j]) / (dt * dt) } else { 0.0 };
+            let kink_next = (q2[j] - 2.0 * q1[j] + q0[j]) / (dt * dt);
+            let a_max = scale * limits.acceleration[j];
+            // Interpolating between samples concentrates the planned velocity change in the
+            // ticks that cross a sample: a tick carries anything from none of it to q''·r of
+            // the kink just passed or the one ahead, so the deceleration term must fit with
+            // each extreme.
+            for planned in [0.0, kink_prev * r, kink_next * r] {
+                let (b0, b1) = ((planned - a_max) / qd, (planned + a_max) / qd);
+                lo = lo.max(b0.min(b1));
+                hi = hi.min(b0.max(b1));
             }
         }
-        let rdot = rdot.clamp(rdot_min, rdot_max);
+        // Infeasible (the plan itself uses more than `scale` of a limit here): keep following
+        // the plan unchanged, which is within the limits, until the ramp can resume.
+        let rdot = if lo > hi { 0.0 } else { hi.max(0.0) };
         r = (r - rdot * dt).max(0.0);
         u += r;
         if u >= (n - 1) as f64 {
@@ -443,6 +480,10 @@ pub fn stop_ramp(
             break;
         }
         out.push(interp(joints, u));
+        if out.len() > 100_000 {
+            // A guard against a degenerate (NaN) trajectory looping forever.
+            break;
+        }
     }
     out
 }
@@ -478,11 +519,23 @@ pub fn time_path(path: &[Joints], dt: f64, limits: &ArmLimits, scale: f64) -> Ve
         t = t.max((pi * pi * d / (2.0 * scale * limits.acceleration[j])).sqrt());
     }
     let steps = ((t / dt).ceil() as usize).max(2);
-    let last = (path.len() - 1) as f64;
+    // Parameterised by joint-space arc length, so unevenly spaced waypoints do not turn into
+    // speed jumps.
+    let mut cum = Vec::with_capacity(path.len());
+    let mut total = 0.0;
+    cum.push(0.0);
+    for w in path.windows(2) {
+        total += (0..JOINTS).map(|j| (w[1][j] - w[0][j]).powi(2)).sum::<f64>().sqrt();
+        cum.push(total);
+    }
     (1..=steps)
         .map(|i| {
             let s = 0.5 * (1.0 - (pi * i as f64 / steps as f64).cos());
-            interp(path, s * last)
+            let target = s * total;
+            let k = cum.partition_point(|&c| c <= target).clamp(1, path.len() - 1) - 1;
+            let seg = cum[k + 1] - cum[k];
+            let f = if seg > 0.0 { ((target - cum[k]) / seg).clamp(0.0, 1.0) } else { 1.0 };
+            std::array::from_fn(|j| path[k][j] + f * (path[k + 1][j] - path[k][j]))
         })
         .collect()
 }
@@ -830,11 +883,35 @@ mod tests {
     }
 
     #[test]
+    fn stop_ramp_stays_within_the_limit_while_the_plan_is_accelerating_hard() {
+        let lim = ArmLimits::wide();
+        // Peak planned acceleration at 85 % of the limit; stop at T/4, where the plan is still
+        // speeding up at 60 % of the limit with most of its speed.
+        let a_peak = 0.85 * lim.acceleration[0];
+        let d = a_peak * 2.0 / (std::f64::consts::PI * std::f64::consts::PI);
+        let path = seg([0.0; JOINTS], [d, 0.0, 0.0, 0.0, 0.0, 0.0], 1.0);
+        let from = path.len() / 4;
+        let ramp = stop_ramp(&path, from, DT, &lim, STOP_ACCEL_FRACTION);
+        let mut all = path[from - 2..=from].to_vec();
+        all.extend(&ramp);
+        let mut worst: f64 = 0.0;
+        for w in all.windows(3) {
+            let a = ((w[2][0] - 2.0 * w[1][0] + w[0][0]) / (DT * DT)).abs();
+            worst = worst.max(a);
+        }
+        assert!(worst <= STOP_ACCEL_FRACTION * lim.acceleration[0] * 1.02, "{worst}");
+        let n = all.len();
+        assert!(((all[n - 1][0] - all[n - 2][0]) / DT).abs() < 1e-9);
+        assert!(ramp.len() < 500, "{}", ramp.len());
+    }
+
+    #[test]
     fn stop_ramp_respects_acceleration() {
         let traj = toy_traj();
         let lim = ArmLimits::wide();
         let from = traj.stroke_spans[0].0 + 100;
         let ramp = stop_ramp(&traj.joints, from, DT, &lim, 0.5);
+        let n_ramp = ramp.len();
         assert!(ramp.len() > 5);
         let mut all = traj.joints[from - 2..=from].to_vec();
         all.extend(ramp);
@@ -844,6 +921,7 @@ mod tests {
                 assert!(a.abs() <= 0.5 * lim.acceleration[j] + 0.5, "joint {j}: {a}");
             }
         }
+        assert!(n_ramp < 500, "stops within a second: {n_ramp}");
         let n = all.len();
         let v_end = (all[n - 1][0] - all[n - 2][0]) / DT;
         assert!(v_end.abs() < 1e-9, "comes to rest: {v_end}");
