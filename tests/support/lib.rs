@@ -201,15 +201,19 @@ impl Service {
             "127.0.0.1:0".into(),
             "--database".into(),
             format!("sqlite://{}", db.display()),
-            "--health-interval".into(),
-            "0.3".into(),
-            "--rpc-timeout".into(),
-            "2".into(),
-            "--lease-secs".into(),
-            "3".into(),
-            "--upload-rate".into(),
-            "0".into(),
         ];
+        // Test defaults: fast health checks and short leases; a test's own flag wins.
+        for (flag, value) in [
+            ("--health-interval", "0.3"),
+            ("--rpc-timeout", "2"),
+            ("--lease-secs", "3"),
+            ("--upload-rate", "0"),
+        ] {
+            if !opts.args.iter().any(|a| a == flag) {
+                args.push(flag.into());
+                args.push(value.into());
+            }
+        }
         for r in &opts.robots {
             args.push("--robot".into());
             args.push(r.clone());

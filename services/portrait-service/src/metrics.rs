@@ -54,6 +54,9 @@ pub struct Metrics {
     pub sketches: Family<SketchLabel, Counter>,
     pub gemini_calls: Counter,
     pub gemini_errors: Counter,
+    pub gemini_http_requests: Counter,
+    pub gemini_retries: Counter,
+    gemini_seen: std::sync::Mutex<crate::pipeline::sketch::gemini::GeminiStatsSnapshot>,
     pub robots: Family<StateLabel, Gauge>,
     pub drawings: Family<OutcomeLabel, Counter>,
     pub http_requests: Family<HttpLabel, Counter>,
@@ -90,6 +93,14 @@ impl Metrics {
             "Gemini calls that failed (the local generator took over)",
             gemini_errors.clone(),
         );
+        let gemini_http_requests = Counter::default();
+        registry.register(
+            "gemini_http_requests",
+            "HTTP requests sent to Gemini (calls plus retries)",
+            gemini_http_requests.clone(),
+        );
+        let gemini_retries = Counter::default();
+        registry.register("gemini_retries", "Gemini requests retried", gemini_retries.clone());
         let robots = Family::<StateLabel, Gauge>::default();
         registry.register("robots", "Robots by state", robots.clone());
         let drawings = Family::<OutcomeLabel, Counter>::default();
@@ -107,6 +118,9 @@ impl Metrics {
             sketches,
             gemini_calls,
             gemini_errors,
+            gemini_http_requests,
+            gemini_retries,
+            gemini_seen: Default::default(),
             robots,
             drawings,
             http_requests,
@@ -118,6 +132,16 @@ impl Metrics {
         self.stage_seconds
             .get_or_create(&StageLabel { stage: stage.to_string() })
             .observe(ms / 1000.0);
+    }
+
+    /// Brings the Gemini counters up to the client's own counts (they only grow).
+    pub fn sync_gemini(&self, now: &crate::pipeline::sketch::gemini::GeminiStatsSnapshot) {
+        let mut seen = self.gemini_seen.lock().unwrap_or_else(|e| e.into_inner());
+        self.gemini_calls.inc_by(now.calls.saturating_sub(seen.calls));
+        self.gemini_errors.inc_by(now.failures.saturating_sub(seen.failures));
+        self.gemini_http_requests.inc_by(now.http_requests.saturating_sub(seen.http_requests));
+        self.gemini_retries.inc_by(now.retries.saturating_sub(seen.retries));
+        *seen = *now;
     }
 
     pub fn encode(&self) -> String {

@@ -193,6 +193,9 @@ async fn metrics(State(state): State<AppState>) -> Result<Response, ApiError> {
     for (st, n) in state.store.count_by_state().await? {
         m.jobs.get_or_create(&crate::metrics::StateLabel { state: st.as_str().into() }).set(n);
     }
+    if let Some(g) = &state.stages.gemini {
+        m.sync_gemini(&g.snapshot());
+    }
     for (st, n) in state.fleet.state_counts() {
         m.robots.get_or_create(&crate::metrics::StateLabel { state: st }).set(n);
     }

@@ -109,5 +109,6 @@ pub fn real_stages(config: &Config) -> anyhow::Result<Stages> {
         face: Arc::new(HaarStage { detector, limits }),
         sketch: Arc::new(BackendStage(setup.backend)),
         plan: Arc::new(PlannerStage(plan)),
+        gemini: setup.gemini_stats,
     })
 }

@@ -87,6 +87,8 @@ pub struct Stages {
     pub face: Arc<dyn FaceStage>,
     pub sketch: Arc<dyn SketchStage>,
     pub plan: Arc<dyn PlanStage>,
+    /// Gemini's call counters when Gemini is in use (exported on `/metrics`).
+    pub gemini: Option<Arc<crate::pipeline::sketch::GeminiStats>>,
 }
 
 impl std::fmt::Debug for Stages {
