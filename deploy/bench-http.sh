@@ -98,11 +98,11 @@ for _ in $(seq 1 "$E2E_RUNS"); do
   t0=$(date +%s%N)
   upload "$WORK/e.json" >/dev/null
   id=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["id"])' "$WORK/e.json")
+  # Poll with curl alone (no interpreter start-up in the loop).
   while :; do
     body=$(curl -s "$BASE/v1/jobs/$id")
-    st=$(python3 -c 'import json,sys; print(json.loads(sys.argv[1])["state"])' "$body")
-    [[ "$st" == ready ]] && break
-    [[ "$st" == failed ]] && { echo "failed: $body"; exit 1; }
+    [[ "$body" == *'"state":"ready"'* ]] && break
+    [[ "$body" == *'"state":"failed"'* ]] && { echo "failed: $body"; exit 1; }
   done
   t1=$(date +%s%N)
   python3 - "$body" "$(( (t1 - t0) / 1000 ))" >>"$WORK/e2e.txt" <<'PY'

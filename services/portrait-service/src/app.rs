@@ -39,10 +39,13 @@ pub struct Inner {
     pub draws: Mutex<HashMap<String, CancellationToken>>,
     pub upload_limiter: RateLimiter,
     pub read_limiter: RateLimiter,
-    /// Rendered JSON of final jobs (they never change again).
-    pub final_jobs: crate::api::JobCache,
+    /// Rendered job JSON, invalidated by any store write.
+    pub job_cache: crate::api::JobCache,
     /// Cancelled when the service stops taking work.
     pub shutdown: CancellationToken,
+    /// Face detections at once: the cores. A burst of uploads queues here in arrival order
+    /// instead of oversubscribing the CPU (and growing the detector pool to the burst size).
+    pub face_permits: Arc<tokio::sync::Semaphore>,
 }
 
 /// Cheap-to-clone handle on [`Inner`].
@@ -74,8 +77,11 @@ impl AppState {
             wake: Wakers::default(),
             instance: format!("svc-{}", uuid::Uuid::new_v4().simple()),
             draws: Mutex::new(HashMap::new()),
-            final_jobs: crate::api::JobCache::default(),
+            job_cache: crate::api::JobCache::default(),
             shutdown: CancellationToken::new(),
+            face_permits: Arc::new(tokio::sync::Semaphore::new(
+                std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2),
+            )),
         }))
     }
 

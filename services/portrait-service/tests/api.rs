@@ -93,6 +93,10 @@ async fn upload_sketch_plan_ready_with_artifacts() {
     assert!(job["timings_ms"]["sketch"].is_null());
     assert_eq!(job["progress"]["strokes_done"], 0);
 
+    // Read twice (the second from the cache), then a worker moves it: the next read sees it.
+    for _ in 0..2 {
+        assert_eq!(t.get(&format!("/v1/jobs/{id}")).await.2["state"], "queued");
+    }
     assert!(sketch_once(&t.state).await.unwrap());
     let (_, _, job) = t.get(&format!("/v1/jobs/{id}")).await;
     assert_eq!(job["state"], "planning", "{job}");

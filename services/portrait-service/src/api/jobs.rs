@@ -177,6 +177,7 @@ pub async fn create(
         ApiError::new(status, &r.code, r.message)
     })?;
     let photo_for_detect = photo.clone();
+    let permit = state.face_permits.acquire().await.map_err(ApiError::internal)?;
     let detected = tokio::task::spawn_blocking({
         let span = span.clone();
         move || {
@@ -196,6 +197,7 @@ pub async fn create(
     })
     .await
     .map_err(ApiError::internal)?;
+    drop(permit);
     let (face_png, face_ms) = match detected {
         Ok(v) => v,
         Err(r) => {
@@ -240,15 +242,17 @@ pub async fn get(
     State(state): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
-    if let Some(json) = state.final_jobs.get(&id) {
+    let generation = state.store.generation();
+    if let Some(json) = state.job_cache.get(&id, generation) {
         return Ok(([(header::CONTENT_TYPE, "application/json")], json).into_response());
     }
     let job = state.store.get_job(&id).await?.ok_or_else(|| ApiError::not_found("No such job."))?;
     let pos = position(&state, &job).await?;
     let body = serde_json::to_vec(&job_view(&job, pos)).map_err(ApiError::internal)?;
     let body = Bytes::from(body);
-    if job.state().is_final() {
-        state.final_jobs.put(&id, body.clone());
+    // An ETA counts down with the clock, not with writes: never cache a drawing job.
+    if job.state() != JobState::Drawing {
+        state.job_cache.put(&id, generation, job.state().is_final(), body.clone());
     }
     Ok(([(header::CONTENT_TYPE, "application/json")], body).into_response())
 }

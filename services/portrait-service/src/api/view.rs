@@ -114,24 +114,35 @@ pub fn job_view(job: &JobRow, queue_position: Option<i64>) -> JobView {
     }
 }
 
-/// Rendered JSON of final jobs: they never change, so polling them costs no query.
+/// Rendered job JSON keyed by id, valid while the store's generation is unchanged (no write
+/// happened since) — or forever for final jobs, which never change. Polling phones and
+/// dashboards then cost a map lookup instead of two queries.
 #[derive(Debug, Default)]
 pub struct JobCache {
-    map: RwLock<HashMap<String, Bytes>>,
+    map: RwLock<HashMap<String, (u64, Bytes)>>,
 }
 
 impl JobCache {
     const MAX: usize = 20_000;
+    const FINAL: u64 = u64::MAX;
 
-    pub fn get(&self, id: &str) -> Option<Bytes> {
-        self.map.read().unwrap_or_else(|e| e.into_inner()).get(id).cloned()
+    pub fn get(&self, id: &str, generation: u64) -> Option<Bytes> {
+        let m = self.map.read().unwrap_or_else(|e| e.into_inner());
+        match m.get(id) {
+            Some((g, json)) if *g == Self::FINAL || *g == generation => Some(json.clone()),
+            _ => None,
+        }
     }
 
-    pub fn put(&self, id: &str, json: Bytes) {
+    /// Stores `json` rendered from data read at `generation` (read before the query).
+    pub fn put(&self, id: &str, generation: u64, is_final: bool, json: Bytes) {
         let mut m = self.map.write().unwrap_or_else(|e| e.into_inner());
         if m.len() >= Self::MAX {
-            m.clear();
+            m.retain(|_, (g, _)| *g == Self::FINAL);
+            if m.len() >= Self::MAX {
+                m.clear();
+            }
         }
-        m.insert(id.to_string(), json);
+        m.insert(id.to_string(), (if is_final { Self::FINAL } else { generation }, json));
     }
 }

@@ -312,6 +312,7 @@ impl Store {
         put_artifact(&mut tx, &new.id, kind::FACE, "image/png", &new.face_png).await?;
         event(&mut tx, &new.id, "created", None, None).await?;
         tx.commit().await?;
+        self.bump();
         let job = self.get_job_writer(&new.id).await?.ok_or(sqlx::Error::RowNotFound)?;
         Ok(Inserted::Created(job))
     }
@@ -416,6 +417,9 @@ impl Store {
         .bind(now)
         .fetch_optional(&self.write)
         .await?;
+        if job.is_some() {
+            self.bump();
+        }
         Ok(job)
     }
 
@@ -453,6 +457,7 @@ impl Store {
             .await?;
         }
         tx.commit().await?;
+        self.bump();
         Ok(job)
     }
 
@@ -506,6 +511,7 @@ impl Store {
         };
         event(&mut tx, &lease.job_id, "sketched", None, Some(&detail)).await?;
         tx.commit().await?;
+        self.bump();
         Ok(true)
     }
 
@@ -551,6 +557,7 @@ impl Store {
         )
         .await?;
         tx.commit().await?;
+        self.bump();
         Ok(true)
     }
 
@@ -574,6 +581,7 @@ impl Store {
         }
         event(&mut tx, &lease.job_id, "failed", None, Some(&format!("{code}: {message}"))).await?;
         tx.commit().await?;
+        self.bump();
         Ok(true)
     }
 
@@ -589,6 +597,7 @@ impl Store {
         .bind(&lease.owner)
         .execute(&self.write)
         .await?;
+        self.bump();
         Ok(r.rows_affected() == 1)
     }
 
@@ -619,6 +628,7 @@ impl Store {
         .bind(&lease.owner)
         .execute(&self.write)
         .await?;
+        self.bump();
         Ok(r.rows_affected() == 1)
     }
 
@@ -650,6 +660,7 @@ impl Store {
         }
         event(&mut tx, &lease.job_id, "drawn", Some(robot_id), None).await?;
         tx.commit().await?;
+        self.bump();
         Ok(true)
     }
 
@@ -727,6 +738,7 @@ impl Store {
             Requeue::Requeued
         };
         tx.commit().await?;
+        self.bump();
         Ok(outcome)
     }
 
@@ -759,6 +771,7 @@ impl Store {
         event(&mut tx, id, "canceled", robot_id.as_deref(), Some(&format!("was {previous}")))
             .await?;
         tx.commit().await?;
+        self.bump();
         let job = self.get_job_writer(id).await?.ok_or(sqlx::Error::RowNotFound)?;
         Ok(CancelOutcome::Canceled { previous, robot_id, job })
     }
@@ -798,6 +811,7 @@ impl Store {
             *slot = ids.len() as u64;
         }
         tx.commit().await?;
+        self.bump();
         Ok(swept)
     }
 
@@ -847,6 +861,7 @@ impl Store {
         let mut tx = self.begin().await?;
         put_artifact(&mut tx, job_id, kind, content_type, data).await?;
         tx.commit().await?;
+        self.bump();
         Ok(())
     }
 
@@ -860,6 +875,7 @@ impl Store {
         let mut tx = self.begin().await?;
         event(&mut tx, job_id, kind, robot_id, detail).await?;
         tx.commit().await?;
+        self.bump();
         Ok(())
     }
 

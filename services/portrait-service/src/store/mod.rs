@@ -14,6 +14,8 @@ pub use jobs::*;
 pub use robots::*;
 
 use std::str::FromStr;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 use sqlx::SqlitePool;
@@ -35,6 +37,9 @@ pub enum StoreError {
 pub struct Store {
     write: SqlitePool,
     read: SqlitePool,
+    /// Bumped after every write that can change a job's JSON, so readers can cache
+    /// rendered jobs and know exactly when the cache went stale.
+    generation: Arc<AtomicU64>,
 }
 
 /// Milliseconds since the Unix epoch, the store's clock.
@@ -81,7 +86,17 @@ impl Store {
             .max_lifetime(None)
             .connect_with(opts.read_only(true))
             .await?;
-        Ok(Store { write, read })
+        Ok(Store { write, read, generation: Arc::new(AtomicU64::new(0)) })
+    }
+
+    /// Read it *before* a query: a cached result is fresh while the generation is unchanged.
+    pub fn generation(&self) -> u64 {
+        self.generation.load(Ordering::Acquire)
+    }
+
+    /// Called *after* a write commits.
+    pub(crate) fn bump(&self) {
+        self.generation.fetch_add(1, Ordering::AcqRel);
     }
 
     /// Closes both pools (checkpointing the WAL on the last connection).

@@ -129,6 +129,7 @@ pub async fn release_own_leases(state: &AppState) -> anyhow::Result<u64> {
     .bind(format!("{}/%", state.instance))
     .execute(state.store.writer())
     .await?;
+    state.store.bump();
     Ok(r.rows_affected())
 }
 
