@@ -19,6 +19,9 @@ pub struct Cli {
 pub enum Command {
     /// Run the HTTP job service, its workers and the robot dispatcher.
     Serve(ServeArgs),
+    /// The whole pipeline offline for one photo: writes face.png, sketch.png, plan.svg,
+    /// plan.json and timings.json to --out.
+    Plan(crate::offline::PlanArgs),
 }
 
 #[derive(Debug, Args)]
@@ -163,6 +166,15 @@ pub fn main() -> anyhow::Result<()> {
         .context("starting the async runtime")?;
     match cli.command {
         Command::Serve(args) => runtime.block_on(serve(args)),
+        Command::Plan(args) => {
+            if let Err(e) = runtime.block_on(crate::offline::plan_command(args)) {
+                // One clear line for a person at a terminal, not a backtrace.
+                use std::io::Write;
+                let _ = writeln!(std::io::stderr(), "portrait-service plan: {e:#}");
+                std::process::exit(1);
+            }
+            Ok(())
+        }
     }
 }
 
