@@ -1,6 +1,6 @@
-//! Agent-side costs: an Info round trip over loopback gRPC, the Draw admission latency (validate
-//! + plan + first event) and how fast the executor can stream a real trajectory through the
-//! simulated controller (headroom over the controller rate).
+//! Agent-side costs: an Info round trip over loopback gRPC, the Draw admission latency
+//! (validation, planning, first event) and how fast the executor can stream a real trajectory
+//! through the simulated controller (headroom over the controller rate).
 
 use std::time::{Duration, Instant};
 

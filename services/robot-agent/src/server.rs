@@ -789,6 +789,12 @@ impl App {
             .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
             .build_v1()
             .context("building the reflection service")?;
+        // Older grpcurl and IDE plugins still ask the v1alpha service.
+        let reflection_alpha = tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+            .build_v1alpha()
+            .context("building the v1alpha reflection service")?;
         let agent = self.agent.clone();
         info!(
             robot_id = %agent.robot_id,
@@ -806,6 +812,7 @@ impl App {
             .layer(InterceptorLayer::new(self.auth.clone()))
             .add_service(health_service)
             .add_service(reflection)
+            .add_service(reflection_alpha)
             .add_service(RobotAgentServer::new(AgentService { agent: agent.clone() }))
             .serve_with_incoming_shutdown(incoming, async move {
                 shutdown.await;
