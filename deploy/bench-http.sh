@@ -34,12 +34,13 @@ start_service() {
     --sketch-backend local --upload-rate 0 --read-rate 0 --max-backlog 100000 "$@" \
     >"$WORK/stdout" 2>"$WORK/service.log" &
   SVC_PID=$!
-  for _ in $(seq 1 200); do
+  for _ in $(seq 1 1200); do
     if grep -q '^listening on ' "$WORK/stdout" 2>/dev/null; then break; fi
+    kill -0 "$SVC_PID" 2>/dev/null || break
     sleep 0.05
   done
   BASE=$(sed -n 's/^listening on //p' "$WORK/stdout" | head -1)
-  [[ -n "$BASE" ]] || { echo "service did not start:"; cat "$WORK/service.log"; exit 1; }
+  [[ -n "$BASE" ]] || { echo "service did not start:"; cat "$WORK/stdout" "$WORK/service.log"; exit 1; }
 }
 
 stop_service() { kill "$SVC_PID" 2>/dev/null || true; wait "$SVC_PID" 2>/dev/null || true; SVC_PID=""; }
