@@ -46,10 +46,10 @@ fn identify(state: &AppState, req: &Request) -> Result<Option<Client>, ApiError>
     let Some(token) = bearer(req) else {
         return Ok(None);
     };
-    if let Some(admin) = &cfg.admin_key {
-        if same(token, admin) {
-            return Ok(Some(Client { id: "admin".into(), bucket: "admin".into() }));
-        }
+    if let Some(admin) = &cfg.admin_key
+        && same(token, admin)
+    {
+        return Ok(Some(Client { id: "admin".into(), bucket: "admin".into() }));
     }
     if let Some(i) = cfg.api_keys.iter().position(|k| same(token, k)) {
         let id = format!("key{i}");

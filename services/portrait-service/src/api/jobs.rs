@@ -152,11 +152,11 @@ pub async fn create(
         ));
     }
     let key = idempotency_key(&headers)?;
-    if let Some(k) = &key {
-        if let Some(job) = state.store.find_idempotent(&client.id, k).await? {
-            let pos = position(&state, &job).await?;
-            return Ok(job_response(&state, StatusCode::OK, &job, pos));
-        }
+    if let Some(k) = &key
+        && let Some(job) = state.store.find_idempotent(&client.id, k).await?
+    {
+        let pos = position(&state, &job).await?;
+        return Ok(job_response(&state, StatusCode::OK, &job, pos));
     }
     if state.store.backlog().await? >= state.config.max_backlog {
         return Err(ApiError::new(

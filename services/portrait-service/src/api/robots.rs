@@ -39,16 +39,15 @@ pub async fn add(State(state): State<AppState>, body: Bytes) -> Result<Response,
     })?;
     let address =
         normalize_address(&req.address).map_err(|m| ApiError::bad_request("bad_address", m))?;
-    if let Some(id) = &req.id {
-        if id.is_empty()
+    if let Some(id) = &req.id
+        && (id.is_empty()
             || id.len() > 64
-            || !id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
-        {
-            return Err(ApiError::bad_request(
-                "bad_robot_id",
-                "id must be 1–64 letters, digits, '-' or '_'.",
-            ));
-        }
+            || !id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_'))
+    {
+        return Err(ApiError::bad_request(
+            "bad_robot_id",
+            "id must be 1–64 letters, digits, '-' or '_'.",
+        ));
     }
     let existed = state.fleet.id_for_address(&address);
     let id = crate::workers::register_robot(

@@ -271,11 +271,11 @@ impl Fleet {
     /// The robot is no longer drawing `job` for us. Its agent state goes back to unknown
     /// until the next health check says idle, so nothing is sent to a robot still stopping.
     pub fn release(&self, id: &str, job: &str) {
-        if let Some(r) = self.write().get_mut(id) {
-            if r.local_job.as_deref() == Some(job) {
-                r.local_job = None;
-                r.agent_state = AgentState::Unknown;
-            }
+        if let Some(r) = self.write().get_mut(id)
+            && r.local_job.as_deref() == Some(job)
+        {
+            r.local_job = None;
+            r.agent_state = AgentState::Unknown;
         }
     }
 
