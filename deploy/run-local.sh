@@ -37,7 +37,7 @@ for _ in $(seq 1 100); do
 done
 echo
 echo "GeminiPainter is running: http://$LISTEN/"
-echo "  upload:  curl -F image=@tests/fixtures/faces/grace_hopper.jpg http://$LISTEN/v1/jobs"
+echo "  upload:  curl -F image=@tests/fixtures/matplotlib_grace_hopper.jpg http://$LISTEN/v1/jobs"
 echo "  robots:  http://$LISTEN/v1/robots     metrics: http://$LISTEN/metrics"
 echo "  logs:    $DATA_DIR/*.log    (Ctrl-C stops everything)"
 wait -n "${pids[@]}"
