@@ -82,6 +82,11 @@ impl IntoResponse for ApiError {
         {
             resp.headers_mut().insert(http::header::RETRY_AFTER, v);
         }
+        // A refused oversize body is left unread, so the connection cannot carry another
+        // request; saying so stops clients from reusing it and failing their next upload.
+        if self.status == StatusCode::PAYLOAD_TOO_LARGE {
+            resp.headers_mut().insert(http::header::CONNECTION, HeaderValue::from_static("close"));
+        }
         resp
     }
 }
