@@ -7,12 +7,13 @@ use std::time::{Duration, Instant};
 use criterion::{Criterion, criterion_group, criterion_main};
 use painter_proto::v1 as pb;
 use painter_proto::v1::robot_agent_client::RobotAgentClient;
-use robot_agent::config::MotionArgs;
-use robot_agent::drivers::ArmLimits;
-use robot_agent::drivers::sim::{SimConfig, SimDriver};
-use robot_agent::executor::{self, ArmModel, ExecSettings, Progress, ProgressSink, StopSignal};
-use robot_agent::motion::{Contact, Joints, MotionPlanner, PenOverrides};
-use robot_agent::server::{ServeConfig, spawn};
+use robot_agent::MotionConfig;
+use robot_agent::{
+    ArmModel, ExecSettings, JointLimits, Outcome, Progress, ProgressSink, StopSignal, execute,
+};
+use robot_agent::{Contact, Joints, MotionPlanner, PenOverrides};
+use robot_agent::{ServeConfig, spawn};
+use robot_agent::{SimConfig, SimDriver};
 use tokio_stream::StreamExt as _;
 
 fn strokes() -> Vec<Vec<[f64; 2]>> {
@@ -49,7 +50,7 @@ fn request(id: String) -> pb::DrawRequest {
 fn grpc(c: &mut Criterion) {
     let rt =
         tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
-    let mut cfg = ServeConfig::new(MotionArgs::default());
+    let mut cfg = ServeConfig::new(MotionConfig::default());
     cfg.sim.speed = 1000.0;
     let agent = rt.block_on(spawn(cfg)).unwrap();
     let mut client = rt.block_on(RobotAgentClient::connect(agent.url())).unwrap();
@@ -86,14 +87,8 @@ impl ArmModel for Arm {
     fn contact(&self, q: &Joints) -> Contact {
         self.0.contact(q)
     }
-    fn limits(&self) -> ArmLimits {
-        let l = self.0.limits();
-        ArmLimits {
-            position_min: l.position_min,
-            position_max: l.position_max,
-            velocity: l.velocity,
-            acceleration: l.acceleration,
-        }
+    fn limits(&self) -> JointLimits {
+        *self.0.limits()
     }
 }
 
@@ -106,7 +101,7 @@ impl ProgressSink for NoSink {
 }
 
 fn executor_throughput(c: &mut Criterion) {
-    let planner = MotionPlanner::from_args(&MotionArgs::default()).unwrap();
+    let planner = MotionPlanner::new(&MotionConfig::default()).unwrap();
     let traj = planner.plan(&strokes(), [105.0, 150.0], &PenOverrides::default()).unwrap();
     let arm = Arm(planner);
     let start = traj.joints[0];
@@ -118,7 +113,7 @@ fn executor_throughput(c: &mut Criterion) {
             let cfg = SimConfig { speed: 1e9, limits: arm.limits(), ..SimConfig::default() };
             let mut d = SimDriver::new(cfg, start);
             let mut inked = 0usize;
-            let ex = executor::execute(
+            let ex = execute(
                 &mut d,
                 &arm,
                 &traj,
@@ -127,7 +122,7 @@ fn executor_throughput(c: &mut Criterion) {
                 &mut |_, _| inked += 1,
                 ExecSettings::default(),
             );
-            assert_eq!(ex.outcome, executor::Outcome::Done);
+            assert_eq!(ex.outcome, Outcome::Done);
             inked
         });
     });

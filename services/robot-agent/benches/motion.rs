@@ -2,16 +2,16 @@
 //! IK and FK calls. Numbers go to docs/bench-notes/motion.md.
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use robot_agent::config::MotionArgs;
-use robot_agent::motion::{MotionPlanner, PenOverrides};
+use robot_agent::MotionConfig;
+use robot_agent::{MotionPlanner, PenOverrides};
 use std::hint::black_box;
 
-#[path = "../tests/support/portrait.rs"]
+#[path = "../tests/it/support/portrait.rs"]
 mod portrait;
 use portrait::portrait;
 
 fn bench(c: &mut Criterion) {
-    let planner = MotionPlanner::from_args(&MotionArgs::default()).expect("planner");
+    let planner = MotionPlanner::new(&MotionConfig::default()).expect("planner");
     let [w, h] = planner.canvas_mm();
     let plan = portrait(300, 10_000, w, h, 42);
     let t = planner
@@ -58,7 +58,7 @@ fn bench(c: &mut Criterion) {
     }
     // The same plan with the full nominal joint limits (--limit-scale 1): shorter drawing,
     // fewer controller samples.
-    let full = MotionPlanner::from_args(&MotionArgs { limit_scale: 1.0, ..MotionArgs::default() })
+    let full = MotionPlanner::new(&MotionConfig { limit_scale: 1.0, ..MotionConfig::default() })
         .expect("planner");
     let tf = full.plan(&plan, [0.0, 0.0], &PenOverrides::default()).expect("plan at full limits");
     if let Some(before) = cpu_ns() {

@@ -7,10 +7,103 @@ use std::time::Duration;
 use anyhow::Context as _;
 use clap::{Args, Parser, Subcommand};
 
-use crate::config::MotionArgs;
+use std::path::PathBuf;
+
 use crate::drivers::DriverKind;
-use crate::offline::PlanArgs;
+use crate::motion::{InvalidSetting, MotionConfig, RobotModel};
+use crate::offline::PlanJob;
 use crate::server::{ServeConfig, SimOptions};
+
+/// Flag names follow the [`MotionConfig`] fields; this names the flag of a refused setting.
+fn flag_message(e: &InvalidSetting) -> String {
+    format!("--{} {}", e.setting.replace('_', "-"), e.problem)
+}
+
+impl clap::ValueEnum for RobotModel {
+    fn value_variants<'a>() -> &'a [Self] {
+        &RobotModel::ALL
+    }
+    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
+        Some(clap::builder::PossibleValue::new(self.name()).help(self.description()))
+    }
+}
+
+impl clap::ValueEnum for DriverKind {
+    fn value_variants<'a>() -> &'a [Self] {
+        &DriverKind::ALL
+    }
+    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
+        Some(clap::builder::PossibleValue::new(self.as_str()).help(self.description()))
+    }
+}
+
+/// Motion planning flags, shared by `serve` and `plan`; defaults are [`MotionConfig`]'s.
+#[derive(Debug, Clone, Args)]
+pub struct MotionArgs {
+    /// Arm kinematics preset.
+    #[arg(long, env = "AGENT_ROBOT_MODEL", value_enum, default_value_t = MotionConfig::default().robot_model)]
+    pub robot_model: RobotModel,
+    /// Board calibration TOML (four taught corners); without it a built-in A4 board in front
+    /// of the robot is used.
+    #[arg(long, env = "AGENT_CALIBRATION")]
+    pub calibration: Option<PathBuf>,
+    /// Pen length along the flange z axis (mm).
+    #[arg(long, env = "AGENT_TOOL_OFFSET_MM", default_value_t = MotionConfig::default().tool_offset_mm)]
+    pub tool_offset_mm: f64,
+    /// Tool-speed cap (mm/s); ISO 10218-1 reduced speed is 250.
+    #[arg(long, env = "AGENT_TOOL_SPEED_MM_S", default_value_t = MotionConfig::default().tool_speed_mm_s)]
+    pub tool_speed_mm_s: f64,
+    /// Cartesian acceleration limit of the pen tip (mm/s²), tangential plus centripetal.
+    #[arg(long, env = "AGENT_TOOL_ACCEL_MM_S2", default_value_t = MotionConfig::default().tool_accel_mm_s2)]
+    pub tool_accel_mm_s2: f64,
+    /// Speed of lowering onto and lifting off the board (mm/s).
+    #[arg(long, env = "AGENT_APPROACH_SPEED_MM_S", default_value_t = MotionConfig::default().approach_speed_mm_s)]
+    pub approach_speed_mm_s: f64,
+    /// Controller sample rate of the trajectory (Hz).
+    #[arg(long, env = "AGENT_CONTROLLER_HZ", default_value_t = MotionConfig::default().controller_hz)]
+    pub controller_hz: f64,
+    /// Scale of the nominal joint velocity and acceleration limits (0, 1].
+    #[arg(long, env = "AGENT_LIMIT_SCALE", default_value_t = MotionConfig::default().limit_scale)]
+    pub limit_scale: f64,
+    /// Largest corner blend radius (mm).
+    #[arg(long, env = "AGENT_BLEND_MM", default_value_t = MotionConfig::default().blend_mm)]
+    pub blend_mm: f64,
+    /// How far a blend may pass from the sketch's corner (mm).
+    #[arg(long, env = "AGENT_BLEND_TOLERANCE_MM", default_value_t = MotionConfig::default().blend_tolerance_mm)]
+    pub blend_tolerance_mm: f64,
+}
+
+impl MotionArgs {
+    /// The planner's configuration, range-checked, with errors naming the flag.
+    pub fn to_config(&self) -> Result<MotionConfig, String> {
+        let cfg = MotionConfig {
+            robot_model: self.robot_model,
+            calibration: self.calibration.clone(),
+            tool_offset_mm: self.tool_offset_mm,
+            tool_speed_mm_s: self.tool_speed_mm_s,
+            tool_accel_mm_s2: self.tool_accel_mm_s2,
+            approach_speed_mm_s: self.approach_speed_mm_s,
+            controller_hz: self.controller_hz,
+            limit_scale: self.limit_scale,
+            blend_mm: self.blend_mm,
+            blend_tolerance_mm: self.blend_tolerance_mm,
+        };
+        cfg.validate().map_err(|e| flag_message(&e))?;
+        Ok(cfg)
+    }
+}
+
+/// `plan` flags.
+#[derive(Debug, Clone, Args)]
+pub struct PlanArgs {
+    /// plan.json written by the portrait-service.
+    pub plan: PathBuf,
+    /// Output directory (created if missing).
+    #[arg(long)]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub motion: MotionArgs,
+}
 
 #[derive(Debug, Parser)]
 #[command(
@@ -72,11 +165,13 @@ pub struct ServeArgs {
 }
 
 impl ServeArgs {
-    pub fn to_config(&self) -> ServeConfig {
-        ServeConfig {
+    /// The agent's configuration; fails with a message naming the flag of a setting out of range.
+    pub fn to_config(&self) -> Result<ServeConfig, String> {
+        let motion = self.motion.to_config()?;
+        Ok(ServeConfig {
             robot_id: self.robot_id.clone(),
             driver: self.driver,
-            motion: self.motion.clone(),
+            motion: motion.clone(),
             sim: SimOptions {
                 speed: self.sim_speed,
                 fail_after_s: self.sim_fail_after_s,
@@ -86,13 +181,14 @@ impl ServeArgs {
             token: self.token.clone(),
             keep_drawings: self.keep_drawings,
             watchdog: Duration::from_millis(self.watchdog_ms.max(1)),
-            ..ServeConfig::new(self.motion.clone())
-        }
+            ..ServeConfig::new(motion)
+        })
     }
 }
 
-/// Parses `serve` flags (without the subcommand) into a config; for tests and embedding.
-pub fn serve_config_from_args<I, T>(args: I) -> Result<ServeConfig, clap::Error>
+/// Parses `serve` flags (without the subcommand) into a config, as the binary would.
+#[cfg(test)]
+fn serve_config_from_args<I, T>(args: I) -> Result<ServeConfig, String>
 where
     I: IntoIterator<Item = T>,
     T: Into<std::ffi::OsString> + Clone,
@@ -104,7 +200,7 @@ where
     }
     let argv = std::iter::once(std::ffi::OsString::from("robot-agent"))
         .chain(args.into_iter().map(Into::into));
-    Ok(Wrapper::try_parse_from(argv)?.serve.to_config())
+    Wrapper::try_parse_from(argv).map_err(|e| e.to_string())?.serve.to_config()
 }
 
 fn init_tracing() {
@@ -146,8 +242,7 @@ async fn shutdown_signal() {
 }
 
 async fn serve(args: ServeArgs) -> anyhow::Result<()> {
-    let cfg = args.to_config();
-    cfg.motion.validate().map_err(anyhow::Error::msg)?;
+    let cfg = args.to_config().map_err(anyhow::Error::msg)?;
     let listener = tokio::net::TcpListener::bind(args.listen)
         .await
         .with_context(|| format!("binding {}", args.listen))?;
@@ -159,7 +254,7 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
         // The one line on stdout: test harnesses and scripts read the port from it.
         println!("listening on {addr}");
     }
-    app.run(listener, shutdown_signal()).await
+    Ok(app.run(listener, shutdown_signal()).await?)
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -169,7 +264,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             .build()
             .context("starting the async runtime")?
             .block_on(serve(args)),
-        Command::Plan(args) => crate::offline::plan_command(args),
+        Command::Plan(args) => {
+            let job = PlanJob {
+                plan: args.plan,
+                out: args.out,
+                motion: args.motion.to_config().map_err(anyhow::Error::msg)?,
+            };
+            Ok(crate::offline::plan_command(&job)?)
+        }
     }
 }
 
@@ -212,5 +314,22 @@ mod tests {
         assert_eq!(cfg.robot_id.as_deref(), Some("r1"));
         assert!(serve_config_from_args(["--sim-speed", "0"]).is_err());
         assert!(serve_config_from_args(["--driver", "foo"]).is_err());
+    }
+
+    #[test]
+    fn flag_defaults_are_the_config_defaults() {
+        let cfg = serve_config_from_args(Vec::<String>::new()).unwrap();
+        assert_eq!(cfg.motion, MotionConfig::default());
+        assert_eq!(cfg.sim, SimOptions::default());
+        assert_eq!(cfg.keep_drawings, ServeConfig::default().keep_drawings);
+        assert_eq!(cfg.watchdog, ServeConfig::default().watchdog);
+    }
+
+    #[test]
+    fn range_errors_name_the_flag() {
+        let e = serve_config_from_args(["--limit-scale", "1.5"]).unwrap_err();
+        assert!(e.starts_with("--limit-scale must be in (0, 1]"), "{e}");
+        let e = serve_config_from_args(["--tool-speed-mm-s", "400"]).unwrap_err();
+        assert!(e.starts_with("--tool-speed-mm-s 400 exceeds"), "{e}");
     }
 }

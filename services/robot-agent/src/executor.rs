@@ -16,22 +16,37 @@ use std::time::{Duration, Instant};
 
 use nalgebra::{Matrix3, SMatrix, Vector3};
 
-use crate::drivers::{ArmLimits, Driver, DriverError, Feedback};
-use crate::motion::{Contact, JOINTS, Joints, Trajectory};
+use crate::drivers::{Driver, DriverError, Feedback};
+use crate::model::{Contact, JOINTS, JointLimits, Joints, Trajectory};
+use crate::motion::{LiftError, MotionPlanner};
 
 /// What the executor needs from the motion stack.
 pub trait ArmModel: Send + Sync {
     /// Where the pen tip is relative to the board for these joints.
     fn contact(&self, q: &Joints) -> Contact;
-    fn limits(&self) -> ArmLimits;
+    fn limits(&self) -> JointLimits;
     /// Joint poses moving the pen tip from `q` along the board normal until it is
     /// `clearance_mm` clear of the board (≤ 1 mm apart). Empty when it already is.
     ///
     /// The default solves the 3-D tip task (canvas x, y, depth) with damped least squares on
     /// [`ArmModel::contact`]; an implementation with full-pose IK should override it to keep the
     /// tool orientation exactly.
-    fn lift_path(&self, q: &Joints, clearance_mm: f64) -> Result<Vec<Joints>, String> {
+    fn lift_path(&self, q: &Joints, clearance_mm: f64) -> Result<Vec<Joints>, LiftError> {
         dls_lift_path(self, q, clearance_mm)
+    }
+}
+
+/// The planner is the arm model of real drawings: exact lifts on the drawing's IK branch and
+/// tool orientation.
+impl ArmModel for MotionPlanner {
+    fn contact(&self, q: &Joints) -> Contact {
+        MotionPlanner::contact(self, q)
+    }
+    fn limits(&self) -> JointLimits {
+        *MotionPlanner::limits(self)
+    }
+    fn lift_path(&self, q: &Joints, clearance_mm: f64) -> Result<Vec<Joints>, LiftError> {
+        MotionPlanner::lift_path(self, q, clearance_mm)
     }
 }
 
@@ -387,7 +402,7 @@ fn driver_failure(e: DriverError) -> Outcome {
 fn controlled_stop(
     run: &mut Run<'_>,
     stopped_on: Option<(&[Joints], usize)>,
-    limits: &ArmLimits,
+    limits: &JointLimits,
 ) -> Result<(), Interrupt> {
     let dt = run.dt;
     let ramp = match stopped_on {
@@ -433,7 +448,7 @@ pub fn stop_ramp(
     joints: &[Joints],
     from: usize,
     dt: f64,
-    limits: &ArmLimits,
+    limits: &JointLimits,
     scale: f64,
 ) -> Vec<Joints> {
     let n = joints.len();
@@ -500,7 +515,7 @@ fn interp(joints: &[Joints], u: f64) -> Joints {
 
 /// Samples a rest-to-rest move along the joint-space polyline `path` with a cosine speed
 /// profile whose peak joint velocity and acceleration stay within `scale` of the limits.
-pub fn time_path(path: &[Joints], dt: f64, limits: &ArmLimits, scale: f64) -> Vec<Joints> {
+pub fn time_path(path: &[Joints], dt: f64, limits: &JointLimits, scale: f64) -> Vec<Joints> {
     if path.len() < 2 {
         return Vec::new();
     }
@@ -548,7 +563,7 @@ fn approach_path(
     to: &Joints,
     dt: f64,
     settings: &ExecSettings,
-    limits: &ArmLimits,
+    limits: &JointLimits,
 ) -> Result<Vec<Joints>, String> {
     let far = (0..JOINTS).map(|j| (from[j] - to[j]).abs()).fold(0.0, f64::max);
     if far < 1e-6 {
@@ -558,7 +573,8 @@ fn approach_path(
     let mut lifted = *from;
     if arm.contact(from).depth_mm > -1.0 {
         let mut waypoints = vec![*from];
-        waypoints.extend(arm.lift_path(from, settings.lift_clearance_mm)?);
+        waypoints
+            .extend(arm.lift_path(from, settings.lift_clearance_mm).map_err(|e| e.to_string())?);
         lifted = *waypoints.last().unwrap_or(from);
         path.extend(time_path(&waypoints, dt, limits, settings.limit_scale));
     }
@@ -583,7 +599,7 @@ fn dls_lift_path<A: ArmModel + ?Sized>(
     arm: &A,
     q: &Joints,
     clearance_mm: f64,
-) -> Result<Vec<Joints>, String> {
+) -> Result<Vec<Joints>, LiftError> {
     let tip = |q: &Joints| {
         let c = arm.contact(q);
         Vector3::new(c.canvas_mm[0], c.canvas_mm[1], c.depth_mm)
@@ -626,7 +642,7 @@ fn dls_lift_path<A: ArmModel + ?Sized>(
             }
         }
         if !ok && (goal - tip(&cur)).norm() > 1e-2 {
-            return Err(format!("no joint solution lifting the pen to {depth:.1} mm"));
+            return Err(LiftError::Diverged { depth_mm: depth });
         }
         out.push(cur);
     }
@@ -637,7 +653,7 @@ fn dls_lift_path<A: ArmModel + ?Sized>(
 mod tests {
     use super::*;
     use crate::drivers::sim::{SimConfig, SimDriver};
-    use crate::motion::BoardFrame;
+    use crate::model::BoardFrame;
     use std::cell::RefCell;
 
     /// A toy arm: joint 1 and 2 move the tip in canvas x/y, joint 3 pushes it into the board
@@ -647,8 +663,8 @@ mod tests {
         fn contact(&self, q: &Joints) -> Contact {
             Contact { canvas_mm: [100.0 * q[0], 100.0 * q[1]], depth_mm: 100.0 * q[2] }
         }
-        fn limits(&self) -> ArmLimits {
-            ArmLimits::wide()
+        fn limits(&self) -> JointLimits {
+            JointLimits::wide()
         }
     }
 
@@ -884,7 +900,7 @@ mod tests {
 
     #[test]
     fn stop_ramp_stays_within_the_limit_while_the_plan_is_accelerating_hard() {
-        let lim = ArmLimits::wide();
+        let lim = JointLimits::wide();
         // Peak planned acceleration at 85 % of the limit; stop at T/4, where the plan is still
         // speeding up at 60 % of the limit with most of its speed.
         let a_peak = 0.85 * lim.acceleration[0];
@@ -908,7 +924,7 @@ mod tests {
     #[test]
     fn stop_ramp_respects_acceleration() {
         let traj = toy_traj();
-        let lim = ArmLimits::wide();
+        let lim = JointLimits::wide();
         let from = traj.stroke_spans[0].0 + 100;
         let ramp = stop_ramp(&traj.joints, from, DT, &lim, 0.5);
         let n_ramp = ramp.len();

@@ -9,21 +9,9 @@
 // Joint loops index several parallel arrays at once; iterator zips would hide that.
 #![allow(clippy::needless_range_loop)]
 
-use crate::motion::{JOINTS, Joints};
+use crate::model::{JOINTS, JointLimits, Joints};
 use nalgebra::{Matrix3, Matrix6, Vector3};
 use std::f64::consts::{FRAC_PI_2, PI, TAU};
-
-/// Joint and tool limits of an arm (already scaled by `--limit-scale` when held by a planner).
-#[derive(Debug, Clone, PartialEq)]
-pub struct JointLimits {
-    pub position_min: Joints,
-    pub position_max: Joints,
-    /// rad/s
-    pub velocity: Joints,
-    /// rad/s²
-    pub acceleration: Joints,
-    pub tool_speed_mm_s: f64,
-}
 
 /// The UR-type standard DH lengths (m). α is fixed to [π/2, 0, 0, π/2, −π/2, 0].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -108,7 +96,7 @@ const COS_ALPHA: [f64; 6] = [0.0, 1.0, 1.0, 0.0, 0.0, 1.0];
 const SIN_ALPHA: [f64; 6] = [1.0, 0.0, 0.0, 1.0, -1.0, 0.0];
 
 impl UrArm {
-    /// ARM-95 from the numeric fit of the public URDF (research note §1.4). The limits are the
+    /// ARM-95 from the numeric fit of the public URDF. The limits are the
     /// URDF's literal 3.14 / 6.28, not π / 2π.
     #[allow(clippy::approx_constant)]
     pub fn arm95(tool_m: f64) -> Self {

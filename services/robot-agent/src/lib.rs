@@ -1,22 +1,50 @@
 //! GeminiPainter robot agent: turns a canvas plan into a safe joint trajectory and draws it.
 //!
-//! # Layout
-//! - [`motion`]: the planner's public face (plan → trajectory), used by the server and `plan`.
-//! - `kinematics`, `calibration`, `toolpath`, `timing`, `safety`: the motion stack.
-//! - [`render`]: ink rendering of what the pen tip pressed on the board.
-//! - `server`, [`drivers`]: gRPC and the arm drivers (`sim`, `motorcortex`).
+//! Modules are private and layered one way (`layers.toml`, bottom first): `model` (joints,
+//! limits, trajectory) → `kinematics`, `calibration` → `toolpath`, `timing`, `safety` →
+//! `motion` (the planner) → `drivers`, `render`, `auth` → `executor` (one drawing on one
+//! driver) → `server` (gRPC), `offline` (`plan`) → `cli`. What other crates, the binary, tests
+//! and benches use is re-exported here.
 
-pub mod auth;
-pub mod calibration;
-pub mod cli;
-pub mod config;
-pub mod drivers;
-pub mod executor;
-pub mod kinematics;
-pub mod motion;
-pub mod offline;
-pub mod render;
-pub mod safety;
-pub mod server;
-pub mod timing;
-pub mod toolpath;
+mod auth;
+mod calibration;
+mod cli;
+mod drivers;
+mod executor;
+mod kinematics;
+mod model;
+mod motion;
+mod offline;
+mod render;
+mod safety;
+mod server;
+mod timing;
+mod toolpath;
+
+// Shared model types.
+pub use model::{BoardFrame, Contact, JOINTS, JointLimits, Joints, Phase, Trajectory};
+
+// The motion stack.
+pub use calibration::{Board, CalibrationError, CalibrationFile, SPRING_TRAVEL_MM};
+pub use kinematics::{FK_CHECK_M, IkFailure, IkSolution, Pose, UrArm, joint_distance};
+pub use motion::{
+    InvalidSetting, LiftError, MotionConfig, MotionError, MotionPlanner, PenOverrides, RobotModel,
+    SingularityKind, default_board,
+};
+pub use safety::{SafetyThresholds, Violation, check_samples};
+pub use toolpath::{BlendError, PathGrid, auto_radii, blended_grid, validate_radii};
+
+// Drawing on an arm.
+pub use drivers::sim::{SimConfig, SimDriver};
+pub use drivers::{Driver, DriverError, DriverFault, DriverKind, Feedback};
+pub use executor::{
+    ArmModel, ExecSettings, Execution, Outcome, Progress, ProgressSink, StopSignal, execute,
+};
+pub use render::{InkCanvas, render_trajectory};
+
+// Front ends.
+pub use cli::main;
+pub use offline::{OfflineError, PlanJob, TrajectoryJson, plan_command};
+pub use server::{
+    AgentService, App, BuildError, RunningAgent, ServeConfig, ServeError, SimOptions, serve, spawn,
+};

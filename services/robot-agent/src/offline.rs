@@ -1,23 +1,47 @@
 //! `robot-agent plan`: motion planning offline for one canvas plan; writes `trajectory.json`
 //! (a contract) and `drawing.png` (what the pen would draw).
 
-use crate::config::MotionArgs;
-use crate::motion::{BoardFrame, MotionPlanner, PenOverrides, Trajectory};
-use crate::render::render_trajectory;
-use anyhow::{Context, bail};
+use std::path::{Path, PathBuf};
+
 use painter_proto::plan::CanvasPlan;
 use serde::Serialize;
-use std::path::PathBuf;
 
-#[derive(Debug, Clone, clap::Args)]
-pub struct PlanArgs {
+use crate::model::{BoardFrame, Trajectory};
+use crate::motion::{MotionConfig, MotionError, MotionPlanner, PenOverrides};
+use crate::render::render_trajectory;
+
+/// One offline planning run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanJob {
     /// plan.json written by the portrait-service.
     pub plan: PathBuf,
     /// Output directory (created if missing).
-    #[arg(long)]
     pub out: PathBuf,
-    #[command(flatten)]
-    pub motion: MotionArgs,
+    pub motion: MotionConfig,
+}
+
+/// Why an offline plan failed; each names the file or step.
+#[derive(Debug, thiserror::Error)]
+pub enum OfflineError {
+    #[error("reading {}", .0.display())]
+    Read(PathBuf, #[source] std::io::Error),
+    #[error("parsing {} as a canvas plan", .0.display())]
+    Parse(PathBuf, #[source] serde_json::Error),
+    #[error("setting up the motion planner")]
+    Planner(#[source] MotionError),
+    #[error(
+        "the plan's canvas {} × {} mm does not fit the robot's {} × {} mm board ({board_source})",
+        plan_mm[0], plan_mm[1], board_mm[0], board_mm[1]
+    )]
+    CanvasTooBig { plan_mm: [f64; 2], board_mm: [f64; 2], board_source: String },
+    #[error("planning {}", .0.display())]
+    Plan(PathBuf, #[source] MotionError),
+    #[error("creating {}", .0.display())]
+    CreateDir(PathBuf, #[source] std::io::Error),
+    #[error("writing {}", .0.display())]
+    Write(PathBuf, #[source] std::io::Error),
+    #[error("serialising the trajectory")]
+    Serialise(#[source] serde_json::Error),
 }
 
 /// `trajectory.json` (contract): field names are relied on by scripts; add, never rename.
@@ -70,44 +94,42 @@ impl<'a> TrajectoryJson<'a> {
     }
 }
 
-pub fn plan_command(args: PlanArgs) -> anyhow::Result<()> {
-    let text = std::fs::read_to_string(&args.plan)
-        .with_context(|| format!("reading {}", args.plan.display()))?;
-    let plan = CanvasPlan::from_json(&text)
-        .with_context(|| format!("parsing {} as a canvas plan", args.plan.display()))?;
-    let planner =
-        MotionPlanner::from_args(&args.motion).context("setting up the motion planner")?;
+/// Plans `job.plan` and writes `trajectory.json` and `drawing.png` into `job.out`.
+pub fn plan_command(job: &PlanJob) -> Result<(), OfflineError> {
+    let text =
+        std::fs::read_to_string(&job.plan).map_err(|e| OfflineError::Read(job.plan.clone(), e))?;
+    let plan =
+        CanvasPlan::from_json(&text).map_err(|e| OfflineError::Parse(job.plan.clone(), e))?;
+    let planner = MotionPlanner::new(&job.motion).map_err(OfflineError::Planner)?;
     let [w, h] = planner.canvas_mm();
     if plan.canvas.width_mm > w + 1e-6 || plan.canvas.height_mm > h + 1e-6 {
-        bail!(
-            "the plan's canvas {} × {} mm does not fit the robot's {} × {} mm board ({})",
-            plan.canvas.width_mm,
-            plan.canvas.height_mm,
-            w,
-            h,
-            planner.calibration_source()
-        );
+        return Err(OfflineError::CanvasTooBig {
+            plan_mm: [plan.canvas.width_mm, plan.canvas.height_mm],
+            board_mm: [w, h],
+            board_source: planner.calibration_source(),
+        });
     }
     let traj = planner
         .plan(&plan.strokes, plan.home_mm, &PenOverrides::default())
-        .with_context(|| format!("planning {}", args.plan.display()))?;
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
+        .map_err(|e| OfflineError::Plan(job.plan.clone(), e))?;
+    std::fs::create_dir_all(&job.out).map_err(|e| OfflineError::CreateDir(job.out.clone(), e))?;
     let canvas = render_trajectory(&planner, &traj);
-    let png = args.out.join("drawing.png");
-    std::fs::write(&png, canvas.to_png()).with_context(|| format!("writing {}", png.display()))?;
-    let json = args.out.join("trajectory.json");
+    write(&job.out.join("drawing.png"), &canvas.to_png())?;
     let body = serde_json::to_vec(&TrajectoryJson::new(&planner, &traj))
-        .context("serialising the trajectory")?;
-    std::fs::write(&json, body).with_context(|| format!("writing {}", json.display()))?;
+        .map_err(OfflineError::Serialise)?;
+    write(&job.out.join("trajectory.json"), &body)?;
     tracing::info!(
         samples = traj.joints.len(),
         duration_s = traj.duration_s,
         lower_bound_s = traj.lower_bound_s,
         stop_and_go_s = traj.stop_and_go_s,
         planning_ms = traj.planning_ms,
-        out = %args.out.display(),
+        out = %job.out.display(),
         "trajectory written"
     );
     Ok(())
+}
+
+fn write(path: &Path, bytes: &[u8]) -> Result<(), OfflineError> {
+    std::fs::write(path, bytes).map_err(|e| OfflineError::Write(path.to_path_buf(), e))
 }

@@ -1,6 +1,7 @@
 //! Ink rendering: a canvas-sized bitmap that the pen marks wherever its tip is pressed.
 
-use crate::motion::{MotionPlanner, Trajectory};
+use crate::model::Trajectory;
+use crate::motion::MotionPlanner;
 
 /// Pen line width (mm).
 pub const PEN_WIDTH_MM: f64 = 0.7;

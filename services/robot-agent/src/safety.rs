@@ -6,11 +6,11 @@
 // Joint loops index several parallel arrays at once; iterator zips would hide that.
 #![allow(clippy::needless_range_loop)]
 
-use crate::kinematics::{JointLimits, UrArm};
-use crate::motion::{JOINTS, Trajectory};
+use crate::kinematics::UrArm;
+use crate::model::{JOINTS, JointLimits, Trajectory};
 use nalgebra::Vector3;
 
-/// Singularity guard thresholds (research note §7.2; MoveIt Servo's hard stop is 30).
+/// Singularity guard thresholds. The condition-number cap of 30 matches MoveIt Servo's hard stop.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SafetyThresholds {
     pub min_sin_wrist: f64,
@@ -184,7 +184,7 @@ pub fn check_samples(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::motion::BoardFrame;
+    use crate::model::BoardFrame;
 
     fn traj(joints: Vec<[f64; JOINTS]>, arm: &UrArm) -> Trajectory {
         let tcp = joints.iter().map(|q| arm.fk_tip(q).into()).collect();
@@ -210,7 +210,7 @@ mod tests {
     }
 
     fn limits(arm: &UrArm) -> JointLimits {
-        JointLimits { tool_speed_mm_s: 250.0, ..arm.limits.clone() }
+        JointLimits { tool_speed_mm_s: 250.0, ..arm.limits }
     }
 
     #[test]

@@ -7,7 +7,7 @@
 // Joint loops index several parallel arrays at once; iterator zips would hide that.
 #![allow(clippy::needless_range_loop)]
 
-use crate::motion::{JOINTS, Joints};
+use crate::model::{JOINTS, Joints};
 
 /// Limits the timing pass works with (already including planning margins).
 #[derive(Debug, Clone, Copy)]
@@ -77,24 +77,6 @@ pub fn spline(s: &[f64], q: &[Joints], out: &mut SplineData) {
             out.dd_mid[k][j] = (out.m[k + 1][j] - out.m[k][j]) / h;
         }
     }
-}
-
-/// Hermite evaluation of joints at arc length `s` inside interval `k`.
-#[inline]
-pub fn hermite(sg: &[f64], q: &[Joints], m: &[Joints], k: usize, s: f64) -> Joints {
-    let h = sg[k + 1] - sg[k];
-    let t = ((s - sg[k]) / h).clamp(0.0, 1.0);
-    let t2 = t * t;
-    let t3 = t2 * t;
-    let h00 = 2.0 * t3 - 3.0 * t2 + 1.0;
-    let h10 = t3 - 2.0 * t2 + t;
-    let h01 = -2.0 * t3 + 3.0 * t2;
-    let h11 = t3 - t2;
-    let mut out = [0.0; JOINTS];
-    for j in 0..JOINTS {
-        out[j] = h00 * q[k][j] + h10 * h * m[k][j] + h01 * q[k + 1][j] + h11 * h * m[k + 1][j];
-    }
-    out
 }
 
 /// Cubic Hermite weights at arc length `s` in interval k, shared by joints and tip position.
@@ -331,6 +313,7 @@ pub fn time_piece(
     Ok(())
 }
 
+#[cfg(test)]
 /// The largest |q̈_j| / limit_j the profile asks for at the ends and middle of any interval
 /// (≤ 1 when the passes kept every constraint on the grid).
 pub fn worst_accel_ratio(s: &[f64], sp: &SplineData, x: &[f64], lim: &TimingLimits) -> f64 {

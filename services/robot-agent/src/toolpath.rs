@@ -169,13 +169,6 @@ impl PathGrid {
 /// Max angle (rad) one arc grid interval may subtend.
 const ARC_STEP_RAD: f64 = 0.35;
 
-/// A straight piece from `a` to `b` with at least two intervals (timing needs an interior point).
-pub fn line_grid(a: Vector3<f64>, b: Vector3<f64>, ds_max: f64, source: usize, out: &mut PathGrid) {
-    out.clear();
-    out.push(a, 0.0, source);
-    out.line_to(b, ds_max, source, 2);
-}
-
 /// Splits a polyline into runs at its stop corners (r = 0 with a real turn): each run is timed
 /// from rest to rest. Returns `[start, end]` point index pairs (inclusive).
 pub fn runs(points_m: &[Vector3<f64>], radii_mm: &[f64], out: &mut Vec<(usize, usize)>) {

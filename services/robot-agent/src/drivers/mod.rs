@@ -17,10 +17,10 @@ use std::fmt;
 use std::str::FromStr;
 use std::time::Instant;
 
-use crate::motion::{JOINTS, Joints};
+use crate::model::Joints;
 
 /// Which driver the agent runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DriverKind {
     /// The simulated arm (default): follows set-points, checks limits, feeds back its joints.
     Sim,
@@ -29,6 +29,20 @@ pub enum DriverKind {
 }
 
 impl DriverKind {
+    pub const ALL: [DriverKind; 2] = [DriverKind::Sim, DriverKind::Motorcortex];
+
+    /// One line for help texts.
+    pub fn description(self) -> &'static str {
+        match self {
+            DriverKind::Sim => {
+                "The simulated arm (default): follows set-points, checks limits, feeds back its joints."
+            }
+            DriverKind::Motorcortex => {
+                "The ARM-95's Motorcortex controller (not available in this build)."
+            }
+        }
+    }
+
     pub fn as_str(self) -> &'static str {
         match self {
             DriverKind::Sim => "sim",
@@ -50,29 +64,6 @@ impl FromStr for DriverKind {
             "sim" => Ok(DriverKind::Sim),
             "motorcortex" => Ok(DriverKind::Motorcortex),
             other => Err(format!("unknown driver {other:?} (expected sim or motorcortex)")),
-        }
-    }
-}
-
-/// Joint limits a controller enforces on the commanded motion.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ArmLimits {
-    pub position_min: Joints,
-    pub position_max: Joints,
-    /// rad/s
-    pub velocity: Joints,
-    /// rad/s²
-    pub acceleration: Joints,
-}
-
-impl ArmLimits {
-    /// Generous limits for unit tests of code that does not care about them.
-    pub fn wide() -> Self {
-        ArmLimits {
-            position_min: [-2.0 * std::f64::consts::TAU; JOINTS],
-            position_max: [2.0 * std::f64::consts::TAU; JOINTS],
-            velocity: [std::f64::consts::PI; JOINTS],
-            acceleration: [std::f64::consts::TAU; JOINTS],
         }
     }
 }
@@ -128,10 +119,18 @@ impl DriverError {
     }
 }
 
-/// A connection to one arm controller.
+/// A connection to one arm controller: what a new controller (Motorcortex, UR RTDE) implements.
 ///
-/// Sequence numbers are the caller's: each set-point carries one, and the feedback of the cycle
-/// that executed it carries it back, so the caller knows exactly how far the arm has got.
+/// The executor drives it from one thread per drawing and never concurrently: `engage` once,
+/// then `command` one set-point per controller cycle interleaved with `feedback`, and `stop` on
+/// any way out. Sequence numbers are the caller's: each set-point carries one, and the feedback
+/// of the cycle that executed it carries it back, so the caller knows exactly how far the arm
+/// has got. Joint values are controller joint angles (rad), as [`crate::model::Joints`].
+///
+/// Errors: [`DriverError::Timeout`] when a deadline passes, [`DriverError::Fault`] for a fault
+/// the controller reports (the agent goes to FAULT until a Reset calls `engage` again),
+/// [`DriverError::Disconnected`] for a lost link. Implementations enforce their own limits and
+/// refuse rather than clip.
 pub trait Driver: Send {
     /// `sim` or `motorcortex`.
     fn kind(&self) -> DriverKind;

@@ -1,14 +1,14 @@
 //! The ARM-95's Motorcortex controller driver — not part of this build.
 //!
 //! Talking to Motorcortex needs a WebSocket + TLS + protobuf client for its parameter tree
-//! (`root/ManipulatorControl/...`, research-robot.md §1.2) that no Rust crate provides yet; that
+//! (`root/ManipulatorControl/...`) that no Rust crate provides yet; that
 //! client is a later issue. Until then selecting this driver fails at start with a clear error
 //! instead of pretending to draw.
 
 use std::time::Instant;
 
 use super::{Driver, DriverError, DriverKind, Feedback};
-use crate::motion::Joints;
+use crate::model::Joints;
 
 /// Placeholder for the Motorcortex link; [`MotorcortexDriver::connect`] always refuses.
 #[derive(Debug)]

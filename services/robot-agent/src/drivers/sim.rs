@@ -16,15 +16,15 @@ use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use super::{ArmLimits, Driver, DriverError, DriverFault, DriverKind, Feedback};
-use crate::motion::{JOINTS, Joints};
+use super::{Driver, DriverError, DriverFault, DriverKind, Feedback};
+use crate::model::{JOINTS, JointLimits, Joints};
 
 /// How the simulated arm behaves, including the failures tests inject.
 #[derive(Debug, Clone)]
 pub struct SimConfig {
     /// Simulated seconds per wall-clock second (1 = real time).
     pub speed: f64,
-    pub limits: ArmLimits,
+    pub limits: JointLimits,
     /// Relative slack on the velocity check (the planner samples exactly at the limit).
     pub velocity_tolerance: f64,
     /// Relative slack on the acceleration check.
@@ -47,7 +47,7 @@ impl Default for SimConfig {
     fn default() -> Self {
         SimConfig {
             speed: 1.0,
-            limits: ArmLimits::wide(),
+            limits: JointLimits::wide(),
             velocity_tolerance: 0.02,
             acceleration_tolerance: 0.10,
             lag_s: 0.003,
@@ -469,7 +469,7 @@ mod tests {
 
     #[test]
     fn position_limits_are_enforced() {
-        let mut limits = ArmLimits::wide();
+        let mut limits = JointLimits::wide();
         limits.position_max[0] = 0.2;
         let mut d =
             SimDriver::new(fast(SimConfig { limits, ..SimConfig::default() }), [0.0; JOINTS]);

@@ -5,14 +5,11 @@
 use std::cell::Cell;
 use std::sync::Arc;
 
-use robot_agent::config::MotionArgs;
-use robot_agent::drivers::Driver as _;
-use robot_agent::drivers::sim::{SimConfig, SimDriver};
-use robot_agent::executor::{
-    ArmModel, ExecSettings, Outcome, Progress, ProgressSink, StopSignal, execute,
-};
-use robot_agent::motion::{MotionPlanner, PenOverrides};
-use robot_agent::server::PlannerArm;
+use robot_agent::Driver as _;
+use robot_agent::MotionConfig;
+use robot_agent::{ArmModel, ExecSettings, Outcome, Progress, ProgressSink, StopSignal, execute};
+use robot_agent::{MotionPlanner, PenOverrides};
+use robot_agent::{SimConfig, SimDriver};
 
 /// Reports the client gone after `n` checks (one per streamed set-point).
 struct GoneAfter(Cell<usize>, usize);
@@ -39,11 +36,11 @@ fn waves() -> Vec<Vec<[f64; 2]>> {
 
 #[test]
 fn aborting_anywhere_stays_within_limits_and_lifts_the_pen() {
-    for model in [robot_agent::config::RobotModel::Arm95, robot_agent::config::RobotModel::Ur5e] {
-        let args = MotionArgs { robot_model: model, ..MotionArgs::default() };
-        let planner = Arc::new(MotionPlanner::from_args(&args).unwrap());
+    for model in [robot_agent::RobotModel::Arm95, robot_agent::RobotModel::Ur5e] {
+        let args = MotionConfig { robot_model: model, ..MotionConfig::default() };
+        let planner = Arc::new(MotionPlanner::new(&args).unwrap());
         let traj = planner.plan(&waves(), [105.0, 150.0], &PenOverrides::default()).unwrap();
-        let arm = PlannerArm(planner.clone());
+        let arm: &dyn ArmModel = &*planner;
         let lift = planner.board().lift_mm;
         // Tight tolerances: the controlled stop must respect the limits the planner promised.
         let cfg = SimConfig {
@@ -61,7 +58,7 @@ fn aborting_anywhere_stays_within_limits_and_lifts_the_pen() {
             let at = 1 + i * n / 60;
             let ex = execute(
                 &mut sim,
-                &arm,
+                arm,
                 &traj,
                 &StopSignal::default(),
                 &GoneAfter(Cell::new(0), at),

@@ -1,6 +1,8 @@
-//! Shared helpers of the robot-agent integration tests: clients, plans, event collection and
-//! PNG ink checks.
+//! Shared helpers of the robot-agent integration tests: clients, plans, event collection,
+//! PNG ink checks, and portrait-like random plans (`portrait`).
 #![allow(dead_code)]
+
+pub mod portrait;
 
 use std::time::Duration;
 

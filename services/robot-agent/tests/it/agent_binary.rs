@@ -1,13 +1,11 @@
 //! The real `robot-agent` binary: `serve` on port 0 announces its port, draws over gRPC, stops
 //! a drawing in a controlled way on SIGTERM, refuses the unavailable driver; `plan` errors.
 
-mod agent_common;
-
 use std::io::{BufRead as _, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
-use agent_common::*;
+use crate::support::*;
 use painter_proto::v1 as pb;
 use painter_proto::v1::draw_event::Event;
 use tokio_stream::StreamExt as _;

@@ -1,12 +1,12 @@
 //! Planner integration tests: reachability of the default board, limits on the sampled
 //! trajectory (finite differences), blends, refusals with stroke indices, ink vs plan.
 
-use robot_agent::config::{MotionArgs, RobotModel};
-use robot_agent::motion::{MotionError, MotionPlanner, PenOverrides, Phase, Trajectory};
-use robot_agent::render::render_trajectory;
+use robot_agent::render_trajectory;
+use robot_agent::{MotionConfig, RobotModel};
+use robot_agent::{MotionError, MotionPlanner, PenOverrides, Phase, Trajectory};
 
 fn planner(model: RobotModel) -> MotionPlanner {
-    MotionPlanner::from_args(&MotionArgs { robot_model: model, ..MotionArgs::default() })
+    MotionPlanner::new(&MotionConfig { robot_model: model, ..MotionConfig::default() })
         .expect("planner")
 }
 
@@ -105,10 +105,7 @@ fn default_boards_are_reachable_and_plans_respect_limits() {
         assert_eq!(t.stroke_spans.len(), plan.len());
         // Starts and ends at rest above home.
         assert_eq!(t.joints[0], p.home_joints());
-        assert!(
-            robot_agent::kinematics::joint_distance(t.joints.last().unwrap(), &p.home_joints())
-                < 1e-9
-        );
+        assert!(robot_agent::joint_distance(t.joints.last().unwrap(), &p.home_joints()) < 1e-9);
         let ink = render_trajectory(&p, &t);
         for s in &plan {
             for pt in s {
@@ -128,8 +125,7 @@ fn outside_canvas_is_invalid_input_with_indices() {
     let _ = Phase::Trace;
 }
 
-#[path = "support/portrait.rs"]
-mod portrait;
+use crate::support::portrait;
 
 #[test]
 fn portrait_scale_plan_is_drawable_within_limits() {
@@ -154,7 +150,7 @@ fn portrait_scale_plan_is_drawable_within_limits() {
 }
 
 use nalgebra::Vector3;
-use robot_agent::toolpath::{BlendError, PathGrid, auto_radii, blended_grid, validate_radii};
+use robot_agent::{BlendError, PathGrid, auto_radii, blended_grid, validate_radii};
 
 fn mm(points: &[[f64; 2]]) -> Vec<Vector3<f64>> {
     points.iter().map(|p| Vector3::new(p[0] * 1e-3, p[1] * 1e-3, 0.0)).collect()
@@ -281,7 +277,7 @@ fn unreachable_strokes_are_refused_with_their_index() {
     )
     .unwrap();
     let p =
-        MotionPlanner::from_args(&MotionArgs { calibration: Some(path), ..MotionArgs::default() })
+        MotionPlanner::new(&MotionConfig { calibration: Some(path), ..MotionConfig::default() })
             .unwrap();
     let (ok, total) = p.canvas_coverage();
     assert!(ok < total, "the far end must be out of safe reach");
@@ -338,11 +334,11 @@ fn bad_overrides_and_empty_input_are_invalid() {
 #[test]
 fn config_errors_are_config_errors() {
     for args in [
-        MotionArgs { limit_scale: 1.5, ..MotionArgs::default() },
-        MotionArgs { tool_speed_mm_s: 400.0, ..MotionArgs::default() },
-        MotionArgs { controller_hz: 0.0, ..MotionArgs::default() },
+        MotionConfig { limit_scale: 1.5, ..MotionConfig::default() },
+        MotionConfig { tool_speed_mm_s: 400.0, ..MotionConfig::default() },
+        MotionConfig { controller_hz: 0.0, ..MotionConfig::default() },
     ] {
-        let e = MotionPlanner::from_args(&args).unwrap_err();
+        let e = MotionPlanner::new(&args).unwrap_err();
         assert!(matches!(e, MotionError::Config(_)), "{e}");
     }
 }

@@ -1,20 +1,18 @@
 //! The agent over real gRPC on 127.0.0.1, running in this process: drawing, refusals, abort,
 //! busy, auth, health, reflection, watchdogs and Info.
 
-mod agent_common;
-
 use std::time::Duration;
 
-use agent_common::*;
+use crate::support::*;
 use painter_proto::v1 as pb;
 use painter_proto::v1::draw_event::Event;
-use robot_agent::config::MotionArgs;
-use robot_agent::server::{RunningAgent, ServeConfig, spawn};
+use robot_agent::MotionConfig;
+use robot_agent::{RunningAgent, ServeConfig, spawn};
 use tokio_stream::StreamExt as _;
 use tonic::Code;
 
 fn config(speed: f64) -> ServeConfig {
-    let mut cfg = ServeConfig::new(MotionArgs::default());
+    let mut cfg = ServeConfig::new(MotionConfig::default());
     cfg.sim.speed = speed;
     cfg.robot_id = Some("test-arm".into());
     // A loaded 2-core CI machine can starve a thread for longer than the production 150 ms;
@@ -488,7 +486,7 @@ async fn info_describes_the_robot() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn ur5e_model_draws_too() {
     let mut cfg = config(50.0);
-    cfg.motion.robot_model = robot_agent::config::RobotModel::Ur5e;
+    cfg.motion.robot_model = robot_agent::RobotModel::Ur5e;
     let (agent, mut c) = start(cfg).await;
     let info = c.info(pb::InfoRequest {}).await.unwrap().into_inner();
     assert_eq!(info.model, "ur5e");

@@ -2,8 +2,8 @@
 //! precise errors for plans that cannot be drawn.
 
 use painter_proto::plan::{Canvas, CanvasPlan, PlanStats, SketchFrame};
-use robot_agent::config::MotionArgs;
-use robot_agent::offline::{PlanArgs, plan_command};
+use robot_agent::MotionConfig;
+use robot_agent::{PlanJob, plan_command};
 
 fn plan_json(strokes: Vec<Vec<[f64; 2]>>, w: f64, h: f64) -> String {
     let plan = CanvasPlan {
@@ -31,7 +31,7 @@ fn plan_command_writes_the_trajectory_contract_and_the_drawing() {
     ];
     std::fs::write(&input, plan_json(strokes, 210.0, 297.0)).unwrap();
     let out = dir.path().join("out");
-    plan_command(PlanArgs { plan: input, out: out.clone(), motion: MotionArgs::default() })
+    plan_command(&PlanJob { plan: input, out: out.clone(), motion: MotionConfig::default() })
         .unwrap();
     let png = std::fs::read(out.join("drawing.png")).unwrap();
     let img = image::load_from_memory(&png).unwrap().to_luma8();
@@ -70,31 +70,34 @@ fn undrawable_plans_fail_with_the_reason() {
         plan_json(vec![vec![[10.0, 10.0]], vec![[10.0, 10.0], [10.0, 400.0]]], 210.0, 297.0),
     )
     .unwrap();
-    let e = plan_command(PlanArgs {
+    let e = plan_command(&PlanJob {
         plan: input.clone(),
         out: dir.path().join("o"),
-        motion: MotionArgs::default(),
+        motion: MotionConfig::default(),
     })
+    .map_err(anyhow::Error::from)
     .unwrap_err();
     let msg = format!("{e:#}");
     assert!(msg.contains("stroke 1 point 1") && msg.contains("outside"), "{msg}");
     assert!(!dir.path().join("o").join("trajectory.json").exists());
 
     std::fs::write(&input, plan_json(vec![vec![[10.0, 10.0]]], 400.0, 297.0)).unwrap();
-    let e = plan_command(PlanArgs {
+    let e = plan_command(&PlanJob {
         plan: input.clone(),
         out: dir.path().join("o"),
-        motion: MotionArgs::default(),
+        motion: MotionConfig::default(),
     })
+    .map_err(anyhow::Error::from)
     .unwrap_err();
     assert!(format!("{e:#}").contains("does not fit"), "{e:#}");
 
     std::fs::write(&input, "{ not json").unwrap();
-    let e = plan_command(PlanArgs {
+    let e = plan_command(&PlanJob {
         plan: input,
         out: dir.path().join("o"),
-        motion: MotionArgs::default(),
+        motion: MotionConfig::default(),
     })
+    .map_err(anyhow::Error::from)
     .unwrap_err();
     assert!(format!("{e:#}").contains("parsing"), "{e:#}");
 }

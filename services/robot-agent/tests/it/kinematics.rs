@@ -1,10 +1,10 @@
-//! FK against the research note's vectors, IK round trips on all branches, wrap and singular
-//! configurations, for the ARM-95 and UR5e presets.
+//! FK against reference vectors (the ARM-95 URDF, the UR5e DH), IK round trips on all
+//! branches, wrap and singular configurations, for the ARM-95 and UR5e presets.
 
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use robot_agent::kinematics::{FK_CHECK_M, UrArm, joint_distance};
+use robot_agent::{FK_CHECK_M, UrArm, joint_distance};
 use std::f64::consts::{FRAC_PI_2, PI};
 
 fn close(a: Vector3<f64>, b: [f64; 3], tol: f64) -> bool {

@@ -2,9 +2,9 @@
 //! mirrored, mis-scaled and malformed corner sets, TOML loading into a planner.
 
 use nalgebra::{Rotation3, Vector3};
-use robot_agent::calibration::{Board, CalibrationError, CalibrationFile};
-use robot_agent::config::{MotionArgs, RobotModel};
-use robot_agent::motion::{MotionError, MotionPlanner, PenOverrides};
+use robot_agent::{Board, CalibrationError, CalibrationFile};
+use robot_agent::{MotionConfig, RobotModel};
+use robot_agent::{MotionError, MotionPlanner, PenOverrides};
 
 const SHOULDER: Vector3<f64> = Vector3::new(0.0, 0.0, 0.17);
 
@@ -122,9 +122,9 @@ fn toml_calibration_drives_the_planner() {
     let c = tilted(Vector3::new(0.45, 0.0, 0.05), 20f64.to_radians(), 210.0, 297.0, [[0.0; 3]; 4]);
     let path = dir.path().join("cal.toml");
     std::fs::write(&path, toml::to_string(&c).unwrap()).unwrap();
-    let p = MotionPlanner::from_args(&MotionArgs {
+    let p = MotionPlanner::new(&MotionConfig {
         calibration: Some(path.clone()),
-        ..MotionArgs::default()
+        ..MotionConfig::default()
     })
     .unwrap();
     assert!(p.calibrated());
@@ -144,9 +144,9 @@ fn toml_calibration_drives_the_planner() {
     assert!(pressed > 100);
     // Unknown keys and broken files are refused with the path in the message.
     std::fs::write(&path, "top_left = [0, 0, 0]\nbogus = 1\n").unwrap();
-    let e = MotionPlanner::from_args(&MotionArgs {
+    let e = MotionPlanner::new(&MotionConfig {
         calibration: Some(path.clone()),
-        ..MotionArgs::default()
+        ..MotionConfig::default()
     })
     .unwrap_err();
     assert!(matches!(e, MotionError::Calibration(_)) && e.to_string().contains("cal.toml"), "{e}");
@@ -159,10 +159,10 @@ fn example_calibration_files_load() {
         [("calibration-arm95.toml", RobotModel::Arm95), ("calibration-ur5e.toml", RobotModel::Ur5e)]
     {
         let path = root.join(file);
-        let p = MotionPlanner::from_args(&MotionArgs {
+        let p = MotionPlanner::new(&MotionConfig {
             robot_model: model,
             calibration: Some(path),
-            ..MotionArgs::default()
+            ..MotionConfig::default()
         })
         .unwrap_or_else(|e| panic!("{file}: {e}"));
         assert_eq!(p.canvas_coverage().0, p.canvas_coverage().1, "{file}");

@@ -1,0 +1,648 @@
+//! Planning one drawing: canvas mm → board points → stroke-by-stroke tool path (travel at
+//! lift height, lower, trace with corner blends, lift) → IK on the planner's branch with
+//! singularity guards → time parameterisation → samples at the controller rate → final safety
+//! check of the samples. All or nothing.
+//!
+//! [`MotionPlanner::plan`] is the single entry point and runs the phases in order; the
+//! per-stroke loop in `build_path` is the one place that grows with the plan, so a bound on the
+//! work or a cancellation check belongs there.
+
+use std::time::Instant;
+
+use nalgebra::Vector3;
+
+use super::error::{blend_error, violation_error};
+use super::input::Settings;
+use super::{MotionError, MotionPlanner, PenOverrides, SingularityKind};
+use crate::kinematics::joint_distance;
+use crate::model::{JOINTS, Joints, Phase, Trajectory};
+use crate::safety;
+use crate::timing::{self, Profile, SplineData};
+use crate::toolpath::{self, PathGrid};
+
+/// Grid spacing of pen-down, travel and approach paths (m).
+const DS_TRACE: f64 = 0.004;
+const DS_TRAVEL: f64 = 0.010;
+/// Largest blend radius of pen-up corners (mm).
+const AIR_BLEND_MM: f64 = 15.0;
+/// Within this distance above the board the pen moves at the approach speed (mm).
+const APPROACH_ZONE_MM: f64 = 6.0;
+/// Largest joint step (rad) allowed between neighbouring grid points before the motion is
+/// treated as a branch switch.
+pub(super) const MAX_GRID_STEP_RAD: f64 = 0.5;
+
+/// One timed piece of the path inside the planner's flat buffers.
+#[derive(Debug, Clone, Copy)]
+struct Piece {
+    start: usize,
+    end: usize, // exclusive
+    phase: Phase,
+    stroke: usize,
+}
+
+/// A pen-up polyline and the role of each of its segments.
+struct AirMove {
+    points: Vec<Vector3<f64>>,
+    roles: Vec<Phase>,
+}
+
+/// Running totals of one `plan` call.
+#[derive(Debug, Default)]
+struct Estimates {
+    lower_bound: f64,
+    stop_and_go: f64,
+    pen_down_m: f64,
+    pen_up_m: f64,
+    ik_s: f64,
+}
+
+/// Scratch buffers of one `plan` call, reused across its strokes.
+#[derive(Default)]
+struct Buffers {
+    s: Vec<f64>,
+    p: Vec<Vector3<f64>>,
+    /// dp/ds at each grid point (Hermite tangents of the tip path).
+    pt: Vec<Vector3<f64>>,
+    cap: Vec<f64>,
+    kappa: Vec<f64>,
+    source: Vec<u32>,
+    q: Vec<Joints>,
+    pieces: Vec<Piece>,
+    grid: PathGrid,
+    pts: Vec<Vector3<f64>>,
+    idx: Vec<usize>,
+    radii: Vec<f64>,
+    runs: Vec<(usize, usize)>,
+    spline: SplineData,
+    m: Vec<Joints>,
+    profile: Profile,
+    t: Vec<f64>,
+    x: Vec<f64>,
+}
+
+/// Grid indices where lowering onto each stroke starts and lifting off it ends.
+struct StrokeMarks {
+    touch: Vec<usize>,
+    leave: Vec<usize>,
+}
+
+/// Start time of every piece (one more entry: the end of the last), and the totals.
+struct Timeline {
+    piece_t0: Vec<f64>,
+    duration_s: f64,
+    pen_down_s: f64,
+}
+
+impl MotionPlanner {
+    /// Plans a drawing: all strokes or nothing.
+    pub fn plan(
+        &self,
+        strokes: &[Vec<[f64; 2]>],
+        home_mm: [f64; 2],
+        pen: &PenOverrides,
+    ) -> Result<Trajectory, MotionError> {
+        let t0 = Instant::now();
+        let settings = self.settings(pen)?;
+        self.validate_input(strokes, home_mm)?;
+        let mut b = Buffers::default();
+        let mut est = Estimates::default();
+        let marks = self.build_path(strokes, home_mm, &settings, &mut b, &mut est)?;
+        let timeline = self.time_pieces(&mut b)?;
+        let mut traj = self.sample(&b, &marks, &timeline, &est);
+        safety::check_samples(&self.arm, &self.limits, &traj).map_err(|v| {
+            // The piece running at the failing sample's time.
+            let t = v.sample() as f64 * self.dt;
+            let idx = timeline
+                .piece_t0
+                .partition_point(|&t0| t0 <= t)
+                .saturating_sub(1)
+                .min(b.pieces.len() - 1);
+            let pc = b.pieces[idx];
+            violation_error(v, pc.stroke, pc.phase, self.dt)
+        })?;
+        traj.planning_ms = t0.elapsed().as_secs_f64() * 1e3;
+        tracing::debug!(
+            strokes = strokes.len(),
+            samples = traj.joints.len(),
+            grid = b.s.len(),
+            duration_s = traj.duration_s,
+            lower_bound_s = traj.lower_bound_s,
+            stop_and_go_s = traj.stop_and_go_s,
+            planning_ms = traj.planning_ms,
+            ik_ms = traj.ik_ms,
+            "motion planned"
+        );
+        Ok(traj)
+    }
+
+    /// The whole tool path as IK'd grid pieces: home → (travel, lower, trace, lift) per stroke →
+    /// home.
+    fn build_path(
+        &self,
+        strokes: &[Vec<[f64; 2]>],
+        home_mm: [f64; 2],
+        settings: &Settings,
+        b: &mut Buffers,
+        est: &mut Estimates,
+    ) -> Result<StrokeMarks, MotionError> {
+        let lift = settings.lift_mm;
+        let press = settings.press_mm;
+        let n_strokes = strokes.len();
+        let home_up = self.board.point(home_mm, -lift);
+        let t_ik = Instant::now();
+        let home_sol = self
+            .solve(&home_up, &self.home_q)
+            .map_err(|e| self.ik_error(e, &home_up, 0, 0, Phase::Home))?;
+        est.ik_s += t_ik.elapsed().as_secs_f64();
+        let c = self.arm.condition_number(&home_sol.q);
+        if c > self.thresholds.max_condition {
+            return Err(MotionError::Singularity {
+                stroke: 0,
+                point: 0,
+                phase: Phase::Home,
+                kind: SingularityKind::Condition,
+                value: c,
+                threshold: self.thresholds.max_condition,
+            });
+        }
+        let mut q_prev = home_sol.q;
+        let mut touch = vec![0usize; n_strokes];
+        let mut leave = vec![0usize; n_strokes];
+        let mut prev: Option<(usize, usize, Vector3<f64>, Vector3<f64>)> = None;
+        for (si, stroke) in strokes.iter().enumerate() {
+            b.pts.clear();
+            b.idx.clear();
+            for (pi, mm) in stroke.iter().enumerate() {
+                let p = self.board.point(*mm, press);
+                if b.pts.last().is_none_or(|l: &Vector3<f64>| (p - l).norm() > 1e-9) {
+                    b.pts.push(p);
+                    b.idx.push(pi);
+                }
+            }
+            let first_up = self.board.point(stroke[0], -lift);
+            let first_down = b.pts[0];
+            let air = match prev {
+                None => AirMove {
+                    points: vec![home_up, first_up, first_down],
+                    roles: vec![Phase::Travel, Phase::Lower],
+                },
+                Some((_, _, down, up)) => AirMove {
+                    points: vec![down, up, first_up, first_down],
+                    roles: vec![Phase::Lift, Phase::Travel, Phase::Lower],
+                },
+            };
+            let prev_stroke = prev.map(|p| (p.0, p.1));
+            let (t_idx, l_idx) =
+                self.push_air(b, &air, prev_stroke, Some(si), settings, &mut q_prev, est)?;
+            touch[si] = t_idx;
+            if let (Some((pk, _, _, _)), Some(l)) = (prev, l_idx) {
+                leave[pk] = l;
+            }
+            if b.pts.len() > 1 {
+                self.push_trace(b, si, settings, &mut q_prev, est)?;
+            }
+            let last_idx = stroke.len() - 1;
+            let last_down = *b.pts.last().expect("non-empty stroke");
+            let last_up = self.board.point(stroke[last_idx], -lift);
+            prev = Some((si, last_idx, last_down, last_up));
+        }
+        let (pk, plast, down, up) = prev.expect("validated: at least one stroke");
+        let air =
+            AirMove { points: vec![down, up, home_up], roles: vec![Phase::Lift, Phase::Return] };
+        let (_, l_idx) =
+            self.push_air(b, &air, Some((pk, plast)), None, settings, &mut q_prev, est)?;
+        leave[pk] = l_idx.unwrap_or(b.s.len() - 1);
+        Ok(StrokeMarks { touch, leave })
+    }
+
+    /// Times every piece rest to rest and lays them end to end.
+    fn time_pieces(&self, b: &mut Buffers) -> Result<Timeline, MotionError> {
+        let total_grid = b.s.len();
+        b.t.clear();
+        b.t.resize(total_grid, 0.0);
+        b.x.clear();
+        b.x.resize(total_grid, 0.0);
+        b.m.clear();
+        b.m.resize(total_grid, [0.0; JOINTS]);
+        b.pt.clear();
+        b.pt.resize(total_grid, Vector3::zeros());
+        let mut piece_t0 = Vec::with_capacity(b.pieces.len() + 1);
+        let mut clock = 0.0;
+        let mut pen_down_s = 0.0;
+        for pc in &b.pieces {
+            let r = pc.start..pc.end;
+            timing::spline(&b.s[r.clone()], &b.q[r.clone()], &mut b.spline);
+            timing::time_piece(
+                &b.s[r.clone()],
+                &b.kappa[r.clone()],
+                &b.spline,
+                &self.timing,
+                &b.cap[r.clone()],
+                &mut b.profile,
+            )
+            .map_err(|st| {
+                let gi = pc.start + st.grid_index;
+                MotionError::VelocityLimit {
+                    stroke: pc.stroke,
+                    phase: pc.phase,
+                    quantity: "joint velocity",
+                    what: match st.joint {
+                        Some(j) => format!(
+                            "admissible path speed near point {} (J{})",
+                            b.source[gi],
+                            j + 1
+                        ),
+                        None => format!("admissible path speed near point {}", b.source[gi]),
+                    },
+                    value: 0.0,
+                    limit: 0.0,
+                    time_s: clock,
+                }
+            })?;
+            piece_t0.push(clock);
+            path_tangents(&b.s[r.clone()], &b.p[r.clone()], &mut b.pt[r.clone()]);
+            for (k, i) in r.clone().enumerate() {
+                b.t[i] = clock + b.profile.t[k];
+                b.x[i] = b.profile.x[k];
+                b.m[i] = b.spline.m[k];
+            }
+            let dur = *b.profile.t.last().unwrap_or(&0.0);
+            if pc.phase == Phase::Trace {
+                pen_down_s += dur;
+            }
+            clock += dur;
+        }
+        piece_t0.push(clock);
+        Ok(Timeline { piece_t0, duration_s: clock, pen_down_s })
+    }
+
+    /// Samples the timed path at the controller rate.
+    fn sample(
+        &self,
+        b: &Buffers,
+        marks: &StrokeMarks,
+        timeline: &Timeline,
+        est: &Estimates,
+    ) -> Trajectory {
+        let clock = timeline.duration_s;
+        let piece_t0 = &timeline.piece_t0;
+        let n_samples = (clock / self.dt).ceil() as usize + 1;
+        let mut joints = Vec::with_capacity(n_samples);
+        let mut tcp = Vec::with_capacity(n_samples);
+        let mut pen_down = Vec::with_capacity(n_samples);
+        let mut pi = 0usize;
+        let mut k = b.pieces.first().map(|p| p.start).unwrap_or(0);
+        for n in 0..n_samples {
+            let t = n as f64 * self.dt;
+            while pi + 1 < b.pieces.len() && t >= piece_t0[pi + 1] {
+                pi += 1;
+                k = b.pieces[pi].start;
+            }
+            let pc = b.pieces[pi];
+            while k + 2 < pc.end && t >= b.t[k + 1] {
+                k += 1;
+            }
+            // The tip follows the commanded path: cubic Hermite of the grid positions in s (the
+            // FK of the sampled joints agrees to micrometres; the tests check it).
+            let (q, p) = if t >= clock {
+                (b.q[pc.end - 1], b.p[pc.end - 1])
+            } else {
+                let tau = (t - b.t[k]).max(0.0);
+                let s = timing::s_at(&b.s, &b.x, k, tau);
+                let w = timing::HermiteBasis::new(&b.s, k, s);
+                (w.joints(&b.q, &b.m, k), w.point(&b.p, &b.pt, k))
+            };
+            let depth = (p - self.board.origin).dot(&self.board.normal);
+            joints.push(q);
+            tcp.push([p.x, p.y, p.z]);
+            pen_down.push(depth > 0.0);
+        }
+        let sample_at = |gi: usize| ((b.t[gi] / self.dt).round() as usize).min(n_samples);
+        let stroke_spans: Vec<(usize, usize)> = (0..marks.touch.len())
+            .map(|k| {
+                let (a, z) = (sample_at(marks.touch[k]), sample_at(marks.leave[k]));
+                (a.min(z), z)
+            })
+            .collect();
+        Trajectory {
+            model: self.model_name().to_string(),
+            dt_s: self.dt,
+            joints,
+            tcp,
+            pen_down,
+            stroke_spans,
+            duration_s: (n_samples - 1) as f64 * self.dt,
+            lower_bound_s: est.lower_bound,
+            stop_and_go_s: est.stop_and_go,
+            board: self.board_frame(),
+            planning_ms: 0.0,
+            ik_ms: est.ik_s * 1e3,
+            pen_down_s: timeline.pen_down_s,
+            pen_down_mm: est.pen_down_m * 1e3,
+            pen_up_mm: est.pen_up_m * 1e3,
+            branch: self.branch,
+        }
+    }
+
+    /// A pen-up move (lift, travel at lift height, lower) as one blended polyline: corners in
+    /// the air are rounded (radius ≤ half of each neighbouring segment), the ends on the board
+    /// are at rest. Returns the grid index where lowering starts and where lifting ends.
+    fn push_air(
+        &self,
+        b: &mut Buffers,
+        air: &AirMove,
+        prev: Option<(usize, usize)>,
+        next: Option<usize>,
+        st: &Settings,
+        q_prev: &mut Joints,
+        est: &mut Estimates,
+    ) -> Result<(usize, Option<usize>), MotionError> {
+        // Drop zero-length segments (a stroke starting where the last ended).
+        let mut pts: Vec<Vector3<f64>> = Vec::with_capacity(4);
+        let mut roles: Vec<Phase> = Vec::with_capacity(3);
+        pts.push(air.points[0]);
+        for (i, p) in air.points.iter().enumerate().skip(1) {
+            if (p - pts[pts.len() - 1]).norm() > 1e-9 {
+                pts.push(*p);
+                roles.push(air.roles[i - 1]);
+            }
+        }
+        let locate = |source: usize| -> (Phase, usize, usize) {
+            let role = roles.get(source).copied().unwrap_or(Phase::Travel);
+            match (role, prev, next) {
+                (Phase::Lift | Phase::Return, Some((s, p)), _) => (role, s, p),
+                (_, _, Some(s)) => (role, s, 0),
+                (_, Some((s, p)), None) => (role, s, p),
+                _ => (role, 0, 0),
+            }
+        };
+        let stroke_of_piece = next.or(prev.map(|p| p.0)).unwrap_or(0);
+        if pts.len() < 2 {
+            return Ok((b.s.len().saturating_sub(1), Some(b.s.len().saturating_sub(1))));
+        }
+        let mut radii = std::mem::take(&mut b.radii);
+        toolpath::auto_radii(&pts, AIR_BLEND_MM.min(st.lift_mm), st.lift_mm, &mut radii);
+        toolpath::validate_radii(&pts, &radii).map_err(|e| {
+            let (_, s, p) = locate(e.point());
+            blend_error(s, &[p], e)
+        })?;
+        let mut runs = std::mem::take(&mut b.runs);
+        toolpath::runs(&pts, &radii, &mut runs);
+        let mut grid = std::mem::take(&mut b.grid);
+        let zone = -APPROACH_ZONE_MM * 1e-3;
+        let mut touch = None;
+        let mut leave = None;
+        for &(a, z) in &runs {
+            toolpath::blended_grid(&pts, &radii, a, z, DS_TRAVEL, &mut grid);
+            let start = b.s.len();
+            let phase = locate(grid.source[grid.len() / 2] as usize).0;
+            self.push_grid(b, &grid, phase, stroke_of_piece, &locate, q_prev, est, |p| {
+                if (p - self.board.origin).dot(&self.board.normal) > zone {
+                    self.approach_speed
+                } else {
+                    st.travel
+                }
+            })?;
+            for gi in start..b.s.len() {
+                let role = roles.get(b.source[gi] as usize).copied();
+                if role == Some(Phase::Lower) && touch.is_none() {
+                    touch = Some(gi);
+                }
+                if role == Some(Phase::Lift) {
+                    leave = Some(gi);
+                }
+            }
+            // Stop-and-go at travel speed even near the board: an optimistic baseline.
+            self.stop_and_go_estimate(b, start, &pts, |_| st.travel, est);
+        }
+        for (i, w) in pts.windows(2).enumerate() {
+            let len = (w[1] - w[0]).norm();
+            est.pen_up_m += len;
+            est.lower_bound += if roles[i] == Phase::Travel || roles[i] == Phase::Return {
+                len / st.travel
+            } else {
+                let near = (APPROACH_ZONE_MM * 1e-3).min(len);
+                near / self.approach_speed + (len - near) / st.travel
+            };
+        }
+        b.grid = grid;
+        b.radii = radii;
+        b.runs = runs;
+        Ok((touch.unwrap_or(b.s.len() - 1), leave))
+    }
+
+    /// The pen-down part of a stroke (b.pts / b.idx hold its deduplicated board points).
+    fn push_trace(
+        &self,
+        b: &mut Buffers,
+        si: usize,
+        st: &Settings,
+        q_prev: &mut Joints,
+        est: &mut Estimates,
+    ) -> Result<(), MotionError> {
+        let mut radii = std::mem::take(&mut b.radii);
+        toolpath::auto_radii(&b.pts, st.blend_mm, self.blend_tol_mm, &mut radii);
+        toolpath::validate_radii(&b.pts, &radii).map_err(|e| blend_error(si, &b.idx, e))?;
+        let mut runs = std::mem::take(&mut b.runs);
+        toolpath::runs(&b.pts, &radii, &mut runs);
+        let pts = std::mem::take(&mut b.pts);
+        let idx = std::mem::take(&mut b.idx);
+        let mut grid = std::mem::take(&mut b.grid);
+        let locate = |source: usize| (Phase::Trace, si, source);
+        for &(a, z) in &runs {
+            toolpath::blended_grid(&pts, &radii, a, z, DS_TRACE, &mut grid);
+            for s in grid.source.iter_mut() {
+                *s = idx[*s as usize] as u32;
+            }
+            est.pen_down_m += grid.length();
+            let start = b.s.len();
+            self.push_grid(b, &grid, Phase::Trace, si, &locate, q_prev, est, |_| st.draw)?;
+            // Stop-and-go segments in deduplicated indices: map back through `idx`.
+            for g in &mut b.source[start..] {
+                *g = idx.partition_point(|&v| v < *g as usize) as u32;
+            }
+            self.stop_and_go_estimate(b, start, &pts, |_| st.draw, est);
+            for (g, v) in b.source[start..].iter_mut().zip(grid.source.iter()) {
+                *g = *v;
+            }
+        }
+        est.lower_bound += pts.windows(2).map(|w| (w[1] - w[0]).norm()).sum::<f64>() / st.draw;
+        b.pts = pts;
+        b.idx = idx;
+        b.grid = grid;
+        b.radii = radii;
+        b.runs = runs;
+        Ok(())
+    }
+
+    /// Adds the stop-and-go time of the polyline segments covered by the grid points from
+    /// `start` (their `source` = segment index into `pts`): each segment rest to rest, as slow as
+    /// the slower of its Cartesian trapezoid and the slowest joint's trapezoid over the joint
+    /// displacement the segment needs.
+    fn stop_and_go_estimate(
+        &self,
+        b: &Buffers,
+        start: usize,
+        pts: &[Vector3<f64>],
+        cap: impl Fn(usize) -> f64,
+        est: &mut Estimates,
+    ) {
+        let a_tan = self.timing.tool_accel * std::f64::consts::FRAC_1_SQRT_2;
+        let end = b.s.len();
+        let mut seg_start = start;
+        for gi in start + 1..=end {
+            if gi < end && b.source[gi] == b.source[seg_start] {
+                continue;
+            }
+            let last = (gi).min(end - 1);
+            let seg = b.source[seg_start] as usize;
+            let len = if seg + 1 < pts.len() { (pts[seg + 1] - pts[seg]).norm() } else { 0.0 };
+            let mut t = timing::trapezoid_time(len, cap(seg), a_tan);
+            for j in 0..JOINTS {
+                let dq = (b.q[last][j] - b.q[seg_start][j]).abs();
+                t = t.max(timing::trapezoid_time(
+                    dq,
+                    self.limits.velocity[j],
+                    self.limits.acceleration[j],
+                ));
+            }
+            est.stop_and_go += t;
+            seg_start = gi;
+        }
+    }
+
+    /// IK on every grid point on the drawing's branch, with continuity and singularity guards,
+    /// appended to the flat buffers as one timed piece.
+    fn push_grid(
+        &self,
+        b: &mut Buffers,
+        grid: &PathGrid,
+        phase: Phase,
+        stroke: usize,
+        locate: &dyn Fn(usize) -> (Phase, usize, usize),
+        q_prev: &mut Joints,
+        est: &mut Estimates,
+        cap: impl Fn(&Vector3<f64>) -> f64,
+    ) -> Result<(), MotionError> {
+        let start = b.s.len();
+        let th = &self.thresholds;
+        let t = Instant::now();
+        for k in 0..grid.len() {
+            let p = grid.p[k];
+            let fail = |make: &dyn Fn(Phase, usize, usize) -> MotionError| {
+                let (ph, s, pt) = locate(grid.source[k] as usize);
+                make(ph, s, pt)
+            };
+            let sol = match self.solve(&p, q_prev) {
+                Ok(s) => s,
+                Err(e) => return Err(fail(&|ph, s, pt| self.ik_error(e, &p, s, pt, ph))),
+            };
+            let step = joint_distance(&sol.q, q_prev);
+            let sing = |kind: SingularityKind, value: f64, threshold: f64| {
+                fail(&|phase, stroke, point| MotionError::Singularity {
+                    stroke,
+                    point,
+                    phase,
+                    kind,
+                    value,
+                    threshold,
+                })
+            };
+            if step > MAX_GRID_STEP_RAD {
+                return Err(sing(SingularityKind::BranchSwitch, step, MAX_GRID_STEP_RAD));
+            }
+            if sol.sin5 < th.min_sin_wrist {
+                return Err(sing(SingularityKind::Wrist, sol.sin5, th.min_sin_wrist));
+            }
+            if sol.sin3 < th.min_sin_elbow {
+                return Err(sing(SingularityKind::Elbow, sol.sin3, th.min_sin_elbow));
+            }
+            if sol.shoulder_m < th.min_shoulder_m {
+                return Err(sing(SingularityKind::Shoulder, sol.shoulder_m, th.min_shoulder_m));
+            }
+            // The Jacobian determinant of a UR-type arm factors into exactly these three
+            // margins, so the (costly) condition number is only evaluated where one of them
+            // is within twice its threshold, and once for the home pose.
+            if sol.sin5 < 2.0 * th.min_sin_wrist
+                || sol.sin3 < 2.0 * th.min_sin_elbow
+                || sol.shoulder_m < 2.0 * th.min_shoulder_m
+            {
+                let c = self.arm.condition_number(&sol.q);
+                if c > th.max_condition {
+                    return Err(sing(SingularityKind::Condition, c, th.max_condition));
+                }
+            }
+            *q_prev = sol.q;
+            b.q.push(sol.q);
+            b.s.push(grid.s[k]);
+            b.kappa.push(grid.kappa[k]);
+            b.source.push(grid.source[k]);
+            b.cap.push(cap(&p));
+            b.p.push(p);
+        }
+        est.ik_s += t.elapsed().as_secs_f64();
+        b.pieces.push(Piece { start, end: b.s.len(), phase, stroke });
+        Ok(())
+    }
+}
+
+/// Non-uniform three-point tangents of a path (one-sided at the ends).
+fn path_tangents(s: &[f64], p: &[Vector3<f64>], out: &mut [Vector3<f64>]) {
+    let n = s.len();
+    if n < 2 {
+        return;
+    }
+    out[0] = (p[1] - p[0]) / (s[1] - s[0]);
+    out[n - 1] = (p[n - 1] - p[n - 2]) / (s[n - 1] - s[n - 2]);
+    for k in 1..n - 1 {
+        let (h0, h1) = (s[k] - s[k - 1], s[k + 1] - s[k]);
+        let d0 = (p[k] - p[k - 1]) / h0;
+        let d1 = (p[k + 1] - p[k]) / h1;
+        out[k] = (d0 * h1 + d1 * h0) / (h0 + h1);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::motion::MotionConfig;
+
+    #[test]
+    fn tangents_of_a_straight_line_are_its_direction() {
+        let s = [0.0, 1.0, 3.0, 6.0];
+        let dir = Vector3::new(0.6, 0.8, 0.0);
+        let p: Vec<Vector3<f64>> = s.iter().map(|&si| dir * si).collect();
+        let mut out = vec![Vector3::zeros(); 4];
+        path_tangents(&s, &p, &mut out);
+        for t in out {
+            assert!((t - dir).norm() < 1e-12, "{t:?}");
+        }
+    }
+
+    #[test]
+    fn a_plan_starts_and_ends_at_rest_above_home_and_spans_every_stroke() {
+        let p = MotionPlanner::new(&MotionConfig::default()).unwrap();
+        let strokes = vec![
+            vec![[50.0, 50.0], [80.0, 50.0], [80.0, 80.0]],
+            vec![[120.0, 100.0]],
+            vec![[100.0, 200.0], [60.0, 220.0]],
+        ];
+        let t = p.plan(&strokes, [0.0, 0.0], &PenOverrides::default()).unwrap();
+        assert_eq!(t.stroke_spans.len(), 3);
+        assert!(t.stroke_spans.windows(2).all(|w| w[0].1 <= w[1].0));
+        assert_eq!(t.joints.first(), Some(&p.home_joints()));
+        assert!(joint_distance(t.joints.last().unwrap(), &p.home_joints()) < 1e-6);
+        assert!(!t.pen_down[0] && !t.pen_down[t.pen_down.len() - 1]);
+        assert!(t.duration_s >= t.lower_bound_s && t.stop_and_go_s > t.lower_bound_s);
+        let expected = ((t.joints.len() - 1) as f64 * t.dt_s - t.duration_s).abs();
+        assert!(expected < 1e-9);
+    }
+
+    #[test]
+    fn a_single_point_stroke_is_a_dot_with_no_trace_piece() {
+        let p = MotionPlanner::new(&MotionConfig::default()).unwrap();
+        let t = p.plan(&[vec![[100.0, 100.0]]], [0.0, 0.0], &PenOverrides::default()).unwrap();
+        assert!(t.pen_down.iter().any(|d| *d), "the pen touches the board for a dot");
+        assert!(t.pen_down_mm < 1e-9, "{}", t.pen_down_mm);
+    }
+}

@@ -1,0 +1,291 @@
+//! The agent's state behind the gRPC service: the arm, the job that holds it, the fault, and
+//! the finished drawings. A job owns the arm from the moment its Draw is accepted (before
+//! planning) until its final event, through a [`Claim`]; two racing Draws can never both plan or
+//! interleave motion. The drawing runs on a dedicated executor thread that owns the claim.
+
+use std::collections::VecDeque;
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use painter_proto::v1 as pb;
+use tokio::sync::{mpsc, watch};
+use tonic::Status;
+use tracing::{Span, info, warn};
+
+use super::arm::{Arm, ArmClaim};
+use super::status::AgentError;
+use crate::drivers::{DriverError, DriverKind};
+use crate::executor::{self, ExecSettings, Execution, Outcome, Progress, ProgressSink, StopSignal};
+use crate::model::{Joints, Trajectory};
+use crate::motion::MotionPlanner;
+use crate::render::InkCanvas;
+
+/// The job holding the arm, as other calls see it.
+#[derive(Debug)]
+pub(super) struct ActiveJob {
+    pub id: String,
+    pub stop: StopSignal,
+    /// Becomes true once the arm is free again.
+    pub done: watch::Sender<bool>,
+}
+
+#[derive(Debug, Clone)]
+pub(super) struct StoredDrawing {
+    pub job_id: String,
+    pub png: Arc<Vec<u8>>,
+    pub complete: bool,
+}
+
+#[derive(Debug, Default)]
+pub(super) struct Inner {
+    pub job: Option<Arc<ActiveJob>>,
+    pub fault: Option<String>,
+    pub drawings: VecDeque<StoredDrawing>,
+    pub shutting_down: bool,
+    /// Controller period of the last trajectory, for re-engaging on Reset.
+    pub cycle_s: Option<f64>,
+}
+
+pub(super) struct Agent {
+    pub robot_id: String,
+    pub driver_kind: DriverKind,
+    pub planner: Arc<MotionPlanner>,
+    arm: Arm,
+    inner: Mutex<Inner>,
+    pub health: watch::Sender<bool>,
+    pub keep_drawings: usize,
+    pub settings: ExecSettings,
+    pub px_per_mm: f64,
+}
+
+/// The arm, held by one job. Dropping it returns the driver first and then ends the job, so
+/// whoever waits for the job's end finds the arm free.
+pub(super) struct Claim {
+    // Field order is drop order: the driver goes back before the job is marked done.
+    arm: ArmClaim,
+    ticket: JobTicket,
+}
+
+/// Ends the job's bookkeeping on drop.
+struct JobTicket {
+    agent: Arc<Agent>,
+    job: Arc<ActiveJob>,
+}
+
+impl Drop for JobTicket {
+    fn drop(&mut self) {
+        let mut inner = self.agent.lock();
+        if inner.job.as_ref().is_some_and(|j| Arc::ptr_eq(j, &self.job)) {
+            inner.job = None;
+        }
+        drop(inner);
+        self.job.done.send_replace(true);
+    }
+}
+
+pub(super) type EventTx = mpsc::UnboundedSender<Result<pb::DrawEvent, Status>>;
+
+impl Agent {
+    pub fn new(
+        robot_id: String,
+        driver_kind: DriverKind,
+        planner: Arc<MotionPlanner>,
+        driver: Box<dyn crate::drivers::Driver>,
+        keep_drawings: usize,
+        settings: ExecSettings,
+        px_per_mm: f64,
+    ) -> Self {
+        Agent {
+            robot_id,
+            driver_kind,
+            planner,
+            arm: Arm::new(driver),
+            inner: Mutex::new(Inner::default()),
+            health: watch::channel(true).0,
+            keep_drawings: keep_drawings.max(1),
+            settings,
+            px_per_mm,
+        }
+    }
+
+    pub fn lock(&self) -> MutexGuard<'_, Inner> {
+        self.inner.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Takes the arm for `job_id`; refused while busy, in FAULT (unless `reset`) or shutting
+    /// down.
+    pub fn claim(self: &Arc<Self>, job_id: &str, reset: bool) -> Result<Claim, AgentError> {
+        let Some(arm) = self.arm.try_claim() else {
+            let job = self.lock().job.as_ref().map(|j| j.id.clone());
+            return Err(AgentError::Busy { job });
+        };
+        let mut inner = self.lock();
+        if inner.shutting_down {
+            return Err(AgentError::ShuttingDown);
+        }
+        if let (false, Some(f)) = (reset, &inner.fault) {
+            return Err(AgentError::Faulted(f.clone()));
+        }
+        let job = Arc::new(ActiveJob {
+            id: job_id.to_string(),
+            stop: StopSignal::default(),
+            done: watch::channel(false).0,
+        });
+        inner.job = Some(job.clone());
+        drop(inner);
+        Ok(Claim { arm, ticket: JobTicket { agent: self.clone(), job } })
+    }
+
+    pub fn set_fault(&self, fault: Option<String>) {
+        let healthy = fault.is_none();
+        self.lock().fault = fault;
+        self.health.send_replace(healthy);
+    }
+
+    pub fn state(&self) -> (pb::AgentState, String, String) {
+        let inner = self.lock();
+        let job = inner.job.as_ref().map(|j| j.id.clone()).unwrap_or_default();
+        let state = if inner.fault.is_some() {
+            pb::AgentState::Fault
+        } else if inner.job.is_some() {
+            pb::AgentState::Busy
+        } else {
+            pb::AgentState::Idle
+        };
+        (state, job, inner.fault.clone().unwrap_or_default())
+    }
+
+    /// Stops whatever is drawing and waits (bounded) for the arm to be at rest.
+    pub async fn shutdown(&self) {
+        let job = {
+            let mut inner = self.lock();
+            inner.shutting_down = true;
+            inner.job.clone()
+        };
+        if let Some(job) = job {
+            info!(job_id = %job.id, "shutting down: stopping the current drawing");
+            job.stop.request("agent shutting down");
+            let mut done = job.done.subscribe();
+            if tokio::time::timeout(Duration::from_secs(30), done.wait_for(|d| *d)).await.is_err() {
+                warn!(job_id = %job.id, "the drawing did not stop within 30 s");
+            }
+        }
+    }
+}
+
+struct ChannelSink<'a>(&'a EventTx);
+
+impl ProgressSink for ChannelSink<'_> {
+    fn send(&self, p: Progress) {
+        let event = match p {
+            Progress::StrokeStarted { index, total, elapsed_s } => {
+                pb::draw_event::Event::StrokeStarted(pb::StrokeStarted { index, total, elapsed_s })
+            }
+            Progress::StrokeFinished { index, total, elapsed_s } => {
+                pb::draw_event::Event::StrokeFinished(pb::StrokeFinished {
+                    index,
+                    total,
+                    elapsed_s,
+                })
+            }
+        };
+        let _ = self.0.send(Ok(pb::DrawEvent { event: Some(event) }));
+    }
+    fn closed(&self) -> bool {
+        self.0.is_closed()
+    }
+}
+
+impl Claim {
+    pub fn agent(&self) -> &Arc<Agent> {
+        &self.ticket.agent
+    }
+
+    /// Re-engages the arm (Reset): connects if needed and acknowledges a pending fault.
+    pub fn engage(&mut self, cycle_s: f64, deadline: Instant) -> Result<Joints, DriverError> {
+        self.arm.driver().engage(cycle_s, deadline)
+    }
+
+    /// Hands the arm to an executor thread that draws `traj` and ends the stream. If the
+    /// thread cannot start, the claim is dropped with it and the arm is free again.
+    pub fn start(self, traj: Trajectory, settings: ExecSettings, tx: EventTx, span: Span) {
+        self.agent().lock().cycle_s = Some(traj.dt_s);
+        let name = format!("draw-{}", self.ticket.job.id);
+        let spawned = std::thread::Builder::new()
+            .name(name)
+            .spawn(move || span.in_scope(|| self.run(&traj, settings, &tx)));
+        if let Err(e) = spawned {
+            warn!(error = %e, "could not start the executor thread");
+        }
+    }
+
+    fn run(mut self, traj: &Trajectory, settings: ExecSettings, tx: &EventTx) {
+        let t0 = Instant::now();
+        let agent = self.ticket.agent.clone();
+        let job = self.ticket.job.clone();
+        let [w, h] = agent.planner.canvas_mm();
+        let mut canvas = InkCanvas::new(w, h, agent.px_per_mm);
+        let sink = ChannelSink(tx);
+        let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            executor::execute(
+                self.arm.driver(),
+                &*agent.planner,
+                traj,
+                &job.stop,
+                &sink,
+                &mut |a, b| canvas.ink_segment(a, b),
+                settings,
+            )
+        }));
+        let exec = run.unwrap_or_else(|_| Execution {
+            outcome: Outcome::Failed {
+                code: "internal".into(),
+                message: "the executor panicked; the arm state is unknown".into(),
+                fault: true,
+            },
+            strokes_done: 0,
+            motion_s: 0.0,
+            wall_s: t0.elapsed().as_secs_f64(),
+            setpoints: 0,
+        });
+        let png = canvas.to_png();
+        let complete = exec.outcome == Outcome::Done;
+        {
+            let mut inner = agent.lock();
+            inner.drawings.retain(|d| d.job_id != job.id);
+            inner.drawings.push_back(StoredDrawing {
+                job_id: job.id.clone(),
+                png: Arc::new(png),
+                complete,
+            });
+            while inner.drawings.len() > agent.keep_drawings {
+                inner.drawings.pop_front();
+            }
+        }
+        let strokes_done = exec.strokes_done;
+        let event = match &exec.outcome {
+            Outcome::Done => {
+                info!(strokes_done, motion_s = exec.motion_s, wall_s = exec.wall_s, "drawing done");
+                pb::draw_event::Event::Done(pb::Done { duration_s: exec.motion_s, strokes_done })
+            }
+            Outcome::Aborted { reason } => {
+                info!(strokes_done, %reason, "drawing aborted");
+                pb::draw_event::Event::Aborted(pb::Aborted { reason: reason.clone(), strokes_done })
+            }
+            Outcome::Failed { code, message, fault } => {
+                warn!(strokes_done, %code, %message, "drawing failed");
+                if *fault {
+                    agent.set_fault(Some(format!("{code}: {message}")));
+                }
+                pb::draw_event::Event::Failed(pb::Failed {
+                    code: code.clone(),
+                    message: message.clone(),
+                    strokes_done,
+                })
+            }
+        };
+        // The arm is free before the client hears the end, so a follow-up call sees IDLE.
+        drop(self);
+        let _ = tx.send(Ok(pb::DrawEvent { event: Some(event) }));
+    }
+}

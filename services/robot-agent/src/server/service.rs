@@ -1,0 +1,204 @@
+//! The `painter.v1.RobotAgent` service: protobuf in, agent calls, protobuf and precise
+//! `Status`es out (codes decided in [`super::status`]).
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use painter_proto::v1 as pb;
+use painter_proto::v1::robot_agent_server::RobotAgent;
+use tokio::sync::mpsc;
+use tokio_stream::wrappers::UnboundedReceiverStream;
+use tonic::{Request, Response, Status};
+use tracing::{Instrument as _, info, info_span, warn};
+
+use super::agent::Agent;
+use super::status::AgentError;
+use super::validation::{DrawInput, validate_request};
+use crate::model::Trajectory;
+
+const VERSION: &str = env!("CARGO_PKG_VERSION");
+
+fn planned_event(t: &Trajectory) -> pb::DrawEvent {
+    pb::DrawEvent {
+        event: Some(pb::draw_event::Event::Planned(pb::Planned {
+            strokes_total: t.stroke_spans.len() as u32,
+            estimated_duration_s: t.duration_s,
+            lower_bound_s: t.lower_bound_s,
+            stop_and_go_s: t.stop_and_go_s,
+            samples: t.joints.len() as u32,
+            planning_ms: t.planning_ms,
+            ik_ms: t.ik_ms,
+        })),
+    }
+}
+
+/// The gRPC face of the agent.
+#[derive(Clone)]
+pub struct AgentService {
+    pub(super) agent: Arc<Agent>,
+}
+
+#[tonic::async_trait]
+impl RobotAgent for AgentService {
+    async fn info(
+        &self,
+        _req: Request<pb::InfoRequest>,
+    ) -> Result<Response<pb::InfoResponse>, Status> {
+        let a = &self.agent;
+        let p = &a.planner;
+        let l = p.limits();
+        let [w, h] = p.canvas_mm();
+        let (state, current_job_id, fault) = a.state();
+        Ok(Response::new(pb::InfoResponse {
+            robot_id: a.robot_id.clone(),
+            model: p.model_name().to_string(),
+            canvas_width_mm: w,
+            canvas_height_mm: h,
+            calibrated: p.calibrated(),
+            calibration_source: p.calibration_source(),
+            limits: Some(pb::JointLimits {
+                position_min_rad: l.position_min.to_vec(),
+                position_max_rad: l.position_max.to_vec(),
+                velocity_rad_s: l.velocity.to_vec(),
+                acceleration_rad_s2: l.acceleration.to_vec(),
+                tool_speed_mm_s: l.tool_speed_mm_s,
+            }),
+            driver: a.driver_kind.as_str().to_string(),
+            state: state as i32,
+            current_job_id,
+            version: VERSION.to_string(),
+            fault,
+        }))
+    }
+
+    type DrawStream = UnboundedReceiverStream<Result<pb::DrawEvent, Status>>;
+
+    async fn draw(
+        &self,
+        req: Request<pb::DrawRequest>,
+    ) -> Result<Response<Self::DrawStream>, Status> {
+        let req = req.into_inner();
+        let agent = &self.agent;
+        let DrawInput { strokes, home_mm: home, pen } =
+            validate_request(&req, agent.planner.canvas_mm())?;
+        let job_id = req.job_id.trim().to_string();
+        let span = info_span!("draw", job_id = %job_id);
+        let claim = agent.claim(&job_id, false).map_err(Status::from).inspect_err(|s| {
+            span.in_scope(|| info!(code = ?s.code(), message = s.message(), "draw refused"))
+        })?;
+        let planner = agent.planner.clone();
+        let n_strokes = strokes.len();
+        let planned = tokio::task::spawn_blocking({
+            let span = span.clone();
+            move || span.in_scope(|| planner.plan(&strokes, home, &pen))
+        })
+        .instrument(span.clone())
+        .await
+        .map_err(|e| AgentError::TaskFailed { what: "planning", error: e.to_string() })?;
+        let traj = match planned {
+            Ok(t) => t,
+            Err(e) => {
+                let error = e.to_string();
+                let status = Status::from(AgentError::Plan(e));
+                span.in_scope(|| info!(code = ?status.code(), %error, "plan refused"));
+                return Err(status);
+            }
+        };
+        span.in_scope(|| {
+            info!(
+                strokes = n_strokes,
+                samples = traj.joints.len(),
+                duration_s = traj.duration_s,
+                lower_bound_s = traj.lower_bound_s,
+                planning_ms = traj.planning_ms,
+                ik_ms = traj.ik_ms,
+                "planned"
+            )
+        });
+        let (tx, rx) = mpsc::unbounded_channel();
+        let _ = tx.send(Ok(planned_event(&traj)));
+        let mut settings = agent.settings;
+        if let Some(lift) = pen.lift_mm {
+            settings.lift_clearance_mm = lift;
+        }
+        claim.start(traj, settings, tx, span);
+        Ok(Response::new(UnboundedReceiverStream::new(rx)))
+    }
+
+    async fn abort(
+        &self,
+        req: Request<pb::AbortRequest>,
+    ) -> Result<Response<pb::AbortResponse>, Status> {
+        let req = req.into_inner();
+        let job = self.agent.lock().job.clone();
+        let Some(job) = job.filter(|j| req.job_id.is_empty() || req.job_id == j.id) else {
+            return Ok(Response::new(pb::AbortResponse { aborted: false }));
+        };
+        let reason = if req.reason.trim().is_empty() {
+            "aborted by the client".to_string()
+        } else {
+            req.reason
+        };
+        info!(job_id = %job.id, %reason, "abort requested");
+        job.stop.request(reason);
+        // Answer once the arm is at rest with the pen up, so the caller can rely on it.
+        let mut done = job.done.subscribe();
+        if tokio::time::timeout(Duration::from_secs(10), done.wait_for(|d| *d)).await.is_err() {
+            warn!(job_id = %job.id, "abort: the arm did not come to rest within 10 s");
+        }
+        Ok(Response::new(pb::AbortResponse { aborted: true }))
+    }
+
+    async fn get_drawing(
+        &self,
+        req: Request<pb::GetDrawingRequest>,
+    ) -> Result<Response<pb::GetDrawingResponse>, Status> {
+        let id = req.into_inner().job_id;
+        let inner = self.agent.lock();
+        if let Some(d) = inner.drawings.iter().rev().find(|d| d.job_id == id) {
+            return Ok(Response::new(pb::GetDrawingResponse {
+                job_id: d.job_id.clone(),
+                png: d.png.as_ref().clone(),
+                complete: d.complete,
+            }));
+        }
+        if inner.job.as_ref().is_some_and(|j| j.id == id) {
+            return Err(AgentError::StillDrawing(id).into());
+        }
+        Err(AgentError::NoDrawing { job: id, keep: self.agent.keep_drawings }.into())
+    }
+
+    async fn reset(
+        &self,
+        _req: Request<pb::ResetRequest>,
+    ) -> Result<Response<pb::ResetResponse>, Status> {
+        let agent = self.agent.clone();
+        let mut claim = agent.claim("", true)?;
+        let previous = agent.lock().fault.clone().unwrap_or_default();
+        let cycle_s = agent.lock().cycle_s.unwrap_or(0.002);
+        let (claim, engaged) = tokio::task::spawn_blocking(move || {
+            let engaged = claim.engage(cycle_s, Instant::now() + Duration::from_secs(2));
+            (claim, engaged)
+        })
+        .await
+        .map_err(|e| AgentError::TaskFailed { what: "reset", error: e.to_string() })?;
+        let result = match engaged {
+            Ok(_) => {
+                if !previous.is_empty() {
+                    info!(fault = %previous, "fault acknowledged, arm re-engaged");
+                }
+                agent.set_fault(None);
+                Ok(Response::new(pb::ResetResponse {
+                    state: pb::AgentState::Idle as i32,
+                    previous_fault: previous,
+                }))
+            }
+            Err(e) => {
+                agent.set_fault(Some(format!("{}: {e}", e.code())));
+                Err(AgentError::EngageFailed(e).into())
+            }
+        };
+        drop(claim);
+        result
+    }
+}

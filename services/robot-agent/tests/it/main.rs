@@ -1,0 +1,13 @@
+//! The robot-agent integration tests, one binary: the motion stack (kinematics, calibration,
+//! planning), controlled stops on the simulated arm, offline planning, the gRPC agent in this
+//! process and the real `robot-agent` binary.
+
+mod support;
+
+mod agent_binary;
+mod calibration;
+mod grpc;
+mod kinematics;
+mod motion;
+mod offline;
+mod sim_abort;
