@@ -96,7 +96,7 @@ struct Link {
 }
 
 impl Link {
-    fn start(cfg: &SimConfig, cycle_s: f64, q0: Joints) -> Link {
+    fn start(cfg: &SimConfig, cycle_s: f64, q0: Joints) -> Result<Link, DriverError> {
         let shared = Arc::new(Shared {
             state: Mutex::new(LinkState {
                 setpoints: VecDeque::with_capacity(cfg.lookahead),
@@ -115,9 +115,11 @@ impl Link {
             std::thread::Builder::new()
                 .name("sim-controller".into())
                 .spawn(move || controller(&shared, &cfg, cycle_s, q0))
-                .expect("spawning the sim controller thread")
+                .map_err(|e| {
+                    DriverError::Disconnected(format!("cannot start the sim controller: {e}"))
+                })?
         };
-        Link { shared, cycle_s, thread: Some(thread) }
+        Ok(Link { shared, cycle_s, thread: Some(thread) })
     }
 
     fn healthy(&self) -> bool {
@@ -299,7 +301,7 @@ impl Driver for SimDriver {
                 // A hung or faulted controller is "power-cycled": the arm stays where it was.
                 self.parked = old.shared.lock().actual;
             }
-            self.link = Some(Link::start(&self.cfg, cycle_s, self.parked));
+            self.link = Some(Link::start(&self.cfg, cycle_s, self.parked)?);
         }
         Ok(self.link()?.shared.lock().actual)
     }
