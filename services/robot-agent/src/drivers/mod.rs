@@ -35,10 +35,10 @@ impl DriverKind {
     pub fn description(self) -> &'static str {
         match self {
             DriverKind::Sim => {
-                "The simulated arm (default): follows set-points, checks limits, feeds back its joints."
+                "The simulated arm (default): follows set-points, checks limits, feeds back its joints"
             }
             DriverKind::Motorcortex => {
-                "The ARM-95's Motorcortex controller (not available in this build)."
+                "The ARM-95's Motorcortex controller (not available in this build)"
             }
         }
     }

@@ -30,8 +30,8 @@ impl RobotModel {
     /// One line for help texts.
     pub fn description(self) -> &'static str {
         match self {
-            RobotModel::Arm95 => "Applied Robotics ARM-95 (UR-type fit of the public URDF).",
-            RobotModel::Ur5e => "Universal Robots UR5e (official DH).",
+            RobotModel::Arm95 => "Applied Robotics ARM-95 (UR-type fit of the public URDF)",
+            RobotModel::Ur5e => "Universal Robots UR5e (official DH)",
         }
     }
 

@@ -289,3 +289,53 @@ impl Claim {
         let _ = tx.send(Ok(pb::DrawEvent { event: Some(event) }));
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::drivers::sim::{SimConfig, SimDriver};
+    use crate::motion::MotionConfig;
+
+    fn agent() -> Arc<Agent> {
+        let planner = Arc::new(MotionPlanner::new(&MotionConfig::default()).unwrap());
+        let driver = Box::new(SimDriver::new(SimConfig::default(), planner.home_joints()));
+        Arc::new(Agent::new(
+            "r1".into(),
+            DriverKind::Sim,
+            planner,
+            driver,
+            4,
+            ExecSettings::default(),
+            1.0,
+        ))
+    }
+
+    #[test]
+    fn a_claim_makes_the_agent_busy_and_dropping_it_frees_the_arm_before_the_job_ends() {
+        let a = agent();
+        let claim = a.claim("j1", false).unwrap();
+        assert_eq!(a.state().0, pb::AgentState::Busy);
+        assert_eq!(a.state().1, "j1");
+        match a.claim("j2", false) {
+            Err(AgentError::Busy { job }) => assert_eq!(job.as_deref(), Some("j1")),
+            other => panic!("expected busy, got {:?}", other.err()),
+        }
+        let mut done = claim.ticket.job.done.subscribe();
+        drop(claim);
+        assert!(*done.borrow_and_update(), "the job is marked done");
+        assert_eq!(a.state().0, pb::AgentState::Idle);
+        assert!(a.claim("j2", false).is_ok(), "the arm is free again");
+    }
+
+    #[test]
+    fn fault_refuses_drawing_but_not_reset_and_shutdown_refuses_both() {
+        let a = agent();
+        a.set_fault(Some("driver_timeout: silent".into()));
+        assert!(matches!(a.claim("j1", false), Err(AgentError::Faulted(_))));
+        assert!(a.arm.try_claim().is_some(), "a refused claim gives the arm back");
+        let reset = a.claim("", true).unwrap();
+        drop(reset);
+        a.lock().shutting_down = true;
+        assert!(matches!(a.claim("", true), Err(AgentError::ShuttingDown)));
+    }
+}
