@@ -8,38 +8,22 @@
 //! - `validation`: structural checks of a Draw request;
 //! - `status`: every refusal and its `Status` code, in one place;
 //! - `service`: the tonic service;
-//! - this module: building the agent and serving it.
+//! - `bootstrap`: building the agent from its configuration and serving it.
 
 mod agent;
 mod arm;
+mod bootstrap;
 mod config;
 mod service;
 mod status;
 mod validation;
 
+pub use bootstrap::{App, RunningAgent, serve, spawn};
 pub use config::{ServeConfig, SimOptions};
 pub use service::AgentService;
 
-use std::future::Future;
-use std::net::SocketAddr;
-use std::sync::Arc;
-use std::time::Duration;
-
-use painter_proto::v1 as pb;
-use painter_proto::v1::robot_agent_server::RobotAgentServer;
-use tokio::net::TcpListener;
-use tokio::sync::oneshot;
-use tonic::server::NamedService;
-use tonic::service::InterceptorLayer;
-use tonic::transport::server::TcpIncoming;
-use tonic_health::ServingStatus;
-use tracing::info;
-
-use crate::auth::BearerAuth;
-use crate::drivers::{self, DriverError, DriverKind, sim::SimConfig};
-use crate::executor::ExecSettings;
-use crate::motion::{MotionError, MotionPlanner};
-use agent::Agent;
+use crate::drivers::{DriverError, DriverKind};
+use crate::motion::MotionError;
 
 /// Why an agent cannot be built from its configuration.
 #[derive(Debug, thiserror::Error)]
@@ -69,186 +53,4 @@ pub enum ServeError {
     Transport(#[from] tonic::transport::Error),
     #[error("agent task panicked")]
     Task(#[from] tokio::task::JoinError),
-}
-
-/// A configured agent, ready to serve on a listener.
-pub struct App {
-    agent: Arc<Agent>,
-    auth: BearerAuth,
-    addr: SocketAddr,
-}
-
-impl std::fmt::Debug for App {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("App")
-            .field("robot_id", &self.agent.robot_id)
-            .field("addr", &self.addr)
-            .finish()
-    }
-}
-
-fn default_robot_id(port: u16) -> String {
-    let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
-        .or_else(|_| std::fs::read_to_string("/etc/hostname"))
-        .ok()
-        .map(|h| h.trim().to_string())
-        .filter(|h| !h.is_empty())
-        .or_else(|| std::env::var("HOSTNAME").ok().filter(|h| !h.is_empty()));
-    match host {
-        Some(h) => format!("{h}-{port}"),
-        None => format!("robot-{}", &uuid::Uuid::new_v4().simple().to_string()[..8]),
-    }
-}
-
-impl App {
-    /// Loads the motion planner and connects the driver; fails with the reason when either
-    /// cannot work (bad calibration, a driver this build lacks).
-    pub fn build(cfg: &ServeConfig, addr: SocketAddr) -> Result<App, BuildError> {
-        let planner = Arc::new(MotionPlanner::new(&cfg.motion).map_err(BuildError::Motion)?);
-        if !(cfg.sim.speed.is_finite() && cfg.sim.speed > 0.0) {
-            return Err(BuildError::SimSpeed(cfg.sim.speed));
-        }
-        let sim = SimConfig {
-            speed: cfg.sim.speed,
-            limits: *planner.limits(),
-            fail_after_s: cfg.sim.fail_after_s,
-            fail_after_cycles: cfg.sim.fail_after_cycles,
-            joint_fault_after_s: cfg.sim.joint_fault_after_s,
-            ..SimConfig::default()
-        };
-        let driver = drivers::create(cfg.driver, sim, planner.home_joints())
-            .map_err(|source| BuildError::Driver { kind: cfg.driver, source })?;
-        let robot_id = cfg
-            .robot_id
-            .clone()
-            .filter(|s| !s.trim().is_empty())
-            .unwrap_or_else(|| default_robot_id(addr.port()));
-        let lift_mm = planner.board().lift_mm;
-        let settings = ExecSettings {
-            watchdog: cfg.watchdog,
-            lift_clearance_mm: lift_mm,
-            ..ExecSettings::default()
-        };
-        let agent = Arc::new(Agent::new(
-            robot_id,
-            cfg.driver,
-            planner,
-            driver,
-            cfg.keep_drawings,
-            settings,
-            cfg.px_per_mm,
-        ));
-        Ok(App { agent, auth: BearerAuth::new(cfg.token.as_deref()), addr })
-    }
-
-    pub fn robot_id(&self) -> &str {
-        &self.agent.robot_id
-    }
-
-    /// Serves until `shutdown` resolves; then stops any drawing (controlled) before draining.
-    pub async fn run(
-        self,
-        listener: TcpListener,
-        shutdown: impl Future<Output = ()> + Send + 'static,
-    ) -> Result<(), ServeError> {
-        let (reporter, health_service) = tonic_health::server::health_reporter();
-        let agent_name = <RobotAgentServer<AgentService> as NamedService>::NAME;
-        let mut healthy = self.agent.health.subscribe();
-        tokio::spawn(async move {
-            loop {
-                let status = if *healthy.borrow_and_update() {
-                    ServingStatus::Serving
-                } else {
-                    ServingStatus::NotServing
-                };
-                reporter.set_service_status("", status).await;
-                reporter.set_service_status(agent_name, status).await;
-                if healthy.changed().await.is_err() {
-                    break;
-                }
-            }
-        });
-        let reflection = tonic_reflection::server::Builder::configure()
-            .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
-            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-            .build_v1()?;
-        // Older grpcurl and IDE plugins still ask the v1alpha service.
-        let reflection_alpha = tonic_reflection::server::Builder::configure()
-            .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
-            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-            .build_v1alpha()?;
-        let agent = self.agent.clone();
-        info!(
-            robot_id = %agent.robot_id,
-            addr = %self.addr,
-            driver = %agent.driver_kind,
-            model = %agent.planner.model_name(),
-            auth = self.auth.enabled(),
-            "robot agent serving"
-        );
-        let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
-        tonic::transport::Server::builder()
-            // Detects a client whose host vanished without closing the connection.
-            .http2_keepalive_interval(Some(Duration::from_secs(2)))
-            .http2_keepalive_timeout(Some(Duration::from_secs(5)))
-            .layer(InterceptorLayer::new(self.auth.clone()))
-            .add_service(health_service)
-            .add_service(reflection)
-            .add_service(reflection_alpha)
-            .add_service(RobotAgentServer::new(AgentService { agent: agent.clone() }))
-            .serve_with_incoming_shutdown(incoming, async move {
-                shutdown.await;
-                agent.shutdown().await;
-            })
-            .await?;
-        info!("robot agent stopped");
-        Ok(())
-    }
-}
-
-/// Builds and serves the agent on `listener` until `shutdown` resolves.
-pub async fn serve(
-    cfg: ServeConfig,
-    listener: TcpListener,
-    shutdown: impl Future<Output = ()> + Send + 'static,
-) -> Result<(), ServeError> {
-    let addr = listener.local_addr().map_err(ServeError::Bind)?;
-    App::build(&cfg, addr)?.run(listener, shutdown).await
-}
-
-/// An agent running in this process (tests, tools).
-#[derive(Debug)]
-pub struct RunningAgent {
-    pub addr: SocketAddr,
-    pub robot_id: String,
-    stop: Option<oneshot::Sender<()>>,
-    task: tokio::task::JoinHandle<Result<(), ServeError>>,
-}
-
-impl RunningAgent {
-    /// `http://127.0.0.1:PORT`, what a tonic client connects to.
-    pub fn url(&self) -> String {
-        format!("http://{}", self.addr)
-    }
-
-    /// Graceful shutdown (stops any drawing first) and waits for the server to end.
-    pub async fn shutdown(mut self) -> Result<(), ServeError> {
-        if let Some(s) = self.stop.take() {
-            let _ = s.send(());
-        }
-        (&mut self.task).await?
-    }
-}
-
-/// Starts an agent on 127.0.0.1 with an OS-chosen port.
-pub async fn spawn(cfg: ServeConfig) -> Result<RunningAgent, ServeError> {
-    let listener = TcpListener::bind("127.0.0.1:0").await.map_err(ServeError::Bind)?;
-    let addr = listener.local_addr().map_err(ServeError::Bind)?;
-    let app = App::build(&cfg, addr)?;
-    let robot_id = app.robot_id().to_string();
-    let (stop, stopped) = oneshot::channel::<()>();
-    let task = tokio::spawn(app.run(listener, async move {
-        let _ = stopped.await;
-    }));
-    Ok(RunningAgent { addr, robot_id, stop: Some(stop), task })
 }
