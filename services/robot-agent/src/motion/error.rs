@@ -93,10 +93,25 @@ pub enum MotionError {
         "blend: stroke {stroke} point {point}: {rule} (radius {radius_mm:.4} mm, limit {limit_mm:.4} mm)"
     )]
     BlendOverlap { stroke: usize, point: usize, rule: String, radius_mm: f64, limit_mm: f64 },
-    #[error("calibration: {0}")]
-    Calibration(String),
+    /// The board's calibration cannot be used (file, fit or shape).
+    #[error("calibration: {}", .0.to_string().trim_start_matches("calibration: "))]
+    Calibration(CalibrationError),
+    /// The board loads but the arm cannot draw at its centre with safe margins.
+    #[error(
+        "calibration: the {arm} cannot hold the pen along the board normal at the canvas centre with safe margins \
+         (unreachable, near a singularity or a joint limit); move the board into the robot's workspace"
+    )]
+    BoardOutOfReach { arm: &'static str },
     #[error("motion config: {0}")]
     Config(#[from] InvalidSetting),
+}
+
+// Not `#[from]`: that would also make it the error's source, and error chains would print the
+// calibration problem twice.
+impl From<CalibrationError> for MotionError {
+    fn from(e: CalibrationError) -> Self {
+        MotionError::Calibration(e)
+    }
 }
 
 fn locate(stroke: Option<usize>, point: Option<usize>) -> String {
@@ -123,14 +138,10 @@ impl MotionError {
             | MotionError::VelocityLimit { stroke, .. }
             | MotionError::Singularity { stroke, .. }
             | MotionError::BlendOverlap { stroke, .. } => Some(*stroke),
-            MotionError::Calibration(_) | MotionError::Config(_) => None,
+            MotionError::Calibration(_)
+            | MotionError::BoardOutOfReach { .. }
+            | MotionError::Config(_) => None,
         }
-    }
-}
-
-impl From<CalibrationError> for MotionError {
-    fn from(e: CalibrationError) -> Self {
-        MotionError::Calibration(e.to_string().trim_start_matches("calibration: ").to_string())
     }
 }
 
@@ -270,11 +281,12 @@ mod tests {
     }
 
     #[test]
-    fn calibration_errors_lose_their_prefix_once() {
+    fn calibration_errors_say_calibration_once() {
         let e: MotionError = CalibrationError::Invalid("corners coincide".into()).into();
-        assert!(matches!(&e, MotionError::Calibration(m) if !m.starts_with("calibration: ")));
-        assert!(e.to_string().starts_with("calibration: "), "{e}");
+        assert_eq!(e.to_string(), "calibration: corners coincide");
         assert_eq!(e.stroke(), None);
+        let e = MotionError::BoardOutOfReach { arm: "arm95" };
+        assert!(e.to_string().starts_with("calibration: the arm95 cannot hold the pen"), "{e}");
     }
 
     #[test]

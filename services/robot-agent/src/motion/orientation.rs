@@ -118,11 +118,7 @@ pub(super) fn choose(
         unreachable!("36 rotations × 8 branches were ranked")
     };
     if count == 0 {
-        return Err(MotionError::Calibration(format!(
-            "the {} cannot hold the pen along the board normal at the canvas centre with safe margins \
-             (unreachable, near a singularity or a joint limit); move the board into the robot's workspace",
-            arm.name
-        )));
+        return Err(MotionError::BoardOutOfReach { arm: arm.name });
     }
     if count < probes.len() {
         tracing::warn!(
@@ -180,6 +176,6 @@ mod tests {
         }
         let board = Board::fit(&far, Vector3::new(0.0, 0.0, arm.dh.d1)).unwrap();
         let e = choose(&arm, &board, &arm.limits, SafetyThresholds::default()).unwrap_err();
-        assert!(matches!(e, MotionError::Calibration(_)), "{e}");
+        assert!(matches!(e, MotionError::BoardOutOfReach { arm: "arm95" }), "{e}");
     }
 }

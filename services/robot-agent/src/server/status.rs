@@ -48,9 +48,9 @@ impl From<AgentError> for Status {
             }
             AgentError::ShuttingDown | AgentError::EngageFailed(_) => Status::unavailable(msg),
             AgentError::Plan(p) => match p {
-                MotionError::Calibration(_) | MotionError::Config(_) => {
-                    Status::failed_precondition(msg)
-                }
+                MotionError::Calibration(_)
+                | MotionError::BoardOutOfReach { .. }
+                | MotionError::Config(_) => Status::failed_precondition(msg),
                 p if p.is_invalid_input() => Status::invalid_argument(msg),
                 _ => Status::out_of_range(msg),
             },
@@ -63,6 +63,7 @@ impl From<AgentError> for Status {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::calibration::CalibrationError;
     use crate::model::Phase;
 
     fn motion_status(e: &MotionError) -> Status {
@@ -95,7 +96,8 @@ mod tests {
         let bad = MotionError::InvalidPlan { stroke: Some(0), point: None, reason: "empty".into() };
         assert_eq!(motion_status(&bad).code(), tonic::Code::InvalidArgument);
         assert_eq!(
-            motion_status(&MotionError::Calibration("off plane".into())).code(),
+            motion_status(&MotionError::Calibration(CalibrationError::Invalid("off plane".into())))
+                .code(),
             tonic::Code::FailedPrecondition
         );
     }
