@@ -5,7 +5,7 @@
 //! - `config`: the settings, per-drawing pen overrides and the built-in board;
 //! - `orientation`: the fixed tool orientation and IK branch every drawing runs on;
 //! - `input`: range checks of a plan before planning;
-//! - `planning`: the path, its timing and sampling ([`MotionPlanner::plan`]);
+//! - `planning`: the path (`planning::path`), its timing and sampling ([`MotionPlanner::plan`]);
 //! - `lifts`: exact pen lifts for the executor's controlled stops;
 //! - `error`: [`MotionError`] and the conversions into it.
 //!
