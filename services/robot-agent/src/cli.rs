@@ -12,7 +12,7 @@ use std::path::PathBuf;
 use crate::drivers::DriverKind;
 use crate::motion::{InvalidSetting, MotionConfig, RobotModel};
 use crate::offline::PlanJob;
-use crate::server::{ServeConfig, SimOptions};
+use crate::server::{PlanLimits, ServeConfig, SimOptions};
 
 /// Flag names follow the [`MotionConfig`] fields; this names the flag of a refused setting.
 fn flag_message(e: &InvalidSetting) -> String {
@@ -150,9 +150,16 @@ pub struct ServeArgs {
     /// seconds of simulated motion.
     #[arg(long, env = "AGENT_SIM_JOINT_FAULT_AFTER_S", value_parser = positive)]
     pub sim_joint_fault_after_s: Option<f64>,
-    /// Bearer token required on every call (`authorization: Bearer <token>`).
+    /// Bearer token required on every call (`authorization: Bearer <token>`). Required when
+    /// listening on a non-loopback address; prefer the environment to the command line, where
+    /// other users can read it.
     #[arg(long, env = "AGENT_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
+    /// Serve a non-loopback address without a token (a warning is logged every minute).
+    #[arg(long, env = "AGENT_INSECURE_NO_TOKEN")]
+    pub insecure_no_token: bool,
+    #[command(flatten)]
+    pub limits: LimitArgs,
     /// Robot id reported by Info [default: <hostname>-<port>].
     #[arg(long, env = "AGENT_ROBOT_ID")]
     pub robot_id: Option<String>,
@@ -162,6 +169,47 @@ pub struct ServeArgs {
     /// Arm watchdog: no feedback for this long while moving stops the job (ms).
     #[arg(long, env = "AGENT_WATCHDOG_MS", default_value_t = 150)]
     pub watchdog_ms: u64,
+}
+
+/// Bounds of one Draw; defaults are [`PlanLimits`]'s.
+#[derive(Debug, Clone, Args)]
+pub struct LimitArgs {
+    /// Most strokes in one plan.
+    #[arg(long, env = "AGENT_MAX_STROKES", default_value_t = PlanLimits::default().max_strokes)]
+    pub max_strokes: usize,
+    /// Most points in one stroke.
+    #[arg(long, env = "AGENT_MAX_POINTS_PER_STROKE", default_value_t = PlanLimits::default().max_points_per_stroke)]
+    pub max_points_per_stroke: usize,
+    /// Most points in one plan, over all strokes.
+    #[arg(long, env = "AGENT_MAX_POINTS", default_value_t = PlanLimits::default().max_points)]
+    pub max_points: usize,
+    /// Longest drawing accepted (s).
+    #[arg(long, env = "AGENT_MAX_DRAWING_S", default_value_t = PlanLimits::default().max_duration_s, value_parser = positive)]
+    pub max_drawing_s: f64,
+    /// Most controller samples of one trajectory.
+    #[arg(long, env = "AGENT_MAX_SAMPLES", default_value_t = PlanLimits::default().max_samples)]
+    pub max_samples: usize,
+}
+
+impl LimitArgs {
+    pub fn to_limits(&self) -> Result<PlanLimits, String> {
+        let limits = PlanLimits {
+            max_strokes: self.max_strokes,
+            max_points_per_stroke: self.max_points_per_stroke,
+            max_points: self.max_points,
+            max_duration_s: self.max_drawing_s,
+            max_samples: self.max_samples,
+        };
+        limits.validate().map_err(|name| {
+            let flag = if name == "max_duration_s" {
+                "max-drawing-s".to_string()
+            } else {
+                name.replace('_', "-")
+            };
+            format!("--{flag} must be a positive number")
+        })?;
+        Ok(limits)
+    }
 }
 
 impl ServeArgs {
@@ -179,6 +227,8 @@ impl ServeArgs {
                 joint_fault_after_s: self.sim_joint_fault_after_s,
             },
             token: self.token.clone(),
+            insecure_no_token: self.insecure_no_token,
+            limits: self.limits.to_limits()?,
             keep_drawings: self.keep_drawings,
             watchdog: Duration::from_millis(self.watchdog_ms.max(1)),
             ..ServeConfig::new(motion)
@@ -323,6 +373,38 @@ mod tests {
         assert_eq!(cfg.sim, SimOptions::default());
         assert_eq!(cfg.keep_drawings, ServeConfig::default().keep_drawings);
         assert_eq!(cfg.watchdog, ServeConfig::default().watchdog);
+        assert_eq!(cfg.limits, PlanLimits::default());
+        assert!(!cfg.insecure_no_token);
+    }
+
+    #[test]
+    fn limit_flags_parse_and_zero_is_refused() {
+        let cfg = serve_config_from_args([
+            "--max-strokes",
+            "10",
+            "--max-points-per-stroke",
+            "20",
+            "--max-points",
+            "30",
+            "--max-drawing-s",
+            "60",
+            "--max-samples",
+            "1000",
+            "--insecure-no-token",
+        ])
+        .unwrap();
+        let want = PlanLimits {
+            max_strokes: 10,
+            max_points_per_stroke: 20,
+            max_points: 30,
+            max_duration_s: 60.0,
+            max_samples: 1000,
+        };
+        assert_eq!(cfg.limits, want);
+        assert!(cfg.insecure_no_token);
+        let e = serve_config_from_args(["--max-points", "0"]).unwrap_err();
+        assert_eq!(e, "--max-points must be a positive number");
+        assert!(serve_config_from_args(["--max-drawing-s", "0"]).is_err());
     }
 
     #[test]

@@ -104,6 +104,12 @@ pub enum MotionError {
     BoardOutOfReach { arm: &'static str },
     #[error("motion config: {0}")]
     Config(#[from] InvalidSetting),
+    /// The timed drawing exceeds a bound of the planning budget.
+    #[error("plan too long: the drawing's {quantity} would be {value:.0}, limit {limit:.0}")]
+    TooLong { quantity: &'static str, value: f64, limit: f64 },
+    /// The caller gave up; planning stopped early.
+    #[error("planning cancelled")]
+    Cancelled,
 }
 
 // Not `#[from]`: that would also make it the error's source, and error chains would print the
@@ -140,7 +146,9 @@ impl MotionError {
             | MotionError::BlendOverlap { stroke, .. } => Some(*stroke),
             MotionError::Calibration(_)
             | MotionError::BoardOutOfReach { .. }
-            | MotionError::Config(_) => None,
+            | MotionError::Config(_)
+            | MotionError::TooLong { .. }
+            | MotionError::Cancelled => None,
         }
     }
 }

@@ -5,6 +5,7 @@
 //! - `config`: the settings, per-drawing pen overrides and the built-in board;
 //! - `orientation`: the fixed tool orientation and IK branch every drawing runs on;
 //! - `input`: range checks of a plan before planning;
+//! - `budget`: duration and sample bounds of one plan call, and its cancellation;
 //! - `planning`: the path (`planning::path`), its timing and sampling ([`MotionPlanner::plan`]);
 //! - `lifts`: exact pen lifts for the executor's controlled stops;
 //! - `error`: [`MotionError`] and the conversions into it.
@@ -15,6 +16,7 @@
 //! `Singularity { kind: BranchSwitch }`. A trajectory starts and ends at rest above the plan's
 //! `home_mm` (its first row is that pose).
 
+mod budget;
 mod config;
 mod error;
 mod input;
@@ -22,6 +24,7 @@ mod lifts;
 mod orientation;
 mod planning;
 
+pub use budget::PlanBudget;
 pub use config::{InvalidSetting, MotionConfig, PenOverrides, RobotModel, default_board};
 pub use error::{MotionError, SingularityKind};
 pub use lifts::LiftError;

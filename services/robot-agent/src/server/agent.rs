@@ -4,6 +4,7 @@
 //! interleave motion. The drawing runs on a dedicated executor thread that owns the claim.
 
 use std::collections::VecDeque;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
@@ -13,7 +14,9 @@ use tonic::Status;
 use tracing::{Span, info, warn};
 
 use super::arm::{Arm, ArmClaim};
+use super::config::PlanLimits;
 use super::status::AgentError;
+use super::validation::PlanBounds;
 use crate::drivers::{DriverError, DriverKind};
 use crate::executor::{self, ExecSettings, Execution, Outcome, Progress, ProgressSink, StopSignal};
 use crate::model::{Joints, Trajectory};
@@ -46,6 +49,70 @@ pub(super) struct Inner {
     pub cycle_s: Option<f64>,
 }
 
+/// How the planner runs of an agent ended, as counted so far.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct PlanningStats {
+    /// Planners still running (each holds the arm).
+    pub running: u64,
+    pub completed: u64,
+    /// Refused by the planner (unreachable, too long, …).
+    pub refused: u64,
+    /// Stopped early: the caller went away or the job was aborted.
+    pub cancelled: u64,
+}
+
+#[derive(Debug, Default)]
+pub(super) struct PlanningCounters {
+    running: AtomicU64,
+    completed: AtomicU64,
+    refused: AtomicU64,
+    cancelled: AtomicU64,
+}
+
+/// One planner run; counted as running until it is finished with an outcome.
+pub(super) struct PlannerRun<'a>(&'a PlanningCounters);
+
+#[derive(Debug, Clone, Copy)]
+pub(super) enum PlanEnd {
+    Completed,
+    Refused,
+    Cancelled,
+}
+
+impl PlanningCounters {
+    pub fn start(&self) -> PlannerRun<'_> {
+        self.running.fetch_add(1, Ordering::SeqCst);
+        PlannerRun(self)
+    }
+
+    pub fn snapshot(&self) -> PlanningStats {
+        PlanningStats {
+            running: self.running.load(Ordering::SeqCst),
+            completed: self.completed.load(Ordering::SeqCst),
+            refused: self.refused.load(Ordering::SeqCst),
+            cancelled: self.cancelled.load(Ordering::SeqCst),
+        }
+    }
+}
+
+impl PlannerRun<'_> {
+    pub fn finish(self, end: PlanEnd) {
+        let c = match end {
+            PlanEnd::Completed => &self.0.completed,
+            PlanEnd::Refused => &self.0.refused,
+            PlanEnd::Cancelled => &self.0.cancelled,
+        };
+        c.fetch_add(1, Ordering::SeqCst);
+        // Drop does the `running` decrement, also for a run that panicked.
+    }
+}
+
+impl Drop for PlannerRun<'_> {
+    fn drop(&mut self) {
+        self.0.running.fetch_sub(1, Ordering::SeqCst);
+    }
+}
+
 pub(super) struct Agent {
     pub robot_id: String,
     pub driver_kind: DriverKind,
@@ -56,6 +123,8 @@ pub(super) struct Agent {
     pub keep_drawings: usize,
     pub settings: ExecSettings,
     pub px_per_mm: f64,
+    pub limits: PlanLimits,
+    pub planning: PlanningCounters,
 }
 
 /// The arm, held by one job. Dropping it returns the driver first and then ends the job, so
@@ -105,6 +174,19 @@ impl Agent {
             keep_drawings: keep_drawings.max(1),
             settings,
             px_per_mm,
+            limits: PlanLimits::default(),
+            planning: PlanningCounters::default(),
+        }
+    }
+
+    /// What a Draw is checked against before it claims the arm.
+    pub fn plan_bounds(&self) -> PlanBounds {
+        PlanBounds {
+            canvas_mm: self.planner.canvas_mm(),
+            speed_cap_mm_s: self.planner.limits().tool_speed_mm_s,
+            lift_mm: self.planner.board().lift_mm,
+            dt_s: self.planner.dt_s(),
+            limits: self.limits,
         }
     }
 
@@ -199,6 +281,10 @@ impl ProgressSink for ChannelSink<'_> {
 impl Claim {
     pub fn agent(&self) -> &Arc<Agent> {
         &self.ticket.agent
+    }
+
+    pub fn job(&self) -> &Arc<ActiveJob> {
+        &self.ticket.job
     }
 
     /// Re-engages the arm (Reset): connects if needed and acknowledges a pending fault.

@@ -14,9 +14,9 @@ use tonic::server::NamedService;
 use tonic::service::InterceptorLayer;
 use tonic::transport::server::TcpIncoming;
 use tonic_health::ServingStatus;
-use tracing::info;
+use tracing::{info, warn};
 
-use super::agent::Agent;
+use super::agent::{Agent, PlanningStats};
 use super::service::AgentService;
 use super::{BuildError, ServeConfig, ServeError};
 use crate::auth::BearerAuth;
@@ -29,7 +29,12 @@ pub struct App {
     agent: Arc<Agent>,
     auth: BearerAuth,
     addr: SocketAddr,
+    /// Serving a network without a token (explicitly allowed); warned about every minute.
+    open: bool,
 }
+
+/// How often an agent serving a network without a token says so.
+const OPEN_WARNING_EVERY: Duration = Duration::from_secs(60);
 
 impl std::fmt::Debug for App {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -57,6 +62,13 @@ impl App {
     /// Loads the motion planner and connects the driver; fails with the reason when either
     /// cannot work (bad calibration, a driver this build lacks).
     pub fn build(cfg: &ServeConfig, addr: SocketAddr) -> Result<App, BuildError> {
+        let auth = BearerAuth::new(cfg.token.as_deref());
+        // Loopback is reachable only from this host; any other address from a network.
+        let insecure = !auth.enabled() && !addr.ip().is_loopback();
+        if insecure && !cfg.insecure_no_token {
+            return Err(BuildError::NoToken { addr });
+        }
+        cfg.limits.validate().map_err(BuildError::Limits)?;
         let planner = Arc::new(MotionPlanner::new(&cfg.motion).map_err(BuildError::Motion)?);
         if !(cfg.sim.speed.is_finite() && cfg.sim.speed > 0.0) {
             return Err(BuildError::SimSpeed(cfg.sim.speed));
@@ -82,7 +94,7 @@ impl App {
             lift_clearance_mm: lift_mm,
             ..ExecSettings::default()
         };
-        let agent = Arc::new(Agent::new(
+        let mut agent = Agent::new(
             robot_id,
             cfg.driver,
             planner,
@@ -90,8 +102,9 @@ impl App {
             cfg.keep_drawings,
             settings,
             cfg.px_per_mm,
-        ));
-        Ok(App { agent, auth: BearerAuth::new(cfg.token.as_deref()), addr })
+        );
+        agent.limits = cfg.limits;
+        Ok(App { agent: Arc::new(agent), auth, addr, open: insecure })
     }
 
     pub fn robot_id(&self) -> &str {
@@ -131,6 +144,20 @@ impl App {
             .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
             .build_v1alpha()?;
         let agent = self.agent.clone();
+        let warner = self.open.then(|| {
+            let addr = self.addr;
+            tokio::spawn(async move {
+                let mut every = tokio::time::interval(OPEN_WARNING_EVERY);
+                loop {
+                    every.tick().await;
+                    warn!(
+                        %addr,
+                        "serving without a token (--insecure-no-token): anyone who can reach \
+                         this address can drive the arm; set AGENT_TOKEN"
+                    );
+                }
+            })
+        });
         info!(
             robot_id = %agent.robot_id,
             addr = %self.addr,
@@ -140,7 +167,7 @@ impl App {
             "robot agent serving"
         );
         let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
-        tonic::transport::Server::builder()
+        let served = tonic::transport::Server::builder()
             // Detects a client whose host vanished without closing the connection.
             .http2_keepalive_interval(Some(Duration::from_secs(2)))
             .http2_keepalive_timeout(Some(Duration::from_secs(5)))
@@ -153,7 +180,11 @@ impl App {
                 shutdown.await;
                 agent.shutdown().await;
             })
-            .await?;
+            .await;
+        if let Some(w) = warner {
+            w.abort();
+        }
+        served?;
         info!("robot agent stopped");
         Ok(())
     }
@@ -170,15 +201,29 @@ pub async fn serve(
 }
 
 /// An agent running in this process (tests, tools).
-#[derive(Debug)]
 pub struct RunningAgent {
     pub addr: SocketAddr,
     pub robot_id: String,
+    agent: Arc<Agent>,
     stop: Option<oneshot::Sender<()>>,
     task: tokio::task::JoinHandle<Result<(), ServeError>>,
 }
 
+impl std::fmt::Debug for RunningAgent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RunningAgent")
+            .field("addr", &self.addr)
+            .field("robot_id", &self.robot_id)
+            .finish_non_exhaustive()
+    }
+}
+
 impl RunningAgent {
+    /// How this agent's planner runs ended so far.
+    pub fn planning_stats(&self) -> PlanningStats {
+        self.agent.planning.snapshot()
+    }
+
     /// `http://127.0.0.1:PORT`, what a tonic client connects to.
     pub fn url(&self) -> String {
         format!("http://{}", self.addr)
@@ -199,9 +244,10 @@ pub async fn spawn(cfg: ServeConfig) -> Result<RunningAgent, ServeError> {
     let addr = listener.local_addr().map_err(ServeError::Bind)?;
     let app = App::build(&cfg, addr)?;
     let robot_id = app.robot_id().to_string();
+    let agent = app.agent.clone();
     let (stop, stopped) = oneshot::channel::<()>();
     let task = tokio::spawn(app.run(listener, async move {
         let _ = stopped.await;
     }));
-    Ok(RunningAgent { addr, robot_id, stop: Some(stop), task })
+    Ok(RunningAgent { addr, robot_id, agent, stop: Some(stop), task })
 }

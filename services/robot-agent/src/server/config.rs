@@ -1,5 +1,6 @@
-//! Configuration of a served agent: identity, driver, motion, the simulated arm's knobs, auth
-//! and retention. Plain data; the command line builds it from flags.
+//! Configuration of a served agent: identity, driver, motion, the simulated arm's knobs, auth,
+//! the bounds of what one Draw may ask for, and retention. Plain data; the command line builds
+//! it from flags.
 
 use std::time::Duration;
 
@@ -14,14 +15,66 @@ pub struct ServeConfig {
     pub driver: DriverKind,
     pub motion: MotionConfig,
     pub sim: SimOptions,
-    /// Bearer token required on every call; `None` disables auth.
+    /// Bearer token required on every call; `None` disables auth, which is refused on a
+    /// non-loopback address unless `insecure_no_token` is set.
     pub token: Option<String>,
+    /// Serve without a token on a non-loopback address (warned about every minute).
+    pub insecure_no_token: bool,
+    /// What one Draw may ask for.
+    pub limits: PlanLimits,
     /// How many finished drawings GetDrawing can return (oldest dropped first).
     pub keep_drawings: usize,
     /// No feedback from the arm for this long while moving: stop and FAULT.
     pub watchdog: Duration,
     /// Resolution of the rendered drawing.
     pub px_per_mm: f64,
+}
+
+/// Bounds of one Draw, checked before any planning work (counts) or before any sampling
+/// (duration, samples). A portrait is 25–300 strokes, at most ~20k points and minutes of
+/// drawing; the defaults leave a wide margin above that and none for a plan meant to tie the
+/// arm up for hours.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanLimits {
+    pub max_strokes: usize,
+    pub max_points_per_stroke: usize,
+    /// Points over all strokes.
+    pub max_points: usize,
+    /// Longest drawing (s), estimated from the path length first and then as timed.
+    pub max_duration_s: f64,
+    /// Most controller samples of one trajectory.
+    pub max_samples: usize,
+}
+
+impl Default for PlanLimits {
+    fn default() -> Self {
+        PlanLimits {
+            max_strokes: 2_000,
+            max_points_per_stroke: 10_000,
+            max_points: 50_000,
+            max_duration_s: 1_800.0,
+            max_samples: 1_000_000,
+        }
+    }
+}
+
+impl PlanLimits {
+    /// Every limit must be positive; returns the name of the first that is not.
+    pub fn validate(&self) -> Result<(), &'static str> {
+        let counts = [
+            ("max_strokes", self.max_strokes),
+            ("max_points_per_stroke", self.max_points_per_stroke),
+            ("max_points", self.max_points),
+            ("max_samples", self.max_samples),
+        ];
+        if let Some((name, _)) = counts.iter().find(|(_, v)| *v == 0) {
+            return Err(name);
+        }
+        if !(self.max_duration_s.is_finite() && self.max_duration_s > 0.0) {
+            return Err("max_duration_s");
+        }
+        Ok(())
+    }
 }
 
 /// The simulated arm's knobs (tests and demos).
@@ -53,6 +106,8 @@ impl ServeConfig {
             motion,
             sim: SimOptions::default(),
             token: None,
+            insecure_no_token: false,
+            limits: PlanLimits::default(),
             keep_drawings: 16,
             watchdog: Duration::from_millis(150),
             px_per_mm: 4.0,

@@ -5,7 +5,8 @@
 //! - `config`: what a served agent is configured with;
 //! - `arm`: ownership of the driver (a claim holds it, dropping the claim gives it back);
 //! - `agent`: jobs, faults and finished drawings around the arm, and the executor thread;
-//! - `validation`: structural checks of a Draw request;
+//! - `validation`: bounds and structure of every client input (plan sizes, duration estimate,
+//!   job ids, free text);
 //! - `status`: every refusal and its `Status` code, in one place;
 //! - `service`: the tonic service;
 //! - `bootstrap`: building the agent from its configuration and serving it.
@@ -18,8 +19,9 @@ mod service;
 mod status;
 mod validation;
 
+pub use agent::PlanningStats;
 pub use bootstrap::{App, RunningAgent, serve, spawn};
-pub use config::{ServeConfig, SimOptions};
+pub use config::{PlanLimits, ServeConfig, SimOptions};
 pub use service::AgentService;
 
 use crate::drivers::{DriverError, DriverKind};
@@ -32,6 +34,13 @@ pub enum BuildError {
     Motion(#[source] MotionError),
     #[error("the simulated arm's speed must be a positive number, got {0}")]
     SimSpeed(f64),
+    #[error("plan limit {0} must be a positive number")]
+    Limits(&'static str),
+    #[error(
+        "refusing to serve on {addr} without a token: anyone on that network could drive the arm. \
+         Set AGENT_TOKEN (or --token), listen on a loopback address, or pass --insecure-no-token"
+    )]
+    NoToken { addr: std::net::SocketAddr },
     #[error("starting the {kind} driver")]
     Driver {
         kind: DriverKind,

@@ -8,13 +8,15 @@ use painter_proto::v1 as pb;
 use painter_proto::v1::robot_agent_server::RobotAgent;
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::UnboundedReceiverStream;
+use tokio_util::sync::CancellationToken;
 use tonic::{Request, Response, Status};
 use tracing::{Instrument as _, info, info_span, warn};
 
-use super::agent::Agent;
+use super::agent::{Agent, PlanEnd};
 use super::status::AgentError;
-use super::validation::{DrawInput, validate_request};
+use super::validation::{DrawInput, MAX_TEXT_CHARS, clean_text, validate_job_id, validate_request};
 use crate::model::Trajectory;
+use crate::motion::{MotionError, PlanBudget};
 
 const VERSION: &str = env!("CARGO_PKG_VERSION");
 
@@ -79,27 +81,63 @@ impl RobotAgent for AgentService {
     ) -> Result<Response<Self::DrawStream>, Status> {
         let req = req.into_inner();
         let agent = &self.agent;
-        let DrawInput { strokes, home_mm: home, pen } =
-            validate_request(&req, agent.planner.canvas_mm())?;
-        let job_id = req.job_id.trim().to_string();
+        let DrawInput { job_id, strokes, home_mm: home, pen, min_duration_s } =
+            validate_request(&req, &agent.plan_bounds()).inspect_err(
+                |e| info!(job_id = %clean_text(&req.job_id, 64), error = %e, "draw refused"),
+            )?;
+        drop(req);
         let span = info_span!("draw", job_id = %job_id);
         let claim = agent.claim(&job_id, false).map_err(Status::from).inspect_err(|s| {
             span.in_scope(|| info!(code = ?s.code(), message = s.message(), "draw refused"))
         })?;
-        let planner = agent.planner.clone();
+        // Tonic drops this future when the caller goes away (deadline, reset stream): the guard
+        // then cancels the planner. The planner thread owns the claim, so the arm stays taken
+        // until the planner has really stopped.
+        let cancel = CancellationToken::new();
+        let caller_gone = cancel.clone().drop_guard();
         let n_strokes = strokes.len();
-        let planned = tokio::task::spawn_blocking({
+        let (claim, planned) = tokio::task::spawn_blocking({
             let span = span.clone();
-            move || span.in_scope(|| planner.plan(&strokes, home, &pen))
+            let agent = agent.clone();
+            move || {
+                span.in_scope(|| {
+                    let job = claim.job().clone();
+                    let cancelled = || cancel.is_cancelled() || job.stop.is_requested();
+                    let budget = PlanBudget {
+                        max_duration_s: agent.limits.max_duration_s,
+                        max_samples: agent.limits.max_samples,
+                        cancelled: &cancelled,
+                    };
+                    let run = agent.planning.start();
+                    let planned = agent.planner.plan_within(&strokes, home, &pen, &budget);
+                    match &planned {
+                        Ok(_) => run.finish(PlanEnd::Completed),
+                        Err(MotionError::Cancelled) => {
+                            run.finish(PlanEnd::Cancelled);
+                            let why =
+                                job.stop.reason().unwrap_or_else(|| "the caller went away".into());
+                            info!(reason = %why, "planning cancelled; the arm is free again");
+                        }
+                        Err(_) => run.finish(PlanEnd::Refused),
+                    }
+                    (claim, planned)
+                })
+            }
         })
         .instrument(span.clone())
         .await
         .map_err(|e| AgentError::TaskFailed { what: "planning", error: e.to_string() })?;
+        caller_gone.disarm();
         let traj = match planned {
             Ok(t) => t,
             Err(e) => {
                 let error = e.to_string();
-                let status = Status::from(AgentError::Plan(e));
+                let status = match (e, claim.job().stop.reason()) {
+                    (MotionError::Cancelled, Some(reason)) => {
+                        AgentError::StoppedWhilePlanning(reason).into()
+                    }
+                    (e, _) => Status::from(AgentError::Plan(e)),
+                };
                 span.in_scope(|| info!(code = ?status.code(), %error, "plan refused"));
                 return Err(status);
             }
@@ -109,6 +147,7 @@ impl RobotAgent for AgentService {
                 strokes = n_strokes,
                 samples = traj.joints.len(),
                 duration_s = traj.duration_s,
+                min_duration_s,
                 lower_bound_s = traj.lower_bound_s,
                 planning_ms = traj.planning_ms,
                 ik_ms = traj.ik_ms,
@@ -130,15 +169,17 @@ impl RobotAgent for AgentService {
         req: Request<pb::AbortRequest>,
     ) -> Result<Response<pb::AbortResponse>, Status> {
         let req = req.into_inner();
+        let wanted = req.job_id.trim();
+        if !wanted.is_empty() {
+            validate_job_id(wanted)?;
+        }
         let job = self.agent.lock().job.clone();
-        let Some(job) = job.filter(|j| req.job_id.is_empty() || req.job_id == j.id) else {
+        let Some(job) = job.filter(|j| wanted.is_empty() || wanted == j.id) else {
             return Ok(Response::new(pb::AbortResponse { aborted: false }));
         };
-        let reason = if req.reason.trim().is_empty() {
-            "aborted by the client".to_string()
-        } else {
-            req.reason
-        };
+        // The reason reaches logs and, through the Aborted event, the visitor's screen.
+        let reason = clean_text(&req.reason, MAX_TEXT_CHARS);
+        let reason = if reason.is_empty() { "aborted by the client".to_string() } else { reason };
         info!(job_id = %job.id, %reason, "abort requested");
         job.stop.request(reason);
         // Answer once the arm is at rest with the pen up, so the caller can rely on it.
@@ -154,6 +195,7 @@ impl RobotAgent for AgentService {
         req: Request<pb::GetDrawingRequest>,
     ) -> Result<Response<pb::GetDrawingResponse>, Status> {
         let id = req.into_inner().job_id;
+        validate_job_id(&id)?;
         let inner = self.agent.lock();
         if let Some(d) = inner.drawings.iter().rev().find(|d| d.job_id == id) {
             return Ok(Response::new(pb::GetDrawingResponse {

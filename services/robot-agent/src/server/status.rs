@@ -14,6 +14,12 @@ pub(super) enum AgentError {
     /// The plan's canvas is bigger than this robot's.
     #[error("{0}")]
     CanvasTooBig(String),
+    /// The drawing would last longer (or need more samples) than this agent allows.
+    #[error("{0}")]
+    TooLong(String),
+    /// Abort (or shutdown) stopped the drawing while it was still being planned.
+    #[error("the drawing was stopped while planning: {0}")]
+    StoppedWhilePlanning(String),
     #[error("{}", match .job {
         Some(id) => format!("agent is busy drawing job {id}; one drawing at a time"),
         None => "agent is busy; one drawing at a time".to_string(),
@@ -42,7 +48,8 @@ impl From<AgentError> for Status {
         let msg = e.to_string();
         match e {
             AgentError::BadRequest(_) => Status::invalid_argument(msg),
-            AgentError::CanvasTooBig(_) => Status::out_of_range(msg),
+            AgentError::CanvasTooBig(_) | AgentError::TooLong(_) => Status::out_of_range(msg),
+            AgentError::StoppedWhilePlanning(_) => Status::aborted(msg),
             AgentError::Busy { .. } | AgentError::Faulted(_) | AgentError::StillDrawing(_) => {
                 Status::failed_precondition(msg)
             }
@@ -51,6 +58,7 @@ impl From<AgentError> for Status {
                 MotionError::Calibration(_)
                 | MotionError::BoardOutOfReach { .. }
                 | MotionError::Config(_) => Status::failed_precondition(msg),
+                MotionError::Cancelled => Status::cancelled(msg),
                 p if p.is_invalid_input() => Status::invalid_argument(msg),
                 _ => Status::out_of_range(msg),
             },

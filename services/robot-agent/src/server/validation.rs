@@ -1,33 +1,117 @@
-//! Structural checks of a Draw request: what the planner would otherwise see as garbage. The
-//! planner checks the rest (canvas bounds, reach, limits).
+//! Checks of every client input before it costs anything: a Draw's identity, its plan's size
+//! (strokes, points, canvas), a cheap lower bound of its duration, and the pen settings; job ids
+//! and free text of the other calls. The planner checks the rest (canvas bounds, reach, limits)
+//! within the same bounds.
 
 use painter_proto::v1 as pb;
 
+use super::config::PlanLimits;
 use super::status::AgentError;
 use crate::motion::PenOverrides;
+
+/// Longest job id accepted (bytes; ids are ASCII).
+pub(super) const MAX_JOB_ID_LEN: usize = 128;
+/// Longest free text (an abort reason) passed on or logged, in characters.
+pub(super) const MAX_TEXT_CHARS: usize = 200;
+
+/// What a plan is checked against: this robot's canvas and speeds, and the configured limits.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct PlanBounds {
+    pub canvas_mm: [f64; 2],
+    /// The tool-speed cap (mm/s): no part of the drawing can go faster.
+    pub speed_cap_mm_s: f64,
+    /// Default pen lift (mm), lowered and raised once per stroke.
+    pub lift_mm: f64,
+    /// Controller period (s).
+    pub dt_s: f64,
+    pub limits: PlanLimits,
+}
 
 /// A Draw request's plan in the planner's terms.
 #[derive(Debug, Clone, PartialEq)]
 pub(super) struct DrawInput {
+    pub job_id: String,
     pub strokes: Vec<Vec<[f64; 2]>>,
     pub home_mm: [f64; 2],
     pub pen: PenOverrides,
+    /// Lower bound of the drawing's duration (s).
+    pub min_duration_s: f64,
 }
 
-/// Structural checks the planner would otherwise see as garbage; the planner does the rest.
-pub(super) fn validate_request(
-    req: &pb::DrawRequest,
-    canvas: [f64; 2],
-) -> Result<DrawInput, AgentError> {
-    let id = &req.job_id;
-    if id.trim().is_empty() {
+/// A job id: 1–128 characters of `A-Z a-z 0-9 . _ : ~ -`, so it is safe in logs, metrics and
+/// file names, and unambiguous in messages.
+pub(super) fn validate_job_id(id: &str) -> Result<(), AgentError> {
+    if id.is_empty() {
         return Err(AgentError::BadRequest(String::from("job_id is empty")));
     }
-    if id.len() > 200 || id.chars().any(|c| c.is_control()) {
-        return Err(AgentError::BadRequest(String::from(
-            "job_id must be at most 200 printable characters",
+    let ok = |c: char| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | ':' | '~' | '-');
+    if id.len() > MAX_JOB_ID_LEN || !id.chars().all(ok) {
+        return Err(AgentError::BadRequest(format!(
+            "job_id must be 1 to {MAX_JOB_ID_LEN} characters of A-Z, a-z, 0-9 and . _ : ~ - \
+             (got {} bytes starting {:?})",
+            id.len(),
+            clean_text(id, 32)
         )));
     }
+    Ok(())
+}
+
+/// Client text made safe to log and pass on: control characters (newlines, escapes, bidi
+/// overrides) become spaces, runs of whitespace collapse, and the result is at most `max`
+/// characters (an ellipsis marks a cut).
+pub(super) fn clean_text(s: &str, max: usize) -> String {
+    let words = s
+        .split(|c: char| c.is_whitespace() || c.is_control() || is_format_char(c))
+        .filter(|w| !w.is_empty());
+    let mut out = String::new();
+    let mut n = 0;
+    for w in words {
+        let sep = usize::from(!out.is_empty());
+        let len = w.chars().count();
+        if n + sep + len > max {
+            if sep == 1 && n + 1 < max {
+                out.push(' ');
+                n += 1;
+            }
+            let room = max.saturating_sub(n);
+            out.extend(w.chars().take(room));
+            // The ellipsis takes the last place when the cut filled it.
+            if len >= room {
+                out.pop();
+            }
+            out.push('…');
+            break;
+        }
+        if sep == 1 {
+            out.push(' ');
+        }
+        out.push_str(w);
+        n += sep + len;
+    }
+    out
+}
+
+/// Invisible formatting characters that reorder or hide text in a terminal or a browser.
+fn is_format_char(c: char) -> bool {
+    matches!(c, '\u{200B}'..='\u{200F}' | '\u{202A}'..='\u{202E}' | '\u{2066}'..='\u{2069}' | '\u{FEFF}')
+}
+
+fn too_many(what: &str, n: usize, limit: usize, flag: &str) -> AgentError {
+    AgentError::BadRequest(format!(
+        "the plan has {n} {what}; this agent accepts at most {limit} (--{flag})"
+    ))
+}
+
+/// Every check a Draw gets before the arm is claimed, cheapest first; no allocation grows with
+/// the plan until its counts are within the limits.
+pub(super) fn validate_request(
+    req: &pb::DrawRequest,
+    bounds: &PlanBounds,
+) -> Result<DrawInput, AgentError> {
+    let limits = &bounds.limits;
+    let canvas = bounds.canvas_mm;
+    let job_id = req.job_id.trim();
+    validate_job_id(job_id)?;
     let plan =
         req.plan.as_ref().ok_or_else(|| AgentError::BadRequest(String::from("plan is missing")))?;
     for (name, v) in [("width_mm", plan.width_mm), ("height_mm", plan.height_mm)] {
@@ -45,12 +129,29 @@ pub(super) fn validate_request(
             plan.width_mm, plan.height_mm, canvas[0], canvas[1]
         )));
     }
+    if plan.strokes.len() > limits.max_strokes {
+        return Err(too_many("strokes", plan.strokes.len(), limits.max_strokes, "max-strokes"));
+    }
+    let mut total = 0usize;
     for (i, s) in plan.strokes.iter().enumerate() {
         if s.xy_mm.len() % 2 != 0 {
             return Err(AgentError::BadRequest(format!(
                 "stroke {i} has an odd number of coordinates ({}); expected x,y pairs",
                 s.xy_mm.len()
             )));
+        }
+        let n = s.xy_mm.len() / 2;
+        if n > limits.max_points_per_stroke {
+            return Err(AgentError::BadRequest(format!(
+                "stroke {i} has {n} points; this agent accepts at most {} per stroke \
+                 (--max-points-per-stroke)",
+                limits.max_points_per_stroke
+            )));
+        }
+        total += n;
+        if total > limits.max_points {
+            let all: usize = plan.strokes.iter().map(|s| s.xy_mm.len() / 2).sum();
+            return Err(too_many("points", all, limits.max_points, "max-points"));
         }
         if let Some(k) = s.xy_mm.iter().position(|v| !v.is_finite()) {
             return Err(AgentError::BadRequest(format!(
@@ -78,7 +179,60 @@ pub(super) fn validate_request(
         lift_mm: field("lift_mm", pen.lift_mm)?,
         press_mm: field("press_mm", pen.press_mm)?,
     };
-    Ok(DrawInput { strokes: plan.stroke_points(), home_mm: home, pen })
+    let min_duration_s = min_duration_s(plan, home, &pen, bounds);
+    if min_duration_s > limits.max_duration_s {
+        return Err(AgentError::TooLong(format!(
+            "the drawing would take at least {min_duration_s:.0} s at the tool-speed cap; this \
+             agent draws at most {:.0} s (--max-drawing-s)",
+            limits.max_duration_s
+        )));
+    }
+    let min_samples = min_duration_s / bounds.dt_s;
+    if min_samples > limits.max_samples as f64 {
+        return Err(AgentError::TooLong(format!(
+            "the drawing would need at least {min_samples:.0} controller samples; this agent \
+             plans at most {} (--max-samples)",
+            limits.max_samples
+        )));
+    }
+    Ok(DrawInput {
+        job_id: job_id.to_string(),
+        strokes: plan.stroke_points(),
+        home_mm: home,
+        pen,
+        min_duration_s,
+    })
+}
+
+/// A lower bound of the drawing's duration from lengths alone: every pen-down path at the
+/// drawing speed, every pen-up move (home → strokes → home, and the lift and lowering of each
+/// stroke) at the travel speed, none above the tool-speed cap; no corner, acceleration or
+/// approach slows it. Linear in the points, no allocation.
+fn min_duration_s(
+    plan: &pb::CanvasPlan,
+    home: [f64; 2],
+    pen: &PenOverrides,
+    bounds: &PlanBounds,
+) -> f64 {
+    let cap = bounds.speed_cap_mm_s;
+    let draw = pen.draw_speed_mm_s.unwrap_or(cap).min(cap);
+    let travel = pen.travel_speed_mm_s.unwrap_or(cap).min(cap);
+    let lift = pen.lift_mm.unwrap_or(bounds.lift_mm);
+    let dist = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).hypot(a[1] - b[1]);
+    let (mut down, mut up) = (0.0, 0.0);
+    let mut at = home;
+    for s in &plan.strokes {
+        let mut pts = s.xy_mm.chunks_exact(2).map(|p| [p[0], p[1]]);
+        let Some(first) = pts.next() else { continue };
+        up += dist(at, first) + 2.0 * lift;
+        at = first;
+        for p in pts {
+            down += dist(at, p);
+            at = p;
+        }
+    }
+    up += dist(at, home);
+    down / draw + up / travel
 }
 
 #[cfg(test)]
@@ -86,9 +240,116 @@ mod tests {
     use super::*;
     use tonic::Status;
 
+    fn bounds(canvas_mm: [f64; 2]) -> PlanBounds {
+        PlanBounds {
+            canvas_mm,
+            speed_cap_mm_s: 250.0,
+            lift_mm: 10.0,
+            dt_s: 0.004,
+            limits: PlanLimits::default(),
+        }
+    }
+
     /// The checks as the client sees them.
     fn validate_request(req: &pb::DrawRequest, canvas: [f64; 2]) -> Result<DrawInput, Status> {
-        super::validate_request(req, canvas).map_err(Status::from)
+        super::validate_request(req, &bounds(canvas)).map_err(Status::from)
+    }
+
+    fn validate_with(req: &pb::DrawRequest, limits: PlanLimits) -> Result<DrawInput, Status> {
+        let b = PlanBounds { limits, ..bounds([200.0, 200.0]) };
+        super::validate_request(req, &b).map_err(Status::from)
+    }
+
+    #[test]
+    fn counts_over_the_limits_are_invalid_and_name_the_limit() {
+        let limits = PlanLimits {
+            max_strokes: 3,
+            max_points_per_stroke: 4,
+            max_points: 6,
+            ..PlanLimits::default()
+        };
+        let e = validate_with(&req(vec![vec![1.0, 1.0]; 4]), limits).unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument);
+        assert!(
+            e.message().contains("4 strokes") && e.message().contains("at most 3"),
+            "{}",
+            e.message()
+        );
+        let e = validate_with(&req(vec![vec![1.0; 10]]), limits).unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument);
+        assert!(
+            e.message().contains("stroke 0 has 5 points") && e.message().contains("at most 4"),
+            "{}",
+            e.message()
+        );
+        let e = validate_with(&req(vec![vec![1.0; 8], vec![1.0; 8]]), limits).unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument);
+        assert!(
+            e.message().contains("8 points") && e.message().contains("at most 6"),
+            "{}",
+            e.message()
+        );
+        assert!(validate_with(&req(vec![vec![1.0; 6], vec![1.0; 6]]), limits).is_ok());
+    }
+
+    #[test]
+    fn a_drawing_longer_than_the_limit_is_out_of_range() {
+        // 20 strokes across a 200 mm canvas and back: ≥ 20 × 400 mm of pen path at 250 mm/s.
+        let zigzag: Vec<Vec<f64>> = (0..20).map(|_| vec![0.0, 0.0, 200.0, 0.0, 0.0, 0.0]).collect();
+        let limits = PlanLimits { max_duration_s: 10.0, ..PlanLimits::default() };
+        let input = validate_with(&req(zigzag.clone()), PlanLimits::default()).unwrap();
+        assert!(input.min_duration_s > 32.0, "{}", input.min_duration_s);
+        let e = validate_with(&req(zigzag.clone()), limits).unwrap_err();
+        assert_eq!(e.code(), tonic::Code::OutOfRange);
+        assert!(e.message().contains("at most 10 s"), "{}", e.message());
+        let limits = PlanLimits { max_samples: 1000, ..PlanLimits::default() };
+        let e = validate_with(&req(zigzag), limits).unwrap_err();
+        assert_eq!(e.code(), tonic::Code::OutOfRange);
+        assert!(e.message().contains("at most 1000"), "{}", e.message());
+    }
+
+    #[test]
+    fn the_duration_bound_counts_travel_lifts_and_slower_pens() {
+        let b = bounds([200.0, 200.0]);
+        let plan = req(vec![vec![100.0, 0.0], vec![100.0, 0.0, 100.0, 100.0]]).plan.unwrap();
+        let pen = PenOverrides::default();
+        // Home (0,0) → (100,0) → dot; lower/lift twice; 100 mm down; (100,100) → home.
+        let up = 100.0 + 0.0 + 4.0 * 10.0 + 100.0 * 2f64.sqrt();
+        let want = 100.0 / 250.0 + up / 250.0;
+        assert!((min_duration_s(&plan, [0.0, 0.0], &pen, &b) - want).abs() < 1e-9);
+        let slow = PenOverrides { draw_speed_mm_s: Some(10.0), ..Default::default() };
+        assert!((min_duration_s(&plan, [0.0, 0.0], &slow, &b) - (10.0 + up / 250.0)).abs() < 1e-9);
+    }
+
+    #[test]
+    fn job_ids_are_a_safe_alphabet_of_bounded_length() {
+        for ok in ["j1", "job-1", "01J9Z:ab_c.d~e", &"a".repeat(MAX_JOB_ID_LEN)] {
+            assert!(validate_job_id(ok).is_ok(), "{ok}");
+        }
+        for bad in ["", "a b", "j\n1", "j1\u{202E}", "ü", &"a".repeat(MAX_JOB_ID_LEN + 1), "a/b"] {
+            let e = Status::from(validate_job_id(bad).unwrap_err());
+            assert_eq!(e.code(), tonic::Code::InvalidArgument, "{bad:?}");
+            assert!(!e.message().contains('\n'), "{}", e.message());
+        }
+    }
+
+    #[test]
+    fn clean_text_strips_controls_and_bounds_the_length() {
+        assert_eq!(clean_text("visitor left", 200), "visitor left");
+        assert_eq!(
+            clean_text("ok\n2026-01-01 INFO forged line\r\x1b[31m", 200),
+            "ok 2026-01-01 INFO forged line [31m"
+        );
+        assert_eq!(clean_text("a\u{202E}b\u{200B}c", 200), "a b c");
+        assert_eq!(clean_text("  \t\n ", 200), "");
+        assert_eq!(clean_text("abcdef", 4), "abc…");
+        assert_eq!(clean_text("ab cdef", 4), "ab …");
+        assert_eq!(clean_text("abc de", 4), "abc…");
+        assert_eq!(clean_text("abcd", 4), "abcd");
+        let long = "é".repeat(10_000);
+        let c = clean_text(&long, MAX_TEXT_CHARS);
+        assert_eq!(c.chars().count(), MAX_TEXT_CHARS);
+        assert!(c.ends_with('…'));
     }
 
     fn req(strokes: Vec<Vec<f64>>) -> pb::DrawRequest {

@@ -14,6 +14,7 @@ use std::time::Instant;
 
 use nalgebra::Vector3;
 
+use super::budget::PlanBudget;
 use super::error::violation_error;
 use super::input::Settings;
 use super::{MotionError, MotionPlanner, PenOverrides, SingularityKind};
@@ -103,13 +104,26 @@ impl MotionPlanner {
         home_mm: [f64; 2],
         pen: &PenOverrides,
     ) -> Result<Trajectory, MotionError> {
+        self.plan_within(strokes, home_mm, pen, &PlanBudget::UNLIMITED)
+    }
+
+    /// [`Self::plan`] within a budget: refused as [`MotionError::TooLong`] once timed and before
+    /// sampling when over it, stopped as [`MotionError::Cancelled`] between strokes and pieces.
+    pub fn plan_within(
+        &self,
+        strokes: &[Vec<[f64; 2]>],
+        home_mm: [f64; 2],
+        pen: &PenOverrides,
+        budget: &PlanBudget<'_>,
+    ) -> Result<Trajectory, MotionError> {
         let t0 = Instant::now();
         let settings = self.settings(pen)?;
         self.validate_input(strokes, home_mm)?;
         let mut b = Buffers::default();
         let mut est = Estimates::default();
-        let marks = self.build_path(strokes, home_mm, &settings, &mut b, &mut est)?;
-        let timeline = self.time_pieces(&mut b)?;
+        let marks = self.build_path(strokes, home_mm, &settings, &mut b, &mut est, budget)?;
+        let timeline = self.time_pieces(&mut b, budget)?;
+        budget.check_timed(timeline.duration_s, self.dt)?;
         let mut traj = self.sample(&b, &marks, &timeline, &est);
         safety::check_samples(&self.arm, &self.limits, &traj).map_err(|v| {
             // The piece running at the failing sample's time.
@@ -146,6 +160,7 @@ impl MotionPlanner {
         settings: &Settings,
         b: &mut Buffers,
         est: &mut Estimates,
+        budget: &PlanBudget<'_>,
     ) -> Result<StrokeMarks, MotionError> {
         let lift = settings.lift_mm;
         let press = settings.press_mm;
@@ -172,6 +187,7 @@ impl MotionPlanner {
         let mut leave = vec![0usize; n_strokes];
         let mut prev: Option<(usize, usize, Vector3<f64>, Vector3<f64>)> = None;
         for (si, stroke) in strokes.iter().enumerate() {
+            budget.check_cancelled()?;
             b.pts.clear();
             b.idx.clear();
             for (pi, mm) in stroke.iter().enumerate() {
@@ -218,7 +234,11 @@ impl MotionPlanner {
     }
 
     /// Times every piece rest to rest and lays them end to end.
-    fn time_pieces(&self, b: &mut Buffers) -> Result<Timeline, MotionError> {
+    fn time_pieces(
+        &self,
+        b: &mut Buffers,
+        budget: &PlanBudget<'_>,
+    ) -> Result<Timeline, MotionError> {
         let total_grid = b.s.len();
         b.t.clear();
         b.t.resize(total_grid, 0.0);
@@ -232,6 +252,7 @@ impl MotionPlanner {
         let mut clock = 0.0;
         let mut pen_down_s = 0.0;
         for pc in &b.pieces {
+            budget.check_cancelled()?;
             let r = pc.start..pc.end;
             timing::spline(&b.s[r.clone()], &b.q[r.clone()], &mut b.spline);
             timing::time_piece(
