@@ -59,3 +59,53 @@ impl PlanBudget<'_> {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
+    use super::*;
+    use crate::motion::{MotionConfig, MotionPlanner, PenOverrides};
+
+    fn lines(n: usize) -> Vec<Vec<[f64; 2]>> {
+        (0..n)
+            .map(|i| vec![[30.0, 30.0 + 10.0 * i as f64], [150.0, 30.0 + 10.0 * i as f64]])
+            .collect()
+    }
+
+    #[test]
+    fn a_cancelled_budget_stops_planning_at_the_next_check() {
+        let p = MotionPlanner::new(&MotionConfig::default()).unwrap();
+        let polls = AtomicUsize::new(0);
+        // Cancelled from the third poll on: planning has started and must stop there.
+        let cancelled = || polls.fetch_add(1, Ordering::SeqCst) >= 2;
+        let budget = PlanBudget { cancelled: &cancelled, ..PlanBudget::UNLIMITED };
+        let e = p.plan_within(&lines(10), [0.0, 0.0], &PenOverrides::default(), &budget);
+        assert_eq!(e.unwrap_err(), MotionError::Cancelled);
+        assert_eq!(polls.load(Ordering::SeqCst), 3, "no work after the cancelling poll");
+    }
+
+    #[test]
+    fn a_drawing_over_the_bounds_is_refused_before_sampling() {
+        let p = MotionPlanner::new(&MotionConfig::default()).unwrap();
+        let pen = PenOverrides::default();
+        let t = p.plan(&lines(3), [0.0, 0.0], &pen).unwrap();
+        let exact = PlanBudget {
+            max_duration_s: t.duration_s + 1e-6,
+            max_samples: t.joints.len(),
+            ..PlanBudget::UNLIMITED
+        };
+        assert_eq!(p.plan_within(&lines(3), [0.0, 0.0], &pen, &exact).unwrap().joints, t.joints);
+        let short = PlanBudget { max_duration_s: t.duration_s * 0.9, ..exact };
+        match p.plan_within(&lines(3), [0.0, 0.0], &pen, &short).unwrap_err() {
+            MotionError::TooLong { quantity: "duration (s)", value, limit } => {
+                assert!(value > limit, "{value} {limit}");
+            }
+            other => panic!("{other}"),
+        }
+        let few = PlanBudget { max_samples: t.joints.len() - 1, ..exact };
+        let e = p.plan_within(&lines(3), [0.0, 0.0], &pen, &few).unwrap_err();
+        assert!(matches!(e, MotionError::TooLong { quantity: "controller samples", .. }), "{e}");
+        assert!(e.to_string().contains(&format!("limit {}", t.joints.len() - 1)), "{e}");
+    }
+}

@@ -33,6 +33,8 @@ const APPROACH_ZONE_MM: f64 = 6.0;
 /// Largest joint step (rad) allowed between neighbouring grid points before the motion is
 /// treated as a branch switch.
 const MAX_GRID_STEP_RAD: f64 = 0.5;
+/// Samples between two cancellation checks (a few ms of work).
+const CANCEL_EVERY_SAMPLES: usize = 1 << 14;
 
 /// One timed piece of the path inside the planner's flat buffers.
 #[derive(Debug, Clone, Copy)]
@@ -124,7 +126,8 @@ impl MotionPlanner {
         let marks = self.build_path(strokes, home_mm, &settings, &mut b, &mut est, budget)?;
         let timeline = self.time_pieces(&mut b, budget)?;
         budget.check_timed(timeline.duration_s, self.dt)?;
-        let mut traj = self.sample(&b, &marks, &timeline, &est);
+        let mut traj = self.sample(&b, &marks, &timeline, &est, budget)?;
+        budget.check_cancelled()?;
         safety::check_samples(&self.arm, &self.limits, &traj).map_err(|v| {
             // The piece running at the failing sample's time.
             let t = v.sample() as f64 * self.dt;
@@ -306,7 +309,8 @@ impl MotionPlanner {
         marks: &StrokeMarks,
         timeline: &Timeline,
         est: &Estimates,
-    ) -> Trajectory {
+        budget: &PlanBudget<'_>,
+    ) -> Result<Trajectory, MotionError> {
         let clock = timeline.duration_s;
         let piece_t0 = &timeline.piece_t0;
         let n_samples = (clock / self.dt).ceil() as usize + 1;
@@ -316,6 +320,9 @@ impl MotionPlanner {
         let mut pi = 0usize;
         let mut k = b.pieces.first().map(|p| p.start).unwrap_or(0);
         for n in 0..n_samples {
+            if n % CANCEL_EVERY_SAMPLES == 0 {
+                budget.check_cancelled()?;
+            }
             let t = n as f64 * self.dt;
             while pi + 1 < b.pieces.len() && t >= piece_t0[pi + 1] {
                 pi += 1;
@@ -347,7 +354,7 @@ impl MotionPlanner {
                 (a.min(z), z)
             })
             .collect();
-        Trajectory {
+        Ok(Trajectory {
             model: self.model_name().to_string(),
             dt_s: self.dt,
             joints,
@@ -364,7 +371,7 @@ impl MotionPlanner {
             pen_down_mm: est.pen_down_m * 1e3,
             pen_up_mm: est.pen_up_m * 1e3,
             branch: self.branch,
-        }
+        })
     }
 }
 

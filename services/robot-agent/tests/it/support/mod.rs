@@ -1,7 +1,8 @@
 //! Shared helpers of the robot-agent integration tests: clients, plans, event collection,
-//! PNG ink checks, and portrait-like random plans (`portrait`).
+//! PNG ink checks, portrait-like random plans (`portrait`) and hostile ones (`hostile`).
 #![allow(dead_code)]
 
+pub mod hostile;
 pub mod portrait;
 
 use std::time::Duration;
