@@ -400,3 +400,209 @@ mod tests {
         );
     }
 }
+
+/// Property tests: random requests never panic, whatever is accepted is within the limits,
+/// every refusal has the code the rules give, and the duration bound never exceeds what the
+/// planner then plans.
+#[cfg(test)]
+mod properties {
+    use proptest::prelude::*;
+    use tonic::{Code, Status};
+
+    use super::*;
+    use crate::motion::{MotionConfig, MotionPlanner};
+
+    const LIMITS: PlanLimits = PlanLimits {
+        max_strokes: 6,
+        max_points_per_stroke: 8,
+        max_points: 30,
+        max_duration_s: 60.0,
+        max_samples: 10_000,
+    };
+    const CANVAS: [f64; 2] = [210.0, 297.0];
+
+    fn bounds() -> PlanBounds {
+        PlanBounds {
+            canvas_mm: CANVAS,
+            speed_cap_mm_s: 250.0,
+            lift_mm: 10.0,
+            dt_s: 0.004,
+            limits: LIMITS,
+        }
+    }
+
+    fn coord() -> impl Strategy<Value = f64> {
+        prop_oneof![
+            300 => -50.0..400.0f64,
+            1 => Just(f64::NAN),
+            1 => Just(f64::INFINITY),
+            1 => Just(-0.0),
+        ]
+    }
+
+    fn job_id() -> impl Strategy<Value = String> {
+        let safe = prop::sample::select(vec!['a', 'Z', '7', '-', '_', '.', ':', '~']);
+        let any = prop::sample::select(vec!['a', '7', '-', ' ', '\n', 'é', '/', '\u{202e}']);
+        prop_oneof![
+            4 => prop::collection::vec(safe, 1..12).prop_map(|v| v.into_iter().collect()),
+            2 => prop::collection::vec(any, 0..12).prop_map(|v| v.into_iter().collect()),
+            1 => Just("j".repeat(MAX_JOB_ID_LEN + 1)),
+        ]
+    }
+
+    fn pen_value() -> impl Strategy<Value = f64> {
+        prop_oneof![12 => Just(0.0), 4 => 0.1..300.0f64, 1 => Just(-1.0), 1 => Just(f64::NAN)]
+    }
+
+    prop_compose! {
+        fn request()(
+            job_id in job_id(),
+            has_plan in prop::bool::weighted(0.95),
+            w in prop_oneof![8 => 0.0..260.0f64, 1 => Just(-1.0), 1 => Just(f64::NAN)],
+            h in prop_oneof![8 => 0.0..320.0f64, 1 => Just(f64::INFINITY)],
+            strokes in prop::collection::vec(prop_oneof![
+                // Mostly x,y pairs; sometimes any number of coordinates.
+                6 => prop::collection::vec((coord(), coord()), 0..11)
+                    .prop_map(|v| v.into_iter().flat_map(|(x, y)| [x, y]).collect::<Vec<_>>()),
+                1 => prop::collection::vec(coord(), 0..22),
+            ], 0..8),
+            home in (coord(), coord()),
+            pen in (pen_value(), pen_value(), pen_value(), pen_value()),
+        ) -> pb::DrawRequest {
+            pb::DrawRequest {
+                job_id,
+                plan: has_plan.then(|| pb::CanvasPlan {
+                    width_mm: w,
+                    height_mm: h,
+                    strokes: strokes.into_iter().map(|xy_mm| pb::Stroke { xy_mm }).collect(),
+                    home_x_mm: home.0,
+                    home_y_mm: home.1,
+                }),
+                pen: Some(pb::PenSettings {
+                    draw_speed_mm_s: pen.0,
+                    travel_speed_mm_s: pen.1,
+                    lift_mm: pen.2,
+                    press_mm: pen.3,
+                }),
+            }
+        }
+    }
+
+    /// The code the rules give a request, in the order they are checked (None: accepted).
+    fn expected(req: &pb::DrawRequest) -> Option<Code> {
+        let id = req.job_id.trim();
+        let id_ok = !id.is_empty()
+            && id.len() <= MAX_JOB_ID_LEN
+            && id.chars().all(|c| c.is_ascii_alphanumeric() || "._:~-".contains(c));
+        let Some(plan) = req.plan.as_ref().filter(|_| id_ok) else {
+            return Some(Code::InvalidArgument);
+        };
+        let size_ok = |v: f64| v.is_finite() && v >= 0.0;
+        if !size_ok(plan.width_mm) || !size_ok(plan.height_mm) {
+            return Some(Code::InvalidArgument);
+        }
+        if plan.width_mm > CANVAS[0] + 1e-6 || plan.height_mm > CANVAS[1] + 1e-6 {
+            return Some(Code::OutOfRange);
+        }
+        let pen = req.pen.unwrap_or_default();
+        let pens = [pen.draw_speed_mm_s, pen.travel_speed_mm_s, pen.lift_mm, pen.press_mm];
+        let points: usize = plan.strokes.iter().map(|s| s.xy_mm.len() / 2).sum();
+        if plan.strokes.len() > LIMITS.max_strokes
+            || plan.strokes.iter().any(|s| s.xy_mm.len() % 2 == 1)
+            || plan.strokes.iter().any(|s| s.xy_mm.len() / 2 > LIMITS.max_points_per_stroke)
+            || points > LIMITS.max_points
+            || plan.strokes.iter().flat_map(|s| &s.xy_mm).any(|v| !v.is_finite())
+            || !plan.home_x_mm.is_finite()
+            || !plan.home_y_mm.is_finite()
+            || pens.iter().any(|v| !size_ok(*v))
+        {
+            return Some(Code::InvalidArgument);
+        }
+        None
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 2000, ..ProptestConfig::default() })]
+
+        #[test]
+        fn random_requests_are_accepted_within_the_limits_or_refused_precisely(req in request()) {
+            let got = validate_request(&req, &bounds());
+            match (got, expected(&req)) {
+                (Ok(input), None) => {
+                    prop_assert!(validate_job_id(&input.job_id).is_ok());
+                    prop_assert!(input.strokes.len() <= LIMITS.max_strokes);
+                    let n: usize = input.strokes.iter().map(Vec::len).sum();
+                    prop_assert!(n <= LIMITS.max_points);
+                    prop_assert!(input.strokes.iter().all(|s| s.len() <= LIMITS.max_points_per_stroke));
+                    prop_assert!(input.strokes.iter().flatten().flatten().all(|v| v.is_finite()));
+                    prop_assert!(input.min_duration_s <= LIMITS.max_duration_s);
+                    prop_assert!(input.min_duration_s / 0.004 <= LIMITS.max_samples as f64);
+                }
+                // Structurally fine: only the duration bound may still refuse it.
+                (Err(e), None) => {
+                    let s = Status::from(e);
+                    prop_assert_eq!(s.code(), Code::OutOfRange, "{}", s.message());
+                    prop_assert!(s.message().contains("(--max-drawing-s)") || s.message().contains("(--max-samples)"), "{}", s.message());
+                }
+                (Err(e), Some(code)) => {
+                    let s = Status::from(e);
+                    prop_assert_eq!(s.code(), code, "{}", s.message());
+                    prop_assert!(!s.message().is_empty() && !s.message().contains('\n'), "{:?}", s.message());
+                    if s.message().contains("accepts at most") {
+                        prop_assert!(s.message().contains("(--max-"), "{}", s.message());
+                    }
+                }
+                (Ok(_), Some(code)) => prop_assert!(false, "accepted, expected {code:?}: {req:?}"),
+            }
+        }
+
+        #[test]
+        fn clean_text_is_bounded_and_free_of_control_characters(s in any::<String>(), max in 1usize..40) {
+            let c = clean_text(&s, max);
+            prop_assert!(c.chars().count() <= max);
+            prop_assert!(!c.chars().any(|ch| ch.is_control() || is_format_char(ch)));
+            prop_assert!(!c.starts_with(' ') && !c.ends_with(' '));
+        }
+    }
+
+    proptest! {
+        // Each case plans a drawing: few cases.
+        #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+
+        #[test]
+        fn the_duration_bound_never_exceeds_the_planned_duration(
+            strokes in prop::collection::vec(
+                prop::collection::vec((20.0..190.0f64, 20.0..270.0f64), 1..6), 1..5),
+            draw in prop_oneof![Just(0.0), 20.0..250.0f64],
+        ) {
+            let planner = MotionPlanner::new(&MotionConfig::default()).unwrap();
+            let b = PlanBounds {
+                canvas_mm: planner.canvas_mm(),
+                speed_cap_mm_s: planner.limits().tool_speed_mm_s,
+                lift_mm: planner.board().lift_mm,
+                dt_s: planner.dt_s(),
+                limits: PlanLimits::default(),
+            };
+            let req = pb::DrawRequest {
+                job_id: "prop".into(),
+                plan: Some(pb::CanvasPlan {
+                    width_mm: 210.0,
+                    height_mm: 297.0,
+                    strokes: strokes
+                        .iter()
+                        .map(|s| pb::Stroke { xy_mm: s.iter().flat_map(|p| [p.0, p.1]).collect() })
+                        .collect(),
+                    home_x_mm: 105.0,
+                    home_y_mm: 150.0,
+                }),
+                pen: Some(pb::PenSettings { draw_speed_mm_s: draw, ..Default::default() }),
+            };
+            let input = validate_request(&req, &b).unwrap();
+            if let Ok(t) = planner.plan(&input.strokes, input.home_mm, &input.pen) {
+                prop_assert!(input.min_duration_s <= t.duration_s + 1e-6,
+                    "bound {} > planned {}", input.min_duration_s, t.duration_s);
+                prop_assert!(input.min_duration_s > 0.0);
+            }
+        }
+    }
+}
