@@ -17,6 +17,7 @@ p.add_argument("--password", default="")
 p.add_argument("--certificate")
 p.add_argument("--frames", type=int, default=100)
 p.add_argument("--expect-login-failure", action="store_true")
+p.add_argument("--robot-control", action="store_true", help="also drive the state machine with robot_control")
 a = p.parse_args()
 
 JOINTS = "root/ManipulatorControl/jointPositionsActual"
@@ -98,6 +99,23 @@ stamps = [f[0] for f in frames]
 out["timestamps_increase"] = all(stamps[i] < stamps[i + 1] for i in range(len(stamps) - 1))
 token = req.getSessionToken().get()
 out["session_token"] = bool(token is not None and token.status == 0 and token.token)
+
+if a.robot_control:
+    from robot_control.robot_command import RobotCommand
+    rc = RobotCommand(req, types)
+    if not rc.engage():
+        fail("engage")
+    q0 = list(req.getParameter(JOINTS).get().value)
+    target = [q0[0] + 0.05] + q0[1:]
+    if not rc.moveToPoint(target, v_max=0.5, a_max=1.0):
+        fail("moveToPoint")
+    q1 = list(req.getParameter(JOINTS).get().value)
+    out["move_to_point_error"] = max(abs(x - y) for x, y in zip(q1, target))
+    req.setParameter("root/Logic/stateCommand", 20).get()
+    out["state_after_estop"] = req.getParameter(STATE).get().value[0]
+    out["acknowledged"] = rc.acknowledge(timeout_s=5)
+    out["state_after_ack"] = req.getParameter(STATE).get().value[0]
+
 sub.close()
 req.close()
 print(json.dumps(out))
