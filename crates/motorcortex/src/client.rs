@@ -126,11 +126,7 @@ impl std::fmt::Debug for Client {
 fn check(op: &'static str, path: &str, raw: i32) -> Result<()> {
     match status_from(raw) {
         StatusCode::Ok => Ok(()),
-        status => Err(Error::Status {
-            op,
-            path: path.to_string(),
-            status,
-        }),
+        status => Err(Error::Status { op, path: path.to_string(), status }),
     }
 }
 
@@ -171,7 +167,9 @@ impl Client {
 
     /// True while both channels are up.
     pub fn is_connected(&self) -> bool {
-        self.inner.current().is_ok_and(|s| s.req.closed_reason().is_none() && s.data.closed_reason().is_none())
+        self.inner
+            .current()
+            .is_ok_and(|s| s.req.closed_reason().is_none() && s.data.closed_reason().is_none())
     }
 
     /// True when the controller routed this session's groups to our data stream by cookie.
@@ -207,10 +205,7 @@ impl Client {
     /// Reads one parameter.
     pub async fn get(&self, path: &str) -> Result<Parameter> {
         let s = self.inner.current()?;
-        let req = pb::GetParameterMsg {
-            header: None,
-            path: path.to_string(),
-        };
+        let req = pb::GetParameterMsg { header: None, path: path.to_string() };
         let r: pb::ParameterMsg = s.req.call(&req, self.inner.opts.request_timeout).await?;
         self.to_parameter(path, r)
     }
@@ -222,10 +217,7 @@ impl Client {
             header: None,
             params: paths
                 .iter()
-                .map(|p| pb::GetParameterMsg {
-                    header: None,
-                    path: p.to_string(),
-                })
+                .map(|p| pb::GetParameterMsg { header: None, path: p.to_string() })
                 .collect(),
         };
         let r: pb::ParameterListMsg = s.req.call(&req, self.inner.opts.request_timeout).await?;
@@ -236,21 +228,13 @@ impl Client {
                 r.params.len()
             )));
         }
-        paths
-            .iter()
-            .zip(r.params)
-            .map(|(p, m)| self.to_parameter(p, m))
-            .collect()
+        paths.iter().zip(r.params).map(|(p, m)| self.to_parameter(p, m)).collect()
     }
 
     fn to_parameter(&self, path: &str, m: pb::ParameterMsg) -> Result<Parameter> {
         let status = status_from(m.status);
         if !matches!(status, StatusCode::Ok | StatusCode::TimeoutWaitingForUpdate) {
-            return Err(Error::Status {
-                op: "get",
-                path: path.to_string(),
-                status,
-            });
+            return Err(Error::Status { op: "get", path: path.to_string(), status });
         }
         let tree = self.tree();
         let info = match (&m.info, tree.get(path)) {
@@ -258,30 +242,18 @@ impl Client {
             (None, Some(i)) => i.clone(),
             (None, None) => return Err(Error::UnknownPath(path.to_string())),
         };
-        let value = Value::decode_for(&info, &m.value).map_err(|e| Error::Value {
-            path: path.to_string(),
-            reason: e.to_string(),
-        })?;
-        Ok(Parameter {
-            path: path.to_string(),
-            value,
-            status,
-        })
+        let value = Value::decode_for(&info, &m.value)
+            .map_err(|e| Error::Value { path: path.to_string(), reason: e.to_string() })?;
+        Ok(Parameter { path: path.to_string(), value, status })
     }
 
     fn encode_set(&self, path: &str, value: &Value) -> Result<pb::SetParameterMsg> {
         let tree = self.tree();
         let info = tree.get(path).ok_or_else(|| Error::UnknownPath(path.to_string()))?;
-        let bytes = value.encode_for(info).map_err(|e| Error::Value {
-            path: path.to_string(),
-            reason: e.to_string(),
-        })?;
-        Ok(pb::SetParameterMsg {
-            header: None,
-            offset: None,
-            path: path.to_string(),
-            value: bytes,
-        })
+        let bytes = value
+            .encode_for(info)
+            .map_err(|e| Error::Value { path: path.to_string(), reason: e.to_string() })?;
+        Ok(pb::SetParameterMsg { header: None, offset: None, path: path.to_string(), value: bytes })
     }
 
     /// Writes one parameter, converted to the type the tree gives it.
@@ -294,10 +266,8 @@ impl Client {
 
     /// Writes several parameters in one request (one status for all).
     pub async fn set_many(&self, values: &[(&str, Value)]) -> Result<()> {
-        let params = values
-            .iter()
-            .map(|(p, v)| self.encode_set(p, v))
-            .collect::<Result<Vec<_>>>()?;
+        let params =
+            values.iter().map(|(p, v)| self.encode_set(p, v)).collect::<Result<Vec<_>>>()?;
         let s = self.inner.current()?;
         let req = pb::SetParameterListMsg { header: None, params };
         let r: pb::StatusMsg = s.req.call(&req, self.inner.opts.request_timeout).await?;
@@ -306,7 +276,12 @@ impl Client {
     }
 
     /// Creates (or joins) group `alias` published every `divider`-th controller cycle.
-    pub async fn subscribe(&self, alias: &str, paths: &[&str], divider: u32) -> Result<Subscription> {
+    pub async fn subscribe(
+        &self,
+        alias: &str,
+        paths: &[&str],
+        divider: u32,
+    ) -> Result<Subscription> {
         if paths.is_empty() {
             return Err(Error::Value {
                 path: alias.to_string(),
@@ -324,11 +299,7 @@ impl Client {
         check("subscribe", alias, r.status)?;
         if let Some(bad) = r.params.iter().find(|p| status_from(p.status) != StatusCode::Ok) {
             let path = bad.info.path.clone();
-            return Err(Error::Status {
-                op: "subscribe",
-                path,
-                status: status_from(bad.status),
-            });
+            return Err(Error::Status { op: "subscribe", path, status: status_from(bad.status) });
         }
         if r.params.len() != paths.len() {
             return Err(Error::Protocol(format!(
@@ -386,7 +357,10 @@ impl Client {
         if let Some(s) = session {
             let _ = s
                 .req
-                .call::<_, pb::StatusMsg>(&pb::LogoutMsg { header: None }, self.inner.opts.probe_timeout)
+                .call::<_, pb::StatusMsg>(
+                    &pb::LogoutMsg { header: None },
+                    self.inner.opts.probe_timeout,
+                )
                 .await;
         }
     }
@@ -434,10 +408,7 @@ impl Inner {
         let r: pb::StatusMsg = s
             .req
             .call(
-                &pb::RemoveGroupMsg {
-                    header: None,
-                    alias: alias.to_string(),
-                },
+                &pb::RemoveGroupMsg { header: None, alias: alias.to_string() },
                 self.opts.request_timeout,
             )
             .await?;
@@ -499,11 +470,8 @@ impl Inner {
     }
 
     async fn login_on(&self, req: &ReqChannel, login: &str, password: &str) -> Result<()> {
-        let msg = pb::LoginMsg {
-            header: None,
-            login: login.to_string(),
-            password: password.to_string(),
-        };
+        let msg =
+            pb::LoginMsg { header: None, login: login.to_string(), password: password.to_string() };
         let r: pb::StatusMsg = req.call(&msg, self.opts.request_timeout).await?;
         match status_from(r.status) {
             StatusCode::Ok => Ok(()),
@@ -512,9 +480,8 @@ impl Inner {
     }
 
     async fn refresh_token_on(&self, req: &ReqChannel) -> Result<String> {
-        let r: pb::SessionTokenMsg = req
-            .call(&pb::GetSessionTokenMsg { header: None }, self.opts.request_timeout)
-            .await?;
+        let r: pb::SessionTokenMsg =
+            req.call(&pb::GetSessionTokenMsg { header: None }, self.opts.request_timeout).await?;
         check("session token", "", r.status)?;
         *self.token.lock().expect("token lock") = Some(r.token.clone());
         Ok(r.token)
@@ -525,12 +492,13 @@ impl Inner {
             match self.fetch_compressed_tree(req).await {
                 Ok(t) => return Ok(t),
                 Err(e) if req.is_closed() => return Err(e),
-                Err(e) => tracing::debug!(error = %e, "compressed tree unavailable; asking for the plain tree"),
+                Err(e) => {
+                    tracing::debug!(error = %e, "compressed tree unavailable; asking for the plain tree")
+                }
             }
         }
-        let r: pb::ParameterTreeMsg = req
-            .call(&pb::GetParameterTreeMsg { header: None }, self.opts.request_timeout)
-            .await?;
+        let r: pb::ParameterTreeMsg =
+            req.call(&pb::GetParameterTreeMsg { header: None }, self.opts.request_timeout).await?;
         check("tree", "", r.status)?;
         Ok(ParameterTree::new(r.hash, r.params))
     }
@@ -542,10 +510,7 @@ impl Inner {
         check("compressed tree", "", r.status)?;
         let limit = self.opts.max_message_bytes;
         if r.uncompressed_size as usize > limit {
-            return Err(Error::TooLarge {
-                size: r.uncompressed_size as usize,
-                limit,
-            });
+            return Err(Error::TooLarge { size: r.uncompressed_size as usize, limit });
         }
         let plain = inflate(&r.compressed, limit)?;
         let tree: pb::ParameterTreeMsg = codec::decode(&plain)?;
@@ -557,9 +522,7 @@ impl Inner {
 /// zlib, or raw deflate when the stream has no zlib header; bounded by `limit`.
 fn inflate(data: &[u8], limit: usize) -> Result<Vec<u8>> {
     let mut out = Vec::new();
-    let z = flate2::read::ZlibDecoder::new(data)
-        .take(limit as u64 + 1)
-        .read_to_end(&mut out);
+    let z = flate2::read::ZlibDecoder::new(data).take(limit as u64 + 1).read_to_end(&mut out);
     if z.is_err() {
         out.clear();
         flate2::read::DeflateDecoder::new(data)

@@ -17,10 +17,7 @@ pub fn encode<M: Message + TypeHash>(msg: &M) -> Bytes {
 /// Splits a framed message into its type hash and body.
 pub fn split(frame: &[u8]) -> Result<(u32, &[u8])> {
     if frame.len() < 4 {
-        return Err(Error::Protocol(format!(
-            "message of {} bytes has no type hash",
-            frame.len()
-        )));
+        return Err(Error::Protocol(format!("message of {} bytes has no type hash", frame.len())));
     }
     let hash = u32::from_le_bytes([frame[0], frame[1], frame[2], frame[3]]);
     Ok((hash, &frame[4..]))
@@ -30,20 +27,14 @@ pub fn split(frame: &[u8]) -> Result<(u32, &[u8])> {
 pub fn decode<M: Message + TypeHash + Default>(frame: &[u8]) -> Result<M> {
     let (hash, body) = split(frame)?;
     if hash != M::TYPE_HASH {
-        return Err(Error::UnexpectedReply {
-            got: hash,
-            expected: M::TYPE_NAME,
-        });
+        return Err(Error::UnexpectedReply { got: hash, expected: M::TYPE_NAME });
     }
     decode_body(body)
 }
 
 /// Decodes an unframed body as `M`.
 pub fn decode_body<M: Message + TypeHash + Default>(body: &[u8]) -> Result<M> {
-    M::decode(body).map_err(|source| Error::Decode {
-        what: M::TYPE_NAME,
-        source,
-    })
+    M::decode(body).map_err(|source| Error::Decode { what: M::TYPE_NAME, source })
 }
 
 #[cfg(test)]
@@ -58,25 +49,15 @@ mod tests {
     // Golden vectors produced with the vendor's Python encoder.
     #[test]
     fn login_matches_vendor_bytes() {
-        let m = pb::LoginMsg {
-            header: None,
-            login: "probe".into(),
-            password: "probe".into(),
-        };
+        let m = pb::LoginMsg { header: None, login: "probe".into(), password: "probe".into() };
         assert_eq!(hex(&encode(&m)), "25d23006120570726f62651a0570726f6265");
     }
 
     #[test]
     fn status_ok_still_emits_the_required_zero() {
-        let m = pb::StatusMsg {
-            header: None,
-            status: pb::StatusCode::Ok as i32,
-        };
+        let m = pb::StatusMsg { header: None, status: pb::StatusCode::Ok as i32 };
         assert_eq!(hex(&encode(&m)), "1bb4b3b21000");
-        let m = pb::StatusMsg {
-            header: None,
-            status: pb::StatusCode::WrongPassword as i32,
-        };
+        let m = pb::StatusMsg { header: None, status: pb::StatusCode::WrongPassword as i32 };
         assert_eq!(hex(&encode(&m)), "1bb4b3b2108042");
     }
 
@@ -107,10 +88,7 @@ mod tests {
             alias: "g".into(),
             paths: vec!["root/Logic/state".into()],
         };
-        assert_eq!(
-            hex(&encode(&g)),
-            "831bab9e100a1a01672210726f6f742f4c6f6769632f7374617465"
-        );
+        assert_eq!(hex(&encode(&g)), "831bab9e100a1a01672210726f6f742f4c6f6769632f7374617465");
     }
 
     #[test]

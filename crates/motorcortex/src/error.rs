@@ -43,11 +43,7 @@ pub enum Error {
     #[error("login refused: {0:?}")]
     LoginRefused(StatusCode),
     #[error("{op} on {path:?} refused by the controller: {status:?}")]
-    Status {
-        op: &'static str,
-        path: String,
-        status: StatusCode,
-    },
+    Status { op: &'static str, path: String, status: StatusCode },
     #[error("no parameter {0:?} in the controller's tree")]
     UnknownPath(String),
     #[error("value for {path:?}: {reason}")]

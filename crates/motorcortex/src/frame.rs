@@ -51,7 +51,8 @@ pub fn group_id(raw: &[u8]) -> Option<u32> {
 
 /// Decodes a frame with the layout the controller returned when the group was created.
 pub fn decode(raw: &[u8], layout: &[GroupParameterInfo]) -> Result<Frame> {
-    let group_id = group_id(raw).ok_or_else(|| Error::Protocol("frame shorter than 4 bytes".into()))?;
+    let group_id =
+        group_id(raw).ok_or_else(|| Error::Protocol("frame shorter than 4 bytes".into()))?;
     let protocol = raw[3];
     let payload = &raw[4..];
     let bad = |why: String| Error::Protocol(format!("frame of group {group_id}: {why}"));
@@ -76,7 +77,10 @@ pub fn decode(raw: &[u8], layout: &[GroupParameterInfo]) -> Result<Frame> {
             if last && start <= payload.len() {
                 end = payload.len();
             } else {
-                return Err(bad(format!("parameter {i} at {start}..{end} beyond {} bytes", payload.len())));
+                return Err(bad(format!(
+                    "parameter {i} at {start}..{end} beyond {} bytes",
+                    payload.len()
+                )));
             }
         }
         let mut bytes = &payload[start..end];
@@ -92,19 +96,16 @@ pub fn decode(raw: &[u8], layout: &[GroupParameterInfo]) -> Result<Frame> {
             }
         };
         let info = &p.info;
-        if let Some(size) = crate::value::DataType::from_tag(info.data_type).and_then(|t| t.element_size()) {
+        if let Some(size) =
+            crate::value::DataType::from_tag(info.data_type).and_then(|t| t.element_size())
+        {
             bytes = &bytes[..bytes.len() - bytes.len() % size];
         }
         let v = Value::decode_for(info, bytes).map_err(|e| bad(format!("parameter {i}: {e}")))?;
         values.push(v);
         timestamps.push(ts);
     }
-    Ok(Frame {
-        group_id,
-        protocol,
-        timestamps,
-        values,
-    })
+    Ok(Frame { group_id, protocol, timestamps, values })
 }
 
 /// Builds a frame (used by peers and tests): `values` are already-encoded parameter bytes.
@@ -160,7 +161,10 @@ mod tests {
         let ts = Timespec { sec: 1_700_000_000, nsec: 5 };
         let raw = encode(1, 0, ts, &[&4i32.to_le_bytes()]);
         let f = decode(&raw, &layout(0, 20)).unwrap();
-        assert_eq!((f.protocol, f.values[0].clone(), f.timestamps[0]), (0, Value::I32(vec![4]), ts));
+        assert_eq!(
+            (f.protocol, f.values[0].clone(), f.timestamps[0]),
+            (0, Value::I32(vec![4]), ts)
+        );
         assert!(decode(&raw[..10], &layout(0, 20)).is_err());
         assert!(decode(&[1, 0, 0, 9, 0], &layout(0, 4)).is_err());
     }

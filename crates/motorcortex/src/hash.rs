@@ -81,7 +81,8 @@ mod tests {
     #[test]
     fn hash_ignores_comments_and_whitespace() {
         let a = type_hash_of_definition("LogoutMsg{optionalHeaderheader=1;}");
-        let b = message_hashes("// x\nmessage LogoutMsg {\n  optional Header header = 1; /* y */\n}\n");
+        let b =
+            message_hashes("// x\nmessage LogoutMsg {\n  optional Header header = 1; /* y */\n}\n");
         assert_eq!(b, vec![("LogoutMsg".to_string(), a)]);
         assert_eq!(a, 0xd796dcd5);
     }
@@ -90,16 +91,21 @@ mod tests {
     #[test]
     fn matches_installed_vendor_table_when_present() {
         let Some(path) = vendor_hash_file() else {
-            eprintln!("NOTE: vendor motorcortex_hash.json not found; compared with the embedded table only");
+            eprintln!(
+                "NOTE: vendor motorcortex_hash.json not found; compared with the embedded table only"
+            );
             return;
         };
         let text = std::fs::read_to_string(&path).expect("read vendor table");
-        let table: Vec<serde_json::Value> = serde_json::from_str(&text).expect("parse vendor table");
+        let table: Vec<serde_json::Value> =
+            serde_json::from_str(&text).expect("parse vendor table");
         let computed = message_hashes(PROTO_SOURCE);
         let mut checked = 0;
         for entry in table {
             let name = entry["type"].as_str().unwrap().trim_start_matches("motorcortex.");
-            let want = u32::from_str_radix(entry["hash"].as_str().unwrap().trim_start_matches("0x"), 16).unwrap();
+            let want =
+                u32::from_str_radix(entry["hash"].as_str().unwrap().trim_start_matches("0x"), 16)
+                    .unwrap();
             if let Some((_, got)) = computed.iter().find(|(n, _)| n == name) {
                 assert_eq!(*got, want, "{name} vs {}", path.display());
                 checked += 1;
@@ -111,7 +117,12 @@ mod tests {
     fn vendor_hash_file() -> Option<std::path::PathBuf> {
         let venv = std::env::var_os("MOTORCORTEX_VENV")
             .map(std::path::PathBuf::from)
-            .unwrap_or_else(|| std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../deploy/.venv-motorcortex")));
+            .unwrap_or_else(|| {
+                std::path::PathBuf::from(concat!(
+                    env!("CARGO_MANIFEST_DIR"),
+                    "/../../deploy/.venv-motorcortex"
+                ))
+            });
         let lib = venv.join("lib");
         for entry in std::fs::read_dir(lib).ok()? {
             let p = entry.ok()?.path().join("site-packages/motorcortex/motorcortex_hash.json");

@@ -78,7 +78,8 @@ fn find_keyword(hay: &str, kw: &str) -> Option<usize> {
     let mut from = 0;
     while let Some(i) = hay[from..].find(kw) {
         let at = from + i;
-        let before_ok = at == 0 || !(bytes[at - 1].is_ascii_alphanumeric() || bytes[at - 1] == b'_');
+        let before_ok =
+            at == 0 || !(bytes[at - 1].is_ascii_alphanumeric() || bytes[at - 1] == b'_');
         let end = at + kw.len();
         let after_ok = end < bytes.len() && bytes[end].is_ascii_whitespace();
         if before_ok && after_ok {

@@ -102,7 +102,12 @@ impl ReqChannel {
     }
 
     /// Sends one framed request and waits at most `timeout` for its reply body.
-    pub async fn call_raw(&self, what: &'static str, msg: &[u8], timeout: Duration) -> Result<Bytes> {
+    pub async fn call_raw(
+        &self,
+        what: &'static str,
+        msg: &[u8],
+        timeout: Duration,
+    ) -> Result<Bytes> {
         if let Some(why) = self.closed_reason() {
             return Err(Error::Disconnected(why));
         }
@@ -118,7 +123,9 @@ impl ReqChannel {
                 .await
                 .map_err(|_| Error::Disconnected("writer stopped".into()))?;
             rx.await.map_err(|_| {
-                Error::Disconnected(self.closed_reason().unwrap_or_else(|| "request abandoned".into()))
+                Error::Disconnected(
+                    self.closed_reason().unwrap_or_else(|| "request abandoned".into()),
+                )
             })
         };
         let result = tokio::time::timeout(timeout, work).await;

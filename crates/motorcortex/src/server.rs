@@ -50,12 +50,14 @@ impl Listener {
         peer: SpProto,
     ) -> Result<Self> {
         if scheme.is_tls() && tls.is_none() {
-            return Err(Error::TlsConfig(format!("{} needs a server certificate", scheme.as_str())));
+            return Err(Error::TlsConfig(format!(
+                "{} needs a server certificate",
+                scheme.as_str()
+            )));
         }
-        let tcp = TcpListener::bind(addr).await.map_err(|source| Error::Connect {
-            addr: addr.to_string(),
-            source,
-        })?;
+        let tcp = TcpListener::bind(addr)
+            .await
+            .map_err(|source| Error::Connect { addr: addr.to_string(), source })?;
         Ok(Self {
             tcp,
             scheme,
@@ -91,10 +93,11 @@ impl Incoming {
         let addr = self.peer_addr.to_string();
         let work = async {
             let mut io: BoxIo = match &self.tls {
-                Some(acc) => Box::new(acc.accept(self.stream).await.map_err(|e| Error::Tls {
-                    addr: addr.clone(),
-                    reason: e.to_string(),
-                })?),
+                Some(acc) => Box::new(
+                    acc.accept(self.stream)
+                        .await
+                        .map_err(|e| Error::Tls { addr: addr.clone(), reason: e.to_string() })?,
+                ),
                 None => Box::new(self.stream),
             };
             if self.scheme.is_ws() {
@@ -130,10 +133,15 @@ pub fn split_backtrace(msg: &[u8]) -> Result<(&[u8], &[u8])> {
 }
 
 /// A self-signed server configuration for `names`; returns it with the certificate's DER.
-pub fn self_signed_config(cert_der: Vec<u8>, key_der: Vec<u8>) -> Result<Arc<rustls::ServerConfig>> {
+pub fn self_signed_config(
+    cert_der: Vec<u8>,
+    key_der: Vec<u8>,
+) -> Result<Arc<rustls::ServerConfig>> {
     let provider = crate::transport::tls::provider();
     let cert = rustls::pki_types::CertificateDer::from(cert_der);
-    let key = rustls::pki_types::PrivateKeyDer::Pkcs8(rustls::pki_types::PrivatePkcs8KeyDer::from(key_der));
+    let key = rustls::pki_types::PrivateKeyDer::Pkcs8(rustls::pki_types::PrivatePkcs8KeyDer::from(
+        key_der,
+    ));
     let cfg = rustls::ServerConfig::builder_with_provider(provider)
         .with_safe_default_protocol_versions()
         .map_err(|e| Error::TlsConfig(e.to_string()))?

@@ -48,12 +48,7 @@ impl DataChannel {
             *c2.lock().expect("closed lock") = Some(why);
             r2.lock().expect("routes lock").clear();
         });
-        Self {
-            routes,
-            writer: tokio::sync::Mutex::new(writer),
-            closed,
-            task,
-        }
+        Self { routes, writer: tokio::sync::Mutex::new(writer), closed, task }
     }
 
     /// Sends the routing hello that binds this stream to the request connection's groups.
@@ -63,16 +58,17 @@ impl DataChannel {
         self.writer.lock().await.send(&msg).await
     }
 
-    pub(crate) fn route(&self, group: u32, queue: usize) -> Result<(mpsc::Receiver<Bytes>, Arc<AtomicU64>)> {
+    pub(crate) fn route(
+        &self,
+        group: u32,
+        queue: usize,
+    ) -> Result<(mpsc::Receiver<Bytes>, Arc<AtomicU64>)> {
         if let Some(why) = self.closed.lock().expect("closed lock").clone() {
             return Err(Error::Disconnected(why));
         }
         let (tx, rx) = mpsc::channel(queue.max(1));
         let dropped = Arc::new(AtomicU64::new(0));
-        self.routes
-            .lock()
-            .expect("routes lock")
-            .insert(group, (tx, dropped.clone()));
+        self.routes.lock().expect("routes lock").insert(group, (tx, dropped.clone()));
         Ok((rx, dropped))
     }
 
@@ -142,10 +138,7 @@ impl Subscription {
     pub async fn next_within(&mut self, timeout: Duration) -> Result<Frame> {
         match tokio::time::timeout(timeout, self.next()).await {
             Ok(r) => r,
-            Err(_) => Err(Error::Timeout {
-                what: "group frame",
-                after: timeout,
-            }),
+            Err(_) => Err(Error::Timeout { what: "group frame", after: timeout }),
         }
     }
 

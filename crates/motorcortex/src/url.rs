@@ -75,10 +75,7 @@ impl Endpoints {
     /// `/mcx_req` and `/mcx_sub` on the scheme's default port). A single port is ambiguous
     /// and refused.
     pub fn parse(url: &str) -> Result<Self> {
-        let bad = |reason| Error::InvalidUrl {
-            url: url.to_string(),
-            reason,
-        };
+        let bad = |reason| Error::InvalidUrl { url: url.to_string(), reason };
         if url.len() > 2048 {
             return Err(bad("longer than 2048 bytes"));
         }
@@ -107,39 +104,25 @@ impl Endpoints {
             return Err(bad("empty host"));
         }
         let ports: Vec<&str> = ports.split(':').skip(1).collect();
-        let parse_port = |p: &str| p.parse::<u16>().map_err(|_| bad("port is not a number 0..65535"));
+        let parse_port =
+            |p: &str| p.parse::<u16>().map_err(|_| bad("port is not a number 0..65535"));
         let host = host.to_string();
         match ports.len() {
             2 => {
                 let (req, sub) = (parse_port(ports[0])?, parse_port(ports[1])?);
-                let mk = |port| Endpoint {
-                    scheme,
-                    host: host.clone(),
-                    port,
-                    path: path.to_string(),
-                };
-                Ok(Self {
-                    request: mk(req),
-                    data: mk(sub),
-                })
+                let mk =
+                    |port| Endpoint { scheme, host: host.clone(), port, path: path.to_string() };
+                Ok(Self { request: mk(req), data: mk(sub) })
             }
             0 => {
                 if !path.is_empty() && path != "/" {
                     return Err(bad("a URL without ports may not have a path"));
                 }
-                let port = scheme
-                    .default_port()
-                    .ok_or(bad("tcp schemes need explicit REQ:SUB ports"))?;
-                let mk = |p: &str| Endpoint {
-                    scheme,
-                    host: host.clone(),
-                    port,
-                    path: p.to_string(),
-                };
-                Ok(Self {
-                    request: mk("/mcx_req"),
-                    data: mk("/mcx_sub"),
-                })
+                let port =
+                    scheme.default_port().ok_or(bad("tcp schemes need explicit REQ:SUB ports"))?;
+                let mk =
+                    |p: &str| Endpoint { scheme, host: host.clone(), port, path: p.to_string() };
+                Ok(Self { request: mk("/mcx_req"), data: mk("/mcx_sub") })
             }
             _ => Err(bad("give both ports, host:REQ_PORT:SUB_PORT")),
         }
@@ -171,7 +154,9 @@ mod tests {
 
     #[test]
     fn bad_forms_are_refused() {
-        for url in ["wss://h:5568", "tcp://h", "http://h:1:2", "ws://:1:2", "ws://h:1:x", "ws://h:1:2:3"] {
+        for url in
+            ["wss://h:5568", "tcp://h", "http://h:1:2", "ws://:1:2", "ws://h:1:x", "ws://h:1:2:3"]
+        {
             assert!(Endpoints::parse(url).is_err(), "{url}");
         }
     }

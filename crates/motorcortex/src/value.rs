@@ -150,11 +150,7 @@ pub enum ValueError {
     #[error("{len} bytes is not a whole number of {size}-byte elements")]
     Ragged { len: usize, size: usize },
     #[error("element {index} ({value}) does not fit {ty:?}")]
-    OutOfRange {
-        index: usize,
-        value: String,
-        ty: DataType,
-    },
+    OutOfRange { index: usize, value: String, ty: DataType },
     #[error("{got} elements given, the parameter has {max}")]
     TooMany { got: usize, max: usize },
     #[error("text can only be written to STRING parameters, not {0:?}")]
@@ -223,13 +219,14 @@ impl Value {
 
     /// Decodes raw bytes of a parameter of type `ty`.
     pub fn decode(ty: DataType, bytes: &[u8]) -> Result<Value, ValueError> {
-        fn chunks<const N: usize, T>(b: &[u8], f: impl Fn([u8; N]) -> T) -> Result<Vec<T>, ValueError> {
-            if b.len() % N != 0 {
+        fn chunks<const N: usize, T>(
+            b: &[u8],
+            f: impl Fn([u8; N]) -> T,
+        ) -> Result<Vec<T>, ValueError> {
+            if !b.len().is_multiple_of(N) {
                 return Err(ValueError::Ragged { len: b.len(), size: N });
             }
-            Ok(b.chunks_exact(N)
-                .map(|c| f(c.try_into().expect("chunk of N")))
-                .collect())
+            Ok(b.chunks_exact(N).map(|c| f(c.try_into().expect("chunk of N"))).collect())
         }
         Ok(match ty {
             DataType::I8 => Value::I8(chunks(bytes, i8::from_le_bytes)?),
@@ -253,7 +250,8 @@ impl Value {
 
     /// Decodes a value using the tree's description of the parameter.
     pub fn decode_for(info: &ParameterInfo, bytes: &[u8]) -> Result<Value, ValueError> {
-        let ty = DataType::from_tag(info.data_type).ok_or(ValueError::UnknownType(info.data_type))?;
+        let ty =
+            DataType::from_tag(info.data_type).ok_or(ValueError::UnknownType(info.data_type))?;
         Value::decode(ty, bytes)
     }
 
@@ -267,7 +265,9 @@ impl Value {
                 return Ok(b);
             }
             (Value::String(_), other) => return Err(ValueError::NotText(other)),
-            (Value::Raw(b), DataType::Char | DataType::Bytes | DataType::UserType) => return Ok(b.clone()),
+            (Value::Raw(b), DataType::Char | DataType::Bytes | DataType::UserType) => {
+                return Ok(b.clone());
+            }
             (Value::Raw(_), other) => return Err(ValueError::Mismatch("raw", other)),
             (_, DataType::String) => return Err(ValueError::Mismatch("numeric", DataType::String)),
             (_, DataType::Char | DataType::Bytes | DataType::UserType) => {
@@ -296,7 +296,9 @@ impl Value {
                     let i = e.as_int().ok_or_else(|| range(e.to_string()))?;
                     macro_rules! put {
                         ($t:ty) => {
-                            out.extend_from_slice(&<$t>::try_from(i).map_err(|_| range(e.to_string()))?.to_le_bytes())
+                            out.extend_from_slice(
+                                &<$t>::try_from(i).map_err(|_| range(e.to_string()))?.to_le_bytes(),
+                            )
                         };
                     }
                     match ty {
@@ -318,7 +320,8 @@ impl Value {
 
     /// Encodes for the parameter described by `info`, refusing more elements than it has.
     pub fn encode_for(&self, info: &ParameterInfo) -> Result<Vec<u8>, ValueError> {
-        let ty = DataType::from_tag(info.data_type).ok_or(ValueError::UnknownType(info.data_type))?;
+        let ty =
+            DataType::from_tag(info.data_type).ok_or(ValueError::UnknownType(info.data_type))?;
         if ty.element_size().is_some() && self.len() > info.number_of_elements as usize {
             return Err(ValueError::TooMany {
                 got: self.len(),

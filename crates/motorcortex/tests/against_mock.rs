@@ -29,7 +29,10 @@ async fn wait_for(c: &Client, path: &str, pred: impl Fn(&Value) -> bool) -> Valu
         if pred(&v) {
             return v;
         }
-        assert!(tokio::time::Instant::now() < deadline, "{path} never satisfied the condition, last {v:?}");
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "{path} never satisfied the condition, last {v:?}"
+        );
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
 }
@@ -49,9 +52,12 @@ async fn exercise(m: &MockHandle) {
     assert_eq!(many[0].value, Value::I32(vec![1, -2, 3, 4]));
     assert_eq!(many[1].value, Value::String("hello".into()));
     assert_eq!(many[2].value.len(), 6);
-    c.set_many(&[(params::DUMMY_DOUBLE, Value::from(2.0f64)), (params::GRIPPER, Value::from(true))])
-        .await
-        .unwrap();
+    c.set_many(&[
+        (params::DUMMY_DOUBLE, Value::from(2.0f64)),
+        (params::GRIPPER, Value::from(true)),
+    ])
+    .await
+    .unwrap();
     assert_eq!(c.get(params::GRIPPER).await.unwrap().value, Value::Bool(vec![true]));
 
     let mut sub = c.subscribe("joints", &[JOINTS, params::STATE], 10).await.unwrap();
@@ -120,9 +126,11 @@ async fn refusals_are_typed() {
     let err = c.subscribe("bad", &["root/nope"], 1).await.unwrap_err();
     assert!(matches!(err, Error::Status { status: StatusCode::WrongParameterPath, .. }), "{err}");
     // An unreachable controller is a connect error, not a hang.
-    let err = Client::connect(ConnectOptions::new("tcp://127.0.0.1:1:2").connect_timeout(Duration::from_secs(2)))
-        .await
-        .unwrap_err();
+    let err = Client::connect(
+        ConnectOptions::new("tcp://127.0.0.1:1:2").connect_timeout(Duration::from_secs(2)),
+    )
+    .await
+    .unwrap_err();
     assert!(err.is_connection_problem(), "{err}");
 }
 
@@ -190,7 +198,9 @@ async fn tls_pins_are_enforced() {
     for transport in [Transport::Tcp, Transport::Ws] {
         let m = mock(MockConfig { tls: true, transport, ..Default::default() }).await;
         let fp = hex::encode(m.cert_sha256.unwrap());
-        let c = Client::connect(opts(&m).tls(TlsPin::from_fingerprint_hex(&fp).unwrap())).await.unwrap();
+        let c = Client::connect(opts(&m).tls(TlsPin::from_fingerprint_hex(&fp).unwrap()))
+            .await
+            .unwrap();
         assert_eq!(c.get(JOINTS).await.unwrap().value.len(), 6);
         let mut sub = c.subscribe("j", &[JOINTS], 5).await.unwrap();
         sub.next_within(Duration::from_secs(2)).await.unwrap();

@@ -56,11 +56,18 @@ async fn exercise(scheme: &str) {
     c.set("root/ManipulatorControl/hostInJointVelocity", [0.5f64, 0.0, 0.0, 0.0, 0.0, -0.5])
         .await
         .unwrap();
-    c.set_many(&[("root/Control/flag", Value::from(true)), ("root/Logic/stateCommand", Value::from(2i32))])
-        .await
-        .unwrap();
+    c.set_many(&[
+        ("root/Control/flag", Value::from(true)),
+        ("root/Logic/stateCommand", Value::from(2i32)),
+    ])
+    .await
+    .unwrap();
     let got = c
-        .get_many(&["root/ManipulatorControl/hostInJointVelocity", "root/Control/flag", "root/Logic/stateCommand"])
+        .get_many(&[
+            "root/ManipulatorControl/hostInJointVelocity",
+            "root/Control/flag",
+            "root/Logic/stateCommand",
+        ])
         .await
         .unwrap();
     assert_eq!(got[0].value, Value::F64(vec![0.5, 0.0, 0.0, 0.0, 0.0, -0.5]));

@@ -110,14 +110,7 @@ impl MsgWriter {
 /// Splits an established stream into message halves.
 pub fn split(io: BoxIo, framing: Framing, limit: usize) -> (MsgReader, MsgWriter) {
     let (r, w) = tokio::io::split(io);
-    (
-        MsgReader {
-            io: r,
-            framing,
-            limit,
-        },
-        MsgWriter { io: w, framing },
-    )
+    (MsgReader { io: r, framing, limit }, MsgWriter { io: w, framing })
 }
 
 /// Dials one channel: TCP, then TLS when the scheme asks for it, then the SP or websocket
@@ -132,10 +125,9 @@ pub async fn dial(
 ) -> Result<(MsgReader, MsgWriter)> {
     let addr = ep.socket_addr();
     let work = async {
-        let tcp = TcpStream::connect(&addr).await.map_err(|source| Error::Connect {
-            addr: addr.clone(),
-            source,
-        })?;
+        let tcp = TcpStream::connect(&addr)
+            .await
+            .map_err(|source| Error::Connect { addr: addr.clone(), source })?;
         let _ = tcp.set_nodelay(true);
         let mut io: BoxIo = if ep.scheme.is_tls() {
             let pin = pin.ok_or_else(|| {
@@ -157,9 +149,6 @@ pub async fn dial(
     };
     match tokio::time::timeout(timeout, work).await {
         Ok(r) => r,
-        Err(_) => Err(Error::ConnectTimeout {
-            addr: ep.to_string(),
-            after: timeout,
-        }),
+        Err(_) => Err(Error::ConnectTimeout { addr: ep.to_string(), after: timeout }),
     }
 }

@@ -36,7 +36,10 @@ pub async fn handshake<S: AsyncRead + AsyncWrite + Unpin + ?Sized>(
     Ok(())
 }
 
-pub(crate) async fn read_msg<R: AsyncRead + Unpin>(io: &mut R, limit: usize) -> Result<Option<Bytes>> {
+pub(crate) async fn read_msg<R: AsyncRead + Unpin>(
+    io: &mut R,
+    limit: usize,
+) -> Result<Option<Bytes>> {
     let mut len = [0u8; 8];
     match io.read_exact(&mut len).await {
         Ok(_) => {}
@@ -45,10 +48,7 @@ pub(crate) async fn read_msg<R: AsyncRead + Unpin>(io: &mut R, limit: usize) -> 
     }
     let len = u64::from_be_bytes(len);
     if len > limit as u64 {
-        return Err(Error::TooLarge {
-            size: usize::try_from(len).unwrap_or(usize::MAX),
-            limit,
-        });
+        return Err(Error::TooLarge { size: usize::try_from(len).unwrap_or(usize::MAX), limit });
     }
     let mut buf = vec![0u8; len as usize];
     io.read_exact(&mut buf).await?;

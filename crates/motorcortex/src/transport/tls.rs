@@ -122,7 +122,11 @@ impl ServerCertVerifier for PinnedVerifier {
                 match &self.webpki {
                     Some(v) => v
                         .verify_server_cert(end_entity, intermediates, server_name, ocsp, now)
-                        .map_err(|e| mismatch(format!("certificate is not the pinned one and does not chain to it: {e}"))),
+                        .map_err(|e| {
+                            mismatch(format!(
+                                "certificate is not the pinned one and does not chain to it: {e}"
+                            ))
+                        }),
                     None => Err(mismatch("certificate is not the pinned one".into())),
                 }
             }
@@ -169,9 +173,12 @@ pub fn client_config(pin: &TlsPin) -> Result<rustls::ClientConfig> {
             if added == 0 {
                 None
             } else {
-                rustls::client::WebPkiServerVerifier::builder_with_provider(Arc::new(roots), provider.clone())
-                    .build()
-                    .ok()
+                rustls::client::WebPkiServerVerifier::builder_with_provider(
+                    Arc::new(roots),
+                    provider.clone(),
+                )
+                .build()
+                .ok()
             }
         }
         TlsPin::Sha256(_) => None,
@@ -189,17 +196,19 @@ pub fn client_config(pin: &TlsPin) -> Result<rustls::ClientConfig> {
         .with_no_client_auth())
 }
 
-pub(crate) async fn connect(tcp: TcpStream, host: &str, pin: &TlsPin, addr: &str) -> Result<TlsStream<TcpStream>> {
+pub(crate) async fn connect(
+    tcp: TcpStream,
+    host: &str,
+    pin: &TlsPin,
+    addr: &str,
+) -> Result<TlsStream<TcpStream>> {
     let config = client_config(pin)?;
     let name = ServerName::try_from(host.to_string())
         .map_err(|e| Error::TlsConfig(format!("host {host:?} is not a valid TLS name: {e}")))?;
     tokio_rustls::TlsConnector::from(Arc::new(config))
         .connect(name, tcp)
         .await
-        .map_err(|e| Error::Tls {
-            addr: addr.to_string(),
-            reason: e.to_string(),
-        })
+        .map_err(|e| Error::Tls { addr: addr.to_string(), reason: e.to_string() })
 }
 
 #[cfg(test)]
@@ -215,7 +224,10 @@ mod tests {
             .map(|c| std::str::from_utf8(c).unwrap())
             .collect::<Vec<_>>()
             .join(":");
-        assert_eq!(TlsPin::from_fingerprint_hex(&hex64).unwrap(), TlsPin::from_fingerprint_hex(&colons).unwrap());
+        assert_eq!(
+            TlsPin::from_fingerprint_hex(&hex64).unwrap(),
+            TlsPin::from_fingerprint_hex(&colons).unwrap()
+        );
         assert!(TlsPin::from_fingerprint_hex("abcd").is_err());
         assert!(TlsPin::from_pem(b"not pem").is_err());
     }

@@ -74,10 +74,7 @@ pub async fn client_handshake<S: AsyncRead + AsyncWrite + Unpin + ?Sized>(
     io.write_all(req.as_bytes()).await?;
     io.flush().await?;
     let head = read_head(io, addr).await?;
-    let fail = |reason: String| Error::Handshake {
-        addr: addr.to_string(),
-        reason,
-    };
+    let fail = |reason: String| Error::Handshake { addr: addr.to_string(), reason };
     let status = head.lines().next().unwrap_or("");
     if !status.starts_with("HTTP/1.1 101") {
         return Err(fail(format!("websocket upgrade refused: {status:?}")));
@@ -87,10 +84,9 @@ pub async fn client_handshake<S: AsyncRead + AsyncWrite + Unpin + ?Sized>(
     }
     match header(&head, "Sec-WebSocket-Protocol") {
         Some(p) if p.eq_ignore_ascii_case(peer.ws_name()) => Ok(()),
-        other => Err(fail(format!(
-            "peer answered subprotocol {other:?}, expected {}",
-            peer.ws_name()
-        ))),
+        other => {
+            Err(fail(format!("peer answered subprotocol {other:?}, expected {}", peer.ws_name())))
+        }
     }
 }
 
@@ -102,10 +98,7 @@ pub async fn server_handshake<S: AsyncRead + AsyncWrite + Unpin + ?Sized>(
     addr: &str,
 ) -> Result<String> {
     let head = read_head(io, addr).await?;
-    let fail = |reason: String| Error::Handshake {
-        addr: addr.to_string(),
-        reason,
-    };
+    let fail = |reason: String| Error::Handshake { addr: addr.to_string(), reason };
     let line = head.lines().next().unwrap_or("");
     let mut parts = line.split(' ');
     let (method, target, version) = (parts.next(), parts.next(), parts.next());
@@ -141,7 +134,10 @@ pub async fn server_handshake<S: AsyncRead + AsyncWrite + Unpin + ?Sized>(
 
 /// Reads one whole message (joining continuation frames); `None` on a close frame or EOF.
 /// Control frames other than close are skipped.
-pub(crate) async fn read_msg<R: AsyncRead + Unpin>(io: &mut R, limit: usize) -> Result<Option<Bytes>> {
+pub(crate) async fn read_msg<R: AsyncRead + Unpin>(
+    io: &mut R,
+    limit: usize,
+) -> Result<Option<Bytes>> {
     let mut msg: Vec<u8> = Vec::new();
     loop {
         let mut h = [0u8; 2];
@@ -187,7 +183,7 @@ pub(crate) async fn read_msg<R: AsyncRead + Unpin>(io: &mut R, limit: usize) -> 
         match opcode {
             0x8 => return Ok(None),
             0x9 | 0xA => continue,
-            0x0 | 0x1 | 0x2 => {
+            0x0..=0x2 => {
                 msg.extend_from_slice(&payload);
                 if fin {
                     return Ok(Some(Bytes::from(msg)));
@@ -223,7 +219,11 @@ fn frame(opcode: u8, payload: &[u8], mask: bool) -> Vec<u8> {
     out
 }
 
-pub(crate) async fn write_msg<W: AsyncWrite + Unpin>(io: &mut W, msg: &[u8], mask: bool) -> Result<()> {
+pub(crate) async fn write_msg<W: AsyncWrite + Unpin>(
+    io: &mut W,
+    msg: &[u8],
+    mask: bool,
+) -> Result<()> {
     io.write_all(&frame(0x2, msg, mask)).await?;
     io.flush().await?;
     Ok(())
