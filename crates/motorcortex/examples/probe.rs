@@ -19,7 +19,8 @@ const STATE: &str = "root/Logic/state";
 async fn main() -> anyhow::Result<()> {
     let url = std::env::args().nth(1).context("usage: probe URL (e.g. wss://host:5568:5567)")?;
     let env = |k: &str| std::env::var(k).unwrap_or_default();
-    let mut opts = ConnectOptions::new(url).credentials(env("MOTORCORTEX_LOGIN"), env("MOTORCORTEX_PASSWORD"));
+    let mut opts =
+        ConnectOptions::new(url).credentials(env("MOTORCORTEX_LOGIN"), env("MOTORCORTEX_PASSWORD"));
     if let Ok(fp) = std::env::var("MOTORCORTEX_CERT_SHA256") {
         opts = opts.tls(TlsPin::from_fingerprint_hex(&fp)?);
     } else if let Ok(file) = std::env::var("MOTORCORTEX_CA_FILE") {
@@ -36,7 +37,12 @@ async fn main() -> anyhow::Result<()> {
     let until = tokio::time::Instant::now() + Duration::from_secs(1);
     while tokio::time::Instant::now() < until {
         let f = sub.next_within(Duration::from_secs(1)).await?;
-        println!("t={:.3} joints={:?} state={:?}", f.timestamp().as_secs_f64(), f.values[0], f.values[1]);
+        println!(
+            "t={:.3} joints={:?} state={:?}",
+            f.timestamp().as_secs_f64(),
+            f.values[0],
+            f.values[1]
+        );
     }
     sub.close().await?;
     client.close().await;

@@ -458,7 +458,16 @@ impl Inner {
                 .await
             {
                 Ok(c) if status_from(c.status) == StatusCode::Ok && c.cookie.len() == 32 => {
-                    data.send_hello(&c.cookie).await?;
+                    match tokio::time::timeout(o.request_timeout, data.send_hello(&c.cookie)).await
+                    {
+                        Ok(r) => r?,
+                        Err(_) => {
+                            return Err(Error::Timeout {
+                                what: "data stream hello",
+                                after: o.request_timeout,
+                            });
+                        }
+                    }
                     routed = true;
                 }
                 Ok(_) => {}

@@ -78,7 +78,14 @@ impl Default for MockConfig {
             compressed_tree: true,
             max_joint_speed: 1.0,
             lag_s: 0.01,
-            start_joints: [0.0, 0.0, std::f64::consts::FRAC_PI_2, 0.0, std::f64::consts::FRAC_PI_2, 0.0],
+            start_joints: [
+                0.0,
+                0.0,
+                std::f64::consts::FRAC_PI_2,
+                0.0,
+                std::f64::consts::FRAC_PI_2,
+                0.0,
+            ],
             faults: Faults::default(),
             command_log: None,
         }
@@ -207,8 +214,11 @@ impl MockHandle {
             (Transport::Ws, true) => Scheme::Wss,
         };
         let (tls, cert_pem, cert_sha256) = if cfg.tls {
-            let ck = rcgen::generate_simple_self_signed(vec!["localhost".to_string(), "127.0.0.1".to_string()])
-                .map_err(|e| MockError::Cert(e.to_string()))?;
+            let ck = rcgen::generate_simple_self_signed(vec![
+                "localhost".to_string(),
+                "127.0.0.1".to_string(),
+            ])
+            .map_err(|e| MockError::Cert(e.to_string()))?;
             let der = ck.cert.der().to_vec();
             let pem = ck.cert.pem();
             let sha = motorcortex::TlsPin::fingerprint(&der);
@@ -217,8 +227,22 @@ impl MockHandle {
         } else {
             (None, None, None)
         };
-        let req = Listener::bind(&format!("{}:{}", cfg.bind, cfg.req_port), scheme, tls.clone(), SpProto::Rep, SpProto::Req).await?;
-        let sub = Listener::bind(&format!("{}:{}", cfg.bind, cfg.sub_port), scheme, tls, SpProto::Pub, SpProto::Sub).await?;
+        let req = Listener::bind(
+            &format!("{}:{}", cfg.bind, cfg.req_port),
+            scheme,
+            tls.clone(),
+            SpProto::Rep,
+            SpProto::Req,
+        )
+        .await?;
+        let sub = Listener::bind(
+            &format!("{}:{}", cfg.bind, cfg.sub_port),
+            scheme,
+            tls,
+            SpProto::Pub,
+            SpProto::Sub,
+        )
+        .await?;
         let log_file = match &cfg.command_log {
             Some(p) => Some(std::fs::OpenOptions::new().create(true).append(true).open(p)?),
             None => None,
@@ -260,10 +284,11 @@ impl MockHandle {
         let s = shared.clone();
         tasks.push(tokio::spawn(async move {
             let t0 = tokio::time::Instant::now();
-            let mut pending: Vec<(Duration, u8)> = [(f.drop_after, 0u8), (f.stall_after, 1), (f.estop_after, 2)]
-                .into_iter()
-                .filter_map(|(d, k)| d.map(|d| (d, k)))
-                .collect();
+            let mut pending: Vec<(Duration, u8)> =
+                [(f.drop_after, 0u8), (f.stall_after, 1), (f.estop_after, 2)]
+                    .into_iter()
+                    .filter_map(|(d, k)| d.map(|d| (d, k)))
+                    .collect();
             pending.sort();
             for (at, kind) in pending {
                 tokio::time::sleep_until(t0 + at).await;
@@ -275,15 +300,7 @@ impl MockHandle {
             }
         }));
         tracing::info!(%req_addr, %sub_addr, scheme = scheme.as_str(), "motorcortex mock listening");
-        Ok(MockHandle {
-            shared,
-            req_addr,
-            sub_addr,
-            scheme,
-            cert_pem,
-            cert_sha256,
-            tasks,
-        })
+        Ok(MockHandle { shared, req_addr, sub_addr, scheme, cert_pem, cert_sha256, tasks })
     }
 
     /// `scheme://127.0.0.1:REQ:SUB`.
@@ -440,10 +457,12 @@ fn step(sim: &mut Sim, dt: f64, now: Instant, cfg: &MockConfig) {
     let vmax = cfg.max_joint_speed;
     let mut v = [0.0f64; 6];
     if engaged {
-        let semi = sim.semi_auto_until.is_some_and(|t| now < t) && sim.tree.bool(params::ACTIVATE_SEMI_AUTO);
+        let semi = sim.semi_auto_until.is_some_and(|t| now < t)
+            && sim.tree.bool(params::ACTIVATE_SEMI_AUTO);
         if semi {
             let target = sim.tree.f64s(params::SEMI_AUTO_TARGET);
-            let lim = sim.tree.f64s(params::SEMI_AUTO_MAX_VEL).first().copied().unwrap_or(0.5).min(vmax);
+            let lim =
+                sim.tree.f64s(params::SEMI_AUTO_MAX_VEL).first().copied().unwrap_or(0.5).min(vmax);
             let mut done = true;
             for i in 0..6 {
                 let e = target.get(i).copied().unwrap_or(q[i]) - q[i];
@@ -463,8 +482,8 @@ fn step(sim: &mut Sim, dt: f64, now: Instant, cfg: &MockConfig) {
             sim.tree.put_f64s(params::JOINTS_TARGET, &target);
         } else if sim.velocity_until.is_some_and(|t| now < t) {
             let cmd = sim.tree.f64s(params::HOST_JOINT_VELOCITY);
-            for i in 0..6 {
-                v[i] = cmd.get(i).copied().unwrap_or(0.0).clamp(-vmax, vmax);
+            for (vi, c) in v.iter_mut().zip(cmd) {
+                *vi = c.clamp(-vmax, vmax);
             }
         }
     }
@@ -475,15 +494,13 @@ fn step(sim: &mut Sim, dt: f64, now: Instant, cfg: &MockConfig) {
 }
 
 fn build_frames(sim: &Sim, cycle: u64, t: Duration, protocol: u8) -> Vec<(u32, u64, bytes::Bytes)> {
-    let ts = motorcortex::Timespec {
-        sec: t.as_secs(),
-        nsec: u64::from(t.subsec_nanos()),
-    };
+    let ts = motorcortex::Timespec { sec: t.as_secs(), nsec: u64::from(t.subsec_nanos()) };
     sim.groups
         .values()
-        .filter(|g| cycle % u64::from(g.divider) == 0)
+        .filter(|g| cycle.is_multiple_of(u64::from(g.divider)))
         .map(|g| {
-            let padded: Vec<Vec<u8>> = g.params.iter().map(|&i| full_size(&sim.tree.params[i])).collect();
+            let padded: Vec<Vec<u8>> =
+                g.params.iter().map(|&i| full_size(&sim.tree.params[i])).collect();
             let values: Vec<&[u8]> = padded.iter().map(Vec::as_slice).collect();
             let raw = motorcortex::frame::encode(g.id, protocol, ts, &values);
             (g.id, g.owner, bytes::Bytes::from(raw))

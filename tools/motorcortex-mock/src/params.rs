@@ -1,6 +1,6 @@
 //! The mock's parameter tree: ARM-95 paths with their types, and raw little-endian values.
 
-use motorcortex::pb::{ParameterInfo, ParameterType, UserGroup, Unit};
+use motorcortex::pb::{ParameterInfo, ParameterType, Unit, UserGroup};
 use motorcortex::value::DataType;
 use std::collections::HashMap;
 
@@ -24,7 +24,8 @@ pub const FADE_TIME: &str = "root/ManipulatorControl/mechanism/tooltipFader/fade
 pub const SEMI_AUTO_MAX_ACC: &str = "root/ManipulatorControl/semiAutoMotionGenerator/maxAcc";
 pub const SEMI_AUTO_MAX_VEL: &str = "root/ManipulatorControl/semiAutoMotionGenerator/maxVel";
 pub const SEMI_AUTO_TARGET: &str = "root/ManipulatorControl/semiAutoMotionGenerator/target";
-pub const SEMI_AUTO_STATE: &str = "root/ManipulatorControl/semiAutoMotionGenerator/motionGenStateOut";
+pub const SEMI_AUTO_STATE: &str =
+    "root/ManipulatorControl/semiAutoMotionGenerator/motionGenStateOut";
 pub const ACTIVATE_SEMI_AUTO: &str = "root/ManipulatorControl/activateSemiAuto";
 pub const ACTIVATE_MOVE_TO_START: &str = "root/ManipulatorControl/activateMoveToStart";
 pub const GRIPPER: &str = "root/UserParameters/IO/Gripper";
@@ -104,7 +105,15 @@ impl Tree {
         t
     }
 
-    fn add(&mut self, path: &str, ty: DataType, n: u32, pt: ParameterType, unit: Unit, value: Vec<u8>) {
+    fn add(
+        &mut self,
+        path: &str,
+        ty: DataType,
+        n: u32,
+        pt: ParameterType,
+        unit: Unit,
+        value: Vec<u8>,
+    ) {
         let size = ty.element_size().unwrap_or(1) as u32;
         let id = self.params.len() as u32 + 1;
         let info = ParameterInfo {
@@ -144,7 +153,12 @@ impl Tree {
 
     pub fn f64s(&self, path: &str) -> Vec<f64> {
         self.get(path)
-            .map(|p| p.value.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("8"))).collect())
+            .map(|p| {
+                p.value
+                    .chunks_exact(8)
+                    .map(|c| f64::from_le_bytes(c.try_into().expect("8")))
+                    .collect()
+            })
             .unwrap_or_default()
     }
 
@@ -184,7 +198,8 @@ pub fn arm95_flange_pose(q: &[f64]) -> [f64; 6] {
     let alpha = [FRAC_PI_2, 0.0, 0.0, FRAC_PI_2, -FRAC_PI_2, 0.0];
     let q = |i: usize| q.get(i).copied().unwrap_or(0.0);
     let theta = [q(0), -q(1) - FRAC_PI_2, -q(2), -q(3) - FRAC_PI_2, q(4), -q(5) + PI];
-    let mut t = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+    let mut t =
+        [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
     for i in 0..6 {
         let (ct, st, ca, sa) = (theta[i].cos(), theta[i].sin(), alpha[i].cos(), alpha[i].sin());
         let m = [
@@ -219,9 +234,17 @@ mod tests {
     #[test]
     fn fk_matches_published_vectors() {
         let p = arm95_flange_pose(&[0.0; 6]);
-        assert!((p[0]).abs() < 1e-4 && (p[1] + 0.196).abs() < 1e-4 && (p[2] - 1.120).abs() < 1e-4, "{p:?}");
+        assert!(
+            (p[0]).abs() < 1e-4 && (p[1] + 0.196).abs() < 1e-4 && (p[2] - 1.120).abs() < 1e-4,
+            "{p:?}"
+        );
         use std::f64::consts::FRAC_PI_2;
         let p = arm95_flange_pose(&[0.0, 0.0, FRAC_PI_2, 0.0, FRAC_PI_2, 0.0]);
-        assert!((p[0] - 0.490).abs() < 1e-3 && (p[1] + 0.135).abs() < 1e-3 && (p[2] - 0.569).abs() < 1e-3, "{p:?}");
+        assert!(
+            (p[0] - 0.490).abs() < 1e-3
+                && (p[1] + 0.135).abs() < 1e-3
+                && (p[2] - 0.569).abs() < 1e-3,
+            "{p:?}"
+        );
     }
 }

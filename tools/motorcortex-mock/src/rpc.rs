@@ -35,12 +35,13 @@ struct Conn {
     logged_in: bool,
 }
 
-async fn request_conn(s: Arc<Shared>, mut r: motorcortex::transport::MsgReader, mut w: motorcortex::transport::MsgWriter) {
+async fn request_conn(
+    s: Arc<Shared>,
+    mut r: motorcortex::transport::MsgReader,
+    mut w: motorcortex::transport::MsgWriter,
+) {
     let mut kill = s.kill.subscribe();
-    let mut conn = Conn {
-        id: s.next_conn.fetch_add(1, Ordering::Relaxed),
-        logged_in: false,
-    };
+    let mut conn = Conn { id: s.next_conn.fetch_add(1, Ordering::Relaxed), logged_in: false };
     loop {
         let msg = tokio::select! {
             m = r.recv() => m,
@@ -72,11 +73,7 @@ async fn request_conn(s: Arc<Shared>, mut r: motorcortex::transport::MsgReader, 
 }
 
 fn status(code: StatusCode) -> Vec<u8> {
-    codec::encode(&pb::StatusMsg {
-        header: None,
-        status: code as i32,
-    })
-    .to_vec()
+    codec::encode(&pb::StatusMsg { header: None, status: code as i32 }).to_vec()
 }
 
 fn dec<M: Message + TypeHash + Default>(body: &[u8]) -> Option<M> {
@@ -107,7 +104,9 @@ fn handle(s: &Shared, conn: &mut Conn, frame: &[u8]) -> Option<Vec<u8>> {
     match hash {
         h if h == pb::LoginMsg::TYPE_HASH => {
             let m = req!(pb::LoginMsg);
-            let ok = !s.refuse_login.load(Ordering::SeqCst) && m.login == s.cfg.login && m.password == s.cfg.password;
+            let ok = !s.refuse_login.load(Ordering::SeqCst)
+                && m.login == s.cfg.login
+                && m.password == s.cfg.password;
             conn.logged_in = ok;
             Some(status(if ok { StatusCode::Ok } else { StatusCode::WrongPassword }))
         }
@@ -141,12 +140,8 @@ fn handle(s: &Shared, conn: &mut Conn, frame: &[u8]) -> Option<Vec<u8>> {
                 (String::new(), StatusCode::Failed)
             };
             Some(
-                codec::encode(&pb::SubCookieMsg {
-                    header: None,
-                    cookie,
-                    status: st as i32,
-                })
-                .to_vec(),
+                codec::encode(&pb::SubCookieMsg { header: None, cookie, status: st as i32 })
+                    .to_vec(),
             )
         }
         h if h == pb::GetParameterTreeHashMsg::TYPE_HASH => {
@@ -196,7 +191,8 @@ fn handle(s: &Shared, conn: &mut Conn, frame: &[u8]) -> Option<Vec<u8>> {
             need_login!();
             let m = req!(pb::GetParameterListMsg);
             let sim = s.sim.lock().expect("sim lock");
-            let params: Vec<pb::ParameterMsg> = m.params.iter().map(|g| get_one(&sim.tree, &g.path)).collect();
+            let params: Vec<pb::ParameterMsg> =
+                m.params.iter().map(|g| get_one(&sim.tree, &g.path)).collect();
             Some(
                 codec::encode(&pb::ParameterListMsg {
                     header: None,
@@ -281,7 +277,13 @@ fn get_one(t: &Tree, path: &str) -> pb::ParameterMsg {
     }
 }
 
-fn set_one(s: &Shared, path: &str, offset: Option<&pb::ParameterOffset>, value: &[u8], overwrite: bool) -> StatusCode {
+fn set_one(
+    s: &Shared,
+    path: &str,
+    offset: Option<&pb::ParameterOffset>,
+    value: &[u8],
+    overwrite: bool,
+) -> StatusCode {
     let mut sim = s.sim.lock().expect("sim lock");
     let state_now = sim.tree.i32(params::STATE);
     let Some(p) = sim.tree.get(path).cloned() else {
@@ -290,10 +292,8 @@ fn set_one(s: &Shared, path: &str, offset: Option<&pb::ParameterOffset>, value: 
         return StatusCode::WrongParameterPath;
     };
     let ty = DataType::from_tag(p.info.data_type);
-    let numbers = ty
-        .and_then(|t| Value::decode(t, value).ok())
-        .and_then(|v| v.as_f64s())
-        .unwrap_or_default();
+    let numbers =
+        ty.and_then(|t| Value::decode(t, value).ok()).and_then(|v| v.as_f64s()).unwrap_or_default();
     let refuse = |sim: std::sync::MutexGuard<'_, crate::Sim>, code| {
         drop(sim);
         s.record(path, numbers.clone(), false, state_now);
@@ -310,7 +310,9 @@ fn set_one(s: &Shared, path: &str, offset: Option<&pb::ParameterOffset>, value: 
         None => 0,
     };
     let fixed = ty.and_then(DataType::element_size).is_some();
-    if fixed && (value.len() % elem != 0 || start + value.len() > full || value.is_empty()) {
+    if fixed
+        && (!value.len().is_multiple_of(elem) || start + value.len() > full || value.is_empty())
+    {
         return refuse(sim, StatusCode::Failed);
     }
     if !fixed && value.len() > full.max(1) {
@@ -356,7 +358,9 @@ fn set_one(s: &Shared, path: &str, offset: Option<&pb::ParameterOffset>, value: 
             sim.tree.put_i32(params::INTERPRETER_STATE, st);
             true
         }
-        params::HOST_JOINT_POSITION | params::HOST_JOINT_VELOCITY | params::ACTIVATE_SEMI_AUTO if estopped => {
+        params::HOST_JOINT_POSITION | params::HOST_JOINT_VELOCITY | params::ACTIVATE_SEMI_AUTO
+            if estopped =>
+        {
             // Motion inputs are ignored while the emergency stop holds.
             false
         }
@@ -448,22 +452,8 @@ fn create_group(s: &Shared, owner: u64, m: pb::CreateGroupMsg) -> pb::GroupStatu
             g
         })
         .collect();
-    sim.groups.insert(
-        m.alias.clone(),
-        Group {
-            id,
-            divider,
-            params: idx,
-            owner,
-        },
-    );
-    pb::GroupStatusMsg {
-        header: None,
-        id,
-        alias: m.alias,
-        params,
-        status: StatusCode::Ok as i32,
-    }
+    sim.groups.insert(m.alias.clone(), Group { id, divider, params: idx, owner });
+    pb::GroupStatusMsg { header: None, id, alias: m.alias, params, status: StatusCode::Ok as i32 }
 }
 
 pub(crate) async fn serve_data(s: Arc<Shared>, listener: Listener) {
@@ -480,7 +470,11 @@ pub(crate) async fn serve_data(s: Arc<Shared>, listener: Listener) {
     }
 }
 
-async fn data_conn(s: Arc<Shared>, mut r: motorcortex::transport::MsgReader, mut w: motorcortex::transport::MsgWriter) {
+async fn data_conn(
+    s: Arc<Shared>,
+    mut r: motorcortex::transport::MsgReader,
+    mut w: motorcortex::transport::MsgWriter,
+) {
     let mut kill = s.kill.subscribe();
     let mut frames = s.frames.subscribe();
     // Some(owner) once the client bound this stream to its request connection by cookie.
@@ -514,4 +508,3 @@ async fn data_conn(s: Arc<Shared>, mut r: motorcortex::transport::MsgReader, mut
     }
     w.shutdown().await;
 }
-

@@ -40,7 +40,11 @@ fn vendor_python() -> Option<PathBuf> {
 }
 
 /// Runs the vendor client script; returns its JSON report (None when the venv is unavailable).
-async fn run_vendor(url: &str, extra: &[&str], cert_pem: Option<&str>) -> Option<serde_json::Value> {
+async fn run_vendor(
+    url: &str,
+    extra: &[&str],
+    cert_pem: Option<&str>,
+) -> Option<serde_json::Value> {
     let py = vendor_python()?;
     let cfg = MockConfig::default();
     let cert = cert_pem.map(|pem| {
@@ -68,7 +72,10 @@ async fn run_vendor(url: &str, extra: &[&str], cert_pem: Option<&str>) -> Option
     let line = stdout.lines().last().unwrap_or("");
     let report: serde_json::Value = serde_json::from_str(line)
         .unwrap_or_else(|e| panic!("no report ({e}); stdout={stdout} stderr={stderr}"));
-    assert!(out.status.success() && report["ok"] == true, "vendor client failed: {report} stderr={stderr}");
+    assert!(
+        out.status.success() && report["ok"] == true,
+        "vendor client failed: {report} stderr={stderr}"
+    );
     Some(report)
 }
 
@@ -128,7 +135,9 @@ async fn vendor_client_with_routing_cookies_and_frame_protocol_0() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn vendor_client_wrong_password_is_refused() {
-    let m = MockHandle::start(MockConfig { password: "other".into(), ..Default::default() }).await.unwrap();
+    let m = MockHandle::start(MockConfig { password: "other".into(), ..Default::default() })
+        .await
+        .unwrap();
     let Some(r) = run_vendor(&m.url(), &["--expect-login-failure"], None).await else { return };
     assert!(r["login_refused"].is_string(), "{r}");
 }
@@ -149,7 +158,11 @@ async fn vendor_client_against_the_mock_binary() {
         .spawn()
         .unwrap();
     let mut lines = tokio::io::BufReader::new(child.stdout.take().unwrap()).lines();
-    let line = tokio::time::timeout(Duration::from_secs(30), lines.next_line()).await.unwrap().unwrap().unwrap();
+    let line = tokio::time::timeout(Duration::from_secs(30), lines.next_line())
+        .await
+        .unwrap()
+        .unwrap()
+        .unwrap();
     let v: serde_json::Value = serde_json::from_str(&line).unwrap();
     let r = run_vendor(v["url"].as_str().unwrap(), &[], None).await.unwrap();
     check_full(&r);
