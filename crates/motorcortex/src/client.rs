@@ -544,3 +544,29 @@ fn inflate(data: &[u8], limit: usize) -> Result<Vec<u8>> {
     }
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn debug_never_shows_the_password() {
+        let o = ConnectOptions::new("tcp://h:1:2").credentials("op", "s3cret-value");
+        let text = format!("{o:?}");
+        assert!(!text.contains("s3cret-value") && text.contains("<redacted>"), "{text}");
+    }
+
+    #[test]
+    fn inflate_accepts_zlib_and_raw_deflate_and_bounds_size() {
+        use std::io::Write as _;
+        let data = vec![7u8; 5000];
+        let mut z = flate2::write::ZlibEncoder::new(Vec::new(), flate2::Compression::default());
+        z.write_all(&data).unwrap();
+        let zlib = z.finish().unwrap();
+        assert_eq!(inflate(&zlib, 1 << 20).unwrap(), data);
+        let mut d = flate2::write::DeflateEncoder::new(Vec::new(), flate2::Compression::default());
+        d.write_all(&data).unwrap();
+        assert_eq!(inflate(&d.finish().unwrap(), 1 << 20).unwrap(), data);
+        assert!(matches!(inflate(&zlib, 100), Err(Error::TooLarge { .. })));
+    }
+}

@@ -250,3 +250,101 @@ async fn arm_follows_set_points_and_estop_freezes_it() {
     assert_eq!(m.state(), params::state::OFF);
     assert_eq!(m.joints(), frozen);
 }
+
+#[tokio::test]
+async fn session_token_is_refreshed_periodically() {
+    let m = mock(MockConfig::default()).await;
+    let mut o = opts(&m);
+    o.token_refresh = Some(Duration::from_millis(50));
+    let c = Client::connect(o).await.unwrap();
+    assert!(c.session_token().is_some());
+    let mut polls = 0;
+    while m.requests_seen::<motorcortex::pb::GetSessionTokenMsg>() < 4 {
+        polls += 1;
+        assert!(polls < 1000, "token refresh never repeated");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    c.close().await;
+    assert_eq!(m.requests_seen::<motorcortex::pb::LogoutMsg>(), 1);
+}
+
+#[tokio::test]
+async fn a_drop_wakes_a_pending_request_with_disconnected() {
+    let m = mock(MockConfig::default()).await;
+    // A deadline far beyond the test: only the drop can end this call.
+    let c = Client::connect(opts(&m).request_timeout(Duration::from_secs(60))).await.unwrap();
+    m.set_stall_replies(true);
+    let pending = tokio::spawn({
+        let c = c.clone();
+        async move { c.get(JOINTS).await }
+    });
+    while m.requests_seen::<motorcortex::pb::GetParameterMsg>() == 0 {
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    m.drop_connections();
+    let err = pending.await.unwrap().unwrap_err();
+    assert!(matches!(err, Error::Disconnected(_)), "{err}");
+}
+
+#[tokio::test]
+async fn wrong_peers_fail_the_handshake() {
+    let m = mock(MockConfig::default()).await;
+    // Ports swapped: the request channel reaches the publisher.
+    let swapped = format!("tcp://127.0.0.1:{}:{}", m.sub_addr.port(), m.req_addr.port());
+    let d = MockConfig::default();
+    let err = Client::connect(ConnectOptions::new(swapped).credentials(d.login, d.password))
+        .await
+        .unwrap_err();
+    assert!(matches!(err, Error::Handshake { .. }), "{err}");
+    assert!(err.to_string().contains("protocol 32"), "{err}");
+
+    // Something that is not an SP peer at all.
+    let garbage = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let port = garbage.local_addr().unwrap().port();
+    tokio::spawn(async move {
+        while let Ok((mut s, _)) = garbage.accept().await {
+            use tokio::io::AsyncWriteExt;
+            let _ = s.write_all(b"HTTP/1.1 400 Bad Request\r\n\r\n").await;
+        }
+    });
+    let err = Client::connect(ConnectOptions::new(format!("tcp://127.0.0.1:{port}:{port}")))
+        .await
+        .unwrap_err();
+    assert!(matches!(err, Error::Handshake { .. }), "{err}");
+    let err = Client::connect(ConnectOptions::new(format!("ws://127.0.0.1:{port}:{port}")))
+        .await
+        .unwrap_err();
+    assert!(matches!(err, Error::Handshake { .. }), "{err}");
+}
+
+#[tokio::test]
+async fn oversized_replies_are_refused() {
+    let m = mock(MockConfig::default()).await;
+    let mut o = opts(&m);
+    o.max_message_bytes = 512;
+    let err = Client::connect(o).await.unwrap_err();
+    assert!(err.is_connection_problem(), "{err}");
+}
+
+#[tokio::test]
+async fn scheduled_estop_shows_in_frames() {
+    let cfg = MockConfig {
+        faults: motorcortex_mock::Faults {
+            estop_after: Some(Duration::from_millis(300)),
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let m = mock(cfg).await;
+    let c = connect(&m).await;
+    let mut sub = c.subscribe("state", &[params::STATE], 10).await.unwrap();
+    let mut frames = 0;
+    loop {
+        let f = sub.next_within(Duration::from_secs(2)).await.unwrap();
+        if f.values[0] == Value::I32(vec![params::state::ESTOP_OFF]) {
+            break;
+        }
+        frames += 1;
+        assert!(frames < 2000, "the scheduled emergency stop never showed");
+    }
+}

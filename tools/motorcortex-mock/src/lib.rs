@@ -144,6 +144,8 @@ pub(crate) struct Shared {
     pub frames: broadcast::Sender<(u32, u64, bytes::Bytes)>,
     /// Session token handed out (stable for the mock's life, so restores after a reconnect work).
     pub token: String,
+    /// Requests received, by message type hash.
+    pub seen: Mutex<HashMap<u32, u64>>,
 }
 
 impl Shared {
@@ -273,6 +275,7 @@ impl MockHandle {
             kill,
             frames,
             token: hex::encode(rand::random::<[u8; 16]>()),
+            seen: Mutex::new(HashMap::new()),
         });
         let (req_addr, sub_addr) = (req.local_addr(), sub.local_addr());
         let mut tasks = vec![
@@ -354,6 +357,11 @@ impl MockHandle {
 
     pub fn frames_sent(&self) -> u64 {
         self.shared.frames_sent.load(Ordering::Relaxed)
+    }
+
+    /// How many requests of message type `M` arrived (e.g. `pb::GetSessionTokenMsg`).
+    pub fn requests_seen<M: motorcortex::hash::TypeHash>(&self) -> u64 {
+        self.shared.seen.lock().expect("seen lock").get(&M::TYPE_HASH).copied().unwrap_or(0)
     }
 
     /// Number of groups currently defined.

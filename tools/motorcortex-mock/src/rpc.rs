@@ -85,6 +85,7 @@ fn handle(s: &Shared, conn: &mut Conn, frame: &[u8]) -> Option<Vec<u8>> {
     let Ok((hash, body)) = codec::split(frame) else {
         return Some(status(StatusCode::FailedToDecode));
     };
+    *s.seen.lock().expect("seen lock").entry(hash).or_default() += 1;
     macro_rules! need_login {
         () => {
             if !conn.logged_in {
