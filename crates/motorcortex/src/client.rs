@@ -264,6 +264,45 @@ impl Client {
         check("set", path, r.status)
     }
 
+    /// Writes elements `first..first + value.len()` of an array parameter, leaving the rest.
+    pub async fn set_elements(
+        &self,
+        path: &str,
+        first: u32,
+        value: impl Into<Value>,
+    ) -> Result<()> {
+        let value = value.into();
+        let tree = self.tree();
+        let info = tree.get(path).ok_or_else(|| Error::UnknownPath(path.to_string()))?;
+        let bad = |reason: String| Error::Value { path: path.to_string(), reason };
+        let ty = crate::value::DataType::from_tag(info.data_type)
+            .filter(|t| t.element_size().is_some())
+            .ok_or_else(|| bad("element offsets need a fixed-size numeric type".into()))?;
+        let len = u32::try_from(value.len()).map_err(|_| bad("too many elements".into()))?;
+        if len == 0 || first.checked_add(len).is_none_or(|end| end > info.number_of_elements) {
+            return Err(bad(format!(
+                "elements {first}..{} outside 0..{}",
+                u64::from(first) + u64::from(len),
+                info.number_of_elements
+            )));
+        }
+        let bytes = value.encode(ty).map_err(|e| bad(e.to_string()))?;
+        let msg = pb::SetParameterMsg {
+            header: None,
+            offset: Some(pb::ParameterOffset {
+                r#type: pb::OffsetType::OffsetElements as i32,
+                offset: first,
+                length: len,
+            }),
+            path: path.to_string(),
+            value: bytes,
+        };
+        drop(tree);
+        let s = self.inner.current()?;
+        let r: pb::StatusMsg = s.req.call(&msg, self.inner.opts.request_timeout).await?;
+        check("set elements", path, r.status)
+    }
+
     /// Writes several parameters in one request (one status for all).
     pub async fn set_many(&self, values: &[(&str, Value)]) -> Result<()> {
         let params =

@@ -48,6 +48,13 @@ async fn exercise(m: &MockHandle) {
     assert_eq!(c.get(params::DUMMY_DOUBLE).await.unwrap().value, Value::F64(vec![1.25]));
     c.set(params::DUMMY_INT, [1i32, -2, 3, 4]).await.unwrap();
     c.set(params::DUMMY_STRING, "hello").await.unwrap();
+    c.set_elements(params::DUMMY_INT, 2, [30i32]).await.unwrap();
+    assert_eq!(c.get(params::DUMMY_INT).await.unwrap().value, Value::I32(vec![1, -2, 30, 4]));
+    c.set(params::DUMMY_INT, [1i32, -2, 3, 4]).await.unwrap();
+    assert!(matches!(
+        c.set_elements(params::DUMMY_INT, 3, [1i32, 2]).await,
+        Err(Error::Value { .. })
+    ));
     let many = c.get_many(&[params::DUMMY_INT, params::DUMMY_STRING, JOINTS]).await.unwrap();
     assert_eq!(many[0].value, Value::I32(vec![1, -2, 3, 4]));
     assert_eq!(many[1].value, Value::String("hello".into()));
