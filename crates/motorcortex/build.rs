@@ -1,4 +1,5 @@
-//! Compiles the restated Motorcortex messages with prost and bakes in each message's type hash.
+//! Compiles the restated Motorcortex and motion_spec messages with prost and bakes in each
+//! message's type hash.
 
 mod hash_algo {
     include!("src/hash_algo.rs");
@@ -8,18 +9,25 @@ use std::fmt::Write as _;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let out = std::path::PathBuf::from(std::env::var("OUT_DIR")?);
-    let proto = "proto/motorcortex.proto";
-    println!("cargo:rerun-if-changed={proto}");
+    let files = [
+        ("proto/motorcortex.proto", "pb", "motorcortex"),
+        ("proto/motion_spec.proto", "motion", "motion_spec"),
+    ];
     println!("cargo:rerun-if-changed=src/hash_algo.rs");
-    prost_build::Config::new().compile_protos(&[proto], &["proto"])?;
+    for (file, _, _) in files {
+        println!("cargo:rerun-if-changed={file}");
+    }
+    prost_build::Config::new().compile_protos(&files.map(|f| f.0), &["proto"])?;
 
-    let src = std::fs::read_to_string(proto)?;
     let mut code = String::new();
-    for (name, hash) in hash_algo::message_hashes(&src) {
-        writeln!(
-            code,
-            "impl crate::hash::TypeHash for crate::pb::{name} {{\n    const TYPE_HASH: u32 = {hash:#010x};\n    const TYPE_NAME: &'static str = \"motorcortex.{name}\";\n}}"
-        )?;
+    for (file, module, package) in files {
+        let src = std::fs::read_to_string(file)?;
+        for (name, hash) in hash_algo::message_hashes(&src) {
+            writeln!(
+                code,
+                "impl crate::hash::TypeHash for crate::{module}::{name} {{\n    const TYPE_HASH: u32 = {hash:#010x};\n    const TYPE_NAME: &'static str = \"{package}.{name}\";\n}}"
+            )?;
+        }
     }
     std::fs::write(out.join("type_hashes.rs"), code)?;
     Ok(())

@@ -111,6 +111,11 @@ if a.robot_control:
         fail("moveToPoint")
     q1 = list(req.getParameter(JOINTS).get().value)
     out["move_to_point_error"] = max(abs(x - y) for x, y in zip(q1, target))
+    from robot_control.motion_program import MotionProgram, Waypoint
+    prog = MotionProgram(req, types)
+    prog.addMoveJ([Waypoint(q1), Waypoint(q0)], rotational_velocity=1.0, rotational_acceleration=2.0)
+    reply = prog.send("interop").get()
+    out["motion_program_status"] = getattr(reply, "status", None)
     req.setParameter("root/Logic/stateCommand", 20).get()
     out["state_after_estop"] = req.getParameter(STATE).get().value[0]
     out["acknowledged"] = rc.acknowledge(timeout_s=5)

@@ -359,6 +359,14 @@ impl Client {
         })
     }
 
+    /// Sends a motion program to the interpreter. The vendor client does not say what the
+    /// controller answers; a StatusMsg is expected and anything else is an error.
+    pub async fn send_motion_program(&self, program: &crate::motion::MotionProgram) -> Result<()> {
+        let s = self.inner.current()?;
+        let r: pb::StatusMsg = s.req.call(program, self.inner.opts.request_timeout).await?;
+        check("motion program", &program.name, r.status)
+    }
+
     /// Asks for a fresh session token now and keeps it for reconnects.
     pub async fn refresh_token(&self) -> Result<String> {
         let s = self.inner.current()?;

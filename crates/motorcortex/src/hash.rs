@@ -12,6 +12,8 @@ include!(concat!(env!("OUT_DIR"), "/type_hashes.rs"));
 
 /// The proto source the hashes were computed from, for tests and tools.
 pub const PROTO_SOURCE: &str = include_str!("../proto/motorcortex.proto");
+/// The motion_spec source.
+pub const MOTION_PROTO_SOURCE: &str = include_str!("../proto/motion_spec.proto");
 
 #[cfg(test)]
 mod tests {
@@ -69,6 +71,52 @@ mod tests {
         }
     }
 
+    /// From the vendor's `robot_control/motionSL_hash.json` (robot-control-python 3.2.1).
+    const VENDOR_MOTION: &[(&str, u32)] = &[
+        ("VelAndAccConstraintValues", 0xbf637b63),
+        ("MotionConstraint", 0xdcb56232),
+        ("WayPointConstraint", 0x175e101a),
+        ("CartPose6", 0xc42bec47),
+        ("JointPositions", 0x808c28d8),
+        ("CartWaypoint", 0xf3a0bec7),
+        ("JointWaypoint", 0x02da950c),
+        ("MoveC", 0xc0be79e3),
+        ("MoveL", 0xf51fd6c1),
+        ("ComposedCartMove", 0x4862a4b3),
+        ("MoveJ", 0xc06a3050),
+        ("Set", 0xdb712696),
+        ("SetInt", 0x0208cfb0),
+        ("SetDouble", 0x8d57d359),
+        ("Wait", 0xe6915ae9),
+        ("WaitInt", 0x7183f421),
+        ("MotionCommand", 0x8790590b),
+        ("MotionProgram", 0x5ba34516),
+        ("CartToJointList", 0x146a3750),
+        ("JointToCartList", 0x2f122502),
+    ];
+
+    #[test]
+    fn motion_spec_hashes_match_the_vendor_table() {
+        let computed = message_hashes(MOTION_PROTO_SOURCE);
+        for (name, want) in VENDOR_MOTION {
+            let got = computed
+                .iter()
+                .find(|(n, _)| n == name)
+                .unwrap_or_else(|| panic!("{name} missing"))
+                .1;
+            assert_eq!(got, *want, "{name}: computed {got:#010x}, vendor {want:#010x}");
+        }
+        assert_eq!(crate::motion::MotionProgram::TYPE_HASH, 0x5ba34516);
+    }
+
+    /// CartMove's definition nests a oneof and carries a nanopb option; with both in the text,
+    /// braces included, the algorithm gives the vendor's value too.
+    #[test]
+    fn nested_braces_and_options_are_part_of_the_text() {
+        let src = "message CartMove {\n  option (nanopb_msgopt).submsg_callback = true;\n  oneof Command {\n    MoveL movel = 1;\n    MoveC movec = 2;\n  }\n}\n";
+        assert_eq!(message_hashes(src), vec![("CartMove".to_string(), 0xcbcebde6)]);
+    }
+
     #[test]
     fn baked_in_constants_agree_with_the_table() {
         assert_eq!(pb::LoginMsg::TYPE_HASH, 0x0630d225);
@@ -112,6 +160,44 @@ mod tests {
             }
         }
         assert!(checked >= VENDOR.len(), "only {checked} messages compared");
+    }
+
+    #[test]
+    fn matches_installed_motion_table_when_present() {
+        let Some(path) =
+            vendor_hash_file().map(|p| p.with_file_name("../robot_control/motionSL_hash.json"))
+        else {
+            eprintln!(
+                "NOTE: vendor motionSL_hash.json not found; compared with the embedded table only"
+            );
+            return;
+        };
+        let Ok(text) = std::fs::read_to_string(&path) else {
+            eprintln!(
+                "NOTE: {} not readable; compared with the embedded table only",
+                path.display()
+            );
+            return;
+        };
+        let table: Vec<serde_json::Value> =
+            serde_json::from_str(&text).expect("parse vendor table");
+        let computed = message_hashes(MOTION_PROTO_SOURCE);
+        let mut checked = 0;
+        for entry in table {
+            let name = entry["type"].as_str().unwrap().trim_start_matches("motion_spec.");
+            let want =
+                u32::from_str_radix(entry["hash"].as_str().unwrap().trim_start_matches("0x"), 16)
+                    .unwrap();
+            // CartMove's nanopb option is not restated (see motion_spec.proto).
+            if name == "CartMove" {
+                continue;
+            }
+            if let Some((_, got)) = computed.iter().find(|(n, _)| n == name) {
+                assert_eq!(*got, want, "{name} vs {}", path.display());
+                checked += 1;
+            }
+        }
+        assert!(checked >= VENDOR_MOTION.len(), "only {checked} motion messages compared");
     }
 
     fn vendor_hash_file() -> Option<std::path::PathBuf> {

@@ -56,7 +56,8 @@ pub fn type_hash_of_definition(definition: &str) -> u32 {
         .fold(0, |acc, w| acc ^ w)
 }
 
-/// Every top-level `message NAME { ... }` of a proto file (no nested messages) with its hash.
+/// Every top-level `message NAME { ... }` of a proto file (nested messages are not supported;
+/// a oneof's braces are part of its message) with its hash.
 pub fn message_hashes(src: &str) -> Vec<(String, u32)> {
     let text = strip_proto_source(src);
     let mut found = Vec::new();
@@ -65,7 +66,23 @@ pub fn message_hashes(src: &str) -> Vec<(String, u32)> {
         let after = &rest[pos + "message".len()..];
         let Some(open) = after.find('{') else { break };
         let name = after[..open].trim().to_string();
-        let Some(close) = after[open..].find('}') else { break };
+        // The definition runs to the matching brace (oneofs nest braces).
+        let mut depth = 0usize;
+        let mut close = None;
+        for (i, c) in after[open..].char_indices() {
+            match c {
+                '{' => depth += 1,
+                '}' => {
+                    depth -= 1;
+                    if depth == 0 {
+                        close = Some(i);
+                        break;
+                    }
+                }
+                _ => {}
+            }
+        }
+        let Some(close) = close else { break };
         let body = &after[open..open + close + 1];
         found.push((name.clone(), type_hash_of_definition(&format!("{name}{body}"))));
         rest = &after[open + close + 1..];

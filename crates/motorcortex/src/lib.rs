@@ -22,6 +22,7 @@ pub mod error;
 pub mod frame;
 pub mod hash;
 mod hash_algo;
+pub mod program;
 pub mod req;
 pub mod server;
 pub mod subscription;
@@ -34,6 +35,13 @@ pub mod value;
 pub mod pb {
     #![allow(clippy::all, missing_docs, rust_2018_idioms)]
     include!(concat!(env!("OUT_DIR"), "/motorcortex.rs"));
+}
+
+/// The prost-generated robot_control messages (package `motion_spec`): motion programs and
+/// the kinematics services.
+pub mod motion {
+    #![allow(clippy::all, missing_docs, rust_2018_idioms)]
+    include!(concat!(env!("OUT_DIR"), "/motion_spec.rs"));
 }
 
 pub use client::{Client, ConnectOptions, Parameter};

@@ -355,3 +355,21 @@ async fn scheduled_estop_shows_in_frames() {
         assert!(frames < 2000, "the scheduled emergency stop never showed");
     }
 }
+
+#[tokio::test]
+async fn motion_programs_are_sent_and_refused_under_estop() {
+    use motorcortex::program::{move_j, program};
+    let m = mock(MockConfig::default()).await;
+    let c = connect(&m).await;
+    let q = m.joints();
+    let prog = program("p", 1, vec![move_j(1, &[q, q], 3.18, 6.37, 0.1)]);
+    c.send_motion_program(&prog).await.unwrap();
+    let last = m.commands().into_iter().last().unwrap();
+    assert_eq!(
+        (last.path.as_str(), last.values.clone(), last.accepted),
+        ("motion_spec.MotionProgram", vec![1.0, 1.0], true)
+    );
+    m.raise_estop();
+    let err = c.send_motion_program(&prog).await.unwrap_err();
+    assert!(matches!(err, Error::Status { status: StatusCode::Failed, .. }), "{err}");
+}

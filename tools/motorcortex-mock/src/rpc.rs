@@ -240,6 +240,20 @@ fn handle(s: &Shared, conn: &mut Conn, frame: &[u8]) -> Option<Vec<u8>> {
             let removed = s.sim.lock().expect("sim lock").groups.remove(&m.alias).is_some();
             Some(status(if removed { StatusCode::Ok } else { StatusCode::Failed }))
         }
+        h if h == motorcortex::motion::MotionProgram::TYPE_HASH => {
+            need_login!();
+            let m = req!(motorcortex::motion::MotionProgram);
+            // Programs are recorded, not executed; refused while the emergency stop holds.
+            let state_now = s.sim.lock().expect("sim lock").tree.i32(params::STATE);
+            let ok = state_now != params::state::ESTOP_OFF;
+            s.record(
+                motorcortex::motion::MotionProgram::TYPE_NAME,
+                vec![f64::from(m.id), m.commandlist.len() as f64],
+                ok,
+                state_now,
+            );
+            Some(status(if ok { StatusCode::Ok } else { StatusCode::Failed }))
+        }
         other => {
             tracing::info!(hash = format!("{other:#010x}"), "mock: unknown request type");
             Some(status(StatusCode::FailedToDecode))

@@ -108,6 +108,10 @@ async fn vendor_client_over_tcp_with_robot_control() {
     let paths: Vec<String> = m.commands().into_iter().map(|c| c.path).collect();
     assert!(paths.iter().any(|p| p == params::ACTIVATE_SEMI_AUTO));
     assert!(paths.iter().any(|p| p == params::SEMI_AUTO_TARGET));
+    // The vendor's MotionProgram (motion_spec, framed by its own hash) decoded by the mock.
+    assert_eq!(r["motion_program_status"], 0, "{r}");
+    let prog = m.commands().into_iter().find(|c| c.path == "motion_spec.MotionProgram").expect("program recorded");
+    assert_eq!(prog.values, vec![1.0, 1.0]);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
