@@ -110,7 +110,11 @@ async fn vendor_client_over_tcp_with_robot_control() {
     assert!(paths.iter().any(|p| p == params::SEMI_AUTO_TARGET));
     // The vendor's MotionProgram (motion_spec, framed by its own hash) decoded by the mock.
     assert_eq!(r["motion_program_status"], 0, "{r}");
-    let prog = m.commands().into_iter().find(|c| c.path == "motion_spec.MotionProgram").expect("program recorded");
+    let prog = m
+        .commands()
+        .into_iter()
+        .find(|c| c.path == "motion_spec.MotionProgram")
+        .expect("program recorded");
     assert_eq!(prog.values, vec![1.0, 1.0]);
 }
 
