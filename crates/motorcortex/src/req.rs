@@ -143,6 +143,17 @@ impl ReqChannel {
         R: prost::Message + TypeHash + Default,
     {
         let body = self.call_raw(Q::TYPE_NAME, &codec::encode(req), timeout).await?;
+        let (hash, _) = codec::split(&body)?;
+        // Controllers answer a request they refuse (not logged in, no permission) with a bare
+        // StatusMsg instead of the usual reply type.
+        if hash != R::TYPE_HASH && hash == crate::pb::StatusMsg::TYPE_HASH {
+            let st: crate::pb::StatusMsg = codec::decode(&body)?;
+            return Err(Error::Status {
+                op: Q::TYPE_NAME,
+                path: String::new(),
+                status: crate::error::status_from(st.status),
+            });
+        }
         codec::decode::<R>(&body)
     }
 }

@@ -373,3 +373,17 @@ async fn motion_programs_are_sent_and_refused_under_estop() {
     let err = c.send_motion_program(&prog).await.unwrap_err();
     assert!(matches!(err, Error::Status { status: StatusCode::Failed, .. }), "{err}");
 }
+
+#[tokio::test]
+async fn a_refused_request_answered_with_a_bare_status_is_typed() {
+    let m = mock(MockConfig::default()).await;
+    let c = connect(&m).await;
+    let err = c.login("operator", "wrong").await.unwrap_err();
+    assert!(matches!(err, Error::LoginRefused(StatusCode::WrongPassword)), "{err}");
+    // The session is now logged out: the controller answers with a StatusMsg.
+    let err = c.get(JOINTS).await.unwrap_err();
+    assert!(matches!(err, Error::Status { status: StatusCode::UserNotLoggedIn, .. }), "{err}");
+    let d = MockConfig::default();
+    c.login(&d.login, &d.password).await.unwrap();
+    assert_eq!(c.get(JOINTS).await.unwrap().value.len(), 6);
+}
