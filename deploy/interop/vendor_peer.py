@@ -18,7 +18,9 @@ import motorcortex
 from motorcortex import motorcortex_pb2 as pb
 
 p = argparse.ArgumentParser()
-p.add_argument("--scheme", default="tcp", choices=["tcp", "ws"])
+p.add_argument("--scheme", default="tcp", choices=["tcp", "ws", "tls+tcp", "wss"])
+p.add_argument("--tls-cert", help="PEM certificate for TLS schemes")
+p.add_argument("--tls-key", help="PEM private key for TLS schemes")
 p.add_argument("--login", default="peer")
 p.add_argument("--password", default="peer-password")
 p.add_argument("--rate", type=float, default=1000.0)
@@ -132,8 +134,14 @@ def set_one(path, value):
     return pb.OK
 
 
-rep = pynng.Rep0()
-pub = pynng.Pub0()
+tls = None
+if a.scheme in ("tls+tcp", "wss"):
+    # NNG's TLS engine (mbedTLS), as the controller's own stack.
+    tls = pynng.TLSConfig(pynng.TLSConfig.MODE_SERVER,
+                          own_cert_string=open(a.tls_cert).read(),
+                          own_key_string=open(a.tls_key).read())
+rep = pynng.Rep0(tls_config=tls) if tls else pynng.Rep0()
+pub = pynng.Pub0(tls_config=tls) if tls else pynng.Pub0()
 rl = rep.listen("%s://127.0.0.1:0" % a.scheme)
 pl = pub.listen("%s://127.0.0.1:0" % a.scheme)
 # pynng reports the port in network byte order.
@@ -173,5 +181,6 @@ def publish():
 threading.Thread(target=serve, daemon=True).start()
 threading.Thread(target=publish, daemon=True).start()
 sys.stdin.read()
-rep.close()
-pub.close()
+# Closing TLS sockets while their threads still run trips an assertion inside nng 1.11 at
+# shutdown; the peer's work is done, so leave without closing.
+os._exit(0)

@@ -4,7 +4,7 @@
 
 mod common;
 
-use motorcortex::{Client, ConnectOptions, Error, StatusCode, Value};
+use motorcortex::{Client, ConnectOptions, Error, StatusCode, TlsPin, Value};
 use std::process::Stdio;
 use std::time::Duration;
 use tokio::io::{AsyncBufReadExt, BufReader};
@@ -15,11 +15,33 @@ struct Peer {
     sub_port: u16,
 }
 
-async fn start_peer(scheme: &str) -> Option<Peer> {
+struct Tls {
+    _dir: tempfile::TempDir,
+    cert: std::path::PathBuf,
+    key: std::path::PathBuf,
+    pem: String,
+    sha256: [u8; 32],
+}
+
+fn make_tls() -> Tls {
+    let ck =
+        rcgen::generate_simple_self_signed(vec!["localhost".to_string(), "127.0.0.1".to_string()])
+            .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let (cert, key) = (dir.path().join("cert.pem"), dir.path().join("key.pem"));
+    std::fs::write(&cert, ck.cert.pem()).unwrap();
+    std::fs::write(&key, ck.signing_key.serialize_pem()).unwrap();
+    Tls { _dir: dir, cert, key, pem: ck.cert.pem(), sha256: TlsPin::fingerprint(ck.cert.der()) }
+}
+
+async fn start_peer(scheme: &str, tls: Option<&Tls>) -> Option<Peer> {
     let py = common::vendor_python()?;
-    let mut child = tokio::process::Command::new(py)
-        .arg(common::repo_root().join("deploy/interop/vendor_peer.py"))
-        .args(["--scheme", scheme])
+    let mut cmd = tokio::process::Command::new(py);
+    cmd.arg(common::repo_root().join("deploy/interop/vendor_peer.py")).args(["--scheme", scheme]);
+    if let Some(t) = tls {
+        cmd.arg("--tls-cert").arg(&t.cert).arg("--tls-key").arg(&t.key);
+    }
+    let mut child = cmd
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .kill_on_drop(true)
@@ -40,9 +62,22 @@ async fn start_peer(scheme: &str) -> Option<Peer> {
 }
 
 async fn exercise(scheme: &str) {
-    let Some(mut peer) = start_peer(scheme).await else { return };
+    let tls = scheme.contains("tls") || scheme == "wss";
+    let tls = tls.then(make_tls);
+    let Some(mut peer) = start_peer(scheme, tls.as_ref()).await else { return };
     let url = format!("{scheme}://127.0.0.1:{}:{}", peer.req_port, peer.sub_port);
     let mut o = ConnectOptions::new(&url).credentials("peer", "wrong");
+    if let Some(t) = &tls {
+        // A pin that does not match is refused by our client before any login is sent.
+        let other = make_tls();
+        let wrong = o.clone().tls(TlsPin::from_pem(other.pem.as_bytes()).unwrap());
+        let err = Client::connect(wrong).await.unwrap_err();
+        assert!(matches!(err, Error::Tls { .. }), "{err}");
+        o = o.tls(TlsPin::Sha256(t.sha256));
+        let by_pem = o.clone().tls(TlsPin::from_pem(t.pem.as_bytes()).unwrap());
+        let err = Client::connect(by_pem).await.unwrap_err();
+        assert!(matches!(err, Error::LoginRefused(_)), "pinned by PEM reaches the login: {err}");
+    }
     o.probe_timeout = Duration::from_millis(500);
     let err = Client::connect(o.clone()).await.unwrap_err();
     assert!(matches!(err, Error::LoginRefused(StatusCode::WrongPassword)), "{err}");
@@ -97,4 +132,14 @@ async fn our_client_against_pynng_peer_over_tcp() {
 #[tokio::test]
 async fn our_client_against_pynng_peer_over_ws() {
     exercise("ws").await;
+}
+
+#[tokio::test]
+async fn our_client_against_pynng_peer_over_tls_tcp() {
+    exercise("tls+tcp").await;
+}
+
+#[tokio::test]
+async fn our_client_against_pynng_peer_over_wss() {
+    exercise("wss").await;
 }
