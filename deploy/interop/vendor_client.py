@@ -18,6 +18,8 @@ p.add_argument("--certificate")
 p.add_argument("--frames", type=int, default=100)
 p.add_argument("--expect-login-failure", action="store_true")
 p.add_argument("--robot-control", action="store_true", help="also drive the state machine with robot_control")
+p.add_argument("--reconnect-check", action="store_true",
+               help="after the frames, print READY, wait for a stdin line (the controller dropped us), expect frames again")
 a = p.parse_args()
 
 JOINTS = "root/ManipulatorControl/jointPositionsActual"
@@ -39,7 +41,7 @@ kw = dict(login=a.login, password=a.password, timeout_ms=5000, recv_timeout_ms=5
 if a.certificate:
     kw["certificate"] = a.certificate
 try:
-    req, sub = motorcortex.connect(a.url, types, tree, reconnect=False, **kw)
+    req, sub = motorcortex.connect(a.url, types, tree, reconnect=a.reconnect_check, **kw)
 except Exception as e:  # the vendor raises its own exception types
     if a.expect_login_failure:
         print(json.dumps({"ok": True, "login_refused": type(e).__name__}))
@@ -97,6 +99,19 @@ out["frames_per_s"] = round(len(frames) / elapsed, 1)
 out["joints_len"] = len(frames[-1][1])
 stamps = [f[0] for f in frames]
 out["timestamps_increase"] = all(stamps[i] < stamps[i + 1] for i in range(len(stamps) - 1))
+if a.reconnect_check:
+    print("READY", flush=True)
+    sys.stdin.readline()
+    before = len(frames)
+    t1 = time.time()
+    while len(frames) < before + 50:
+        if time.time() - t1 > 30:
+            fail("no frames after the reconnect (%d)" % (len(frames) - before))
+        time.sleep(0.05)
+    out["frames_after_reconnect"] = len(frames) - before
+    got = req.getParameter(DUMMY).get(timeout_ms=5000)
+    out["get_after_reconnect"] = list(got.value) if got is not None else None
+
 token = req.getSessionToken().get()
 out["session_token"] = bool(token is not None and token.status == 0 and token.token)
 

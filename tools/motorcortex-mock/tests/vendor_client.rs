@@ -178,3 +178,43 @@ async fn vendor_client_against_the_mock_binary() {
     assert!(logged.lines().any(|l| l.contains(params::DUMMY_DOUBLE)), "{logged}");
     child.kill().await.unwrap();
 }
+
+/// The vendor client's own reconnect (restore by token, resubscribe) after the mock drops it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn vendor_client_reconnects_after_a_drop() {
+    use tokio::io::{AsyncBufReadExt, AsyncWriteExt};
+    let Some(py) = vendor_python() else { return };
+    let m = MockHandle::start(MockConfig::default()).await.unwrap();
+    let cfg = MockConfig::default();
+    let mut child = tokio::process::Command::new(py)
+        .arg(repo_root().join("deploy/interop/vendor_client.py"))
+        .arg(m.url())
+        .args(["--login", &cfg.login, "--password", &cfg.password, "--reconnect-check"])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .kill_on_drop(true)
+        .spawn()
+        .unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    let mut lines = tokio::io::BufReader::new(child.stdout.take().unwrap()).lines();
+    let first = tokio::time::timeout(Duration::from_secs(60), lines.next_line())
+        .await
+        .unwrap()
+        .unwrap()
+        .unwrap();
+    assert_eq!(first, "READY", "{first}");
+    let restores_before = m.requests_seen::<motorcortex::pb::RestoreSessionMsg>();
+    m.drop_connections();
+    stdin.write_all(b"dropped\n").await.unwrap();
+    let last = tokio::time::timeout(Duration::from_secs(60), lines.next_line())
+        .await
+        .unwrap()
+        .unwrap()
+        .unwrap();
+    let r: serde_json::Value = serde_json::from_str(&last).unwrap();
+    assert_eq!(r["ok"], true, "{r}");
+    assert!(r["frames_after_reconnect"].as_u64().unwrap() >= 50, "{r}");
+    assert_eq!(r["get_after_reconnect"], serde_json::json!([1.25]), "{r}");
+    assert!(m.requests_seen::<motorcortex::pb::RestoreSessionMsg>() > restores_before);
+    let _ = child.wait().await;
+}
