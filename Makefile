@@ -4,7 +4,7 @@ CARGO ?= cargo
 LISTEN ?= 127.0.0.1:8080
 AGENT_LISTEN ?= 127.0.0.1:50051
 
-.PHONY: deps build run test bench bench-http fmt lint clean
+.PHONY: deps build run test bench bench-http fmt lint check-layers clean
 
 deps:
 	@./deploy/install-deps.sh
@@ -29,9 +29,16 @@ bench-http: deps
 fmt:
 	$(CARGO) fmt --all
 
+# Formatting, clippy with warnings as errors, and the one-way layer rule (services/*/layers.toml).
 lint: deps
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --workspace --all-targets -- -D warnings
+	python3 tools/check-layers.py --self-test
+	python3 tools/check-layers.py
+
+check-layers:
+	python3 tools/check-layers.py --self-test
+	python3 tools/check-layers.py
 
 clean:
 	$(CARGO) clean
