@@ -1,97 +1,113 @@
-//! Wiring: the shared state, and [`Service`] which binds, recovers, runs and stops everything.
+//! The composition root: builds the HTTP state and the worker state over one store, and
+//! [`Service`], which binds, recovers, runs and stops everything. Nothing imports this module.
 
-use std::collections::HashMap;
 use std::net::SocketAddr;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 
 use anyhow::Context;
-use tokio::sync::Notify;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
-use crate::api::ratelimit::RateLimiter;
+use crate::api::{ApiState, JobCache, Limits};
 use crate::config::Config;
 use crate::fleet::Fleet;
+use crate::jobs::{Draws, Jobs, Wakers};
 use crate::metrics::Metrics;
+use crate::robots::Robots;
+use crate::stages::Stages;
 use crate::store::Store;
-use crate::workers::stages::Stages;
+use crate::workers::WorkerState;
 
-/// Wake-ups between stages, so a job moves on at once instead of at the next poll.
-#[derive(Debug, Default)]
-pub struct Wakers {
-    pub sketch: Arc<Notify>,
-    pub plan: Arc<Notify>,
-    pub dispatch: Arc<Notify>,
+/// The service put together, without a listener or running loops (tests drive it with
+/// `oneshot` and the `*_once` worker steps).
+#[derive(Clone)]
+pub struct App {
+    api: ApiState,
+    workers: WorkerState,
 }
 
-/// Everything handlers and workers share.
-#[derive(Debug)]
-pub struct Inner {
-    pub config: Arc<Config>,
-    pub store: Store,
-    pub stages: Stages,
-    pub fleet: Fleet,
-    pub metrics: Metrics,
-    pub wake: Wakers,
-    /// Prefix of every lease this process takes; a lease with another prefix is an orphan.
-    pub instance: String,
-    /// Drawings in progress here, by job id: cancel one to stop its robot.
-    pub draws: Mutex<HashMap<String, CancellationToken>>,
-    pub upload_limiter: RateLimiter,
-    pub read_limiter: RateLimiter,
-    /// Rendered job JSON, invalidated by any store write.
-    pub job_cache: crate::api::JobCache,
-    /// Cancelled when the service stops taking work.
-    pub shutdown: CancellationToken,
-    /// Face detections at once: the cores. A burst of uploads queues here in arrival order
-    /// instead of oversubscribing the CPU (and growing the detector pool to the burst size).
-    pub face_permits: Arc<tokio::sync::Semaphore>,
-}
-
-/// Cheap-to-clone handle on [`Inner`].
-#[derive(Debug, Clone)]
-pub struct AppState(pub Arc<Inner>);
-
-impl std::ops::Deref for AppState {
-    type Target = Inner;
-    fn deref(&self) -> &Inner {
-        &self.0
+impl std::fmt::Debug for App {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("App").field("workers", &self.workers).finish_non_exhaustive()
     }
 }
 
-impl AppState {
-    /// State over an opened store, without starting workers (for `oneshot` tests).
-    pub fn new(config: Config, store: Store, stages: Stages) -> AppState {
+impl App {
+    /// Both states over an opened store, sharing the store, fleet, metrics and wake-ups.
+    pub fn new(config: Config, store: Store, stages: Stages) -> App {
         let config = Arc::new(config);
-        AppState(Arc::new(Inner {
-            fleet: Fleet::new(config.rpc_timeout),
-            upload_limiter: RateLimiter::per_minute(
-                config.upload_rate_per_min,
-                config.upload_burst,
-            ),
-            read_limiter: RateLimiter::per_second(config.read_rate_per_sec),
-            config,
-            store,
-            stages,
-            metrics: Metrics::new(),
-            wake: Wakers::default(),
-            instance: format!("svc-{}", uuid::Uuid::new_v4().simple()),
-            draws: Mutex::new(HashMap::new()),
-            job_cache: crate::api::JobCache::default(),
-            shutdown: CancellationToken::new(),
+        let fleet = Fleet::new(config.rpc_timeout);
+        let metrics = Arc::new(Metrics::new());
+        let wake = Wakers::default();
+        let draws = Draws::default();
+        let shutdown = CancellationToken::new();
+        let jobs = Jobs {
+            store: store.clone(),
+            stages: stages.clone(),
+            fleet: fleet.clone(),
+            metrics: metrics.clone(),
+            wake: wake.clone(),
+            draws: draws.clone(),
             face_permits: Arc::new(tokio::sync::Semaphore::new(
                 std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2),
             )),
-        }))
+        };
+        let robots = Robots {
+            store: store.clone(),
+            fleet: fleet.clone(),
+            rpc_timeout: config.rpc_timeout,
+            wake_dispatch: wake.dispatch.clone(),
+        };
+        let api = ApiState {
+            limits: Limits::from_config(&config),
+            config: config.clone(),
+            store: store.clone(),
+            fleet: fleet.clone(),
+            metrics: metrics.clone(),
+            jobs,
+            robots,
+            job_cache: Arc::new(JobCache::default()),
+            shutdown: shutdown.clone(),
+            gemini: stages.gemini.clone(),
+        };
+        let workers = WorkerState {
+            config,
+            store,
+            stages,
+            fleet,
+            metrics,
+            wake,
+            draws,
+            instance: format!("svc-{}", uuid::Uuid::new_v4().simple()).into(),
+            shutdown,
+        };
+        App { api, workers }
     }
 
-    /// A fresh lease owner token of this process.
-    pub fn lease_owner(&self, role: &str) -> String {
-        format!("{}/{role}/{}", self.instance, uuid::Uuid::new_v4().simple())
+    /// The HTTP app (no listener).
+    pub fn router(&self) -> axum::Router {
+        crate::api::router(self.api.clone())
     }
 
-    pub fn lease_ms(&self) -> i64 {
-        self.config.lease.as_millis() as i64
+    pub fn workers(&self) -> &WorkerState {
+        &self.workers
+    }
+
+    pub fn store(&self) -> &Store {
+        &self.workers.store
+    }
+
+    pub fn robots(&self) -> &Robots {
+        &self.api.robots
+    }
+
+    pub fn config(&self) -> &Config {
+        &self.workers.config
+    }
+
+    /// Cancel it to stop taking work.
+    pub fn shutdown_token(&self) -> CancellationToken {
+        self.workers.shutdown.clone()
     }
 }
 
@@ -99,7 +115,7 @@ impl AppState {
 #[derive(Debug)]
 pub struct Service {
     listener: tokio::net::TcpListener,
-    state: AppState,
+    app: App,
     tracker: TaskTracker,
 }
 
@@ -107,8 +123,8 @@ impl Service {
     /// Opens the database, recovers what a previous process left, registers robots, binds
     /// the listener and starts the workers, with the real pipeline stages.
     pub async fn build(config: Config) -> anyhow::Result<Service> {
-        let stages = crate::workers::pipeline::real_stages(&config)
-            .context("setting up the image pipeline")?;
+        let stages =
+            crate::stages::real_stages(&config).context("setting up the image pipeline")?;
         Self::build_with(config, stages).await
     }
 
@@ -125,11 +141,14 @@ impl Service {
         let listener = tokio::net::TcpListener::bind(config.listen)
             .await
             .with_context(|| format!("binding {}", config.listen))?;
-        let state = AppState::new(config, store, stages);
-        crate::workers::register_robots(&state).await.context("registering robots")?;
+        let app = App::new(config, store, stages);
+        app.robots()
+            .register_configured(&app.config().robots)
+            .await
+            .context("registering robots")?;
         let tracker = TaskTracker::new();
-        crate::workers::spawn_all(&state, &tracker);
-        Ok(Service { listener, state, tracker })
+        crate::workers::spawn_all(app.workers(), &tracker);
+        Ok(Service { listener, app, tracker })
     }
 
     pub fn port(&self) -> u16 {
@@ -137,23 +156,23 @@ impl Service {
     }
 
     pub fn local_addr(&self) -> SocketAddr {
-        self.listener.local_addr().unwrap_or_else(|_| self.state.config.listen)
+        self.listener.local_addr().unwrap_or_else(|_| self.app.config().listen)
     }
 
-    pub fn state(&self) -> &AppState {
-        &self.state
+    pub fn app(&self) -> &App {
+        &self.app
     }
 
     /// Cancel it to stop the service as SIGTERM would.
     pub fn shutdown_token(&self) -> CancellationToken {
-        self.state.shutdown.clone()
+        self.app.shutdown_token()
     }
 
     /// Serves until ctrl-c, SIGTERM or the shutdown token; then stops taking jobs, lets
     /// in-flight stages finish (bounded), hands back leases and closes the database.
     pub async fn run_until_stopped(self) -> anyhow::Result<()> {
-        let Service { listener, state, tracker } = self;
-        let stop = state.shutdown.clone();
+        let Service { listener, app, tracker } = self;
+        let stop = app.shutdown_token();
         tokio::spawn({
             let stop = stop.clone();
             async move {
@@ -162,7 +181,7 @@ impl Service {
                 stop.cancel();
             }
         });
-        let router = crate::api::app(state.clone());
+        let router = app.router();
         let serve =
             axum::serve(listener, router.into_make_service_with_connect_info::<SocketAddr>())
                 .with_graceful_shutdown({
@@ -172,15 +191,15 @@ impl Service {
         let result = serve.await.context("HTTP server");
         stop.cancel();
         tracker.close();
-        if tokio::time::timeout(state.config.shutdown_grace, tracker.wait()).await.is_err() {
+        if tokio::time::timeout(app.config().shutdown_grace, tracker.wait()).await.is_err() {
             tracing::warn!("workers still busy after the grace period; handing their leases back");
         }
-        match crate::workers::release_own_leases(&state).await {
+        match crate::workers::release_own_leases(app.workers()).await {
             Ok(n) if n > 0 => tracing::info!(jobs = n, "leases handed back"),
             Ok(_) => {}
             Err(e) => tracing::warn!(error = %e, "could not hand leases back; the next start will"),
         }
-        state.store.close().await;
+        app.store().close().await;
         result
     }
 }

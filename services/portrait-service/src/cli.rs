@@ -6,7 +6,7 @@ use std::time::Duration;
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 
-use crate::config::{Config, RobotSpec, SketchBackendChoice};
+use crate::config::{Config, RobotSpec, SketchBackendChoice, sweep_interval_for};
 
 #[derive(Debug, Parser)]
 #[command(name = "portrait-service", version, about = "GeminiPainter portrait-job service")]
@@ -59,7 +59,8 @@ pub struct ServeArgs {
     /// Allowed CORS origin (`*` for any). Repeatable; none: no CORS headers.
     #[arg(long = "cors-origin", env = "PAINTER_CORS_ORIGINS", value_delimiter = ',')]
     pub cors_origins: Vec<String>,
-    /// Sketch generator: auto (Gemini when GEMINI_API_KEY is set), local or gemini.
+    /// Sketch generator: auto (Gemini when GEMINI_API_KEY is set, else local), local, or gemini
+    /// (refuses to start without the key). A failed Gemini call falls back to local.
     #[arg(long, env = "PAINTER_SKETCH_BACKEND", value_enum, default_value = "auto")]
     pub sketch_backend: SketchBackendChoice,
     /// Sketches generated at once.
@@ -120,6 +121,7 @@ impl ServeArgs {
             anyhow::bail!("--lease-secs must be at least 0.3");
         }
         let defaults = Config::default();
+        let lease = secs("lease-secs", self.lease_secs)?;
         Ok(Config {
             listen: self.listen,
             database: self.database,
@@ -134,8 +136,8 @@ impl ServeArgs {
             sketch_backend: self.sketch_backend,
             sketch_concurrency: self.sketch_concurrency.max(1),
             plan_concurrency: self.plan_concurrency.unwrap_or(defaults.plan_concurrency).max(1),
-            lease: secs("lease-secs", self.lease_secs)?,
-            sweep_interval: secs("lease-secs", (self.lease_secs / 4.0).clamp(0.1, 5.0))?,
+            lease,
+            sweep_interval: sweep_interval_for(lease),
             health_interval: secs("health-interval", self.health_interval)?,
             rpc_timeout: secs("rpc-timeout", self.rpc_timeout)?,
             draw_stall_timeout: secs("draw-stall-secs", self.draw_stall_secs)?,
@@ -190,4 +192,22 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
     }
     tracing::info!(%addr, "portrait-service listening");
     service.run_until_stopped().await
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::{Cli, Command};
+    use crate::config::Config;
+
+    /// The flags' defaults are written as clap attributes and as `Config::default`; this keeps
+    /// the two from drifting apart.
+    #[test]
+    fn serve_without_flags_is_the_default_config() {
+        let cli = Cli::try_parse_from(["portrait-service", "serve"]).unwrap();
+        let Command::Serve(args) = cli.command else { panic!("not serve") };
+        let from_flags = args.into_config().unwrap();
+        assert_eq!(from_flags, Config::default());
+    }
 }

@@ -3,16 +3,7 @@
 use std::net::SocketAddr;
 use std::time::Duration;
 
-/// Which sketch generator the workers use.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum SketchBackendChoice {
-    /// Gemini when `GEMINI_API_KEY` is set, else the local generator.
-    Auto,
-    /// Always the local generator (offline).
-    Local,
-    /// Gemini (falls back to the local generator when a call fails).
-    Gemini,
-}
+pub use crate::model::SketchBackendChoice;
 
 /// A robot agent given on the command line: `URL` or `URL#token`.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -52,7 +43,9 @@ pub fn normalize_address(a: &str) -> Result<String, String> {
     Ok(url)
 }
 
-#[derive(Debug, Clone)]
+/// What `serve` runs with. [`Config::default`] is what `serve` gets without flags (a test in
+/// `cli` checks the two agree).
+#[derive(Debug, Clone, PartialEq)]
 pub struct Config {
     pub listen: SocketAddr,
     pub database: String,
@@ -96,6 +89,11 @@ pub struct Config {
     pub shutdown_grace: Duration,
 }
 
+/// How often leases are swept for a given lease length: a few times per lease, at most every 5 s.
+pub fn sweep_interval_for(lease: Duration) -> Duration {
+    Duration::from_secs_f64((lease.as_secs_f64() / 4.0).clamp(0.1, 5.0))
+}
+
 impl Default for Config {
     fn default() -> Self {
         let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2);
@@ -114,7 +112,7 @@ impl Default for Config {
             sketch_concurrency: 8,
             plan_concurrency: cores,
             lease: Duration::from_secs(30),
-            sweep_interval: Duration::from_secs(2),
+            sweep_interval: sweep_interval_for(Duration::from_secs(30)),
             health_interval: Duration::from_secs(2),
             rpc_timeout: Duration::from_secs(3),
             draw_stall_timeout: Duration::from_secs(60),

@@ -1,23 +1,34 @@
 //! GeminiPainter portrait-job service: photo → face → sketch → ordered strokes → robot.
 //!
-//! # Layout
-//! - [`pipeline`]: the image stages, each behind a small trait, usable offline (`plan`).
-//! - [`store`]: the SQLite job store (leases, fencing, events, artifacts).
-//! - [`api`]: the REST API (axum); [`workers`]: sketch/plan workers, dispatcher, recovery;
-//!   [`fleet`]: the robot agents (gRPC clients, health); [`app`]: wiring and [`app::Service`].
+//! # Layout (bottom first; see `docs/architecture.md` and `layers.toml`)
+//! - `model`, `config`: job states, artifact kinds, error codes, the clock; the configuration.
+//! - [`store`] (SQLite jobs, leases, events), [`fleet`] (robot agents), [`pipeline`] (the image
+//!   stages, usable offline), `openapi`.
+//! - [`stages`] (the pipeline as the service runs it), `metrics`.
+//! - use cases: [`jobs`] (submit, cancel), [`robots`] (register), [`offline`] (`plan`).
+//! - [`api`] (REST, axum) and [`workers`] (sketch/plan loop, dispatcher, recovery), beside
+//!   each other.
+//! - [`App`] and [`Service`]: the composition root; `cli`: the command line.
 
-pub mod api;
-pub mod app;
-pub mod cli;
+mod app;
+mod cli;
 pub mod config;
 pub mod fleet;
-pub mod metrics;
+pub mod jobs;
+mod metrics;
+mod model;
 pub mod offline;
-pub mod openapi;
+mod openapi;
 pub mod pipeline;
+pub mod robots;
+pub mod stages;
 pub mod store;
 pub mod workers;
 
-pub use api::app;
-pub use app::{AppState, Service};
+pub mod api;
+
+pub use app::{App, Service};
+pub use cli::main;
 pub use config::Config;
+pub use metrics::Metrics;
+pub use model::{ArtifactKind, Attempt, ErrorCode, JobState, SketchBackendChoice, now_ms, rfc3339};

@@ -1,5 +1,5 @@
 //! `portrait-service` binary: `serve` runs the job service, `plan` runs the pipeline offline.
 
 fn main() -> anyhow::Result<()> {
-    portrait_service::cli::main()
+    portrait_service::main()
 }

@@ -4,23 +4,16 @@
 //! and `timings.json` (`{"face", "sketch", "strokes", "planning"}` in ms) to DIR. A photo
 //! that cannot be used (not an image, no face, …) is an error whose message says why.
 
+use crate::model::SketchBackendChoice;
 use crate::pipeline::canvas::{CanvasConfig, PlanConfig, plan_from_sketch};
 use crate::pipeline::decode::DecodeLimits;
 use crate::pipeline::face::{FaceConfig, HaarFaceDetector, detect_face};
 use crate::pipeline::order::OrderConfig;
-use crate::pipeline::sketch::{BackendChoice, LocalSketchConfig, sketch_backend_from_env};
+use crate::pipeline::sketch::{LocalSketchConfig, sketch_backend_from_env};
 use crate::pipeline::strokes::{StrokeConfig, StrokeMode};
 use anyhow::{Context, anyhow};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum BackendArg {
-    /// The offline line-portrait generator.
-    Local,
-    /// Google Gemini (needs GEMINI_API_KEY); failures are reported, not hidden.
-    Gemini,
-}
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum StrokesArg {
@@ -37,9 +30,10 @@ pub struct PlanArgs {
     /// Directory for face.png, sketch.png, plan.svg, plan.json and timings.json (created).
     #[arg(long, short)]
     pub out: PathBuf,
-    /// Sketch backend [default: gemini (with local fallback) if GEMINI_API_KEY is set, else local].
+    /// Sketch backend: auto (Gemini if GEMINI_API_KEY is set, else local), local, or gemini
+    /// (needs the key). A failed Gemini call falls back to local; timings.json says why.
     #[arg(long, value_enum)]
-    pub backend: Option<BackendArg>,
+    pub backend: Option<SketchBackendChoice>,
     /// Stroke extraction.
     #[arg(long, value_enum, default_value_t = StrokesArg::Centerline)]
     pub strokes: StrokesArg,
@@ -133,11 +127,7 @@ pub async fn plan_command(args: PlanArgs) -> anyhow::Result<()> {
     let face_ms = ms(t);
     write(&args.out.join("face.png"), png(&face.crop)?).await?;
 
-    let choice = match args.backend {
-        None => BackendChoice::Auto,
-        Some(BackendArg::Local) => BackendChoice::Local,
-        Some(BackendArg::Gemini) => BackendChoice::Gemini,
-    };
+    let choice = args.backend.unwrap_or_default();
     let setup = sketch_backend_from_env(choice, LocalSketchConfig::default())
         .map_err(|e| anyhow!("sketch backend: {e}"))?;
     let t = Instant::now();

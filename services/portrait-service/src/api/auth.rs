@@ -8,7 +8,7 @@ use axum::response::Response;
 use http::header::AUTHORIZATION;
 
 use super::ApiError;
-use crate::app::AppState;
+use super::ApiState;
 
 /// Who is calling: the identity idempotency keys and rate limits are scoped to.
 #[derive(Debug, Clone)]
@@ -41,7 +41,7 @@ fn peer(req: &Request) -> String {
         .unwrap_or_else(|| "ip:local".to_string())
 }
 
-fn identify(state: &AppState, req: &Request) -> Result<Option<Client>, ApiError> {
+fn identify(state: &ApiState, req: &Request) -> Result<Option<Client>, ApiError> {
     let cfg = &state.config;
     let Some(token) = bearer(req) else {
         return Ok(None);
@@ -64,7 +64,7 @@ fn identify(state: &AppState, req: &Request) -> Result<Option<Client>, ApiError>
 
 /// Client endpoints: a valid key when keys are configured; rate limits always.
 pub async fn client_auth(
-    State(state): State<AppState>,
+    State(state): State<ApiState>,
     mut req: Request,
     next: Next,
 ) -> Result<Response, ApiError> {
@@ -80,7 +80,7 @@ pub async fn client_auth(
         }
     };
     let upload = req.method() == http::Method::POST && req.uri().path() == "/v1/jobs";
-    let limiter = if upload { &state.upload_limiter } else { &state.read_limiter };
+    let limiter = if upload { &state.limits.upload } else { &state.limits.read };
     if let Err(wait) = limiter.check(&client.bucket) {
         return Err(ApiError::rate_limited(wait));
     }
@@ -90,7 +90,7 @@ pub async fn client_auth(
 
 /// Fleet endpoints: the admin key when one is configured, else the client rules.
 pub async fn admin_auth(
-    State(state): State<AppState>,
+    State(state): State<ApiState>,
     mut req: Request,
     next: Next,
 ) -> Result<Response, ApiError> {

@@ -1,57 +1,107 @@
 //! The REST API (axum): routes, JSON errors, auth and rate-limit layers, HTTP metrics.
 
-pub mod auth;
+mod auth;
 mod jobs;
-pub mod ratelimit;
+mod ratelimit;
 mod robots;
 mod view;
 
+pub use auth::Client;
+pub use ratelimit::RateLimiter;
 pub use view::{JobCache, job_view};
 
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
+use axum::extract::rejection::{JsonRejection, PathRejection, QueryRejection};
+use axum::extract::{DefaultBodyLimit, FromRef, MatchedPath, Request, State};
 use axum::http::{HeaderValue, StatusCode};
 use axum::middleware::{self, Next};
 use axum::response::{Html, IntoResponse, Response};
 use axum::routing::{delete, get, post};
 use axum::{Json, Router};
 use serde_json::json;
+use tokio_util::sync::CancellationToken;
 use tower_http::cors::{AllowOrigin, CorsLayer};
 use tower_http::trace::TraceLayer;
 
-use crate::app::AppState;
-use crate::metrics::{HttpLabel, RouteLabel};
+use crate::config::Config;
+use crate::fleet::Fleet;
+use crate::jobs::{Jobs, SubmitError};
+use crate::metrics::{HttpLabel, Metrics, RouteLabel, StateLabel};
+use crate::model::ErrorCode;
+use crate::pipeline::sketch::GeminiStats;
+use crate::robots::Robots;
+use crate::stages::Rejection;
+use crate::store::{Store, StoreError};
 
-/// An API error: status plus `{ "error": { "code", "message" } }` (**contract**).
+/// What the HTTP side holds. Handlers take only the parts they need (`State<Store>`,
+/// `State<Jobs>`, …) through [`FromRef`].
+#[derive(Clone, FromRef)]
+pub struct ApiState {
+    pub config: Arc<Config>,
+    pub store: Store,
+    pub fleet: Fleet,
+    pub metrics: Arc<Metrics>,
+    pub jobs: Jobs,
+    pub robots: Robots,
+    pub limits: Limits,
+    /// Rendered job JSON, invalidated by any store write.
+    pub job_cache: Arc<JobCache>,
+    /// Cancelled when the service stops taking work.
+    pub shutdown: CancellationToken,
+    /// Gemini's call counters when Gemini is in use (exported on `/metrics`).
+    pub gemini: Option<Arc<GeminiStats>>,
+}
+
+/// The per-client rate limits (uploads, other requests).
+#[derive(Debug, Clone)]
+pub struct Limits {
+    pub upload: Arc<RateLimiter>,
+    pub read: Arc<RateLimiter>,
+}
+
+impl Limits {
+    pub fn from_config(config: &Config) -> Limits {
+        Limits {
+            upload: Arc::new(RateLimiter::per_minute(
+                config.upload_rate_per_min,
+                config.upload_burst,
+            )),
+            read: Arc::new(RateLimiter::per_second(config.read_rate_per_sec)),
+        }
+    }
+}
+
+/// The one error of the HTTP boundary: a code (which decides the status) and a message,
+/// answered as `{ "error": { "code", "message" } }` (**contract**). Every rejection, axum's
+/// own extractor rejections included, goes through it.
 #[derive(Debug, Clone)]
 pub struct ApiError {
-    pub status: StatusCode,
-    pub code: String,
+    pub code: ErrorCode,
     pub message: String,
     pub retry_after: Option<u64>,
 }
 
 impl ApiError {
-    pub fn new(status: StatusCode, code: &str, message: impl Into<String>) -> Self {
-        ApiError { status, code: code.to_string(), message: message.into(), retry_after: None }
+    pub fn new(code: ErrorCode, message: impl Into<String>) -> Self {
+        ApiError { code, message: message.into(), retry_after: None }
     }
-    pub fn bad_request(code: &str, message: impl Into<String>) -> Self {
-        Self::new(StatusCode::BAD_REQUEST, code, message)
+    pub fn status(&self) -> StatusCode {
+        StatusCode::from_u16(self.code.http_status()).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR)
     }
     pub fn not_found(message: impl Into<String>) -> Self {
-        Self::new(StatusCode::NOT_FOUND, "not_found", message)
+        Self::new(ErrorCode::NotFound, message)
     }
     pub fn unauthorized(message: impl Into<String>) -> Self {
-        Self::new(StatusCode::UNAUTHORIZED, "unauthorized", message)
+        Self::new(ErrorCode::Unauthorized, message)
     }
     pub fn forbidden(message: impl Into<String>) -> Self {
-        Self::new(StatusCode::FORBIDDEN, "forbidden", message)
+        Self::new(ErrorCode::Forbidden, message)
     }
     pub fn rate_limited(wait_s: u64) -> Self {
         let mut e = Self::new(
-            StatusCode::TOO_MANY_REQUESTS,
-            "rate_limited",
+            ErrorCode::RateLimited,
             format!("Too many requests; please try again in {wait_s} s."),
         );
         e.retry_after = Some(wait_s);
@@ -59,24 +109,73 @@ impl ApiError {
     }
     pub fn internal(err: impl std::fmt::Display) -> Self {
         tracing::error!(error = %err, "internal error");
-        Self::new(
-            StatusCode::INTERNAL_SERVER_ERROR,
-            "internal",
-            "Something went wrong on our side; please try again.",
-        )
+        Self::new(ErrorCode::Internal, "Something went wrong on our side; please try again.")
     }
 }
 
-impl From<crate::store::StoreError> for ApiError {
-    fn from(e: crate::store::StoreError) -> Self {
+impl From<StoreError> for ApiError {
+    fn from(e: StoreError) -> Self {
         ApiError::internal(e)
     }
 }
 
+impl From<Rejection> for ApiError {
+    fn from(r: Rejection) -> Self {
+        let code = r.code();
+        // Our own failures (the detector, encoding) are not the visitor's business.
+        if code.http_status() >= 500 {
+            ApiError::internal(r)
+        } else {
+            ApiError::new(code, r.to_string())
+        }
+    }
+}
+
+impl From<SubmitError> for ApiError {
+    fn from(e: SubmitError) -> Self {
+        match e {
+            SubmitError::Empty => {
+                ApiError::new(ErrorCode::EmptyUpload, "The upload was empty; send a photo.")
+            }
+            SubmitError::Rejected(r) => r.into(),
+            SubmitError::Store(e) => e.into(),
+        }
+    }
+}
+
+impl From<QueryRejection> for ApiError {
+    fn from(e: QueryRejection) -> Self {
+        ApiError::new(ErrorCode::BadRequest, format!("Bad query string: {}", e.body_text()))
+    }
+}
+
+impl From<PathRejection> for ApiError {
+    fn from(e: PathRejection) -> Self {
+        ApiError::new(ErrorCode::BadRequest, e.body_text())
+    }
+}
+
+impl From<JsonRejection> for ApiError {
+    fn from(e: JsonRejection) -> Self {
+        ApiError::new(ErrorCode::BadRequest, e.body_text())
+    }
+}
+
+/// `Query` whose rejection is an [`ApiError`] (JSON), not axum's plain text.
+#[derive(Debug, axum::extract::FromRequestParts)]
+#[from_request(via(axum::extract::Query), rejection(ApiError))]
+pub struct ApiQuery<T>(pub T);
+
+/// `Path` whose rejection is an [`ApiError`] (JSON), not axum's plain text.
+#[derive(Debug, axum::extract::FromRequestParts)]
+#[from_request(via(axum::extract::Path), rejection(ApiError))]
+pub struct ApiPath<T>(pub T);
+
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
+        let status = self.status();
         let body = Json(json!({ "error": { "code": self.code, "message": self.message } }));
-        let mut resp = (self.status, body).into_response();
+        let mut resp = (status, body).into_response();
         if let Some(s) = self.retry_after
             && let Ok(v) = HeaderValue::from_str(&s.to_string())
         {
@@ -84,22 +183,15 @@ impl IntoResponse for ApiError {
         }
         // A refused oversize body is left unread, so the connection cannot carry another
         // request; saying so stops clients from reusing it and failing their next upload.
-        if self.status == StatusCode::PAYLOAD_TOO_LARGE {
+        if status == StatusCode::PAYLOAD_TOO_LARGE {
             resp.headers_mut().insert(http::header::CONNECTION, HeaderValue::from_static("close"));
         }
         resp
     }
 }
 
-/// RFC 3339 UTC timestamp of store milliseconds.
-pub fn rfc3339(ms: i64) -> String {
-    let t = time::OffsetDateTime::from_unix_timestamp_nanos(ms as i128 * 1_000_000)
-        .unwrap_or(time::OffsetDateTime::UNIX_EPOCH);
-    t.format(&time::format_description::well_known::Rfc3339).unwrap_or_default()
-}
-
 /// The whole HTTP app over `state` (no listener: tests drive it with `oneshot`).
-pub fn app(state: AppState) -> Router {
+pub fn router(state: ApiState) -> Router {
     let cfg = state.config.clone();
     let client_routes = Router::new()
         .route("/v1/jobs", post(jobs::create).get(jobs::list))
@@ -157,7 +249,7 @@ pub fn app(state: AppState) -> Router {
     router.with_state(state)
 }
 
-async fn http_metrics(State(state): State<AppState>, req: Request, next: Next) -> Response {
+async fn http_metrics(State(metrics): State<Arc<Metrics>>, req: Request, next: Next) -> Response {
     let route = req
         .extensions()
         .get::<MatchedPath>()
@@ -166,7 +258,7 @@ async fn http_metrics(State(state): State<AppState>, req: Request, next: Next) -
     let method = req.method().to_string();
     let start = Instant::now();
     let resp = next.run(req).await;
-    let m = &state.metrics;
+    let m = &metrics;
     m.http_requests
         .get_or_create(&HttpLabel { method, route: route.clone(), status: resp.status().as_u16() })
         .inc();
@@ -178,7 +270,7 @@ async fn index() -> Html<&'static str> {
     Html(include_str!("../web/index.html"))
 }
 
-async fn healthz(State(state): State<AppState>) -> Response {
+async fn healthz(State(state): State<ApiState>) -> Response {
     let db_ok =
         sqlx::query_scalar::<_, i64>("SELECT 1").fetch_one(state.store.reader()).await.is_ok();
     let robots = state.fleet.views();
@@ -193,16 +285,16 @@ async fn healthz(State(state): State<AppState>) -> Response {
     (status, Json(body)).into_response()
 }
 
-async fn metrics(State(state): State<AppState>) -> Result<Response, ApiError> {
+async fn metrics(State(state): State<ApiState>) -> Result<Response, ApiError> {
     let m = &state.metrics;
     for (st, n) in state.store.count_by_state().await? {
-        m.jobs.get_or_create(&crate::metrics::StateLabel { state: st.as_str().into() }).set(n);
+        m.jobs.get_or_create(&StateLabel { state: st.as_str().into() }).set(n);
     }
-    if let Some(g) = &state.stages.gemini {
+    if let Some(g) = &state.gemini {
         m.sync_gemini(&g.snapshot());
     }
     for (st, n) in state.fleet.state_counts() {
-        m.robots.get_or_create(&crate::metrics::StateLabel { state: st }).set(n);
+        m.robots.get_or_create(&StateLabel { state: st }).set(n);
     }
     Ok((
         [(

@@ -1,4 +1,4 @@
-//! The job JSON (**contract**, design.md) and a cache of final jobs' rendered JSON.
+//! The job JSON (**contract**, docs/api.md) and a cache of final jobs' rendered JSON.
 
 use std::collections::HashMap;
 use std::sync::RwLock;
@@ -6,8 +6,8 @@ use std::sync::RwLock;
 use bytes::Bytes;
 use serde::Serialize;
 
-use super::rfc3339;
-use crate::store::{JobRow, JobState, kind, now_ms};
+use crate::model::{ArtifactKind, JobState, now_ms, rfc3339};
+use crate::store::JobRow;
 
 #[derive(Debug, Serialize)]
 pub struct Timings {
@@ -70,7 +70,7 @@ pub struct JobView {
 pub fn job_view(job: &JobRow, queue_position: Option<i64>) -> JobView {
     let state = job.state();
     let base = format!("/v1/jobs/{}", job.id);
-    let link = |k: &str, file: &str| job.has_artifact(k).then(|| format!("{base}/{file}"));
+    let link = |k: ArtifactKind, file: &str| job.has_artifact(k).then(|| format!("{base}/{file}"));
     let eta_s = match (state, job.estimated_draw_s, job.draw_started_at) {
         (JobState::Drawing, Some(est), Some(start)) => {
             Some((est - (now_ms() - start) as f64 / 1000.0).max(0.0))
@@ -105,10 +105,10 @@ pub fn job_view(job: &JobRow, queue_position: Option<i64>) -> JobView {
         error,
         links: Links {
             cancel: (!state.is_final()).then(|| format!("{base}/cancel")),
-            sketch: link(kind::SKETCH, "sketch.png"),
-            plan: link(kind::PLAN_SVG, "plan.svg"),
-            plan_json: link(kind::PLAN_JSON, "plan.json"),
-            drawing: link(kind::DRAWING, "drawing.png"),
+            sketch: link(ArtifactKind::Sketch, "sketch.png"),
+            plan: link(ArtifactKind::PlanSvg, "plan.svg"),
+            plan_json: link(ArtifactKind::PlanJson, "plan.json"),
+            drawing: link(ArtifactKind::Drawing, "drawing.png"),
             this: base,
         },
     }

@@ -2,6 +2,8 @@
 
 use std::time::Duration;
 
+use futures::StreamExt;
+use futures::stream::BoxStream;
 use painter_proto::v1::robot_agent_client::RobotAgentClient;
 use painter_proto::v1::{
     AbortRequest, DrawEvent, DrawRequest, GetDrawingRequest, GetDrawingResponse, InfoRequest,
@@ -48,6 +50,28 @@ impl Interceptor for Bearer {
 
 pub type Grpc = RobotAgentClient<InterceptedService<Channel, Bearer>>;
 
+/// The events of one drawing as the agent sends them; ends when the agent closes the stream.
+pub type DrawStream = BoxStream<'static, Result<DrawEvent, tonic::Status>>;
+
+/// What the service asks of a robot agent. [`AgentClient`] is the gRPC one; tests put fakes
+/// in the fleet ([`super::Fleet::add_agent`]) to drive dispatch and recovery in-process.
+#[async_trait::async_trait]
+pub trait Agent: Send + Sync + std::fmt::Debug {
+    /// Whether calls carry a bearer token (shown in the robot's view).
+    fn has_token(&self) -> bool;
+    async fn info(&self) -> Result<InfoSummary, AgentError>;
+    /// Stops the drawing of `job_id`; true when one was running.
+    async fn abort(&self, job_id: &str, reason: &str) -> Result<bool, AgentError>;
+    async fn get_drawing(&self, job_id: &str) -> Result<GetDrawingResponse, AgentError>;
+    /// Starts a drawing; the agent validates and plans it before answering, so the first
+    /// answer may take a while (bounded by `first_answer`).
+    async fn draw(
+        &self,
+        req: DrawRequest,
+        first_answer: Duration,
+    ) -> Result<DrawStream, AgentError>;
+}
+
 /// A cloneable client: clones share one HTTP/2 connection.
 #[derive(Debug, Clone)]
 pub struct AgentClient {
@@ -77,10 +101,6 @@ impl AgentClient {
         Ok(AgentClient { grpc, timeout, has_token: token.is_some() })
     }
 
-    pub fn has_token(&self) -> bool {
-        self.has_token
-    }
-
     async fn bounded<T>(
         &self,
         fut: impl std::future::Future<Output = Result<tonic::Response<T>, tonic::Status>>,
@@ -96,8 +116,15 @@ impl AgentClient {
         let mut g = self.grpc.clone();
         self.bounded(g.info(InfoRequest {})).await
     }
+}
 
-    pub async fn info(&self) -> Result<InfoSummary, AgentError> {
+#[async_trait::async_trait]
+impl Agent for AgentClient {
+    fn has_token(&self) -> bool {
+        self.has_token
+    }
+
+    async fn info(&self) -> Result<InfoSummary, AgentError> {
         let i = self.info_raw().await?;
         let state = match i.state() {
             painter_proto::v1::AgentState::Idle => AgentState::Idle,
@@ -117,7 +144,7 @@ impl AgentClient {
         })
     }
 
-    pub async fn abort(&self, job_id: &str, reason: &str) -> Result<bool, AgentError> {
+    async fn abort(&self, job_id: &str, reason: &str) -> Result<bool, AgentError> {
         let mut g = self.grpc.clone();
         let r = self
             .bounded(
@@ -127,21 +154,19 @@ impl AgentClient {
         Ok(r.aborted)
     }
 
-    pub async fn get_drawing(&self, job_id: &str) -> Result<GetDrawingResponse, AgentError> {
+    async fn get_drawing(&self, job_id: &str) -> Result<GetDrawingResponse, AgentError> {
         let mut g = self.grpc.clone();
         self.bounded(g.get_drawing(GetDrawingRequest { job_id: job_id.to_string() })).await
     }
 
-    /// Starts a drawing; the agent validates and plans it before answering, so the first
-    /// answer may take a while (bounded by `first_answer`).
-    pub async fn draw(
+    async fn draw(
         &self,
         req: DrawRequest,
         first_answer: Duration,
-    ) -> Result<tonic::Streaming<DrawEvent>, AgentError> {
+    ) -> Result<DrawStream, AgentError> {
         let mut g = self.grpc.clone();
         match tokio::time::timeout(first_answer, g.draw(req)).await {
-            Ok(Ok(r)) => Ok(r.into_inner()),
+            Ok(Ok(r)) => Ok(r.into_inner().boxed()),
             Ok(Err(s)) => Err(AgentError::Status(s)),
             Err(_) => Err(AgentError::Timeout(first_answer)),
         }

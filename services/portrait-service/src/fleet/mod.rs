@@ -7,7 +7,7 @@
 mod client;
 mod health;
 
-pub use client::{AgentClient, AgentError};
+pub use client::{Agent, AgentClient, AgentError, DrawStream};
 pub use health::{check_all, health_loop};
 
 use std::collections::HashMap;
@@ -15,7 +15,7 @@ use std::sync::{Arc, RwLock};
 
 use serde::Serialize;
 
-use crate::store::now_ms;
+use crate::model::{now_ms, rfc3339};
 
 /// Health and state of one robot as the service last saw it.
 #[derive(Debug, Clone, Serialize)]
@@ -59,7 +59,7 @@ struct Robot {
     id: String,
     address: String,
     source: String,
-    client: AgentClient,
+    client: Arc<dyn Agent>,
     healthy: bool,
     checked: bool,
     agent_state: AgentState,
@@ -106,7 +106,7 @@ impl Robot {
             agent_robot_id: self.agent_robot_id.clone(),
             calibrated: self.calibrated,
             fault: self.fault.clone(),
-            last_seen_at: self.last_seen_ms.map(crate::api::rfc3339),
+            last_seen_at: self.last_seen_ms.map(rfc3339),
             last_error: self.last_error.clone(),
             consecutive_failures: self.failures,
             source: self.source.clone(),
@@ -174,6 +174,12 @@ impl Fleet {
         source: &str,
     ) -> Result<(), AgentError> {
         let client = AgentClient::new(address, token, self.rpc_timeout)?;
+        self.add_agent(id, address, Arc::new(client), source);
+        Ok(())
+    }
+
+    /// Adds (or replaces the agent of) a robot reached through `client`.
+    pub fn add_agent(&self, id: &str, address: &str, client: Arc<dyn Agent>, source: &str) {
         let mut map = self.write();
         let prev = map.remove(id);
         let mut robot = Robot {
@@ -202,7 +208,6 @@ impl Fleet {
             robot.last_dispatch_ms = p.last_dispatch_ms;
         }
         map.insert(id.to_string(), robot);
-        Ok(())
     }
 
     pub fn remove(&self, id: &str) -> bool {
@@ -217,7 +222,7 @@ impl Fleet {
         self.read().values().find(|r| r.address == address).map(|r| r.id.clone())
     }
 
-    pub fn client(&self, id: &str) -> Option<AgentClient> {
+    pub fn client(&self, id: &str) -> Option<Arc<dyn Agent>> {
         self.read().get(id).map(|r| r.client.clone())
     }
 

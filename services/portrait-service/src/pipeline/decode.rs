@@ -7,6 +7,7 @@
 //! EXIF orientation in every `imdecode` mode except `IMREAD_UNCHANGED`, reduced ones included
 //! (checked by `tests/face_decode.rs` with a JPEG carrying an orientation tag).
 
+use crate::model::ErrorCode;
 use std::io::Cursor;
 
 use image::{GrayImage, ImageDecoder, ImageReader, metadata::Orientation};
@@ -79,11 +80,18 @@ pub enum ImageError {
 impl ImageError {
     /// Stable machine-readable code for API error bodies.
     pub fn code(&self) -> &'static str {
+        self.error_code().as_str()
+    }
+
+    /// The code as the typed [`ErrorCode`].
+    pub fn error_code(&self) -> ErrorCode {
         match self {
-            ImageError::NotAnImage => "not_an_image",
-            ImageError::Unsupported { .. } => "unsupported_image",
-            ImageError::TooLarge { .. } | ImageError::TooManyBytes { .. } => "image_too_large",
-            ImageError::Corrupt(_) => "corrupt_image",
+            ImageError::NotAnImage => ErrorCode::NotAnImage,
+            ImageError::Unsupported { .. } => ErrorCode::UnsupportedImage,
+            ImageError::TooLarge { .. } | ImageError::TooManyBytes { .. } => {
+                ErrorCode::ImageTooLarge
+            }
+            ImageError::Corrupt(_) => ErrorCode::CorruptImage,
         }
     }
 }

@@ -7,6 +7,7 @@
 //! sizes. Only when that finds nothing does a slower pass look for smaller faces, and only to tell
 //! "face too small" from "no face" for the visitor.
 
+use crate::model::ErrorCode;
 use std::{fmt, path::PathBuf, sync::Mutex};
 
 use image::GrayImage;
@@ -154,12 +155,17 @@ pub enum FaceError {
 impl FaceError {
     /// Stable machine-readable code for API error bodies.
     pub fn code(&self) -> &'static str {
+        self.error_code().as_str()
+    }
+
+    /// The code as the typed [`ErrorCode`].
+    pub fn error_code(&self) -> ErrorCode {
         match self {
-            FaceError::Image(e) => e.code(),
-            FaceError::NoFace => "no_face",
-            FaceError::FaceTooSmall { .. } => "face_too_small",
-            FaceError::Cascade(_) => "face_detector_unavailable",
-            FaceError::Opencv(_) => "face_detection_failed",
+            FaceError::Image(e) => e.error_code(),
+            FaceError::NoFace => ErrorCode::NoFace,
+            FaceError::FaceTooSmall { .. } => ErrorCode::FaceTooSmall,
+            FaceError::Cascade(_) => ErrorCode::FaceDetectorUnavailable,
+            FaceError::Opencv(_) => ErrorCode::FaceDetectionFailed,
         }
     }
 }

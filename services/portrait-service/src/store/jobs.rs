@@ -3,73 +3,20 @@
 use serde::Serialize;
 use sqlx::{Row, Sqlite, Transaction};
 
-use super::{Store, StoreError, now_ms};
+use super::{Store, StoreError};
+use crate::model::{ErrorCode, now_ms};
 
-/// Job states (**contract**, design.md).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum JobState {
-    Queued,
-    Sketching,
-    Planning,
-    Ready,
-    Drawing,
-    Done,
-    Failed,
-    Canceled,
-}
+pub use crate::model::{ArtifactKind, Attempt, JobState};
 
-impl JobState {
-    pub const ALL: [JobState; 8] = [
-        JobState::Queued,
-        JobState::Sketching,
-        JobState::Planning,
-        JobState::Ready,
-        JobState::Drawing,
-        JobState::Done,
-        JobState::Failed,
-        JobState::Canceled,
-    ];
-
-    pub fn as_str(self) -> &'static str {
-        match self {
-            JobState::Queued => "queued",
-            JobState::Sketching => "sketching",
-            JobState::Planning => "planning",
-            JobState::Ready => "ready",
-            JobState::Drawing => "drawing",
-            JobState::Done => "done",
-            JobState::Failed => "failed",
-            JobState::Canceled => "canceled",
-        }
-    }
-
-    pub fn parse(s: &str) -> Option<JobState> {
-        JobState::ALL.into_iter().find(|st| st.as_str() == s)
-    }
-
-    /// Final states never change again.
-    pub fn is_final(self) -> bool {
-        matches!(self, JobState::Done | JobState::Failed | JobState::Canceled)
-    }
-}
-
-impl std::fmt::Display for JobState {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
-
-/// Artifact kinds kept per job.
+/// Artifact kinds by their old names (tests and call sites read better with `kind::SKETCH`).
 pub mod kind {
-    /// The uploaded photo, deleted once the sketch exists (privacy).
-    pub const PHOTO: &str = "photo";
-    /// The face crop (PNG), deleted with the photo.
-    pub const FACE: &str = "face";
-    pub const SKETCH: &str = "sketch";
-    pub const PLAN_SVG: &str = "plan_svg";
-    pub const PLAN_JSON: &str = "plan_json";
-    pub const DRAWING: &str = "drawing";
+    use crate::model::ArtifactKind;
+    pub const PHOTO: ArtifactKind = ArtifactKind::Photo;
+    pub const FACE: ArtifactKind = ArtifactKind::Face;
+    pub const SKETCH: ArtifactKind = ArtifactKind::Sketch;
+    pub const PLAN_SVG: ArtifactKind = ArtifactKind::PlanSvg;
+    pub const PLAN_JSON: ArtifactKind = ArtifactKind::PlanJson;
+    pub const DRAWING: ArtifactKind = ArtifactKind::Drawing;
 }
 
 /// One row of `jobs`, plus the kinds of artifacts it has.
@@ -77,7 +24,8 @@ pub mod kind {
 pub struct JobRow {
     pub seq: i64,
     pub id: String,
-    pub state: String,
+    /// Decoded strictly: a value outside [`JobState`] is a decode error, not a default.
+    pub state: JobState,
     pub created_at: i64,
     pub updated_at: i64,
     pub client: String,
@@ -109,12 +57,11 @@ pub struct JobRow {
 
 impl JobRow {
     pub fn state(&self) -> JobState {
-        // The CHECK constraint keeps the column inside the enum.
-        JobState::parse(&self.state).unwrap_or(JobState::Failed)
+        self.state
     }
 
-    pub fn has_artifact(&self, kind: &str) -> bool {
-        self.artifacts.as_deref().is_some_and(|a| a.split(',').any(|k| k == kind))
+    pub fn has_artifact(&self, kind: ArtifactKind) -> bool {
+        self.artifacts.as_deref().is_some_and(|a| a.split(',').any(|k| k == kind.as_str()))
     }
 }
 
@@ -128,6 +75,35 @@ fn select_jobs() -> String {
         "SELECT {JOB_COLUMNS}, (SELECT group_concat(kind) FROM artifacts a WHERE a.job_id = jobs.id) \
          AS artifacts FROM jobs"
     )
+}
+
+/// The states that have a queue position (see [`JobState::is_waiting`]).
+const WAITING: &str = "'queued', 'sketching', 'planning', 'ready'";
+
+/// A row of [`Store::list_jobs`]: the job and its 1-based place in the queue while waiting.
+#[derive(Debug, Clone, sqlx::FromRow)]
+pub struct ListedJob {
+    #[sqlx(flatten)]
+    pub job: JobRow,
+    pub queue_position: Option<i64>,
+}
+
+impl std::ops::Deref for ListedJob {
+    type Target = JobRow;
+    fn deref(&self) -> &JobRow {
+        &self.job
+    }
+}
+
+/// A drawing that did not finish, as [`Store::requeue_drawing`] writes it down.
+#[derive(Debug, Clone)]
+pub struct DrawRetry<'a> {
+    pub robot_id: &'a str,
+    pub code: ErrorCode,
+    pub reason: &'a str,
+    /// Drawings started for one job before it fails.
+    pub max_attempts: i64,
+    pub attempt: Attempt,
 }
 
 /// A job being created at upload.
@@ -245,7 +221,7 @@ async fn event(
 async fn put_artifact(
     tx: &mut Transaction<'_, Sqlite>,
     job_id: &str,
-    kind: &str,
+    kind: ArtifactKind,
     content_type: &str,
     data: &[u8],
 ) -> Result<(), sqlx::Error> {
@@ -338,19 +314,25 @@ impl Store {
         sqlx::query_as(&sql).bind(id).fetch_optional(&self.write).await
     }
 
-    /// Newest first; `before_seq` is the cursor (the last `seq` of the previous page).
+    /// Newest first, each with its queue position, in one query; `before_seq` is the cursor
+    /// (the last `seq` of the previous page).
     pub async fn list_jobs(
         &self,
         state: Option<JobState>,
         before_seq: Option<i64>,
         limit: i64,
-    ) -> Result<Vec<JobRow>, StoreError> {
+    ) -> Result<Vec<ListedJob>, StoreError> {
         let sql = format!(
-            "{} WHERE (?1 IS NULL OR state = ?1) AND (?2 IS NULL OR seq < ?2) ORDER BY seq DESC LIMIT ?3",
-            select_jobs()
+            "SELECT {JOB_COLUMNS}, \
+             (SELECT group_concat(kind) FROM artifacts a WHERE a.job_id = jobs.id) AS artifacts, \
+             CASE WHEN state IN ({WAITING}) THEN 1 + \
+               (SELECT COUNT(*) FROM jobs w WHERE w.state IN ({WAITING}) AND w.seq < jobs.seq) \
+             END AS queue_position \
+             FROM jobs WHERE (?1 IS NULL OR state = ?1) AND (?2 IS NULL OR seq < ?2) \
+             ORDER BY seq DESC LIMIT ?3"
         );
         Ok(sqlx::query_as(&sql)
-            .bind(state.map(JobState::as_str))
+            .bind(state)
             .bind(before_seq)
             .bind(limit)
             .fetch_all(&self.read)
@@ -378,9 +360,9 @@ impl Store {
             .await?;
         let mut out: Vec<(JobState, i64)> = JobState::ALL.iter().map(|s| (*s, 0)).collect();
         for r in rows {
-            let st: String = r.get("state");
-            let n: i64 = r.get("n");
-            if let Some(slot) = out.iter_mut().find(|(s, _)| s.as_str() == st) {
+            let st: JobState = r.try_get("state")?;
+            let n: i64 = r.try_get("n")?;
+            if let Some(slot) = out.iter_mut().find(|(s, _)| *s == st) {
                 slot.1 = n;
             }
         }
@@ -410,8 +392,8 @@ impl Store {
              WHERE seq = (SELECT seq FROM jobs WHERE state = ?1 AND lease_owner IS NULL ORDER BY seq LIMIT 1) \
              AND state = ?1 AND lease_owner IS NULL RETURNING {JOB_COLUMNS}"
         ))
-        .bind(from.as_str())
-        .bind(to.as_str())
+        .bind(from)
+        .bind(to)
         .bind(owner)
         .bind(now + lease_ms)
         .bind(now)
@@ -666,17 +648,15 @@ impl Store {
 
     /// A drawing that did not finish (robot lost, refused, faulted, service stopping): back to
     /// `ready` for a fresh sheet, or `failed` once `max_attempts` drawings were started.
-    /// `count_attempt: false` gives the attempt back (the robot never started, or a graceful
+    /// [`Attempt::Free`] gives the attempt back (the robot never started, or a graceful
     /// shutdown interrupted it).
     pub async fn requeue_drawing(
         &self,
         lease: &Lease,
-        robot_id: &str,
-        code: &str,
-        reason: &str,
-        max_attempts: i64,
-        count_attempt: bool,
+        retry: &DrawRetry<'_>,
     ) -> Result<Requeue, StoreError> {
+        let DrawRetry { robot_id, code, reason, max_attempts, attempt } = *retry;
+        let code = code.as_str();
         let mut tx = self.begin().await?;
         let row: Option<(i64,)> = sqlx::query_as(
             "SELECT attempts FROM jobs WHERE id = ? AND lease_owner = ? AND state = 'drawing'",
@@ -689,7 +669,7 @@ impl Store {
             tx.rollback().await?;
             return Ok(Requeue::LeaseLost);
         };
-        if !count_attempt {
+        if attempt == Attempt::Free {
             attempts -= 1;
         }
         let now = now_ms();
@@ -745,16 +725,15 @@ impl Store {
     /// Cancels a job in any non-final state. Workers holding its lease lose it (fencing).
     pub async fn cancel(&self, id: &str) -> Result<CancelOutcome, StoreError> {
         let mut tx = self.begin().await?;
-        let row: Option<(String, Option<String>)> =
+        let row: Option<(JobState, Option<String>)> =
             sqlx::query_as("SELECT state, robot_id FROM jobs WHERE id = ?")
                 .bind(id)
                 .fetch_optional(&mut *tx)
                 .await?;
-        let Some((state, robot_id)) = row else {
+        let Some((previous, robot_id)) = row else {
             tx.rollback().await?;
             return Ok(CancelOutcome::NotFound);
         };
-        let previous = JobState::parse(&state).unwrap_or(JobState::Failed);
         if previous.is_final() {
             tx.rollback().await?;
             let job = self.get_job_writer(id).await?.ok_or(sqlx::Error::RowNotFound)?;
@@ -815,6 +794,37 @@ impl Store {
         Ok(swept)
     }
 
+    /// Hands back every lease whose owner starts with `owner_prefix` (a stopping process):
+    /// sketches go back to `queued`, plans and drawings keep their state without a lease (a
+    /// planner or the reconciler of the next start picks them up), each with an event.
+    pub async fn release_leases_of(&self, owner_prefix: &str) -> Result<u64, StoreError> {
+        let now = now_ms();
+        let pattern = format!("{}%", owner_prefix.replace('%', "").replace('_', "\\_"));
+        let mut tx = self.begin().await?;
+        let rows: Vec<(String, JobState)> = sqlx::query_as(
+            "SELECT id, state FROM jobs WHERE lease_owner LIKE ? ESCAPE '\\' \
+             AND state IN ('sketching', 'planning', 'drawing')",
+        )
+        .bind(&pattern)
+        .fetch_all(&mut *tx)
+        .await?;
+        for (id, state) in &rows {
+            let next = if *state == JobState::Sketching { JobState::Queued } else { *state };
+            sqlx::query(
+                "UPDATE jobs SET state = ?, lease_owner = NULL, lease_until = NULL, updated_at = ? WHERE id = ?",
+            )
+            .bind(next)
+            .bind(now)
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+            event(&mut tx, id, "lease_released", None, Some(&format!("was {state}"))).await?;
+        }
+        tx.commit().await?;
+        self.bump();
+        Ok(rows.len() as u64)
+    }
+
     /// Claims a `drawing` job nobody holds (its service died mid-drawing) for reconciliation.
     pub async fn claim_orphan_drawing(
         &self,
@@ -841,7 +851,7 @@ impl Store {
     pub async fn artifact(
         &self,
         job_id: &str,
-        kind: &str,
+        kind: ArtifactKind,
     ) -> Result<Option<(String, Vec<u8>)>, StoreError> {
         Ok(sqlx::query_as("SELECT content_type, data FROM artifacts WHERE job_id = ? AND kind = ?")
             .bind(job_id)
@@ -854,7 +864,7 @@ impl Store {
     pub async fn put_artifact(
         &self,
         job_id: &str,
-        kind: &str,
+        kind: ArtifactKind,
         content_type: &str,
         data: &[u8],
     ) -> Result<(), StoreError> {

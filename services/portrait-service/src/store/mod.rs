@@ -42,12 +42,7 @@ pub struct Store {
     generation: Arc<AtomicU64>,
 }
 
-/// Milliseconds since the Unix epoch, the store's clock.
-pub fn now_ms() -> i64 {
-    let now =
-        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
-    now.as_millis() as i64
-}
+pub use crate::model::now_ms;
 
 /// Accepts `sqlite://path`, `sqlite:path` or a bare file path.
 fn connect_options(url: &str) -> Result<SqliteConnectOptions, StoreError> {
@@ -105,12 +100,7 @@ impl Store {
         self.write.close().await;
     }
 
-    /// The writer pool, for tests that inspect or tamper with rows directly.
-    pub fn writer(&self) -> &SqlitePool {
-        &self.write
-    }
-
-    /// A reader, for tests and read-only queries outside this module.
+    /// A reader, for read-only queries outside this module (health checks, tests).
     pub fn reader(&self) -> &SqlitePool {
         &self.read
     }

@@ -8,21 +8,23 @@
 
 use std::time::{Duration, Instant};
 
+use futures::StreamExt;
 use painter_proto::v1::{DrawRequest, draw_event};
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 use tracing::Instrument;
 
-use crate::app::AppState;
-use crate::fleet::AgentError;
+use super::WorkerState;
+use crate::fleet::{Agent, AgentError};
 use crate::metrics::OutcomeLabel;
-use crate::store::{JobRow, Lease, Requeue, kind};
+use crate::model::{Attempt, ErrorCode};
+use crate::store::{DrawRetry, JobRow, Lease, Requeue, kind};
 
 const FIT_TOLERANCE_MM: f64 = 0.01;
 
 /// One matching round: starts as many drawings as there are free robots for ready jobs.
 /// Returns the drawings started (each runs as a task on `tracker`).
-pub async fn dispatch_once(state: &AppState, tracker: &TaskTracker) -> anyhow::Result<usize> {
+pub async fn dispatch_once(state: &WorkerState, tracker: &TaskTracker) -> anyhow::Result<usize> {
     let mut started = 0;
     let ready = state.store.ready_jobs(64).await?;
     for job in ready {
@@ -50,18 +52,14 @@ pub async fn dispatch_once(state: &AppState, tracker: &TaskTracker) -> anyhow::R
                 started += 1;
                 let lease = Lease { job_id: claimed.id.clone(), owner };
                 let token = state.shutdown.child_token();
-                state
-                    .draws
-                    .lock()
-                    .unwrap_or_else(|e| e.into_inner())
-                    .insert(claimed.id.clone(), token.clone());
+                state.draws.insert(&claimed.id, token.clone());
                 let st = state.clone();
                 let robot_id = robot.id.clone();
                 let span = tracing::info_span!("job", job_id = %claimed.id, stage = "drawing", robot = %robot_id);
                 tracker.spawn(
                     async move {
                         draw(&st, claimed, lease.clone(), &robot_id, token).await;
-                        st.draws.lock().unwrap_or_else(|e| e.into_inner()).remove(&lease.job_id);
+                        st.draws.remove(&lease.job_id);
                         st.fleet.release(&robot_id, &lease.job_id);
                         // Look at the robot now rather than at the next health check, so
                         // the next job starts as soon as the arm is idle.
@@ -90,7 +88,7 @@ pub async fn dispatch_once(state: &AppState, tracker: &TaskTracker) -> anyhow::R
     Ok(started)
 }
 
-pub(super) async fn dispatch_loop(state: AppState, tracker: TaskTracker) {
+pub(super) async fn dispatch_loop(state: WorkerState, tracker: TaskTracker) {
     loop {
         if let Err(e) = dispatch_once(&state, &tracker).await {
             tracing::error!(error = %e, "dispatch round failed");
@@ -103,36 +101,21 @@ pub(super) async fn dispatch_loop(state: AppState, tracker: TaskTracker) {
     }
 }
 
-/// Stops the drawing of a canceled job: the local drawing task if there is one (it aborts
-/// its robot), and the robot directly (the task may be gone after a restart).
-pub async fn stop_drawing(state: &AppState, job_id: &str, robot_id: Option<&str>, reason: &str) {
-    let token = state.draws.lock().unwrap_or_else(|e| e.into_inner()).get(job_id).cloned();
-    if let Some(t) = token {
-        t.cancel();
-    }
-    if let Some(client) = robot_id.and_then(|r| state.fleet.client(r)) {
-        match client.abort(job_id, reason).await {
-            Ok(aborted) => tracing::info!(job_id, aborted, "robot told to stop"),
-            Err(e) => tracing::warn!(job_id, error = %e, "could not reach the robot to stop it"),
-        }
-    }
-}
-
 /// How a drawing ended, before it is written down.
 enum End {
     Done {
         strokes: i64,
     },
-    /// Back to the queue or failed; `count` = the attempt counts against the limit.
+    /// Back to the queue, or failed once the attempts are used up.
     Retry {
-        code: &'static str,
+        code: ErrorCode,
         reason: String,
-        count: bool,
-        robot_lost: bool,
+        attempt: Attempt,
+        robot: Robot,
     },
     /// The plan itself cannot be drawn: fail now.
     Refused {
-        code: &'static str,
+        code: ErrorCode,
         reason: String,
     },
     /// Canceled by the client (already written) or the lease was lost.
@@ -141,8 +124,17 @@ enum End {
     Shutdown,
 }
 
+/// What a failed drawing says about its robot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Robot {
+    /// The robot answered; the failure was about this drawing.
+    Fine,
+    /// No (valid) answer: mark it unhealthy until a health check sees it again.
+    Lost,
+}
+
 async fn draw(
-    state: &AppState,
+    state: &WorkerState,
     job: JobRow,
     lease: Lease,
     robot_id: &str,
@@ -154,8 +146,10 @@ async fn draw(
     let end = tokio::select! {
         end = follow(state, &job, &lease, robot_id, &stop) => end,
         _ = super::keep_lease(state, &lease) => {
-            if let Some(c) = state.fleet.client(robot_id) {
-                let _ = c.abort(&job.id, "job canceled").await;
+            if let Some(c) = state.fleet.client(robot_id)
+                && let Err(e) = c.abort(&job.id, "job canceled").await
+            {
+                tracing::warn!(error = %e, "could not tell the robot to stop");
             }
             End::Canceled
         }
@@ -180,33 +174,31 @@ async fn draw(
                 });
             ("done", r.map(|_| ()))
         }
-        End::Retry { code, reason, count, robot_lost } => {
-            if robot_lost && state.fleet.record_failure(robot_id, &reason) {
+        End::Retry { code, reason, attempt, robot } => {
+            if robot == Robot::Lost && state.fleet.record_failure(robot_id, &reason) {
                 tracing::warn!(robot = %robot_id, %reason, "robot lost; unhealthy until it answers again");
             }
-            let r = state.store.requeue_drawing(&lease, robot_id, code, &reason, max, count).await;
+            let retry = DrawRetry { robot_id, code, reason: &reason, max_attempts: max, attempt };
+            let r = state.store.requeue_drawing(&lease, &retry).await;
             if let Ok(outcome) = &r {
-                tracing::warn!(?outcome, code, %reason, "drawing did not finish");
+                tracing::warn!(?outcome, %code, %reason, "drawing did not finish");
             }
             ("interrupted", r.map(|_| ()))
         }
         End::Refused { code, reason } => {
-            tracing::warn!(code, %reason, "robot refused the plan");
-            ("refused", state.store.fail(&lease, code, &reason).await.map(|_| ()))
+            tracing::warn!(%code, %reason, "robot refused the plan");
+            ("refused", state.store.fail(&lease, code.as_str(), &reason).await.map(|_| ()))
         }
         End::Canceled => ("canceled", Ok(())),
         End::Shutdown => {
-            let r = state
-                .store
-                .requeue_drawing(
-                    &lease,
-                    robot_id,
-                    "interrupted",
-                    "the service restarted",
-                    max,
-                    false,
-                )
-                .await;
+            let retry = DrawRetry {
+                robot_id,
+                code: ErrorCode::Interrupted,
+                reason: "the service restarted",
+                max_attempts: max,
+                attempt: Attempt::Free,
+            };
+            let r = state.store.requeue_drawing(&lease, &retry).await;
             ("shutdown", r.map(|_| ()))
         }
     };
@@ -216,7 +208,7 @@ async fn draw(
     }
 }
 
-async fn fetch_drawing(state: &AppState, robot_id: &str, job_id: &str) -> Option<Vec<u8>> {
+async fn fetch_drawing(state: &WorkerState, robot_id: &str, job_id: &str) -> Option<Vec<u8>> {
     let client = state.fleet.client(robot_id)?;
     for attempt in 0..3 {
         match client.get_drawing(job_id).await {
@@ -233,38 +225,38 @@ fn classify(e: &AgentError) -> End {
     use tonic::Code;
     match e.status().map(|s| s.code()) {
         Some(Code::InvalidArgument) => End::Refused {
-            code: "plan_rejected",
+            code: ErrorCode::PlanRejected,
             reason: format!("The robot refused the plan: {e}"),
         },
         Some(Code::OutOfRange) => End::Retry {
-            code: "plan_out_of_reach",
+            code: ErrorCode::PlanOutOfReach,
             reason: format!("The plan does not fit this robot's workspace: {e}"),
-            count: true,
-            robot_lost: false,
+            attempt: Attempt::Counts,
+            robot: Robot::Fine,
         },
         Some(Code::FailedPrecondition) => End::Retry {
-            code: "robot_busy",
+            code: ErrorCode::RobotBusy,
             reason: format!("The robot was busy: {e}"),
-            count: false,
-            robot_lost: false,
+            attempt: Attempt::Free,
+            robot: Robot::Fine,
         },
         Some(Code::Unauthenticated | Code::PermissionDenied) => End::Retry {
-            code: "robot_auth",
+            code: ErrorCode::RobotAuth,
             reason: format!("The robot refused our token: {e}"),
-            count: false,
-            robot_lost: true,
+            attempt: Attempt::Free,
+            robot: Robot::Lost,
         },
         _ => End::Retry {
-            code: "robot_lost",
+            code: ErrorCode::RobotLost,
             reason: format!("Lost contact with the robot: {e}"),
-            count: true,
-            robot_lost: true,
+            attempt: Attempt::Counts,
+            robot: Robot::Lost,
         },
     }
 }
 
 async fn follow(
-    state: &AppState,
+    state: &WorkerState,
     job: &JobRow,
     lease: &Lease,
     robot_id: &str,
@@ -272,26 +264,26 @@ async fn follow(
 ) -> End {
     let Some(client) = state.fleet.client(robot_id) else {
         return End::Retry {
-            code: "robot_removed",
+            code: ErrorCode::RobotRemoved,
             reason: "the robot was removed".into(),
-            count: false,
-            robot_lost: false,
+            attempt: Attempt::Free,
+            robot: Robot::Fine,
         };
     };
     let plan = match state.store.artifact(&job.id, kind::PLAN_JSON).await {
         Ok(Some((_, bytes))) => bytes,
         Ok(None) => {
             return End::Refused {
-                code: "input_missing",
+                code: ErrorCode::InputMissing,
                 reason: "The plan of this job is gone.".into(),
             };
         }
         Err(e) => {
             return End::Retry {
-                code: "internal",
+                code: ErrorCode::Internal,
                 reason: e.to_string(),
-                count: false,
-                robot_lost: false,
+                attempt: Attempt::Free,
+                robot: Robot::Fine,
             };
         }
     };
@@ -302,7 +294,7 @@ async fn follow(
         Ok(p) => p,
         Err(e) => {
             return End::Refused {
-                code: "internal",
+                code: ErrorCode::Internal,
                 reason: format!("stored plan unreadable: {e}"),
             };
         }
@@ -314,7 +306,7 @@ async fn follow(
             Ok(s) => s,
             Err(e) => return classify(&e),
         },
-        _ = stop.cancelled() => return stopped(state, &client, job, stop).await,
+        _ = stop.cancelled() => return stopped(state, client.as_ref(), job, stop).await,
     };
     tracing::info!(attempt = job.attempts, "drawing started");
     let mut done: i64 = 0;
@@ -322,32 +314,34 @@ async fn follow(
     let mut last_write = Instant::now();
     loop {
         let msg = tokio::select! {
-            _ = stop.cancelled() => return stopped(state, &client, job, stop).await,
-            m = tokio::time::timeout(state.config.draw_stall_timeout, stream.message()) => m,
+            _ = stop.cancelled() => return stopped(state, client.as_ref(), job, stop).await,
+            m = tokio::time::timeout(state.config.draw_stall_timeout, stream.next()) => m,
         };
         let event = match msg {
             Err(_) => {
-                let _ = client.abort(&job.id, "no progress from the robot").await;
+                if let Err(e) = client.abort(&job.id, "no progress from the robot").await {
+                    tracing::warn!(error = %e, "could not tell the stalled robot to stop");
+                }
                 return End::Retry {
-                    code: "robot_stalled",
+                    code: ErrorCode::RobotStalled,
                     reason: format!(
                         "The robot sent nothing for {:?}",
                         state.config.draw_stall_timeout
                     ),
-                    count: true,
-                    robot_lost: true,
+                    attempt: Attempt::Counts,
+                    robot: Robot::Lost,
                 };
             }
-            Ok(Err(status)) => return classify(&AgentError::Status(status)),
-            Ok(Ok(None)) => {
+            Ok(Some(Err(status))) => return classify(&AgentError::Status(status)),
+            Ok(None) => {
                 return End::Retry {
-                    code: "robot_lost",
+                    code: ErrorCode::RobotLost,
                     reason: "The robot closed the drawing stream without finishing".into(),
-                    count: true,
-                    robot_lost: true,
+                    attempt: Attempt::Counts,
+                    robot: Robot::Lost,
                 };
             }
-            Ok(Ok(Some(ev))) => ev,
+            Ok(Some(Ok(ev))) => ev,
         };
         match event.event {
             Some(draw_event::Event::Planned(p)) => {
@@ -359,10 +353,14 @@ async fn follow(
                     "robot planned the drawing"
                 );
                 state.metrics.observe_stage("ik", p.ik_ms);
-                let _ = state
+                if let Err(e) = state
                     .store
                     .draw_progress(lease, 0, total, Some(p.estimated_duration_s), Some(p.ik_ms))
-                    .await;
+                    .await
+                {
+                    // Progress is informational: the drawing goes on, the next write retries.
+                    tracing::warn!(error = %e, "recording the robot's plan failed");
+                }
                 last_write = Instant::now();
             }
             Some(draw_event::Event::StrokeStarted(_)) => {}
@@ -373,7 +371,10 @@ async fn follow(
                 }
                 // Progress is for people watching a phone: a few writes a second are plenty.
                 if last_write.elapsed() >= Duration::from_millis(200) {
-                    let _ = state.store.draw_progress(lease, done, total, None, None).await;
+                    if let Err(e) = state.store.draw_progress(lease, done, total, None, None).await
+                    {
+                        tracing::warn!(error = %e, done, "recording drawing progress failed");
+                    }
                     last_write = Instant::now();
                 }
             }
@@ -385,18 +386,18 @@ async fn follow(
                     return End::Canceled;
                 }
                 return End::Retry {
-                    code: "drawing_aborted",
+                    code: ErrorCode::DrawingAborted,
                     reason: format!("The robot aborted the drawing: {}", a.reason),
-                    count: true,
-                    robot_lost: false,
+                    attempt: Attempt::Counts,
+                    robot: Robot::Fine,
                 };
             }
             Some(draw_event::Event::Failed(f)) => {
                 return End::Retry {
-                    code: "robot_failed",
+                    code: ErrorCode::RobotFailed,
                     reason: format!("The robot failed ({}): {}", f.code, f.message),
-                    count: true,
-                    robot_lost: false,
+                    attempt: Attempt::Counts,
+                    robot: Robot::Fine,
                 };
             }
             None => {}
@@ -407,8 +408,8 @@ async fn follow(
 /// The drawing task was told to stop: by a cancel (the job is already `canceled`) or by
 /// shutdown. Either way the arm is stopped before the robot is handed back.
 async fn stopped(
-    state: &AppState,
-    client: &crate::fleet::AgentClient,
+    state: &WorkerState,
+    client: &dyn Agent,
     job: &JobRow,
     _stop: &CancellationToken,
 ) -> End {

@@ -10,15 +10,15 @@
 
 use std::time::Duration;
 
-use tokio_util::task::TaskTracker;
 use tracing::Instrument;
 
-use crate::app::AppState;
+use super::WorkerState;
 use crate::fleet::AgentState;
-use crate::store::{JobRow, Lease, now_ms};
+use crate::model::{Attempt, ErrorCode, now_ms};
+use crate::store::{DrawRetry, JobRow, Lease};
 
 /// One sweep: expired leases back to the queue, retention purge. Returns leases swept.
-pub async fn sweep_once(state: &AppState) -> anyhow::Result<u64> {
+pub async fn sweep_once(state: &WorkerState) -> anyhow::Result<u64> {
     let swept = state.store.sweep_leases(false).await?;
     let n = swept.sketching + swept.planning + swept.drawing;
     if n > 0 {
@@ -35,7 +35,7 @@ pub async fn sweep_once(state: &AppState) -> anyhow::Result<u64> {
 }
 
 /// Reconciles every orphaned drawing; returns how many were handled.
-pub async fn reconcile_orphans(state: &AppState) -> anyhow::Result<usize> {
+pub async fn reconcile_orphans(state: &WorkerState) -> anyhow::Result<usize> {
     let mut n = 0;
     while let Some(job) =
         state.store.claim_orphan_drawing(&state.lease_owner("recover"), state.lease_ms()).await?
@@ -49,7 +49,7 @@ pub async fn reconcile_orphans(state: &AppState) -> anyhow::Result<usize> {
     Ok(n)
 }
 
-async fn reconcile(state: &AppState, job: &JobRow, lease: &Lease) -> anyhow::Result<()> {
+async fn reconcile(state: &WorkerState, job: &JobRow, lease: &Lease) -> anyhow::Result<()> {
     let max = state.config.max_draw_attempts;
     let robot_id = job.robot_id.clone().unwrap_or_default();
     let Some(client) = state.fleet.client(&robot_id) else {
@@ -57,11 +57,13 @@ async fn reconcile(state: &AppState, job: &JobRow, lease: &Lease) -> anyhow::Res
             .store
             .requeue_drawing(
                 lease,
-                &robot_id,
-                "robot_removed",
-                "its robot is no longer registered",
-                max,
-                true,
+                &DrawRetry {
+                    robot_id: &robot_id,
+                    code: ErrorCode::RobotRemoved,
+                    reason: "its robot is no longer registered",
+                    max_attempts: max,
+                    attempt: Attempt::Counts,
+                },
             )
             .await?;
         return Ok(());
@@ -71,8 +73,11 @@ async fn reconcile(state: &AppState, job: &JobRow, lease: &Lease) -> anyhow::Res
             if info.current_job.as_deref() == Some(&job.id) && info.state == AgentState::Busy =>
         {
             tracing::warn!(robot = %robot_id, "robot still drawing an orphaned job; aborting it");
-            let _ =
-                client.abort(&job.id, "service restarted; the job goes back to the queue").await;
+            if let Err(e) =
+                client.abort(&job.id, "service restarted; the job goes back to the queue").await
+            {
+                tracing::warn!(error = %e, "could not tell the robot to stop");
+            }
             // Give the arm a moment to stop before anyone else looks at it.
             for _ in 0..50 {
                 match client.info().await {
@@ -84,11 +89,13 @@ async fn reconcile(state: &AppState, job: &JobRow, lease: &Lease) -> anyhow::Res
                 .store
                 .requeue_drawing(
                     lease,
-                    &robot_id,
-                    "interrupted",
-                    "the service restarted mid-drawing",
-                    max,
-                    true,
+                    &DrawRetry {
+                        robot_id: &robot_id,
+                        code: ErrorCode::Interrupted,
+                        reason: "the service restarted mid-drawing",
+                        max_attempts: max,
+                        attempt: Attempt::Counts,
+                    },
                 )
                 .await?;
         }
@@ -106,11 +113,13 @@ async fn reconcile(state: &AppState, job: &JobRow, lease: &Lease) -> anyhow::Res
                         .store
                         .requeue_drawing(
                             lease,
-                            &robot_id,
-                            "interrupted",
-                            "the drawing was interrupted by a service restart",
-                            max,
-                            true,
+                            &DrawRetry {
+                                robot_id: &robot_id,
+                                code: ErrorCode::Interrupted,
+                                reason: "the drawing was interrupted by a service restart",
+                                max_attempts: max,
+                                attempt: Attempt::Counts,
+                            },
                         )
                         .await?;
                 }
@@ -122,11 +131,13 @@ async fn reconcile(state: &AppState, job: &JobRow, lease: &Lease) -> anyhow::Res
                 .store
                 .requeue_drawing(
                     lease,
-                    &robot_id,
-                    "robot_lost",
-                    &format!("Lost contact with the robot: {e}"),
-                    max,
-                    true,
+                    &DrawRetry {
+                        robot_id: &robot_id,
+                        code: ErrorCode::RobotLost,
+                        reason: &format!("Lost contact with the robot: {e}"),
+                        max_attempts: max,
+                        attempt: Attempt::Counts,
+                    },
                 )
                 .await?;
         }
@@ -135,7 +146,7 @@ async fn reconcile(state: &AppState, job: &JobRow, lease: &Lease) -> anyhow::Res
     Ok(())
 }
 
-pub(super) async fn recover_loop(state: AppState, _tracker: TaskTracker) {
+pub(super) async fn recover_loop(state: WorkerState) {
     loop {
         if let Err(e) = sweep_once(&state).await {
             tracing::error!(error = %e, "lease sweep failed");

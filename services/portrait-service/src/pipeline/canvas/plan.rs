@@ -2,6 +2,7 @@
 //! CPU-bound and synchronous; the service runs it in `spawn_blocking`.
 
 use super::{CanvasConfig, fit, stats, to_mm};
+use crate::model::ErrorCode;
 use crate::pipeline::order::{OrderConfig, order_strokes};
 use crate::pipeline::strokes::{StrokeConfig, StrokeError, try_extract_strokes};
 use crate::pipeline::svg::plan_svg;
@@ -53,10 +54,15 @@ pub enum PlanError {
 impl PlanError {
     /// Stable machine-readable code (job `error.code`).
     pub fn code(&self) -> &'static str {
+        self.error_code().as_str()
+    }
+
+    /// The code as the typed [`ErrorCode`].
+    pub fn error_code(&self) -> ErrorCode {
         match self {
-            PlanError::EmptySketch => "empty_sketch",
-            PlanError::InvalidCanvas(_) => "invalid_canvas",
-            PlanError::Strokes(_) => "strokes_failed",
+            PlanError::EmptySketch => ErrorCode::EmptySketch,
+            PlanError::InvalidCanvas(_) => ErrorCode::InvalidCanvas,
+            PlanError::Strokes(_) => ErrorCode::StrokesFailed,
         }
     }
 }

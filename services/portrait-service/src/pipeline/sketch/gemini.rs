@@ -1,8 +1,9 @@
 //! Gemini image-model client (`generateContent` over REST, hand-rolled on reqwest: Google ships
 //! no Rust SDK for the Gemini API).
 //!
-//! Refusals arrive as HTTP 200 without an image, so every shape in the research note becomes its
-//! own [`SketchError`] carrying the model's words. Retries follow Google's advice (exponential
+//! Refusals arrive as HTTP 200 without an image, so every known refusal shape (no candidate,
+//! `IMAGE_SAFETY`, `blockReason`, text only, other finish reasons) becomes its own
+//! [`SketchError`] carrying the model's words. Retries follow Google's advice (exponential
 //! backoff with jitter on 429/500/503/504 and transport errors), wait at least the server's
 //! `RetryInfo.retryDelay` (Gemini sends no `Retry-After` header), and never retry what cannot
 //! succeed: a bad or missing key, an unknown model, a malformed request, a daily quota or
@@ -519,7 +520,7 @@ impl SketchBackend for GeminiSketcher {
             }
             Err(e) => {
                 self.stats.count_failure(e);
-                tracing::warn!(code = e.code(), error = %e, "gemini sketch failed");
+                tracing::warn!(code = %e.code(), error = %e, "gemini sketch failed");
             }
         }
         result.map(|image| Sketch { image, backend: "gemini".into(), fallback_reason: None })
@@ -558,13 +559,13 @@ impl GeminiSketcher {
             if Instant::now() + wait >= deadline {
                 // Waiting would only end in a timeout: report what actually went wrong.
                 tracing::warn!(
-                    code = err.code(),
+                    code = %err.code(),
                     wait_ms = wait.as_millis() as u64,
                     "gemini retry would pass the deadline"
                 );
                 return Err(err);
             }
-            tracing::info!(attempt = attempt_no, code = err.code(), error = %err, wait_ms = wait.as_millis() as u64, "retrying gemini");
+            tracing::info!(attempt = attempt_no, code = %err.code(), error = %err, wait_ms = wait.as_millis() as u64, "retrying gemini");
             self.stats.retries.fetch_add(1, Ordering::Relaxed);
             tokio::time::sleep(wait).await;
         }

@@ -1,7 +1,9 @@
 //! Sketch generation: face crop → black-on-white line portrait, by Gemini (the paper's stage) or
 //! by an offline classical generator, behind one trait so either can be swapped in.
 
-use std::{fmt, str::FromStr, sync::Arc};
+use crate::model::ErrorCode;
+pub use crate::model::SketchBackendChoice;
+use std::{fmt, sync::Arc};
 
 use image::GrayImage;
 
@@ -79,20 +81,25 @@ fn opt_msg(m: &Option<String>) -> String {
 impl SketchError {
     /// Stable machine-readable code for API error bodies and metrics labels.
     pub fn code(&self) -> &'static str {
+        self.error_code().as_str()
+    }
+
+    /// The code as the typed [`ErrorCode`].
+    pub fn error_code(&self) -> ErrorCode {
         match self {
-            SketchError::GeminiNoImage { .. } => "gemini_no_image",
-            SketchError::GeminiImageSafety { .. } => "gemini_image_safety",
-            SketchError::GeminiBlocked { .. } => "gemini_blocked",
-            SketchError::GeminiTextOnly { .. } => "gemini_text_only",
-            SketchError::GeminiFinish { .. } => "gemini_finish",
-            SketchError::GeminiAuth { .. } => "gemini_auth",
-            SketchError::GeminiQuota { .. } => "gemini_quota",
-            SketchError::GeminiHttp { .. } => "gemini_http",
-            SketchError::GeminiTransport { .. } => "gemini_transport",
-            SketchError::GeminiTimeout { .. } => "gemini_timeout",
-            SketchError::GeminiBadResponse(_) => "gemini_bad_response",
-            SketchError::Config(_) => "sketch_config",
-            SketchError::LocalFailed(_) => "local_failed",
+            SketchError::GeminiNoImage { .. } => ErrorCode::GeminiNoImage,
+            SketchError::GeminiImageSafety { .. } => ErrorCode::GeminiImageSafety,
+            SketchError::GeminiBlocked { .. } => ErrorCode::GeminiBlocked,
+            SketchError::GeminiTextOnly { .. } => ErrorCode::GeminiTextOnly,
+            SketchError::GeminiFinish { .. } => ErrorCode::GeminiFinish,
+            SketchError::GeminiAuth { .. } => ErrorCode::GeminiAuth,
+            SketchError::GeminiQuota { .. } => ErrorCode::GeminiQuota,
+            SketchError::GeminiHttp { .. } => ErrorCode::GeminiHttp,
+            SketchError::GeminiTransport { .. } => ErrorCode::GeminiTransport,
+            SketchError::GeminiTimeout { .. } => ErrorCode::GeminiTimeout,
+            SketchError::GeminiBadResponse(_) => ErrorCode::GeminiBadResponse,
+            SketchError::Config(_) => ErrorCode::SketchConfig,
+            SketchError::LocalFailed(_) => ErrorCode::LocalFailed,
         }
     }
 }
@@ -146,7 +153,7 @@ impl SketchBackend for FallbackSketcher {
                 tracing::warn!(
                     primary = self.primary.name(),
                     fallback = self.fallback.name(),
-                    code = e.code(),
+                    code = %e.code(),
                     error = %e,
                     "sketch backend failed, using fallback"
                 );
@@ -155,32 +162,6 @@ impl SketchBackend for FallbackSketcher {
                 Ok(s)
             }
             Err(e) => Err(e),
-        }
-    }
-}
-
-/// Which sketch backend to run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum BackendChoice {
-    /// Gemini with local fallback when `GEMINI_API_KEY` is set, else local.
-    #[default]
-    Auto,
-    /// Always the offline generator.
-    Local,
-    /// Gemini only (no fallback, failures surface); needs `GEMINI_API_KEY`.
-    Gemini,
-}
-
-impl FromStr for BackendChoice {
-    type Err = SketchError;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s.trim().to_ascii_lowercase().as_str() {
-            "auto" | "" => Ok(Self::Auto),
-            "local" => Ok(Self::Local),
-            "gemini" => Ok(Self::Gemini),
-            other => Err(SketchError::Config(format!(
-                "unknown sketch backend {other:?} (expected auto, local or gemini)"
-            ))),
         }
     }
 }
@@ -203,7 +184,7 @@ impl fmt::Debug for SketchSetup {
 
 /// Builds the backend from the environment (`GEMINI_API_KEY`, `GOOGLE_GEMINI_BASE_URL`, …).
 pub fn sketch_backend_from_env(
-    choice: BackendChoice,
+    choice: SketchBackendChoice,
     local: LocalSketchConfig,
 ) -> Result<SketchSetup, SketchError> {
     sketch_backend(choice, GeminiConfig::from_env(), local)
@@ -211,26 +192,24 @@ pub fn sketch_backend_from_env(
 
 /// Same as [`sketch_backend_from_env`] with an explicit Gemini configuration (`None` = no key).
 pub fn sketch_backend(
-    choice: BackendChoice,
+    choice: SketchBackendChoice,
     gemini: Option<GeminiConfig>,
     local: LocalSketchConfig,
 ) -> Result<SketchSetup, SketchError> {
     let local: Arc<dyn SketchBackend> = Arc::new(LocalSketcher::new(local));
     match (choice, gemini) {
-        (BackendChoice::Local, _) | (BackendChoice::Auto, None) => {
+        (SketchBackendChoice::Local, _) | (SketchBackendChoice::Auto, None) => {
             Ok(SketchSetup { backend: local, gemini_stats: None })
         }
-        (BackendChoice::Gemini, None) => {
+        (SketchBackendChoice::Gemini, None) => {
             Err(SketchError::Config("the gemini backend needs GEMINI_API_KEY".into()))
         }
-        (choice, Some(cfg)) => {
+        // `gemini` and `auto` differ only without a key: a failed Gemini call falls back to
+        // the local generator either way, so a visitor always gets a portrait.
+        (SketchBackendChoice::Auto | SketchBackendChoice::Gemini, Some(cfg)) => {
             let g = Arc::new(GeminiSketcher::new(cfg)?);
             let stats = g.stats_handle();
-            let backend: Arc<dyn SketchBackend> = if choice == BackendChoice::Gemini {
-                g
-            } else {
-                Arc::new(FallbackSketcher::new(g, local))
-            };
+            let backend: Arc<dyn SketchBackend> = Arc::new(FallbackSketcher::new(g, local));
             Ok(SketchSetup { backend, gemini_stats: Some(stats) })
         }
     }

@@ -1,8 +1,6 @@
 //! Local sketch generator on real face crops: deterministic, mostly white, with lines where the
 //! eyes and mouth are, and usable through the `SketchBackend` trait.
 
-use std::path::PathBuf;
-
 use image::GrayImage;
 use portrait_service::pipeline::{
     decode::DecodeLimits,
@@ -11,7 +9,7 @@ use portrait_service::pipeline::{
 };
 
 fn face(name: &str) -> Face {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures").join(name);
+    let path = crate::support::fixture(name);
     let det = HaarFaceDetector::new(FaceConfig::default()).unwrap();
     detect_face(&std::fs::read(path).unwrap(), &DecodeLimits::default(), &det).unwrap()
 }

@@ -11,7 +11,7 @@ use portrait_service::pipeline::{
 };
 
 fn fixture(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures").join(name)
+    crate::support::fixture(name)
 }
 
 fn read(name: &str) -> Vec<u8> {

@@ -2,7 +2,8 @@
 //! command from a photo to the five artifacts.
 
 use painter_proto::plan::CanvasPlan;
-use portrait_service::offline::{BackendArg, PlanArgs, StrokesArg, plan_command};
+use portrait_service::SketchBackendChoice;
+use portrait_service::offline::{PlanArgs, StrokesArg, plan_command};
 use portrait_service::pipeline::canvas::{CanvasConfig, PlanConfig, PlanError, plan_from_sketch};
 use portrait_service::pipeline::order::travel;
 use portrait_service::pipeline::strokes::geom::length;
@@ -163,14 +164,14 @@ fn svg_of_an_empty_plan_is_still_valid() {
 }
 
 fn fixture(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures").join(name)
+    crate::support::fixture(name)
 }
 
 fn args(photo: PathBuf, out: PathBuf) -> PlanArgs {
     PlanArgs {
         photo,
         out,
-        backend: Some(BackendArg::Local),
+        backend: Some(SketchBackendChoice::Local),
         strokes: StrokesArg::Centerline,
         width_mm: 210.0,
         height_mm: 297.0,

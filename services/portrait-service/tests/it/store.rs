@@ -1,6 +1,7 @@
 //! Store tests on a temp-file SQLite: claims, leases, fencing, sweeps, idempotency, cancel.
 
 use portrait_service::store::*;
+use portrait_service::{Attempt, ErrorCode};
 
 async fn store() -> (tempfile::TempDir, Store) {
     let dir = tempfile::tempdir().unwrap();
@@ -164,8 +165,19 @@ async fn drawing_requeues_then_fails_after_max_attempts() {
             s.claim_for_robot("a", "r1", &format!("d{attempt}"), 10_000).await.unwrap().unwrap();
         assert_eq!(d.attempts, attempt);
         assert!(s.claim_for_robot("a", "r2", "other", 10_000).await.unwrap().is_none());
-        let out =
-            s.requeue_drawing(&lease(&d), "r1", "robot_lost", "agent gone", 3, true).await.unwrap();
+        let out = s
+            .requeue_drawing(
+                &lease(&d),
+                &DrawRetry {
+                    robot_id: "r1",
+                    code: ErrorCode::RobotLost,
+                    reason: "agent gone",
+                    max_attempts: 3,
+                    attempt: Attempt::Counts,
+                },
+            )
+            .await
+            .unwrap();
         if attempt < 3 {
             assert_eq!(out, Requeue::Requeued);
             let row = s.get_job("a").await.unwrap().unwrap();

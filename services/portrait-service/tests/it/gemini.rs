@@ -3,7 +3,6 @@
 //! deadline, fallback to the local generator, and the key never leaking into errors.
 
 use std::{
-    path::PathBuf,
     sync::Arc,
     time::{Duration, Instant},
 };
@@ -14,8 +13,8 @@ use portrait_service::pipeline::{
     decode::DecodeLimits,
     face::{FaceConfig, HaarFaceDetector, detect_face},
     sketch::{
-        BackendChoice, FallbackSketcher, GeminiConfig, GeminiSketcher, LocalSketchConfig,
-        LocalSketcher, PAPER_PROMPT, SketchBackend, SketchError, sketch_backend,
+        FallbackSketcher, GeminiConfig, GeminiSketcher, LocalSketchConfig, LocalSketcher,
+        PAPER_PROMPT, SketchBackend, SketchBackendChoice, SketchError, sketch_backend,
     },
 };
 use serde_json::json;
@@ -23,7 +22,7 @@ use serde_json::json;
 const KEY: &str = "test-key-SECRET-4711";
 
 fn face_crop(name: &str) -> GrayImage {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures").join(name);
+    let path = crate::support::fixture(name);
     let det = HaarFaceDetector::new(FaceConfig::default()).unwrap();
     detect_face(&std::fs::read(path).unwrap(), &DecodeLimits::default(), &det).unwrap().crop
 }
@@ -281,31 +280,49 @@ async fn fallback_gives_a_local_sketch_with_the_reason() {
 async fn backend_choice() {
     let server = mock(Scenario::Image).await;
     let auto_none =
-        sketch_backend(BackendChoice::Auto, None, LocalSketchConfig::default()).unwrap();
+        sketch_backend(SketchBackendChoice::Auto, None, LocalSketchConfig::default()).unwrap();
     assert_eq!(auto_none.backend.name(), "local");
     assert!(auto_none.gemini_stats.is_none());
-    let forced_local =
-        sketch_backend(BackendChoice::Local, Some(config(&server)), LocalSketchConfig::default())
-            .unwrap();
+    let forced_local = sketch_backend(
+        SketchBackendChoice::Local,
+        Some(config(&server)),
+        LocalSketchConfig::default(),
+    )
+    .unwrap();
     assert_eq!(forced_local.backend.name(), "local");
-    assert!(sketch_backend(BackendChoice::Gemini, None, LocalSketchConfig::default()).is_err());
+    assert!(
+        sketch_backend(SketchBackendChoice::Gemini, None, LocalSketchConfig::default()).is_err()
+    );
 
-    let auto =
-        sketch_backend(BackendChoice::Auto, Some(config(&server)), LocalSketchConfig::default())
-            .unwrap();
+    let auto = sketch_backend(
+        SketchBackendChoice::Auto,
+        Some(config(&server)),
+        LocalSketchConfig::default(),
+    )
+    .unwrap();
     assert_eq!(auto.backend.name(), "gemini");
     let s = auto.backend.sketch(&small_face()).await.unwrap();
     assert_eq!(s.backend, "gemini");
     assert_eq!(auto.gemini_stats.as_ref().unwrap().snapshot().successes, 1);
-    // Auto falls back; forced gemini does not.
+    // Auto falls back, and so does forced gemini (it only differs by needing the key).
     server.set_script(vec![Scenario::NoImage, Scenario::NoImage]);
     assert_eq!(auto.backend.sketch(&small_face()).await.unwrap().backend, "local");
-    let forced =
-        sketch_backend(BackendChoice::Gemini, Some(config(&server)), LocalSketchConfig::default())
-            .unwrap();
-    assert_eq!(forced.backend.sketch(&small_face()).await.unwrap_err().code(), "gemini_no_image");
-    assert_eq!("LOCAL".parse::<BackendChoice>().unwrap(), BackendChoice::Local);
-    assert!("banana".parse::<BackendChoice>().is_err());
+    let forced = sketch_backend(
+        SketchBackendChoice::Gemini,
+        Some(config(&server)),
+        LocalSketchConfig::default(),
+    )
+    .unwrap();
+    assert_eq!(forced.backend.name(), "gemini");
+    server.set_script(vec![Scenario::NoImage, Scenario::NoImage]);
+    let s = forced.backend.sketch(&small_face()).await.unwrap();
+    assert_eq!(s.backend, "local");
+    assert!(
+        s.fallback_reason.as_deref().is_some_and(|r| r.starts_with("gemini_no_image")),
+        "{s:?}"
+    );
+    assert_eq!("LOCAL".parse::<SketchBackendChoice>().unwrap(), SketchBackendChoice::Local);
+    assert!("banana".parse::<SketchBackendChoice>().is_err());
 }
 
 fn png_b64(img: &GrayImage, url_safe: bool) -> String {

@@ -4,18 +4,19 @@
 use axum::body::Body;
 use http::{Request, StatusCode, header};
 use http_body_util::BodyExt;
+use portrait_service::App;
 use portrait_service::config::{Config, SketchBackendChoice};
+use portrait_service::stages::real_stages;
 use portrait_service::store::Store;
-use portrait_service::workers::{pipeline::real_stages, plan_once, sketch_once};
-use portrait_service::{AppState, app};
+use portrait_service::workers::{plan_once, sketch_once};
 use serde_json::Value;
 use tower::ServiceExt;
 
-const FACE: &[u8] = include_bytes!("../../../tests/fixtures/matplotlib_grace_hopper.jpg");
+const FACE: &[u8] = include_bytes!("../../../../tests/fixtures/matplotlib_grace_hopper.jpg");
 
 struct T {
     _dir: tempfile::TempDir,
-    state: AppState,
+    state: App,
 }
 
 async fn setup(tweak: impl FnOnce(&mut Config)) -> T {
@@ -29,7 +30,7 @@ async fn setup(tweak: impl FnOnce(&mut Config)) -> T {
     tweak(&mut cfg);
     let store = Store::open(&cfg.database).await.unwrap();
     let stages = real_stages(&cfg).unwrap();
-    T { _dir: dir, state: AppState::new(cfg, store, stages) }
+    T { _dir: dir, state: App::new(cfg, store, stages) }
 }
 
 fn blank_png(w: u32, h: u32) -> Vec<u8> {
@@ -41,7 +42,7 @@ fn blank_png(w: u32, h: u32) -> Vec<u8> {
 
 impl T {
     async fn send(&self, req: Request<Body>) -> (StatusCode, http::HeaderMap, Vec<u8>) {
-        let resp = app(self.state.clone()).oneshot(req).await.unwrap();
+        let resp = self.state.router().oneshot(req).await.unwrap();
         let status = resp.status();
         let headers = resp.headers().clone();
         let body = resp.into_body().collect().await.unwrap().to_bytes().to_vec();
@@ -97,7 +98,7 @@ async fn upload_sketch_plan_ready_with_artifacts() {
     for _ in 0..2 {
         assert_eq!(t.get(&format!("/v1/jobs/{id}")).await.2["state"], "queued");
     }
-    assert!(sketch_once(&t.state).await.unwrap());
+    assert!(sketch_once(t.state.workers()).await.unwrap());
     let (_, _, job) = t.get(&format!("/v1/jobs/{id}")).await;
     assert_eq!(job["state"], "planning", "{job}");
     assert_eq!(job["sketch_backend"], "local");
@@ -105,12 +106,12 @@ async fn upload_sketch_plan_ready_with_artifacts() {
     // Privacy: the photo and the face crop are gone once the sketch exists.
     let kinds: Vec<String> = sqlx::query_scalar("SELECT kind FROM artifacts WHERE job_id = ?")
         .bind(&id)
-        .fetch_all(t.state.store.reader())
+        .fetch_all(t.state.store().reader())
         .await
         .unwrap();
     assert!(!kinds.iter().any(|k| k == "photo" || k == "face"), "{kinds:?}");
 
-    assert!(plan_once(&t.state).await.unwrap());
+    assert!(plan_once(t.state.workers()).await.unwrap());
     let (_, _, job) = t.get(&format!("/v1/jobs/{id}")).await;
     assert_eq!(job["state"], "ready", "{job}");
     assert!(job["progress"]["strokes_total"].as_i64().unwrap() > 0);
@@ -222,7 +223,7 @@ async fn cancel_then_conflict_and_worker_loses_the_job() {
     assert_eq!(s, StatusCode::OK);
     assert_eq!(v["state"], "canceled");
     assert_eq!(v["error"]["code"], "canceled");
-    assert!(!sketch_once(&t.state).await.unwrap(), "a canceled job is not sketched");
+    assert!(!sketch_once(t.state.workers()).await.unwrap(), "a canceled job is not sketched");
     let (s, _, v) = t.json(cancel(id)).await;
     assert_eq!(s, StatusCode::CONFLICT);
     assert_error(&v, "job_final");
@@ -233,13 +234,13 @@ async fn cancel_then_conflict_and_worker_loses_the_job() {
     // Canceled in `ready`: nothing will dispatch it.
     let (_, _, b) = t.upload(FACE.to_vec(), &[]).await;
     let id = b["id"].as_str().unwrap();
-    sketch_once(&t.state).await.unwrap();
-    plan_once(&t.state).await.unwrap();
+    sketch_once(t.state.workers()).await.unwrap();
+    plan_once(t.state.workers()).await.unwrap();
     assert_eq!(t.get(&format!("/v1/jobs/{id}")).await.2["state"], "ready");
     let (s, _, v) = t.json(cancel(id)).await;
     assert_eq!(s, StatusCode::OK);
     assert_eq!(v["state"], "canceled");
-    assert!(t.state.store.ready_jobs(10).await.unwrap().is_empty());
+    assert!(t.state.store().ready_jobs(10).await.unwrap().is_empty());
 }
 
 #[tokio::test]
@@ -257,7 +258,7 @@ async fn list_is_paginated_and_filtered() {
     let (_, _, p2) = t.get(&format!("/v1/jobs?limit=2&cursor={cursor}")).await;
     assert_eq!(p2["jobs"][0]["id"], ids[0].as_str());
     assert!(p2["next_cursor"].is_null());
-    sketch_once(&t.state).await.unwrap();
+    sketch_once(t.state.workers()).await.unwrap();
     let (_, _, f) = t.get("/v1/jobs?state=planning").await;
     assert_eq!(f["jobs"].as_array().unwrap().len(), 1);
     assert_eq!(f["jobs"][0]["id"], ids[0].as_str());

@@ -1,0 +1,169 @@
+//! Use cases on jobs: submit an upload, cancel a job; and what they share with the workers
+//! (the wake-ups between stages, the registry of drawings in progress).
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use bytes::Bytes;
+use tokio::sync::{Notify, Semaphore};
+use tokio_util::sync::CancellationToken;
+use tracing::Instrument;
+
+use crate::fleet::Fleet;
+use crate::metrics::Metrics;
+use crate::model::JobState;
+use crate::stages::{Rejection, Stages};
+use crate::store::{CancelOutcome, Inserted, NewJob, Store, StoreError};
+
+/// Wake-ups between stages, so a job moves on at once instead of at the next poll.
+#[derive(Debug, Clone, Default)]
+pub struct Wakers {
+    pub sketch: Arc<Notify>,
+    pub plan: Arc<Notify>,
+    pub dispatch: Arc<Notify>,
+}
+
+/// Drawings in progress in this process, by job id: cancelling one's token stops its robot.
+#[derive(Debug, Clone, Default)]
+pub struct Draws(Arc<Mutex<HashMap<String, CancellationToken>>>);
+
+impl Draws {
+    fn map(&self) -> std::sync::MutexGuard<'_, HashMap<String, CancellationToken>> {
+        self.0.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    pub fn insert(&self, job_id: &str, token: CancellationToken) {
+        self.map().insert(job_id.to_string(), token);
+    }
+
+    pub fn remove(&self, job_id: &str) {
+        self.map().remove(job_id);
+    }
+
+    /// Stops the local drawing task of `job_id`; false when there is none here.
+    pub fn cancel(&self, job_id: &str) -> bool {
+        let token = self.map().get(job_id).cloned();
+        token.map(|t| t.cancel()).is_some()
+    }
+}
+
+/// Why an upload did not become a job.
+#[derive(Debug, thiserror::Error)]
+pub enum SubmitError {
+    #[error("the upload was empty")]
+    Empty,
+    /// The photo itself was refused (not an image, no face, …).
+    #[error(transparent)]
+    Rejected(#[from] Rejection),
+    #[error(transparent)]
+    Store(#[from] StoreError),
+}
+
+/// The job use cases over their dependencies; cheap to clone.
+#[derive(Clone)]
+pub struct Jobs {
+    pub store: Store,
+    pub stages: Stages,
+    pub fleet: Fleet,
+    pub metrics: Arc<Metrics>,
+    pub wake: Wakers,
+    pub draws: Draws,
+    /// Face detections at once: the cores. A burst of uploads queues here in arrival order
+    /// instead of oversubscribing the CPU (and growing the detector pool to the burst size).
+    pub face_permits: Arc<Semaphore>,
+}
+
+impl std::fmt::Debug for Jobs {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Jobs").finish_non_exhaustive()
+    }
+}
+
+impl Jobs {
+    /// Finds the face in `photo` and queues the job (or returns the one this client's
+    /// idempotency key already made).
+    pub async fn submit(
+        &self,
+        client: &str,
+        idempotency_key: Option<String>,
+        photo: Bytes,
+    ) -> Result<Inserted, SubmitError> {
+        if photo.is_empty() {
+            return Err(SubmitError::Empty);
+        }
+        let id = uuid::Uuid::now_v7().to_string();
+        let span = tracing::info_span!("job", job_id = %id, stage = "face");
+        let stages = self.stages.clone();
+        let content_type = stages.face.sniff(&photo)?;
+        let photo_for_detect = photo.clone();
+        let permit =
+            self.face_permits.acquire().await.map_err(|e| Rejection::Internal(e.to_string()))?;
+        let detected = tokio::task::spawn_blocking({
+            let span = span.clone();
+            move || {
+                let _g = span.enter();
+                let t = Instant::now();
+                let found = stages.face.detect(&photo_for_detect)?;
+                let ms = t.elapsed().as_secs_f64() * 1000.0;
+                let mut png = Vec::new();
+                found
+                    .crop
+                    .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+                    .map_err(|e| Rejection::Internal(e.to_string()))?;
+                Ok::<_, Rejection>((png, ms))
+            }
+        })
+        .await
+        .map_err(|e| Rejection::Internal(e.to_string()))?;
+        drop(permit);
+        let (face_png, face_ms) = detected.inspect_err(|r| {
+            span.in_scope(|| tracing::info!(code = %r.code(), "upload refused"));
+        })?;
+        self.metrics.observe_stage("face", face_ms);
+        let inserted = self
+            .store
+            .insert_job(NewJob {
+                id,
+                client: client.to_string(),
+                idempotency_key,
+                face_ms,
+                photo: photo.to_vec(),
+                photo_content_type: content_type,
+                face_png,
+            })
+            .instrument(span.clone())
+            .await?;
+        if let Inserted::Created(_) = &inserted {
+            span.in_scope(|| tracing::info!(face_ms, "job queued"));
+            self.wake.sketch.notify_one();
+        }
+        Ok(inserted)
+    }
+
+    /// Cancels a job; a job being drawn has its robot stopped.
+    pub async fn cancel(&self, id: &str) -> Result<CancelOutcome, StoreError> {
+        let outcome = self.store.cancel(id).await?;
+        if let CancelOutcome::Canceled { previous, robot_id, .. } = &outcome {
+            tracing::info!(job_id = %id, was = %previous, "job canceled");
+            if *previous == JobState::Drawing {
+                self.stop_drawing(id, robot_id.as_deref(), "canceled by the client").await;
+            }
+        }
+        Ok(outcome)
+    }
+
+    /// Stops the drawing of a canceled job: the local drawing task if there is one (it aborts
+    /// its robot), and the robot directly (the task may be gone after a restart).
+    async fn stop_drawing(&self, job_id: &str, robot_id: Option<&str>, reason: &str) {
+        self.draws.cancel(job_id);
+        if let Some(client) = robot_id.and_then(|r| self.fleet.client(r)) {
+            match client.abort(job_id, reason).await {
+                Ok(aborted) => tracing::info!(job_id, aborted, "robot told to stop"),
+                Err(e) => {
+                    tracing::warn!(job_id, error = %e, "could not reach the robot to stop it")
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,242 @@
+//! Every error code the service emits, in one place (**contract**: API error bodies and a
+//! job's `error.code`), with the HTTP status an API error of that code carries.
+
+/// A stable machine-readable error code.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ErrorCode {
+    // Request refused by the API (4xx)
+    BadRequest,
+    BadAddress,
+    BadCursor,
+    BadIdempotencyKey,
+    BadLimit,
+    BadMultipart,
+    BadRobotId,
+    BadState,
+    EmptyUpload,
+    MissingImage,
+    UploadInterrupted,
+    Unauthorized,
+    Forbidden,
+    NotFound,
+    JobFinal,
+    RobotBusy,
+    RateLimited,
+    // The service cannot take the job now (503)
+    NoCapacity,
+    ShuttingDown,
+    // The upload itself (decoding, face detection)
+    ImageTooLarge,
+    NotAnImage,
+    UnsupportedImage,
+    CorruptImage,
+    NoFace,
+    FaceTooSmall,
+    FaceDetectorUnavailable,
+    FaceDetectionFailed,
+    // A job's `error.code` once it was accepted: stages
+    Internal,
+    Canceled,
+    InputMissing,
+    EmptySketch,
+    InvalidCanvas,
+    StrokesFailed,
+    SketchConfig,
+    LocalFailed,
+    GeminiNoImage,
+    GeminiImageSafety,
+    GeminiBlocked,
+    GeminiTextOnly,
+    GeminiFinish,
+    GeminiAuth,
+    GeminiQuota,
+    GeminiHttp,
+    GeminiTransport,
+    GeminiTimeout,
+    GeminiBadResponse,
+    // A job's `error.code`: drawing (the dispatcher and recovery)
+    PlanRejected,
+    PlanOutOfReach,
+    RobotAuth,
+    RobotLost,
+    RobotRemoved,
+    RobotStalled,
+    DrawingAborted,
+    RobotFailed,
+    Interrupted,
+}
+
+impl ErrorCode {
+    pub const ALL: &[ErrorCode] = &[
+        ErrorCode::BadRequest,
+        ErrorCode::BadAddress,
+        ErrorCode::BadCursor,
+        ErrorCode::BadIdempotencyKey,
+        ErrorCode::BadLimit,
+        ErrorCode::BadMultipart,
+        ErrorCode::BadRobotId,
+        ErrorCode::BadState,
+        ErrorCode::EmptyUpload,
+        ErrorCode::MissingImage,
+        ErrorCode::UploadInterrupted,
+        ErrorCode::Unauthorized,
+        ErrorCode::Forbidden,
+        ErrorCode::NotFound,
+        ErrorCode::JobFinal,
+        ErrorCode::RobotBusy,
+        ErrorCode::RateLimited,
+        ErrorCode::NoCapacity,
+        ErrorCode::ShuttingDown,
+        ErrorCode::ImageTooLarge,
+        ErrorCode::NotAnImage,
+        ErrorCode::UnsupportedImage,
+        ErrorCode::CorruptImage,
+        ErrorCode::NoFace,
+        ErrorCode::FaceTooSmall,
+        ErrorCode::FaceDetectorUnavailable,
+        ErrorCode::FaceDetectionFailed,
+        ErrorCode::Internal,
+        ErrorCode::Canceled,
+        ErrorCode::InputMissing,
+        ErrorCode::EmptySketch,
+        ErrorCode::InvalidCanvas,
+        ErrorCode::StrokesFailed,
+        ErrorCode::SketchConfig,
+        ErrorCode::LocalFailed,
+        ErrorCode::GeminiNoImage,
+        ErrorCode::GeminiImageSafety,
+        ErrorCode::GeminiBlocked,
+        ErrorCode::GeminiTextOnly,
+        ErrorCode::GeminiFinish,
+        ErrorCode::GeminiAuth,
+        ErrorCode::GeminiQuota,
+        ErrorCode::GeminiHttp,
+        ErrorCode::GeminiTransport,
+        ErrorCode::GeminiTimeout,
+        ErrorCode::GeminiBadResponse,
+        ErrorCode::PlanRejected,
+        ErrorCode::PlanOutOfReach,
+        ErrorCode::RobotAuth,
+        ErrorCode::RobotLost,
+        ErrorCode::RobotRemoved,
+        ErrorCode::RobotStalled,
+        ErrorCode::DrawingAborted,
+        ErrorCode::RobotFailed,
+        ErrorCode::Interrupted,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ErrorCode::BadRequest => "bad_request",
+            ErrorCode::BadAddress => "bad_address",
+            ErrorCode::BadCursor => "bad_cursor",
+            ErrorCode::BadIdempotencyKey => "bad_idempotency_key",
+            ErrorCode::BadLimit => "bad_limit",
+            ErrorCode::BadMultipart => "bad_multipart",
+            ErrorCode::BadRobotId => "bad_robot_id",
+            ErrorCode::BadState => "bad_state",
+            ErrorCode::EmptyUpload => "empty_upload",
+            ErrorCode::MissingImage => "missing_image",
+            ErrorCode::UploadInterrupted => "upload_interrupted",
+            ErrorCode::Unauthorized => "unauthorized",
+            ErrorCode::Forbidden => "forbidden",
+            ErrorCode::NotFound => "not_found",
+            ErrorCode::JobFinal => "job_final",
+            ErrorCode::RobotBusy => "robot_busy",
+            ErrorCode::RateLimited => "rate_limited",
+            ErrorCode::NoCapacity => "no_capacity",
+            ErrorCode::ShuttingDown => "shutting_down",
+            ErrorCode::ImageTooLarge => "image_too_large",
+            ErrorCode::NotAnImage => "not_an_image",
+            ErrorCode::UnsupportedImage => "unsupported_image",
+            ErrorCode::CorruptImage => "corrupt_image",
+            ErrorCode::NoFace => "no_face",
+            ErrorCode::FaceTooSmall => "face_too_small",
+            ErrorCode::FaceDetectorUnavailable => "face_detector_unavailable",
+            ErrorCode::FaceDetectionFailed => "face_detection_failed",
+            ErrorCode::Internal => "internal",
+            ErrorCode::Canceled => "canceled",
+            ErrorCode::InputMissing => "input_missing",
+            ErrorCode::EmptySketch => "empty_sketch",
+            ErrorCode::InvalidCanvas => "invalid_canvas",
+            ErrorCode::StrokesFailed => "strokes_failed",
+            ErrorCode::SketchConfig => "sketch_config",
+            ErrorCode::LocalFailed => "local_failed",
+            ErrorCode::GeminiNoImage => "gemini_no_image",
+            ErrorCode::GeminiImageSafety => "gemini_image_safety",
+            ErrorCode::GeminiBlocked => "gemini_blocked",
+            ErrorCode::GeminiTextOnly => "gemini_text_only",
+            ErrorCode::GeminiFinish => "gemini_finish",
+            ErrorCode::GeminiAuth => "gemini_auth",
+            ErrorCode::GeminiQuota => "gemini_quota",
+            ErrorCode::GeminiHttp => "gemini_http",
+            ErrorCode::GeminiTransport => "gemini_transport",
+            ErrorCode::GeminiTimeout => "gemini_timeout",
+            ErrorCode::GeminiBadResponse => "gemini_bad_response",
+            ErrorCode::PlanRejected => "plan_rejected",
+            ErrorCode::PlanOutOfReach => "plan_out_of_reach",
+            ErrorCode::RobotAuth => "robot_auth",
+            ErrorCode::RobotLost => "robot_lost",
+            ErrorCode::RobotRemoved => "robot_removed",
+            ErrorCode::RobotStalled => "robot_stalled",
+            ErrorCode::DrawingAborted => "drawing_aborted",
+            ErrorCode::RobotFailed => "robot_failed",
+            ErrorCode::Interrupted => "interrupted",
+        }
+    }
+
+    /// The HTTP status of an API error with this code (500 for codes only jobs carry).
+    pub fn http_status(self) -> u16 {
+        use ErrorCode::*;
+        match self {
+            BadRequest | BadAddress | BadCursor | BadIdempotencyKey | BadLimit | BadMultipart
+            | BadRobotId | BadState | EmptyUpload | MissingImage | UploadInterrupted => 400,
+            Unauthorized => 401,
+            Forbidden => 403,
+            NotFound => 404,
+            JobFinal | RobotBusy => 409,
+            ImageTooLarge => 413,
+            NotAnImage | UnsupportedImage => 415,
+            CorruptImage | NoFace | FaceTooSmall => 422,
+            RateLimited => 429,
+            NoCapacity | ShuttingDown | FaceDetectorUnavailable => 503,
+            _ => 500,
+        }
+    }
+}
+
+impl std::fmt::Display for ErrorCode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl PartialEq<&str> for ErrorCode {
+    fn eq(&self, other: &&str) -> bool {
+        self.as_str() == *other
+    }
+}
+
+impl PartialEq<ErrorCode> for &str {
+    fn eq(&self, other: &ErrorCode) -> bool {
+        *self == other.as_str()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ErrorCode;
+
+    #[test]
+    fn codes_are_distinct_snake_case_and_serialize_as_named() {
+        let mut seen = std::collections::HashSet::new();
+        for c in ErrorCode::ALL {
+            assert!(seen.insert(c.as_str()), "{c} twice");
+            assert!(c.as_str().chars().all(|ch| ch.is_ascii_lowercase() || ch == '_'));
+            assert_eq!(serde_json::to_value(c).unwrap(), serde_json::json!(c.as_str()));
+        }
+        assert_eq!(ErrorCode::NotFound.http_status(), 404);
+        assert_eq!(ErrorCode::RobotLost.http_status(), 500);
+    }
+}

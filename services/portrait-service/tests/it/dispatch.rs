@@ -1,0 +1,310 @@
+//! Dispatch, recovery and reconciliation in-process, against fake robot agents put into the
+//! fleet (no gRPC, no binaries) and a temp-file store.
+
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use futures::StreamExt;
+use painter_proto::v1::{
+    Done, DrawEvent, DrawRequest, GetDrawingResponse, Planned, StrokeFinished, draw_event,
+};
+use portrait_service::config::{Config, SketchBackendChoice};
+use portrait_service::fleet::{Agent, AgentError, AgentState, CanvasView, DrawStream, InfoSummary};
+use portrait_service::stages::real_stages;
+use portrait_service::store::*;
+use portrait_service::workers::{dispatch_once, reconcile_orphans};
+use portrait_service::{App, JobState};
+use tokio_util::task::TaskTracker;
+
+/// How the fake answers `Draw`.
+#[derive(Debug, Clone, Copy)]
+enum Script {
+    /// Plans, draws every stroke, says Done.
+    Finish,
+    /// Plans, then closes the stream without finishing (a dying agent).
+    CloseEarly,
+    /// Refuses at once with this gRPC code.
+    Refuse(tonic::Code),
+}
+
+#[derive(Debug)]
+struct FakeAgent {
+    script: Script,
+    state: Mutex<(AgentState, Option<String>)>,
+    drawing: Mutex<Option<GetDrawingResponse>>,
+    aborts: Mutex<Vec<String>>,
+}
+
+impl FakeAgent {
+    fn new(script: Script) -> Arc<FakeAgent> {
+        Arc::new(FakeAgent {
+            script,
+            state: Mutex::new((AgentState::Idle, None)),
+            drawing: Mutex::new(None),
+            aborts: Mutex::new(Vec::new()),
+        })
+    }
+}
+
+const PNG: &[u8] = b"\x89PNG\r\n\x1a\nfake";
+
+#[async_trait::async_trait]
+impl Agent for FakeAgent {
+    fn has_token(&self) -> bool {
+        false
+    }
+
+    async fn info(&self) -> Result<InfoSummary, AgentError> {
+        let (state, job) = self.state.lock().unwrap().clone();
+        Ok(InfoSummary {
+            state,
+            current_job: job,
+            canvas: CanvasView { width_mm: 210.0, height_mm: 297.0 },
+            model: "fake".into(),
+            driver: "fake".into(),
+            robot_id: "fake".into(),
+            calibrated: true,
+            fault: None,
+        })
+    }
+
+    async fn abort(&self, job_id: &str, _reason: &str) -> Result<bool, AgentError> {
+        self.aborts.lock().unwrap().push(job_id.to_string());
+        *self.state.lock().unwrap() = (AgentState::Idle, None);
+        Ok(true)
+    }
+
+    async fn get_drawing(&self, job_id: &str) -> Result<GetDrawingResponse, AgentError> {
+        self.drawing
+            .lock()
+            .unwrap()
+            .clone()
+            .ok_or_else(|| AgentError::Status(tonic::Status::not_found(job_id.to_string())))
+    }
+
+    async fn draw(&self, req: DrawRequest, _first: Duration) -> Result<DrawStream, AgentError> {
+        let plan = req.plan.expect("a plan");
+        let n = plan.strokes.len() as u32;
+        let ev = |e| Ok(DrawEvent { event: Some(e) });
+        let planned = ev(draw_event::Event::Planned(Planned {
+            strokes_total: n,
+            estimated_duration_s: 1.0,
+            ik_ms: 0.5,
+            ..Default::default()
+        }));
+        match self.script {
+            Script::Refuse(code) => Err(AgentError::Status(tonic::Status::new(code, "no"))),
+            Script::CloseEarly => Ok(futures::stream::iter(vec![planned]).boxed()),
+            Script::Finish => {
+                *self.drawing.lock().unwrap() = Some(GetDrawingResponse {
+                    job_id: req.job_id.clone(),
+                    png: PNG.to_vec(),
+                    complete: true,
+                });
+                let mut events = vec![planned];
+                for i in 0..n {
+                    events.push(ev(draw_event::Event::StrokeFinished(StrokeFinished {
+                        index: i,
+                        total: n,
+                        elapsed_s: 0.0,
+                    })));
+                }
+                events.push(ev(draw_event::Event::Done(Done { duration_s: 0.1, strokes_done: n })));
+                Ok(futures::stream::iter(events).boxed())
+            }
+        }
+    }
+}
+
+const PLAN_JSON: &str = r#"{"canvas":{"width_mm":200,"height_mm":200},"home_mm":[0,0],
+ "sketch":{"width_px":100,"height_px":100,"mm_per_px":2,"offset_mm":[0,0]},
+ "strokes":[[[10,10],[20,20]],[[30,30],[40,40],[50,30]]],
+ "stats":{"strokes":2,"pen_lifts":1,"pen_down_mm":50,"pen_up_mm":20,"pen_up_mm_greedy":20,
+ "pen_up_mm_input":20}}"#;
+
+struct T {
+    _dir: tempfile::TempDir,
+    app: App,
+}
+
+async fn setup() -> T {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = Config {
+        database: format!("sqlite://{}", dir.path().join("d.db").display()),
+        sketch_backend: SketchBackendChoice::Local,
+        ..Config::default()
+    };
+    let store = Store::open(&cfg.database).await.unwrap();
+    let stages = real_stages(&cfg).unwrap();
+    T { _dir: dir, app: App::new(cfg, store, stages) }
+}
+
+fn lease(job: &JobRow) -> Lease {
+    Lease { job_id: job.id.clone(), owner: job.lease_owner.clone().unwrap() }
+}
+
+/// A `ready` job with a drawable plan, through the store's own transitions.
+async fn ready_job(s: &Store, id: &str) {
+    s.insert_job(NewJob {
+        id: id.into(),
+        client: "c".into(),
+        idempotency_key: None,
+        face_ms: 1.0,
+        photo: vec![1],
+        photo_content_type: "image/jpeg".into(),
+        face_png: vec![2],
+    })
+    .await
+    .unwrap();
+    let j = s.claim(JobState::Queued, JobState::Sketching, "w", 10_000).await.unwrap().unwrap();
+    let sketch = SketchResult {
+        png: vec![3],
+        sketch_ms: 1.0,
+        backend: "local".into(),
+        fallback_reason: None,
+        delete_inputs: true,
+    };
+    assert!(s.sketch_done(&lease(&j), &sketch).await.unwrap());
+    let j = s.claim(JobState::Planning, JobState::Planning, "p", 10_000).await.unwrap().unwrap();
+    let plan = PlanResult {
+        svg: "<svg/>".into(),
+        plan_json: PLAN_JSON.into(),
+        strokes_ms: 1.0,
+        planning_ms: 1.0,
+        width_mm: 200.0,
+        height_mm: 200.0,
+        strokes_total: 2,
+    };
+    assert!(s.plan_done(&lease(&j), &plan).await.unwrap());
+}
+
+impl T {
+    async fn robot(&self, id: &str, agent: Arc<FakeAgent>) {
+        let fleet = &self.app.workers().fleet;
+        fleet.add_agent(id, &format!("fake://{id}"), agent.clone(), "api");
+        assert!(!fleet.record_ok(id, &agent.info().await.unwrap()));
+    }
+
+    /// One dispatch round, waiting for the drawings it started.
+    async fn dispatch(&self) -> usize {
+        let tracker = TaskTracker::new();
+        let n = dispatch_once(self.app.workers(), &tracker).await.unwrap();
+        tracker.close();
+        tracker.wait().await;
+        n
+    }
+
+    async fn job(&self, id: &str) -> JobRow {
+        self.app.store().get_job(id).await.unwrap().unwrap()
+    }
+
+    async fn event_kinds(&self, id: &str) -> Vec<String> {
+        self.app.store().events(id).await.unwrap().into_iter().map(|e| e.kind).collect()
+    }
+}
+
+#[tokio::test]
+async fn a_ready_job_is_drawn_on_a_fake_robot_and_its_drawing_kept() {
+    let t = setup().await;
+    ready_job(t.app.store(), "j1").await;
+    assert_eq!(t.dispatch().await, 0, "no robot yet");
+    t.robot("r1", FakeAgent::new(Script::Finish)).await;
+    assert_eq!(t.dispatch().await, 1);
+    let job = t.job("j1").await;
+    assert_eq!(job.state(), JobState::Done);
+    assert_eq!(job.robot_id.as_deref(), Some("r1"));
+    assert_eq!(job.strokes_done, 2);
+    assert!(job.has_artifact(kind::DRAWING));
+    let (_, png) = t.app.store().artifact("j1", kind::DRAWING).await.unwrap().unwrap();
+    assert_eq!(png, PNG);
+    assert_eq!(
+        t.event_kinds("j1").await,
+        ["created", "sketched", "planned", "dispatched", "drawn"]
+    );
+    assert!(t.app.workers().fleet.local_job("r1").is_none(), "the robot is handed back");
+}
+
+#[tokio::test]
+async fn a_stream_that_ends_early_requeues_the_job_and_marks_the_robot_lost() {
+    let t = setup().await;
+    ready_job(t.app.store(), "j1").await;
+    t.robot("r1", FakeAgent::new(Script::CloseEarly)).await;
+    assert_eq!(t.dispatch().await, 1);
+    let job = t.job("j1").await;
+    assert_eq!(job.state(), JobState::Ready);
+    assert_eq!(job.attempts, 1, "a lost drawing costs an attempt");
+    assert_eq!(job.avoid_robot_id.as_deref(), Some("r1"));
+    let requeued = t.app.store().events("j1").await.unwrap();
+    let last = requeued.last().unwrap();
+    assert_eq!(last.kind, "requeued");
+    assert!(last.detail.as_deref().unwrap().starts_with("robot_lost:"), "{last:?}");
+}
+
+#[tokio::test]
+async fn a_busy_robot_gives_the_attempt_back_and_an_invalid_plan_fails_the_job() {
+    let t = setup().await;
+    ready_job(t.app.store(), "j1").await;
+    t.robot("r1", FakeAgent::new(Script::Refuse(tonic::Code::FailedPrecondition))).await;
+    assert_eq!(t.dispatch().await, 1);
+    let job = t.job("j1").await;
+    assert_eq!(job.state(), JobState::Ready);
+    assert_eq!(job.attempts, 0, "the robot never started: no attempt used");
+
+    t.robot("r1", FakeAgent::new(Script::Refuse(tonic::Code::InvalidArgument))).await;
+    assert_eq!(t.dispatch().await, 1);
+    let job = t.job("j1").await;
+    assert_eq!(job.state(), JobState::Failed);
+    assert_eq!(job.error_code.as_deref(), Some("plan_rejected"));
+}
+
+/// Makes `j1` an orphaned drawing on `r1`: claimed for the robot by a process that is gone.
+async fn orphan(t: &T) {
+    ready_job(t.app.store(), "j1").await;
+    let s = t.app.store();
+    let d = s.claim_for_robot("j1", "r1", "dead-process/draw/1", 10_000).await.unwrap().unwrap();
+    assert_eq!(d.state(), JobState::Drawing);
+    assert_eq!(s.sweep_leases(true).await.unwrap().drawing, 1);
+}
+
+#[tokio::test]
+async fn an_orphan_the_robot_finished_is_done_with_its_drawing() {
+    let t = setup().await;
+    orphan(&t).await;
+    let agent = FakeAgent::new(Script::Finish);
+    *agent.drawing.lock().unwrap() =
+        Some(GetDrawingResponse { job_id: "j1".into(), png: PNG.to_vec(), complete: true });
+    t.robot("r1", agent.clone()).await;
+    assert_eq!(reconcile_orphans(t.app.workers()).await.unwrap(), 1);
+    let job = t.job("j1").await;
+    assert_eq!(job.state(), JobState::Done);
+    assert!(job.has_artifact(kind::DRAWING));
+    assert!(agent.aborts.lock().unwrap().is_empty());
+}
+
+#[tokio::test]
+async fn an_orphan_still_being_drawn_is_aborted_and_requeued() {
+    let t = setup().await;
+    orphan(&t).await;
+    let agent = FakeAgent::new(Script::Finish);
+    t.robot("r1", agent.clone()).await;
+    *agent.state.lock().unwrap() = (AgentState::Busy, Some("j1".into()));
+    assert_eq!(reconcile_orphans(t.app.workers()).await.unwrap(), 1);
+    assert_eq!(*agent.aborts.lock().unwrap(), ["j1"]);
+    let job = t.job("j1").await;
+    assert_eq!(job.state(), JobState::Ready);
+    assert_eq!(job.attempts, 1);
+    let kinds = t.event_kinds("j1").await;
+    assert_eq!(kinds.last().map(String::as_str), Some("requeued"));
+    assert_eq!(reconcile_orphans(t.app.workers()).await.unwrap(), 0, "nothing left");
+}
+
+#[tokio::test]
+async fn an_orphan_whose_robot_is_gone_is_requeued() {
+    let t = setup().await;
+    orphan(&t).await;
+    assert_eq!(reconcile_orphans(t.app.workers()).await.unwrap(), 1);
+    let job = t.job("j1").await;
+    assert_eq!(job.state(), JobState::Ready);
+    let events = t.app.store().events("j1").await.unwrap();
+    assert!(events.last().unwrap().detail.as_deref().unwrap().starts_with("robot_removed:"));
+}
