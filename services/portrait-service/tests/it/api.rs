@@ -268,6 +268,41 @@ async fn list_is_paginated_and_filtered() {
 }
 
 #[tokio::test]
+async fn list_positions_match_the_single_job_view() {
+    let t = setup(|_| {}).await;
+    let mut ids = Vec::new();
+    for _ in 0..3 {
+        ids.push(t.upload(FACE.to_vec(), &[]).await.2["id"].as_str().unwrap().to_string());
+    }
+    sketch_once(t.state.workers()).await.unwrap();
+    let (_, _, list) = t.get("/v1/jobs").await;
+    let listed = list["jobs"].as_array().unwrap();
+    assert_eq!(listed.len(), 3);
+    for j in listed {
+        let (_, _, one) = t.get(&format!("/v1/jobs/{}", j["id"].as_str().unwrap())).await;
+        assert_eq!(j["queue_position"], one["queue_position"], "{j} vs {one}");
+    }
+    // Newest first; the oldest (now planning) is still first in line.
+    let positions: Vec<i64> =
+        listed.iter().map(|j| j["queue_position"].as_i64().unwrap()).collect();
+    assert_eq!(positions, [3, 2, 1]);
+}
+
+#[tokio::test]
+async fn malformed_query_strings_and_paths_get_the_json_error() {
+    let t = setup(|_| {}).await;
+    for path in ["/v1/jobs?limit=x", "/v1/jobs?limit=-", "/v1/jobs?cursor=1&limit=1.5"] {
+        let (s, h, v) = t.get(path).await;
+        assert_eq!(s, StatusCode::BAD_REQUEST, "{path}");
+        assert_eq!(h[header::CONTENT_TYPE], "application/json", "{path}");
+        assert_error(&v, "bad_request");
+    }
+    let (s, _, v) = t.get("/v1/jobs?limit=0").await;
+    assert_eq!(s, StatusCode::BAD_REQUEST);
+    assert_error(&v, "bad_limit");
+}
+
+#[tokio::test]
 async fn api_keys_admin_key_and_rate_limit() {
     let t = setup(|c| {
         c.api_keys = vec!["client-secret".into()];
