@@ -1,4 +1,4 @@
-//! Gemini client against the real loopback mock: every scenario of the research note, retries
+//! Gemini client against the real loopback mock: every refusal and error shape, retries
 //! counted on the server side, RetryInfo honoured, no retry where it cannot help, the overall
 //! deadline, fallback to the local generator, and the key never leaking into errors.
 
