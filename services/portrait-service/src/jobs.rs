@@ -95,7 +95,7 @@ impl Jobs {
         let id = uuid::Uuid::now_v7().to_string();
         let span = tracing::info_span!("job", job_id = %id, stage = "face");
         let stages = self.stages.clone();
-        let content_type = stages.face.sniff(&photo)?;
+        let content_type = stages.sniff(&photo)?.to_string();
         let photo_for_detect = photo.clone();
         let permit =
             self.face_permits.acquire().await.map_err(|e| Rejection::Internal(e.to_string()))?;
@@ -104,12 +104,10 @@ impl Jobs {
             move || {
                 let _g = span.enter();
                 let t = Instant::now();
-                let found = stages.face.detect(&photo_for_detect)?;
+                let crop = stages.find_face(&photo_for_detect)?;
                 let ms = t.elapsed().as_secs_f64() * 1000.0;
                 let mut png = Vec::new();
-                found
-                    .crop
-                    .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+                crop.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
                     .map_err(|e| Rejection::Internal(e.to_string()))?;
                 Ok::<_, Rejection>((png, ms))
             }

@@ -6,10 +6,11 @@
 //!   stages, usable offline), `openapi`.
 //! - [`stages`] (the pipeline as the service runs it), `metrics`.
 //! - use cases: [`jobs`] (submit, cancel), [`robots`] (register), [`offline`] (`plan`).
-//! - [`api`] (REST, axum) and [`workers`] (sketch/plan loop, dispatcher, recovery), beside
+//! - `api` (REST, axum; reached through [`App::router`]) and [`workers`] (sketch/plan loop, dispatcher, recovery), beside
 //!   each other.
 //! - [`App`] and [`Service`]: the composition root; `cli`: the command line.
 
+mod api;
 mod app;
 mod cli;
 pub mod config;
@@ -24,8 +25,6 @@ pub mod robots;
 pub mod stages;
 pub mod store;
 pub mod workers;
-
-pub mod api;
 
 pub use app::{App, Service};
 pub use cli::main;

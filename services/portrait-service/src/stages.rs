@@ -3,8 +3,9 @@
 //! The service only needs "photo → face crop", "face crop → sketch" and "sketch → plan"; the
 //! real implementations (OpenCV Haar, Gemini/local, the strokes planner) live in
 //! [`crate::pipeline`] and are put together by [`real_stages`]; tests may plug their own.
-//! Each stage has one adapter: the face stage turns the decoder's and detector's errors into a
-//! [`Rejection`], the sketch stage *is* a [`SketchBackend`], the plan stage returns the
+//! Each stage has one adapter at most: the face stage is the pipeline's [`FaceDetector`] with
+//! the decode limits (and [`Stages::sniff`]/[`Stages::find_face`] turn its errors into a
+//! [`Rejection`]), the sketch stage *is* a [`SketchBackend`], the plan stage returns the
 //! planner's own [`PlannedSketch`].
 
 use std::sync::Arc;
@@ -63,22 +64,6 @@ impl StageError {
     }
 }
 
-/// What the face stage found in an upload.
-#[derive(Debug, Clone)]
-pub struct FaceFound {
-    /// The margin crop the sketch is drawn from.
-    pub crop: GrayImage,
-    /// MIME type of the uploaded photo (`image/jpeg`, …).
-    pub content_type: String,
-}
-
-/// Photo bytes → face crop. Blocking (OpenCV): called inside `spawn_blocking`.
-pub trait FaceStage: Send + Sync {
-    /// The MIME type when the bytes look like a supported image, else why not.
-    fn sniff(&self, bytes: &[u8]) -> Result<String, Rejection>;
-    fn detect(&self, bytes: &[u8]) -> Result<FaceFound, Rejection>;
-}
-
 /// Sketch → ordered strokes on the canvas. Blocking (CPU): run on the bounded planning pool.
 pub trait PlanStage: Send + Sync {
     fn plan(&self, sketch: &GrayImage) -> Result<PlannedSketch, StageError>;
@@ -87,7 +72,10 @@ pub trait PlanStage: Send + Sync {
 /// The three stages the workers run.
 #[derive(Clone)]
 pub struct Stages {
-    pub face: Arc<dyn FaceStage>,
+    /// Finds the face in a decoded photo. Blocking (OpenCV): called inside `spawn_blocking`.
+    pub face: Arc<dyn FaceDetector>,
+    /// What an upload may be (bytes, pixels) before it is decoded.
+    pub limits: DecodeLimits,
     pub sketch: Arc<dyn SketchBackend>,
     pub plan: Arc<dyn PlanStage>,
     /// Gemini's call counters when Gemini is in use (exported on `/metrics`).
@@ -100,16 +88,11 @@ impl std::fmt::Debug for Stages {
     }
 }
 
-/// Haar cascade (OpenCV) over the decoded, EXIF-oriented photo.
-pub struct HaarStage {
-    detector: HaarFaceDetector,
-    limits: DecodeLimits,
-}
-
-impl FaceStage for HaarStage {
-    fn sniff(&self, bytes: &[u8]) -> Result<String, Rejection> {
+impl Stages {
+    /// The MIME type when the bytes look like a supported image, else why not.
+    pub fn sniff(&self, bytes: &[u8]) -> Result<&'static str, Rejection> {
         if let Some(mime) = sniff_image(bytes) {
-            return Ok(mime.to_string());
+            return Ok(mime);
         }
         // Not a format we decode: the decoder names what it is (HEIC, GIF, …) for the message.
         Err(Rejection::Image(
@@ -117,16 +100,14 @@ impl FaceStage for HaarStage {
         ))
     }
 
-    fn detect(&self, bytes: &[u8]) -> Result<FaceFound, Rejection> {
-        let mime = sniff_image(bytes).unwrap_or("application/octet-stream").to_string();
-        let face =
-            detect_face(bytes, &self.limits, &self.detector as &dyn FaceDetector).map_err(|e| {
-                match e {
-                    FaceError::Image(img) => Rejection::Image(img),
-                    other => Rejection::Face(other),
-                }
-            })?;
-        Ok(FaceFound { crop: face.crop, content_type: mime })
+    /// Decodes the (EXIF-oriented) photo and finds its face: the margin crop the sketch is
+    /// drawn from. Blocking.
+    pub fn find_face(&self, bytes: &[u8]) -> Result<GrayImage, Rejection> {
+        let face = detect_face(bytes, &self.limits, self.face.as_ref()).map_err(|e| match e {
+            FaceError::Image(img) => Rejection::Image(img),
+            other => Rejection::Face(other),
+        })?;
+        Ok(face.crop)
     }
 }
 
@@ -155,7 +136,8 @@ pub fn real_stages(config: &Config) -> anyhow::Result<Stages> {
     }
     plan.canvas.validate().map_err(|e| anyhow::anyhow!("invalid canvas: {e}"))?;
     Ok(Stages {
-        face: Arc::new(HaarStage { detector, limits }),
+        face: Arc::new(detector),
+        limits,
         sketch: setup.backend,
         plan: Arc::new(PlannerStage(plan)),
         gemini: setup.gemini_stats,

@@ -6,7 +6,6 @@ mod ratelimit;
 mod robots;
 mod view;
 
-pub use auth::Client;
 pub use ratelimit::RateLimiter;
 pub use view::{JobCache, job_view};
 
@@ -271,8 +270,7 @@ async fn index() -> Html<&'static str> {
 }
 
 async fn healthz(State(state): State<ApiState>) -> Response {
-    let db_ok =
-        sqlx::query_scalar::<_, i64>("SELECT 1").fetch_one(state.store.reader()).await.is_ok();
+    let db_ok = state.store.ping().await;
     let robots = state.fleet.views();
     let healthy = robots.iter().filter(|r| r.healthy).count();
     let body = json!({

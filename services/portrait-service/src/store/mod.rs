@@ -100,7 +100,12 @@ impl Store {
         self.write.close().await;
     }
 
-    /// A reader, for read-only queries outside this module (health checks, tests).
+    /// Whether the database answers (health checks).
+    pub async fn ping(&self) -> bool {
+        sqlx::query_scalar::<_, i64>("SELECT 1").fetch_one(&self.read).await.is_ok()
+    }
+
+    /// A read-only pool, for inspecting the database from outside the service's rules.
     pub fn reader(&self) -> &SqlitePool {
         &self.read
     }
