@@ -42,12 +42,7 @@ pub struct Store {
     generation: Arc<AtomicU64>,
 }
 
-/// Milliseconds since the Unix epoch, the store's clock.
-pub fn now_ms() -> i64 {
-    let now =
-        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
-    now.as_millis() as i64
-}
+pub use crate::model::now_ms;
 
 /// Accepts `sqlite://path`, `sqlite:path` or a bare file path.
 fn connect_options(url: &str) -> Result<SqliteConnectOptions, StoreError> {
@@ -105,12 +100,12 @@ impl Store {
         self.write.close().await;
     }
 
-    /// The writer pool, for tests that inspect or tamper with rows directly.
-    pub fn writer(&self) -> &SqlitePool {
-        &self.write
+    /// Whether the database answers (health checks).
+    pub async fn ping(&self) -> bool {
+        sqlx::query_scalar::<_, i64>("SELECT 1").fetch_one(&self.read).await.is_ok()
     }
 
-    /// A reader, for tests and read-only queries outside this module.
+    /// A read-only pool, for inspecting the database from outside the service's rules.
     pub fn reader(&self) -> &SqlitePool {
         &self.read
     }
