@@ -4,9 +4,15 @@ services:
   agent-1:
     build: { context: ., dockerfile: deploy/Dockerfile }
     command: ["robot-agent", "serve", "--listen", "0.0.0.0:50051", "--driver", "sim", "--robot-id", "sim-1"]
+    environment:
+      # Required off loopback; the portrait-service sends the same value.
+      AGENT_TOKEN: ${AGENT_TOKEN:?set AGENT_TOKEN (e.g. openssl rand -hex 32)}
   agent-2:
     build: { context: ., dockerfile: deploy/Dockerfile }
     command: ["robot-agent", "serve", "--listen", "0.0.0.0:50051", "--driver", "sim", "--robot-id", "sim-2"]
+    environment:
+      # Required off loopback; the portrait-service sends the same value.
+      AGENT_TOKEN: ${AGENT_TOKEN:?set AGENT_TOKEN (e.g. openssl rand -hex 32)}
   portrait-service:
     build: { context: ., dockerfile: deploy/Dockerfile }
     command: ["portrait-service", "serve", "--listen", "0.0.0.0:8080",
