@@ -47,12 +47,13 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
     let token: Option<MetadataValue<_>> =
         args.next().map(|t| format!("Bearer {t}").parse()).transpose()?;
     let channel = tonic::transport::Endpoint::from_shared(url)?.connect().await?;
-    let mut client = RobotAgentClient::with_interceptor(channel, move |mut r: tonic::Request<()>| {
-        if let Some(t) = &token {
-            r.metadata_mut().insert("authorization", t.clone());
-        }
-        Ok(r)
-    });
+    let mut client =
+        RobotAgentClient::with_interceptor(channel, move |mut r: tonic::Request<()>| {
+            if let Some(t) = &token {
+                r.metadata_mut().insert("authorization", t.clone());
+            }
+            Ok(r)
+        });
     for (name, req) in [("240k-point stroke", one_huge_stroke()), ("20k dots", many_dots())] {
         let t0 = Instant::now();
         let answer = client.draw(req).await;

@@ -41,7 +41,8 @@ impl PlanBudget<'_> {
 
     /// The timed drawing against the bounds, before it is sampled.
     pub(super) fn check_timed(&self, duration_s: f64, dt_s: f64) -> Result<(), MotionError> {
-        if !(duration_s <= self.max_duration_s) {
+        // A NaN duration is over any bound.
+        if duration_s.is_nan() || duration_s > self.max_duration_s {
             return Err(MotionError::TooLong {
                 quantity: "duration (s)",
                 value: duration_s,
@@ -49,7 +50,7 @@ impl PlanBudget<'_> {
             });
         }
         let samples = (duration_s / dt_s).ceil() + 1.0;
-        if !(samples <= self.max_samples as f64) {
+        if samples.is_nan() || samples > self.max_samples as f64 {
             return Err(MotionError::TooLong {
                 quantity: "controller samples",
                 value: samples,
