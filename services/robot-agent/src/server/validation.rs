@@ -96,6 +96,13 @@ fn is_format_char(c: char) -> bool {
     matches!(c, '\u{200B}'..='\u{200F}' | '\u{202A}'..='\u{202E}' | '\u{2066}'..='\u{2069}' | '\u{FEFF}')
 }
 
+/// Within the canvas, with the planner's rounding slack.
+fn on_canvas(p: [f64; 2], canvas: [f64; 2]) -> bool {
+    const SLACK_MM: f64 = 1e-6;
+    (-SLACK_MM..=canvas[0] + SLACK_MM).contains(&p[0])
+        && (-SLACK_MM..=canvas[1] + SLACK_MM).contains(&p[1])
+}
+
 fn too_many(what: &str, n: usize, limit: usize, flag: &str) -> AgentError {
     AgentError::BadRequest(format!(
         "the plan has {n} {what}; this agent accepts at most {limit} (--{flag})"
@@ -159,10 +166,24 @@ pub(super) fn validate_request(
                 k / 2
             )));
         }
+        // Off-canvas points would also make the duration bound meaningless (1e300 mm away).
+        if let Some(k) = s.xy_mm.chunks_exact(2).position(|p| !on_canvas([p[0], p[1]], canvas)) {
+            let p = &s.xy_mm[2 * k..2 * k + 2];
+            return Err(AgentError::BadRequest(format!(
+                "stroke {i} point {k} ({:.3}, {:.3}) mm is outside this robot's {:.1}×{:.1} mm canvas",
+                p[0], p[1], canvas[0], canvas[1]
+            )));
+        }
     }
     let home = [plan.home_x_mm, plan.home_y_mm];
     if home.iter().any(|v| !v.is_finite()) {
         return Err(AgentError::BadRequest(String::from("home position is not finite")));
+    }
+    if !on_canvas(home, canvas) {
+        return Err(AgentError::BadRequest(format!(
+            "home ({:.3}, {:.3}) mm is outside this robot's {:.1}×{:.1} mm canvas",
+            home[0], home[1], canvas[0], canvas[1]
+        )));
     }
     let pen = req.pen.unwrap_or_default();
     let field = |name: &str, v: f64| -> Result<Option<f64>, AgentError> {
@@ -322,6 +343,19 @@ mod tests {
     }
 
     #[test]
+    fn points_and_home_off_the_canvas_are_invalid_before_any_estimate() {
+        let e =
+            validate_request(&req(vec![vec![1.0, 1.0, 1e300, 5.0]]), [200.0, 200.0]).unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument);
+        assert!(e.message().contains("stroke 0 point 1"), "{}", e.message());
+        let mut r = req(vec![vec![1.0, 1.0]]);
+        r.plan.as_mut().unwrap().home_y_mm = -3.0;
+        let e = validate_request(&r, [200.0, 200.0]).unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument);
+        assert!(e.message().starts_with("home (0.000, -3.000) mm is outside"), "{}", e.message());
+    }
+
+    #[test]
     fn job_ids_are_a_safe_alphabet_of_bounded_length() {
         for ok in ["j1", "job-1", "01J9Z:ab_c.d~e", &"a".repeat(MAX_JOB_ID_LEN)] {
             assert!(validate_job_id(ok).is_ok(), "{ok}");
@@ -433,7 +467,8 @@ mod properties {
 
     fn coord() -> impl Strategy<Value = f64> {
         prop_oneof![
-            300 => -50.0..400.0f64,
+            300 => 0.0..210.0f64,
+            10 => -50.0..400.0f64,
             1 => Just(f64::NAN),
             1 => Just(f64::INFINITY),
             1 => Just(-0.0),
@@ -512,8 +547,12 @@ mod properties {
             || plan.strokes.iter().any(|s| s.xy_mm.len() / 2 > LIMITS.max_points_per_stroke)
             || points > LIMITS.max_points
             || plan.strokes.iter().flat_map(|s| &s.xy_mm).any(|v| !v.is_finite())
-            || !plan.home_x_mm.is_finite()
-            || !plan.home_y_mm.is_finite()
+            || plan.strokes.iter().flat_map(|s| s.xy_mm.chunks_exact(2)).any(|p| {
+                !(-1e-6..=CANVAS[0] + 1e-6).contains(&p[0])
+                    || !(-1e-6..=CANVAS[1] + 1e-6).contains(&p[1])
+            })
+            || !(-1e-6..=CANVAS[0] + 1e-6).contains(&plan.home_x_mm)
+            || !(-1e-6..=CANVAS[1] + 1e-6).contains(&plan.home_y_mm)
             || pens.iter().any(|v| !size_ok(*v))
         {
             return Some(Code::InvalidArgument);
@@ -535,6 +574,7 @@ mod properties {
                     prop_assert!(n <= LIMITS.max_points);
                     prop_assert!(input.strokes.iter().all(|s| s.len() <= LIMITS.max_points_per_stroke));
                     prop_assert!(input.strokes.iter().flatten().flatten().all(|v| v.is_finite()));
+                    prop_assert!(input.strokes.iter().flatten().all(|p| on_canvas(*p, CANVAS)));
                     prop_assert!(input.min_duration_s <= LIMITS.max_duration_s);
                     prop_assert!(input.min_duration_s / 0.004 <= LIMITS.max_samples as f64);
                 }
