@@ -35,3 +35,4 @@ lint: deps
 
 clean:
 	$(CARGO) clean
+include deploy/sketches.mk

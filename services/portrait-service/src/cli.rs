@@ -6,7 +6,7 @@ use std::time::Duration;
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 
-use crate::config::{Config, RobotSpec, SketchBackendChoice};
+use crate::config::{Config, FaceDetectorChoice, RobotSpec, SketchBackendChoice};
 
 #[derive(Debug, Parser)]
 #[command(name = "portrait-service", version, about = "GeminiPainter portrait-job service")]
@@ -62,6 +62,9 @@ pub struct ServeArgs {
     /// Sketch generator: auto (Gemini when GEMINI_API_KEY is set), local or gemini.
     #[arg(long, env = "PAINTER_SKETCH_BACKEND", value_enum, default_value = "auto")]
     pub sketch_backend: SketchBackendChoice,
+    /// Face detector: learned (BlazeFace) or haar (the paper's cascade).
+    #[arg(long, env = "PAINTER_FACE_DETECTOR", value_enum, default_value = "learned")]
+    pub detector: FaceDetectorChoice,
     /// Sketches generated at once.
     #[arg(long, env = "PAINTER_SKETCH_CONCURRENCY", default_value_t = 8)]
     pub sketch_concurrency: usize,
@@ -132,6 +135,7 @@ impl ServeArgs {
             read_rate_per_sec: self.read_rate,
             cors_origins: self.cors_origins.into_iter().filter(|o| !o.is_empty()).collect(),
             sketch_backend: self.sketch_backend,
+            face_detector: self.detector,
             sketch_concurrency: self.sketch_concurrency.max(1),
             plan_concurrency: self.plan_concurrency.unwrap_or(defaults.plan_concurrency).max(1),
             lease: secs("lease-secs", self.lease_secs)?,

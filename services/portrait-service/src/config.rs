@@ -14,6 +14,16 @@ pub enum SketchBackendChoice {
     Gemini,
 }
 
+/// Which face detector the workers use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum FaceDetectorChoice {
+    /// BlazeFace (learned), confirmed by the face mesh.
+    #[default]
+    Learned,
+    /// The paper's OpenCV Haar cascade.
+    Haar,
+}
+
 /// A robot agent given on the command line: `URL` or `URL#token`.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct RobotSpec {
@@ -71,6 +81,7 @@ pub struct Config {
     /// Allowed CORS origins (`*` for any); empty: no CORS headers (same-origin web client).
     pub cors_origins: Vec<String>,
     pub sketch_backend: SketchBackendChoice,
+    pub face_detector: FaceDetectorChoice,
     /// Sketches in flight at once (Gemini calls take seconds and are I/O bound).
     pub sketch_concurrency: usize,
     /// Plans computed at once (CPU bound): the cores.
@@ -111,6 +122,7 @@ impl Default for Config {
             read_rate_per_sec: 0,
             cors_origins: Vec::new(),
             sketch_backend: SketchBackendChoice::Auto,
+            face_detector: FaceDetectorChoice::Learned,
             sketch_concurrency: 8,
             plan_concurrency: cores,
             lease: Duration::from_secs(30),

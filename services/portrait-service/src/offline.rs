@@ -4,11 +4,14 @@
 //! and `timings.json` (`{"face", "sketch", "strokes", "planning"}` in ms) to DIR. A photo
 //! that cannot be used (not an image, no face, …) is an error whose message says why.
 
+use crate::config::FaceDetectorChoice;
 use crate::pipeline::canvas::{CanvasConfig, PlanConfig, plan_from_sketch};
 use crate::pipeline::decode::DecodeLimits;
-use crate::pipeline::face::{FaceConfig, HaarFaceDetector, detect_face};
+use crate::pipeline::face::{DetectorChoice, FaceConfig, detect_face, face_detector};
 use crate::pipeline::order::OrderConfig;
-use crate::pipeline::sketch::{BackendChoice, LocalSketchConfig, sketch_backend_from_env};
+use crate::pipeline::sketch::{
+    BackendChoice, LocalSketchConfig, LocalStyle, sketch_backend_from_env,
+};
 use crate::pipeline::strokes::{StrokeConfig, StrokeMode};
 use anyhow::{Context, anyhow};
 use std::path::{Path, PathBuf};
@@ -20,6 +23,14 @@ pub enum BackendArg {
     Local,
     /// Google Gemini (needs GEMINI_API_KEY); failures are reported, not hidden.
     Gemini,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LocalStyleArg {
+    /// Face mesh and person mask (falls back to dog when no face is confirmed).
+    Learned,
+    /// The classical difference-of-Gaussians drawing.
+    Dog,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -64,6 +75,12 @@ pub struct PlanArgs {
     /// Haar cascade XML for face detection.
     #[arg(long, env = "PAINTER_FACE_CASCADE")]
     pub cascade: Option<PathBuf>,
+    /// Face detector: learned (BlazeFace) or haar (the paper's cascade).
+    #[arg(long, env = "PAINTER_FACE_DETECTOR", value_enum, default_value = "learned")]
+    pub detector: FaceDetectorChoice,
+    /// Local generator's drawing.
+    #[arg(long, value_enum, default_value_t = LocalStyleArg::Learned)]
+    pub local_style: LocalStyleArg,
 }
 
 impl PlanArgs {
@@ -122,10 +139,14 @@ pub async fn plan_command(args: PlanArgs) -> anyhow::Result<()> {
     if let Some(c) = &args.cascade {
         face_cfg.cascade_path = c.clone();
     }
+    let choice = match args.detector {
+        FaceDetectorChoice::Learned => DetectorChoice::Learned,
+        FaceDetectorChoice::Haar => DetectorChoice::Haar,
+    };
     let t = Instant::now();
     let face = tokio::task::spawn_blocking(move || {
-        let detector = HaarFaceDetector::new(face_cfg)?;
-        detect_face(&bytes, &DecodeLimits::default(), &detector)
+        let detector = face_detector(choice, face_cfg)?;
+        detect_face(&bytes, &DecodeLimits::default(), detector.as_ref())
     })
     .await
     .context("face detection task")?
@@ -138,8 +159,15 @@ pub async fn plan_command(args: PlanArgs) -> anyhow::Result<()> {
         Some(BackendArg::Local) => BackendChoice::Local,
         Some(BackendArg::Gemini) => BackendChoice::Gemini,
     };
-    let setup = sketch_backend_from_env(choice, LocalSketchConfig::default())
-        .map_err(|e| anyhow!("sketch backend: {e}"))?;
+    let local = LocalSketchConfig {
+        style: match args.local_style {
+            LocalStyleArg::Learned => LocalStyle::Learned,
+            LocalStyleArg::Dog => LocalStyle::Dog,
+        },
+        ..LocalSketchConfig::default()
+    };
+    let setup =
+        sketch_backend_from_env(choice, local).map_err(|e| anyhow!("sketch backend: {e}"))?;
     let t = Instant::now();
     let sketch = setup
         .backend

@@ -1,13 +1,17 @@
 //! Decode and face-stage properties on real photos and on images built at test time: the chosen
-//! face matches the ground truth and OpenCV's usual full search, bad uploads get typed errors,
-//! EXIF orientation is honoured, big JPEGs are decoded reduced.
+//! face matches the ground truth (both detectors) and, for the Haar path, OpenCV's usual full
+//! search; bad uploads get typed errors, EXIF orientation is honoured, big JPEGs are decoded
+//! reduced.
 
 use std::{path::PathBuf, sync::Arc};
 
 use image::{GrayImage, ImageEncoder, Luma, codecs::jpeg::JpegEncoder};
 use portrait_service::pipeline::{
     decode::{DecodeLimits, DecodedImage, ImageError, decode_image, sniff_image},
-    face::{FaceBox, FaceConfig, FaceDetector, FaceError, HaarFaceDetector, detect_face},
+    face::{
+        FaceBox, FaceConfig, FaceDetector, FaceError, HaarFaceDetector, LearnedFaceDetector,
+        detect_face,
+    },
 };
 
 fn fixture(name: &str) -> PathBuf {
@@ -20,6 +24,14 @@ fn read(name: &str) -> Vec<u8> {
 
 fn detector() -> HaarFaceDetector {
     HaarFaceDetector::new(FaceConfig::default()).expect("cascade")
+}
+
+/// Both detectors, for the properties that do not depend on how the face is found.
+fn detectors() -> Vec<(&'static str, Arc<dyn FaceDetector>)> {
+    vec![
+        ("haar", Arc::new(detector())),
+        ("learned", Arc::new(LearnedFaceDetector::new(FaceConfig::default()).expect("models"))),
+    ]
 }
 
 /// Largest ground-truth box of a dlib/VOC photo.
@@ -46,19 +58,20 @@ const PORTRAITS: &[&str] =
 
 #[test]
 fn chosen_face_overlaps_ground_truth() {
-    let det = detector();
-    for file in PORTRAITS {
-        let face = detect_face(&read(file), &DecodeLimits::default(), &det)
-            .unwrap_or_else(|e| panic!("{file}: {e}"));
-        let truth = largest_truth(file);
-        let iou = face.face_box.iou(&truth);
-        assert!(iou > 0.4, "{file}: chose {:?}, truth {truth:?}, IoU {iou:.2}", face.face_box);
-        assert_eq!(face.crop.dimensions(), (512, 512));
-        let fb = face.face_box;
-        let cb = face.crop_box;
-        assert!(cb.x <= fb.x && cb.y <= fb.y, "{file}: crop {cb:?} must contain face {fb:?}");
-        assert!(cb.x + cb.width >= fb.x + fb.width && cb.y + cb.height >= fb.y + fb.height);
-        assert!(cb.x + cb.width <= face.image_width && cb.y + cb.height <= face.image_height);
+    for (name, det) in detectors() {
+        for file in PORTRAITS {
+            let face = detect_face(&read(file), &DecodeLimits::default(), det.as_ref())
+                .unwrap_or_else(|e| panic!("{name} {file}: {e}"));
+            let truth = largest_truth(file);
+            let iou = face.face_box.iou(&truth);
+            assert!(iou > 0.4, "{file}: chose {:?}, truth {truth:?}, IoU {iou:.2}", face.face_box);
+            assert_eq!(face.crop.dimensions(), (512, 512));
+            let fb = face.face_box;
+            let cb = face.crop_box;
+            assert!(cb.x <= fb.x && cb.y <= fb.y, "{file}: crop {cb:?} must contain face {fb:?}");
+            assert!(cb.x + cb.width >= fb.x + fb.width && cb.y + cb.height >= fb.y + fb.height);
+            assert!(cb.x + cb.width <= face.image_width && cb.y + cb.height <= face.image_height);
+        }
     }
 }
 
@@ -121,74 +134,88 @@ fn marginal_largest_face_differs_from_baseline_but_is_a_real_face() {
 
 #[test]
 fn grace_hopper_face_is_in_the_upper_middle() {
-    let face =
-        detect_face(&read("matplotlib_grace_hopper.jpg"), &DecodeLimits::default(), &detector())
-            .unwrap();
-    let b = face.face_box;
-    // 512×600 portrait; her face is centred horizontally in the upper half.
-    let cx = b.x + b.width / 2;
-    let cy = b.y + b.height / 2;
-    assert!((180..330).contains(&cx) && (120..330).contains(&cy), "{b:?}");
-    assert!(b.width > 120, "{b:?}");
+    for (name, det) in detectors() {
+        let face = detect_face(
+            &read("matplotlib_grace_hopper.jpg"),
+            &DecodeLimits::default(),
+            det.as_ref(),
+        )
+        .unwrap();
+        let b = face.face_box;
+        // 512×600 portrait; her face is centred horizontally in the upper half.
+        let cx = b.x + b.width / 2;
+        let cy = b.y + b.height / 2;
+        assert!((180..330).contains(&cx) && (120..330).contains(&cy), "{name}: {b:?}");
+        assert!(b.width > 120, "{name}: {b:?}");
+    }
 }
 
 #[test]
 fn crowd_of_small_faces_is_too_small() {
     // Largest ground-truth face is 37 px in a 480×438 photo: 8 % of the shorter side.
-    let err = detect_face(&read("dlib_voc_2008_004176.jpg"), &DecodeLimits::default(), &detector())
-        .unwrap_err();
-    assert!(matches!(err, FaceError::FaceTooSmall { .. }), "{err:?}");
-    assert_eq!(err.code(), "face_too_small");
-    assert!(err.to_string().contains("closer"), "{err}");
+    for (name, det) in detectors() {
+        let err =
+            detect_face(&read("dlib_voc_2008_004176.jpg"), &DecodeLimits::default(), det.as_ref())
+                .unwrap_err();
+        assert!(matches!(err, FaceError::FaceTooSmall { .. }), "{name}: {err:?}");
+        assert_eq!(err.code(), "face_too_small");
+        assert!(err.to_string().contains("closer"), "{err}");
+    }
 }
 
 #[test]
 fn noise_and_blank_images_have_no_face() {
-    let det = detector();
-    let mut state = 0x2545F4914F6CDD1Du64;
-    let noise = GrayImage::from_fn(640, 480, |_, _| {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        Luma([(state >> 56) as u8])
-    });
-    let blank = GrayImage::from_pixel(640, 480, Luma([200]));
-    for img in [noise, blank] {
-        let err = det.detect(&DecodedImage::from_gray(img)).unwrap_err();
-        assert!(matches!(err, FaceError::NoFace), "{err:?}");
-        assert_eq!(err.code(), "no_face");
-        assert!(err.to_string().contains("couldn't find a face"));
+    for (name, det) in detectors() {
+        let mut state = 0x2545F4914F6CDD1Du64;
+        let noise = GrayImage::from_fn(640, 480, |_, _| {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            Luma([(state >> 56) as u8])
+        });
+        let blank = GrayImage::from_pixel(640, 480, Luma([200]));
+        for img in [noise, blank] {
+            let err = det.detect(&DecodedImage::from_gray(img)).unwrap_err();
+            assert!(matches!(err, FaceError::NoFace), "{name}: {err:?}");
+            assert_eq!(err.code(), "no_face");
+            assert!(err.to_string().contains("couldn't find a face"));
+        }
     }
 }
 
 #[test]
 fn detector_is_shared_across_threads() {
-    let det = Arc::new(detector());
-    let bytes = Arc::new(read("dlib_voc_2008_002506.jpg"));
-    let expected = detect_face(&bytes, &DecodeLimits::default(), &*det).unwrap().face_box;
-    let handles: Vec<_> = (0..4)
-        .map(|_| {
-            let (det, bytes) = (det.clone(), bytes.clone());
-            std::thread::spawn(move || {
-                (0..3)
-                    .map(|_| detect_face(&bytes, &DecodeLimits::default(), &*det).unwrap().face_box)
-                    .collect::<Vec<_>>()
+    for (_, det) in detectors() {
+        let bytes = Arc::new(read("dlib_voc_2008_002506.jpg"));
+        let expected = detect_face(&bytes, &DecodeLimits::default(), &*det).unwrap().face_box;
+        let handles: Vec<_> = (0..4)
+            .map(|_| {
+                let (det, bytes) = (det.clone(), bytes.clone());
+                std::thread::spawn(move || {
+                    (0..3)
+                        .map(|_| {
+                            detect_face(&bytes, &DecodeLimits::default(), &*det).unwrap().face_box
+                        })
+                        .collect::<Vec<_>>()
+                })
             })
-        })
-        .collect();
-    for h in handles {
-        for b in h.join().unwrap() {
-            assert_eq!(b, expected);
+            .collect();
+        for h in handles {
+            for b in h.join().unwrap() {
+                assert_eq!(b, expected);
+            }
         }
     }
 }
 
 #[test]
 fn text_is_not_an_image() {
-    let err =
-        detect_face(b"definitely not a photo", &DecodeLimits::default(), &detector()).unwrap_err();
-    assert_eq!(err.code(), "not_an_image");
-    assert!(matches!(err, FaceError::Image(ImageError::NotAnImage)));
+    for (_, det) in detectors() {
+        let err = detect_face(b"definitely not a photo", &DecodeLimits::default(), det.as_ref())
+            .unwrap_err();
+        assert_eq!(err.code(), "not_an_image");
+        assert!(matches!(err, FaceError::Image(ImageError::NotAnImage)));
+    }
 }
 
 #[test]

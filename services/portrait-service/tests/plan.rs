@@ -2,7 +2,8 @@
 //! command from a photo to the five artifacts.
 
 use painter_proto::plan::CanvasPlan;
-use portrait_service::offline::{BackendArg, PlanArgs, StrokesArg, plan_command};
+use portrait_service::config::FaceDetectorChoice;
+use portrait_service::offline::{BackendArg, LocalStyleArg, PlanArgs, StrokesArg, plan_command};
 use portrait_service::pipeline::canvas::{CanvasConfig, PlanConfig, PlanError, plan_from_sketch};
 use portrait_service::pipeline::order::travel;
 use portrait_service::pipeline::strokes::geom::length;
@@ -179,6 +180,8 @@ fn args(photo: PathBuf, out: PathBuf) -> PlanArgs {
         home_y_mm: 0.0,
         order_budget_ms: 40,
         cascade: None,
+        detector: FaceDetectorChoice::Learned,
+        local_style: LocalStyleArg::Learned,
     }
 }
 

@@ -1,6 +1,8 @@
-//! Largest-face detection (OpenCV Haar cascade), square margin crop and CLAHE, as in the paper's
-//! "Live Face Detection" stage.
+//! Largest-face detection, square margin crop and CLAHE, as in the paper's "Live Face Detection"
+//! stage: a learned detector (BlazeFace, [`LearnedFaceDetector`], the default) or the paper's
+//! OpenCV Haar cascade ([`HaarFaceDetector`], kept for comparison).
 //!
+//! The Haar path:
 //! Speed comes from bounding the search to what a selfie or kiosk frame holds: a face spans at
 //! least `min_face_fraction` of the shorter side, so the frame is shrunk until that smallest face
 //! is about the cascade's own 24 px window and `detectMultiScale` runs with matching min/max
@@ -19,6 +21,12 @@ use opencv::{
 
 use super::decode::{
     DecodeLimits, DecodedImage, ImageError, decode_image, gray_as_mat, mat_to_gray,
+};
+use super::dnn::{Models, models};
+use super::landmarks::{
+    Detection, SearchConfig,
+    blazeface::{merge, search_tiles},
+    mesh, search,
 };
 
 /// Tuning of the face stage.
@@ -51,6 +59,11 @@ pub struct FaceConfig {
     /// Side in pixels the smallest accepted face is shrunk to for the coarse pass (the
     /// cascade's own window is 24 px).
     pub detect_face_px: f64,
+    /// Learned detector: crop margin (share of the face box on each side) and how far the crop
+    /// is moved up (share of the face), so the hair and the shoulders' start fit in the crop
+    /// the sketch draws.
+    pub learned_margin: f64,
+    pub learned_lift: f64,
 }
 
 impl Default for FaceConfig {
@@ -72,6 +85,8 @@ impl Default for FaceConfig {
             scale_factor: 1.1,
             min_neighbors: 3,
             detect_face_px: 24.0,
+            learned_margin: 0.6,
+            learned_lift: 0.12,
         }
     }
 }
@@ -147,6 +162,8 @@ pub enum FaceError {
     FaceTooSmall { face_px: u32, min_px: u32 },
     #[error("The face detector is not available: {0}")]
     Cascade(String),
+    #[error("The face detector is not available: {0}")]
+    Model(#[from] crate::pipeline::dnn::DnnError),
     #[error("Face detection failed: {0}")]
     Opencv(String),
 }
@@ -158,7 +175,7 @@ impl FaceError {
             FaceError::Image(e) => e.code(),
             FaceError::NoFace => "no_face",
             FaceError::FaceTooSmall { .. } => "face_too_small",
-            FaceError::Cascade(_) => "face_detector_unavailable",
+            FaceError::Cascade(_) | FaceError::Model(_) => "face_detector_unavailable",
             FaceError::Opencv(_) => "face_detection_failed",
         }
     }
@@ -414,39 +431,6 @@ impl HaarFaceDetector {
             )
         }))
     }
-
-    fn crop(
-        &self,
-        image: &DecodedImage,
-        face_gray: Rect,
-    ) -> Result<(GrayImage, FaceBox), FaceError> {
-        let (gw, gh) = (image.gray.width() as i32, image.gray.height() as i32);
-        let side_want =
-            f64::from(face_gray.width.max(face_gray.height)) * (1.0 + 2.0 * self.cfg.margin);
-        // Keep the crop square (the sketch is 1:1): shrink it to fit and shift it inside the
-        // frame rather than cutting a non-square piece that would be stretched.
-        let side = (side_want.round() as i32).clamp(1, gw.min(gh));
-        let cx = f64::from(face_gray.x) + f64::from(face_gray.width) / 2.0;
-        let cy = f64::from(face_gray.y) + f64::from(face_gray.height) / 2.0;
-        let x = ((cx - f64::from(side) / 2.0).round() as i32).clamp(0, gw - side);
-        let y = ((cy - f64::from(side) / 2.0).round() as i32).clamp(0, gh - side);
-        let roi_rect = Rect::new(x, y, side, side);
-
-        let gray = gray_as_mat(&image.gray)?;
-        let roi = Mat::roi(&gray, roi_rect)?;
-        let n = self.cfg.crop_size as i32;
-        let interp = if side > n { imgproc::INTER_AREA } else { imgproc::INTER_CUBIC };
-        let mut resized = Mat::default();
-        imgproc::resize(&roi, &mut resized, Size::new(n, n), 0.0, 0.0, interp)?;
-        let tiles = self.cfg.clahe_tiles.max(1);
-        let mut clahe = imgproc::create_clahe(self.cfg.clahe_clip, Size::new(tiles, tiles))?;
-        let mut out = Mat::default();
-        clahe.apply(&resized, &mut out)?;
-        let crop = mat_to_gray(&out)?;
-
-        let crop_box = to_original_box(roi_rect, 1.0 / image.scale, image);
-        Ok((crop, crop_box))
-    }
 }
 
 impl FaceDetector for HaarFaceDetector {
@@ -489,7 +473,7 @@ impl FaceDetector for HaarFaceDetector {
             ((f64::from(best.width) * s).round() as i32).max(1),
             ((f64::from(best.height) * s).round() as i32).max(1),
         );
-        let (crop, crop_box) = self.crop(image, face_gray)?;
+        let (crop, crop_box) = square_crop(&self.cfg, self.cfg.margin, 0.0, image, face_gray)?;
         tracing::debug!(faces_found, ?best, ?crop_box, "face detected");
         Ok(Face {
             crop,
@@ -500,6 +484,183 @@ impl FaceDetector for HaarFaceDetector {
             faces_found,
         })
     }
+}
+
+/// Which detector finds the face.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum DetectorChoice {
+    /// BlazeFace with face-mesh verification.
+    #[default]
+    Learned,
+    /// The paper's OpenCV Haar cascade.
+    Haar,
+}
+
+impl std::str::FromStr for DetectorChoice {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "learned" | "blazeface" | "" => Ok(Self::Learned),
+            "haar" => Ok(Self::Haar),
+            other => Err(format!("unknown face detector {other:?} (expected learned or haar)")),
+        }
+    }
+}
+
+/// Builds the chosen detector.
+pub fn face_detector(
+    choice: DetectorChoice,
+    cfg: FaceConfig,
+) -> Result<Box<dyn FaceDetector>, FaceError> {
+    Ok(match choice {
+        DetectorChoice::Learned => Box::new(LearnedFaceDetector::new(cfg)?),
+        DetectorChoice::Haar => Box::new(HaarFaceDetector::new(cfg)?),
+    })
+}
+
+/// BlazeFace over the decoded photo, the largest face confirmed by the face mesh's own
+/// presence score (which drops the detector's rare hits on animals and patterns).
+pub struct LearnedFaceDetector {
+    cfg: FaceConfig,
+    search: SearchConfig,
+    models: &'static Models,
+}
+
+impl fmt::Debug for LearnedFaceDetector {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("LearnedFaceDetector").field("cfg", &self.cfg).finish_non_exhaustive()
+    }
+}
+
+impl LearnedFaceDetector {
+    pub fn new(cfg: FaceConfig) -> Result<Self, FaceError> {
+        let search =
+            SearchConfig { min_face_fraction: cfg.min_face_fraction, ..SearchConfig::default() };
+        Ok(Self { cfg, search, models: models()? })
+    }
+
+    /// Faces in gray-image pixels, largest first, each confirmed by the mesh. Public for
+    /// benches and tests.
+    pub fn detect_faces(&self, image: &DecodedImage) -> Result<Vec<Detection>, FaceError> {
+        let dets = search(&self.models.detector, &image.gray, &self.search)?;
+        self.confirmed(image, dets)
+    }
+
+    fn confirmed(
+        &self,
+        image: &DecodedImage,
+        dets: Vec<Detection>,
+    ) -> Result<Vec<Detection>, FaceError> {
+        let mut out = Vec::with_capacity(dets.len());
+        for (i, d) in dets.into_iter().enumerate() {
+            // The largest few decide which face is drawn; they are checked with the mesh.
+            // Smaller ones are only counted.
+            if i < 3 {
+                let m =
+                    mesh::mesh(&self.models.mesh, &image.gray, &mesh::window_from_detection(&d))?;
+                if m.presence < 0.5 {
+                    continue;
+                }
+            }
+            out.push(d);
+        }
+        Ok(out)
+    }
+}
+
+impl FaceDetector for LearnedFaceDetector {
+    fn detect(&self, image: &DecodedImage) -> Result<Face, FaceError> {
+        let (gw, gh) = image.gray.dimensions();
+        if gw < 24 || gh < 24 {
+            return Err(FaceError::NoFace);
+        }
+        let short_orig = image.original_width.min(image.original_height);
+        let min_px = (self.cfg.min_face_fraction * f64::from(short_orig)).ceil() as u32;
+        let to_orig = |d: &Detection| (d.side() / image.scale).round() as u32;
+        let faces = self.detect_faces(image)?;
+        let Some(best) = faces.first().copied() else {
+            // Failure path only: small tiles tell "too small" from "no face".
+            let small =
+                search_tiles(&self.models.detector, &image.gray, 0.3, self.search.min_score)?;
+            let small = self.confirmed(image, merge(small, self.search.nms_iou))?;
+            if let Some(b) = small.first() {
+                return Err(FaceError::FaceTooSmall { face_px: to_orig(b), min_px });
+            }
+            return Err(FaceError::NoFace);
+        };
+        if to_orig(&best) < min_px {
+            return Err(FaceError::FaceTooSmall { face_px: to_orig(&best), min_px });
+        }
+        let side = best.side();
+        let face_gray = Rect::new(
+            (best.cx - side / 2.0).round() as i32,
+            (best.cy - side / 2.0).round() as i32,
+            (side.round() as i32).max(1),
+            (side.round() as i32).max(1),
+        );
+        let face_box = clamp_box(face_gray, 1.0 / image.scale, image);
+        let (crop, crop_box) = square_crop(
+            &self.cfg,
+            self.cfg.learned_margin,
+            self.cfg.learned_lift,
+            image,
+            face_gray,
+        )?;
+        tracing::debug!(faces_found = faces.len(), ?face_box, ?crop_box, "face detected");
+        Ok(Face {
+            crop,
+            face_box,
+            crop_box,
+            image_width: image.original_width,
+            image_height: image.original_height,
+            faces_found: faces.len(),
+        })
+    }
+}
+
+/// A gray-px rectangle that may stick out of the image, clipped and mapped to original px.
+fn clamp_box(r: Rect, factor: f64, image: &DecodedImage) -> FaceBox {
+    let (gw, gh) = (image.gray.width() as i32, image.gray.height() as i32);
+    let x0 = r.x.clamp(0, gw - 1);
+    let y0 = r.y.clamp(0, gh - 1);
+    let x1 = (r.x + r.width).clamp(x0 + 1, gw);
+    let y1 = (r.y + r.height).clamp(y0 + 1, gh);
+    to_original_box(Rect::new(x0, y0, x1 - x0, y1 - y0), factor, image)
+}
+
+fn square_crop(
+    cfg: &FaceConfig,
+    margin: f64,
+    lift: f64,
+    image: &DecodedImage,
+    face_gray: Rect,
+) -> Result<(GrayImage, FaceBox), FaceError> {
+    let (gw, gh) = (image.gray.width() as i32, image.gray.height() as i32);
+    let side_want = f64::from(face_gray.width.max(face_gray.height)) * (1.0 + 2.0 * margin);
+    // Keep the crop square (the sketch is 1:1): shrink it to fit and shift it inside the
+    // frame rather than cutting a non-square piece that would be stretched.
+    let side = (side_want.round() as i32).clamp(1, gw.min(gh));
+    let cx = f64::from(face_gray.x) + f64::from(face_gray.width) / 2.0;
+    // `lift` moves the crop up by a share of the face so the hair fits above it.
+    let cy = f64::from(face_gray.y) + f64::from(face_gray.height) * (0.5 - lift);
+    let x = ((cx - f64::from(side) / 2.0).round() as i32).clamp(0, gw - side);
+    let y = ((cy - f64::from(side) / 2.0).round() as i32).clamp(0, gh - side);
+    let roi_rect = Rect::new(x, y, side, side);
+
+    let gray = gray_as_mat(&image.gray)?;
+    let roi = Mat::roi(&gray, roi_rect)?;
+    let n = cfg.crop_size as i32;
+    let interp = if side > n { imgproc::INTER_AREA } else { imgproc::INTER_CUBIC };
+    let mut resized = Mat::default();
+    imgproc::resize(&roi, &mut resized, Size::new(n, n), 0.0, 0.0, interp)?;
+    let tiles = cfg.clahe_tiles.max(1);
+    let mut clahe = imgproc::create_clahe(cfg.clahe_clip, Size::new(tiles, tiles))?;
+    let mut out = Mat::default();
+    clahe.apply(&resized, &mut out)?;
+    let crop = mat_to_gray(&out)?;
+
+    let crop_box = to_original_box(roi_rect, 1.0 / image.scale, image);
+    Ok((crop, crop_box))
 }
 
 fn parse_cascade(xml: &str, cfg: &FaceConfig) -> Result<CascadeClassifier, FaceError> {

@@ -6,8 +6,11 @@
 
 pub mod canvas;
 pub mod decode;
+pub mod dnn;
 pub mod face;
+pub mod landmarks;
 pub mod order;
+pub mod segment;
 pub mod sketch;
 pub mod strokes;
 pub mod svg;

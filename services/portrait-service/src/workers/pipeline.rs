@@ -8,10 +8,12 @@ use image::GrayImage;
 use super::stages::{
     FaceFound, FaceStage, PlanOut, PlanStage, Rejection, SketchOut, SketchStage, StageError, Stages,
 };
-use crate::config::{Config, SketchBackendChoice};
+use crate::config::{Config, FaceDetectorChoice, SketchBackendChoice};
 use crate::pipeline::canvas::{PlanConfig, plan_from_sketch};
 use crate::pipeline::decode::{DecodeLimits, ImageError, decode_image, sniff_image};
-use crate::pipeline::face::{FaceConfig, FaceDetector, FaceError, HaarFaceDetector, detect_face};
+use crate::pipeline::face::{
+    DetectorChoice, FaceConfig, FaceDetector, FaceError, detect_face, face_detector,
+};
 use crate::pipeline::sketch::{
     BackendChoice, LocalSketchConfig, SketchBackend, sketch_backend_from_env,
 };
@@ -29,15 +31,15 @@ fn face_rejection(e: FaceError) -> Rejection {
     let status = match &e {
         FaceError::Image(img) => image_status(img),
         FaceError::NoFace | FaceError::FaceTooSmall { .. } => 422,
-        FaceError::Cascade(_) => 503,
+        FaceError::Cascade(_) | FaceError::Model(_) => 503,
         FaceError::Opencv(_) => 500,
     };
     Rejection::new(status, e.code(), e.to_string())
 }
 
-/// Haar cascade (OpenCV) over the decoded, EXIF-oriented photo.
+/// Face detector (learned or Haar) over the decoded, EXIF-oriented photo.
 pub struct HaarStage {
-    detector: HaarFaceDetector,
+    detector: Box<dyn FaceDetector>,
     limits: DecodeLimits,
 }
 
@@ -53,8 +55,8 @@ impl FaceStage for HaarStage {
 
     fn detect(&self, bytes: &[u8]) -> Result<FaceFound, Rejection> {
         let mime = sniff_image(bytes).unwrap_or("application/octet-stream").to_string();
-        let face = detect_face(bytes, &self.limits, &self.detector as &dyn FaceDetector)
-            .map_err(face_rejection)?;
+        let face =
+            detect_face(bytes, &self.limits, self.detector.as_ref()).map_err(face_rejection)?;
         Ok(FaceFound { crop: face.crop, content_type: mime })
     }
 }
@@ -89,8 +91,12 @@ impl PlanStage for PlannerStage {
 /// Builds the production stages from the configuration.
 pub fn real_stages(config: &Config) -> anyhow::Result<Stages> {
     let limits = DecodeLimits { max_bytes: config.max_upload_bytes, ..DecodeLimits::default() };
+    let choice = match config.face_detector {
+        FaceDetectorChoice::Learned => DetectorChoice::Learned,
+        FaceDetectorChoice::Haar => DetectorChoice::Haar,
+    };
     let detector =
-        HaarFaceDetector::new(FaceConfig::default()).context("loading the Haar face cascade")?;
+        face_detector(choice, FaceConfig::default()).context("loading the face detector")?;
     let choice = match config.sketch_backend {
         SketchBackendChoice::Auto => BackendChoice::Auto,
         SketchBackendChoice::Local => BackendChoice::Local,

@@ -1,8 +1,14 @@
-//! Offline line-portrait generator: a classical stand-in for Gemini that needs no network or
-//! model, deterministic for a given crop.
+//! Offline line-portrait generator: the stand-in for Gemini that needs no network,
+//! deterministic for a given crop.
 //!
-//! It aims at what the paper's prompt asks for — few, clean, continuous lines of the eyes, nose,
-//! mouth and jaw — rather than an edge map: a difference of Gaussians marks features darker than
+//! By default ([`LocalStyle::Learned`]) it draws from learned geometry (see
+//! [`super::portrait`]): face-mesh contours snapped to the photo's edges, the person mask's
+//! outline, a few photo lines inside the person. When the crop holds no face the mesh confirms,
+//! or with [`LocalStyle::Dog`], it falls back to the classical generator below.
+//!
+//! The classical generator aims at what the paper's prompt asks for — few, clean, continuous
+//! lines of the eyes, nose, mouth and jaw — rather than an edge map: a difference of Gaussians
+//! marks features darker than
 //! their surroundings (lids, brows, nostrils, lip line, the shadow under the jaw) as single
 //! ridges instead of the double contours Canny draws; an adaptive threshold with hysteresis keeps
 //! a fixed share of ink whatever the lighting; a soft face ellipse drops background and most hair;
@@ -14,12 +20,27 @@ use opencv::{
     imgproc,
 };
 
+use super::portrait::{self, Portrait, PortraitConfig};
 use super::{Sketch, SketchBackend, SketchError};
 use crate::pipeline::decode::gray_as_mat;
+use crate::pipeline::dnn::models;
+
+/// Which local drawing to make.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum LocalStyle {
+    /// Learned face mesh and person mask (falls back to `Dog` when no face is confirmed).
+    #[default]
+    Learned,
+    /// The classical difference-of-Gaussians generator only.
+    Dog,
+}
 
 /// Tuning of the local generator; lengths are for a 512 px crop and scale with its size.
 #[derive(Debug, Clone)]
 pub struct LocalSketchConfig {
+    pub style: LocalStyle,
+    /// The learned drawing's tuning.
+    pub portrait: PortraitConfig,
     /// Bilateral pre-filter: flattens skin texture while keeping feature edges.
     pub bilateral_sigma_color: f64,
     /// Inner Gaussian of the difference of Gaussians (px at 512).
@@ -49,6 +70,8 @@ pub struct LocalSketchConfig {
 impl Default for LocalSketchConfig {
     fn default() -> Self {
         Self {
+            style: LocalStyle::Learned,
+            portrait: PortraitConfig::default(),
             bilateral_sigma_color: 30.0,
             dog_sigma: 2.0,
             dog_k: 1.8,
@@ -104,7 +127,44 @@ pub fn local_sketch(face: &GrayImage, cfg: &LocalSketchConfig) -> GrayImage {
     })
 }
 
+/// The learned geometry and lines for a crop; `None` when it holds no face the mesh confirms.
+pub fn learned_portrait(
+    face: &GrayImage,
+    cfg: &LocalSketchConfig,
+) -> Result<Option<Portrait>, SketchError> {
+    let (w, h) = face.dimensions();
+    if w < 16 || h < 16 {
+        return Err(SketchError::LocalFailed(format!("face crop too small ({w}×{h})")));
+    }
+    let models = models().map_err(|e| SketchError::LocalFailed(e.to_string()))?;
+    let Some((det, mesh, mask)) =
+        portrait::analyse(models, face).map_err(SketchError::LocalFailed)?
+    else {
+        return Ok(None);
+    };
+    portrait::draw(face, det, mesh, mask, &cfg.portrait)
+        .map(Some)
+        .map_err(|e| SketchError::LocalFailed(e.message))
+}
+
 fn try_local_sketch(face: &GrayImage, cfg: &LocalSketchConfig) -> Result<GrayImage, SketchError> {
+    let (w, h) = face.dimensions();
+    if w < 16 || h < 16 {
+        return Err(SketchError::LocalFailed(format!("face crop too small ({w}×{h})")));
+    }
+    if cfg.style == LocalStyle::Learned {
+        let s = f64::from(w.min(h)) / 512.0;
+        if let Some(p) = learned_portrait(face, cfg)? {
+            return portrait::render(&p, w, h, (cfg.line_width * s).max(1.0))
+                .map_err(|e| SketchError::LocalFailed(e.message));
+        }
+        tracing::debug!("no face confirmed in the crop; classical local sketch");
+    }
+    dog_sketch(face, cfg)
+}
+
+/// The classical generator (difference of Gaussians in a face ellipse).
+pub fn dog_sketch(face: &GrayImage, cfg: &LocalSketchConfig) -> Result<GrayImage, SketchError> {
     let (w, h) = face.dimensions();
     if w < 16 || h < 16 {
         return Err(SketchError::LocalFailed(format!("face crop too small ({w}×{h})")));
@@ -212,7 +272,7 @@ const NEIGHBOURS: [(isize, isize); 8] =
     [(-1, -1), (0, -1), (1, -1), (-1, 0), (1, 0), (-1, 1), (0, 1), (1, 1)];
 
 /// Zhang–Suen thinning to one-pixel-wide lines (in place, 1 = ink).
-fn thin(img: &mut [u8], w: usize, h: usize) {
+pub(super) fn thin(img: &mut [u8], w: usize, h: usize) {
     if w < 3 || h < 3 {
         return;
     }
@@ -271,7 +331,7 @@ fn thin(img: &mut [u8], w: usize, h: usize) {
 
 /// Keeps the `max_lines` 8-connected components with the most summed contrast, among those
 /// with at least `min_px` pixels (in place).
-fn keep_strong_components(
+pub(super) fn keep_strong_components(
     img: &mut [u8],
     score: &[f32],
     w: usize,

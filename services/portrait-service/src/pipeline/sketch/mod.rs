@@ -7,9 +7,12 @@ use image::GrayImage;
 
 pub mod gemini;
 pub mod local;
+pub mod portrait;
 
 pub use gemini::{GeminiConfig, GeminiSketcher, GeminiStats, PAPER_PROMPT};
-pub use local::{LocalSketchConfig, LocalSketcher, local_sketch};
+pub use local::{
+    LocalSketchConfig, LocalSketcher, LocalStyle, dog_sketch, learned_portrait, local_sketch,
+};
 
 /// A generated line portrait.
 #[derive(Clone)]
