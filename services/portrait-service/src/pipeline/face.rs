@@ -85,8 +85,8 @@ impl Default for FaceConfig {
             scale_factor: 1.1,
             min_neighbors: 3,
             detect_face_px: 24.0,
-            learned_margin: 0.6,
-            learned_lift: 0.12,
+            learned_margin: 0.45,
+            learned_lift: 0.1,
         }
     }
 }
@@ -518,6 +518,10 @@ pub fn face_detector(
     })
 }
 
+/// BlazeFace's box spans brows to mouth; the Haar cascade's box for the same face (forehead to
+/// chin) is about this much larger (median over the dlib photos' faces: 1.16–1.35).
+const HAAR_EQUIVALENT: f64 = 1.25;
+
 /// BlazeFace over the decoded photo, the largest face confirmed by the face mesh's own
 /// presence score (which drops the detector's rare hits on animals and patterns).
 pub struct LearnedFaceDetector {
@@ -551,6 +555,15 @@ impl LearnedFaceDetector {
         image: &DecodedImage,
         dets: Vec<Detection>,
     ) -> Result<Vec<Detection>, FaceError> {
+        self.confirmed_at(image, dets, 0.5)
+    }
+
+    fn confirmed_at(
+        &self,
+        image: &DecodedImage,
+        dets: Vec<Detection>,
+        min_presence: f32,
+    ) -> Result<Vec<Detection>, FaceError> {
         let mut out = Vec::with_capacity(dets.len());
         for (i, d) in dets.into_iter().enumerate() {
             // The largest few decide which face is drawn; they are checked with the mesh.
@@ -558,7 +571,7 @@ impl LearnedFaceDetector {
             if i < 3 {
                 let m =
                     mesh::mesh(&self.models.mesh, &image.gray, &mesh::window_from_detection(&d))?;
-                if m.presence < 0.5 {
+                if m.presence < min_presence {
                     continue;
                 }
             }
@@ -576,7 +589,7 @@ impl FaceDetector for LearnedFaceDetector {
         }
         let short_orig = image.original_width.min(image.original_height);
         let min_px = (self.cfg.min_face_fraction * f64::from(short_orig)).ceil() as u32;
-        let to_orig = |d: &Detection| (d.side() / image.scale).round() as u32;
+        let to_orig = |d: &Detection| (HAAR_EQUIVALENT * d.side() / image.scale).round() as u32;
         let faces = self.detect_faces(image)?;
         let Some(best) = faces.first().copied() else {
             // Failure path only: small tiles tell "too small" from "no face".
@@ -591,10 +604,13 @@ impl FaceDetector for LearnedFaceDetector {
         if to_orig(&best) < min_px {
             return Err(FaceError::FaceTooSmall { face_px: to_orig(&best), min_px });
         }
-        let side = best.side();
+        // Reported (and gated, and cropped) as the box a Haar cascade draws around the same
+        // face, so the face-size gate and the crop margins mean what they meant before.
+        let side = HAAR_EQUIVALENT * best.side();
+        let cy = best.cy - 0.06 * side;
         let face_gray = Rect::new(
             (best.cx - side / 2.0).round() as i32,
-            (best.cy - side / 2.0).round() as i32,
+            (cy - side / 2.0).round() as i32,
             (side.round() as i32).max(1),
             (side.round() as i32).max(1),
         );

@@ -53,7 +53,7 @@ impl Default for PortraitConfig {
         Self {
             snap_px: 5.0,
             min_support: 0.12,
-            detail_lines: 7,
+            detail_lines: 10,
             detail_min_px: 40.0,
             detail_clearance_px: 9.0,
         }
@@ -479,6 +479,29 @@ pub fn draw(
         }
     }
 
+    // Glasses: a rim around each eye that the photo supports all the way round, and the
+    // bridge between them.
+    let rims: Vec<Polyline> =
+        [(c::RIGHT_EYE_UPPER, c::RIGHT_EYE_LOWER), (c::LEFT_EYE_UPPER, c::LEFT_EYE_LOWER)]
+            .iter()
+            .filter_map(|(u, l)| glasses_rim(&f, &pts(u), &pts(l), mesh.roll(), cfg.min_support))
+            .collect();
+    if rims.len() == 2 {
+        let inner = |r: &Polyline, toward: P| {
+            *r.iter()
+                .min_by(|a, b| dist(**a, toward).total_cmp(&dist(**b, toward)))
+                .expect("rim has points")
+        };
+        let mid = pt(168);
+        let (a, b) = (inner(&rims[0], mid), inner(&rims[1], mid));
+        let bridge = vec![a, lerp(lerp(a, b, 0.5), mid, 0.3), b];
+        let (br, sup) = snap(&spline(&bridge, step), &f.ridge, snap_r);
+        if mean(&sup) >= cfg.min_support * 2.0 {
+            lines.push(("glasses", smooth(&br, 1)));
+        }
+        lines.extend(rims.into_iter().map(|r| ("glasses", r)));
+    }
+
     // Person outline: hair silhouette, neck and shoulders.
     for r in mask_outline(&mask, s)? {
         lines.push(("outline", r));
@@ -566,6 +589,75 @@ fn iris(gray: &Field, poly: &[P], eye_w: f64, s: f64) -> Option<Vec<Polyline>> {
         .collect();
     arcs.push(pupil);
     Some(arcs)
+}
+
+/// A spectacle rim around one eye: along rays from the eye's centre, the strongest dark line
+/// between 0.6 and 1.5 eye-widths out (an ellipse, wider than tall); kept only when most rays,
+/// and most rays below the eye (where a bare face is smooth), find one.
+fn glasses_rim(
+    f: &Fields,
+    upper: &[P],
+    lower: &[P],
+    roll: f64,
+    min_support: f32,
+) -> Option<Polyline> {
+    let ew = dist(upper[0], upper[upper.len() - 1]);
+    let centre =
+        lerp(lerp(upper[0], upper[upper.len() - 1], 0.5), lerp(upper[4], lower[4], 0.5), 0.5);
+    let (sn, cs) = roll.sin_cos();
+    let n = 32;
+    let mut rim = Vec::with_capacity(n);
+    let mut hits = 0;
+    let mut low_hits = 0;
+    let mut low = 0;
+    for k in 0..n {
+        let th = std::f64::consts::TAU * k as f64 / n as f64;
+        // Face-aligned direction (x along the eyes, y down the face).
+        let (dx, dy) = (th.cos(), th.sin() * 0.72);
+        let d = [cs * dx - sn * dy, sn * dx + cs * dy];
+        let (mut best, mut best_t) = (f32::MIN, 0.0);
+        let mut t = 0.6;
+        while t <= 1.5 {
+            let q = [centre[0] + d[0] * t * ew, centre[1] + d[1] * t * ew];
+            let v = f.ridge.at(q);
+            if v > best {
+                best = v;
+                best_t = t;
+            }
+            t += 0.04;
+        }
+        let q = [centre[0] + d[0] * best_t * ew, centre[1] + d[1] * best_t * ew];
+        let hit = best >= min_support * 3.5;
+        hits += usize::from(hit);
+        if th.sin() > 0.35 {
+            low += 1;
+            low_hits += usize::from(hit);
+        }
+        rim.push(q);
+    }
+    if hits * 10 < n * 8 || low_hits * 10 < low * 8 {
+        return None;
+    }
+    // The radii jitter between neighbouring rays: smooth them as a closed loop.
+    let m = rim.len();
+    let sm: Vec<P> = (0..m)
+        .map(|i| {
+            let (mut x, mut y) = (0.0, 0.0);
+            for j in 0..5 {
+                let p = rim[(i + m + j - 2) % m];
+                x += p[0];
+                y += p[1];
+            }
+            [x / 5.0, y / 5.0]
+        })
+        .collect();
+    let mut closed = sm.clone();
+    closed.push(sm[0]);
+    let mut out = spline(&closed, 3.0);
+    if let Some(first) = out.first().copied() {
+        out.push(first);
+    }
+    Some(out)
 }
 
 /// Outline of the largest person region, smoothed, without the stretches that run along the
