@@ -99,7 +99,7 @@ fn rotate(img: &GrayImage, a: f64) -> GrayImage {
 }
 
 #[test]
-fn no_face_in_noise_blank_or_dogs() {
+fn no_face_in_noise_or_blank() {
     let det = learned();
     let mut state = 0x2545F4914F6CDD1Du64;
     let noise = GrayImage::from_fn(640, 480, |_, _| {
