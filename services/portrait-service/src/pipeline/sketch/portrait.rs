@@ -322,6 +322,7 @@ pub fn draw(
 ) -> opencv::Result<Portrait> {
     let (w, h) = (face.width() as usize, face.height() as usize);
     let s = (w.min(h) as f64) / 512.0;
+    let mask = this_person(mask, &mesh);
     let f = fields(face)?;
     let pt = |i: usize| mesh.xy(i);
     let pts = |idx: &[usize]| idx.iter().map(|&i| pt(i)).collect::<Vec<P>>();
@@ -509,6 +510,31 @@ pub fn draw(
 
     let detail = detail_lines(face, &f, &bin, &lines, &mesh, cfg, s);
     Ok(Portrait { detection: det, mesh, mask, lines, detail })
+}
+
+/// The person mask limited to the region this face's person can occupy, so a neighbour in a
+/// group photo (who is in the segmenter's mask too) is not drawn: in face-aligned coordinates,
+/// the head and hair within a face width of the face's centre line and not far above the
+/// forehead, widening below the chin to the shoulders.
+fn this_person(mut mask: GrayImage, mesh: &FaceMesh) -> GrayImage {
+    let fw = dist(mesh.xy(c::RIGHT_TEMPLE), mesh.xy(c::LEFT_TEMPLE)).max(8.0);
+    let centre = mesh.xy(168);
+    let (sn, cs) = mesh.roll().sin_cos();
+    let to_face = |p: P| {
+        let (dx, dy) = (p[0] - centre[0], p[1] - centre[1]);
+        (cs * dx + sn * dy, -sn * dx + cs * dy)
+    };
+    let (_, chin_v) = to_face(mesh.xy(c::CHIN));
+    let (_, top_v) = to_face(mesh.xy(c::FOREHEAD_TOP));
+    for (x, y, px) in mask.enumerate_pixels_mut() {
+        let (u, v) = to_face([f64::from(x), f64::from(y)]);
+        let half =
+            if v < chin_v { 1.05 * fw } else { (1.05 * fw + 1.3 * (v - chin_v)).min(2.3 * fw) };
+        if v < top_v - 0.75 * fw || u.abs() > half {
+            px[0] = 0;
+        }
+    }
+    mask
 }
 
 /// Iris and pupil of an open eye: the darkest disc of iris size inside the lids, drawn as the
