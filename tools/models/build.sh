@@ -12,7 +12,8 @@ command -v "$py" >/dev/null || py=python3
 
 "$py" -m venv "$venv"
 "$venv/bin/pip" install -q numpy==1.26.4 protobuf==4.25.9 onnx==1.16.2 tflite==2.18.0 \
-    tflite-runtime==2.14.0 onnxruntime pillow absl-py attrs flatbuffers
+    tflite-runtime==2.14.0 onnxruntime pillow absl-py attrs flatbuffers \
+    opencv-python-headless==4.10.0.84 matplotlib
 cd "$work"
 "$venv/bin/pip" download -q --no-deps mediapipe==0.10.14 -d .
 whl=$(ls mediapipe-0.10.14-*.whl)
