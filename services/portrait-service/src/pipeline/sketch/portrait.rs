@@ -322,7 +322,8 @@ pub fn draw(
 ) -> opencv::Result<Portrait> {
     let (w, h) = (face.width() as usize, face.height() as usize);
     let s = (w.min(h) as f64) / 512.0;
-    let mask = this_person(mask, &mesh);
+    let region = PersonRegion::new(&mesh);
+    let mask = region.clip(mask);
     let f = fields(face)?;
     let pt = |i: usize| mesh.xy(i);
     let pts = |idx: &[usize]| idx.iter().map(|&i| pt(i)).collect::<Vec<P>>();
@@ -436,6 +437,47 @@ pub fn draw(
         lines.push(("lips", smooth(&b, 1)));
     }
 
+    // Moustache: the skin between nose and lip much darker than the cheeks; its upper edge,
+    // from one mouth corner under the nose to the other, is drawn where the photo has it.
+    {
+        let disc = |p: P, r: f64| {
+            let mut v = Vec::new();
+            let n = r.ceil() as i32;
+            for dy in -n..=n {
+                for dx in -n..=n {
+                    if f64::from(dx * dx + dy * dy) <= r * r {
+                        v.push(f.gray.at([p[0] + f64::from(dx), p[1] + f64::from(dy)]));
+                    }
+                }
+            }
+            mean(&v)
+        };
+        let r = 0.05 * es;
+        let cheeks = 0.5 * (disc(pt(50), r) + disc(pt(280), r));
+        let lip_top =
+            [lerp(pt(2), pt(0), 0.5), lerp(pt(98), pt(39), 0.5), lerp(pt(327), pt(269), 0.5)];
+        let upper_lip = mean(&lip_top.iter().map(|p| disc(*p, r * 0.7)).collect::<Vec<_>>());
+        // Under the nose there is always some shadow (on the sheet's clean-shaven faces the
+        // skin there is 20–45 % darker than the cheeks); a moustache is more than half.
+        if cheeks - upper_lip > 0.5 * cheeks {
+            let out = |corner: usize, other: usize| {
+                let (a, b) = (pt(corner), pt(other));
+                lerp(a, [a[0] + (a[0] - b[0]) * 0.12, a[1] + (a[1] - b[1]) * 0.12 + 0.05 * es], 1.0)
+            };
+            let top = vec![
+                out(61, 291),
+                lerp(pt(98), pt(40), 0.3),
+                lerp(pt(2), pt(0), 0.25),
+                lerp(pt(327), pt(270), 0.3),
+                out(291, 61),
+            ];
+            let (m, sup) = snap(&spline(&top, step), &f.edge, snap_r);
+            if mean(&sup) >= cfg.min_support * 2.0 {
+                lines.push(("moustache", smooth(&m, 2)));
+            }
+        }
+    }
+
     // Hairline: the mesh's forehead outline, drawn only where the photo has an edge near it.
     {
         let fh = spline(&pts(c::FOREHEAD), step);
@@ -504,7 +546,7 @@ pub fn draw(
     }
 
     // Person outline: hair silhouette, neck and shoulders.
-    for r in mask_outline(&mask, s)? {
+    for r in mask_outline(&mask, &region, s)? {
         lines.push(("outline", r));
     }
 
@@ -512,29 +554,53 @@ pub fn draw(
     Ok(Portrait { detection: det, mesh, mask, lines, detail })
 }
 
-/// The person mask limited to the region this face's person can occupy, so a neighbour in a
-/// group photo (who is in the segmenter's mask too) is not drawn: in face-aligned coordinates,
-/// the head and hair within a face width of the face's centre line and not far above the
-/// forehead, widening below the chin to the shoulders.
-fn this_person(mut mask: GrayImage, mesh: &FaceMesh) -> GrayImage {
-    let fw = dist(mesh.xy(c::RIGHT_TEMPLE), mesh.xy(c::LEFT_TEMPLE)).max(8.0);
-    let centre = mesh.xy(168);
-    let (sn, cs) = mesh.roll().sin_cos();
-    let to_face = |p: P| {
-        let (dx, dy) = (p[0] - centre[0], p[1] - centre[1]);
-        (cs * dx + sn * dy, -sn * dx + cs * dy)
-    };
-    let (_, chin_v) = to_face(mesh.xy(c::CHIN));
-    let (_, top_v) = to_face(mesh.xy(c::FOREHEAD_TOP));
-    for (x, y, px) in mask.enumerate_pixels_mut() {
-        let (u, v) = to_face([f64::from(x), f64::from(y)]);
-        let half =
-            if v < chin_v { 1.05 * fw } else { (1.05 * fw + 1.3 * (v - chin_v)).min(2.3 * fw) };
-        if v < top_v - 0.75 * fw || u.abs() > half {
-            px[0] = 0;
-        }
+/// The region this face's person can occupy, so a neighbour in a group photo (who is in the
+/// segmenter's mask too) is not drawn: in face-aligned coordinates, the head and hair within a
+/// face width of the face's centre line and not far above the forehead, widening below the
+/// chin to the shoulders.
+struct PersonRegion {
+    centre: P,
+    sin: f64,
+    cos: f64,
+    fw: f64,
+    chin_v: f64,
+    top_v: f64,
+}
+
+impl PersonRegion {
+    fn new(mesh: &FaceMesh) -> Self {
+        let fw = dist(mesh.xy(c::RIGHT_TEMPLE), mesh.xy(c::LEFT_TEMPLE)).max(8.0);
+        let (sin, cos) = mesh.roll().sin_cos();
+        let mut r = Self { centre: mesh.xy(168), sin, cos, fw, chin_v: 0.0, top_v: 0.0 };
+        r.chin_v = r.to_face(mesh.xy(c::CHIN)).1;
+        r.top_v = r.to_face(mesh.xy(c::FOREHEAD_TOP)).1 - 0.75 * fw;
+        r
     }
-    mask
+
+    fn to_face(&self, p: P) -> (f64, f64) {
+        let (dx, dy) = (p[0] - self.centre[0], p[1] - self.centre[1]);
+        (self.cos * dx + self.sin * dy, -self.sin * dx + self.cos * dy)
+    }
+
+    /// Inside the region by at least `margin` px.
+    fn inside(&self, p: P, margin: f64) -> bool {
+        let (u, v) = self.to_face(p);
+        let half = if v < self.chin_v {
+            1.05 * self.fw
+        } else {
+            (1.05 * self.fw + 1.3 * (v - self.chin_v)).min(2.3 * self.fw)
+        };
+        v >= self.top_v + margin && u.abs() <= half - margin
+    }
+
+    fn clip(&self, mut mask: GrayImage) -> GrayImage {
+        for (x, y, px) in mask.enumerate_pixels_mut() {
+            if !self.inside([f64::from(x), f64::from(y)], 0.0) {
+                px[0] = 0;
+            }
+        }
+        mask
+    }
 }
 
 /// Iris and pupil of an open eye: the darkest disc of iris size inside the lids, drawn as the
@@ -687,8 +753,8 @@ fn glasses_rim(
 }
 
 /// Outline of the largest person region, smoothed, without the stretches that run along the
-/// crop's border (those are the crop, not the person).
-fn mask_outline(mask: &GrayImage, s: f64) -> opencv::Result<Vec<Polyline>> {
+/// crop's border or the region's cut (those are the crop, not the person).
+fn mask_outline(mask: &GrayImage, region: &PersonRegion, s: f64) -> opencv::Result<Vec<Polyline>> {
     let (w, h) = (mask.width() as f64, mask.height() as f64);
     let m = gray_as_mat(mask)?;
     let mut bin = Mat::default();
@@ -712,8 +778,13 @@ fn mask_outline(mask: &GrayImage, s: f64) -> opencv::Result<Vec<Polyline>> {
     let pts: Vec<P> = cnt.iter().map(|p| [f64::from(p.x), f64::from(p.y)]).collect();
     let sm = smooth(&pts, (6.0 * s).round().max(1.0) as usize);
     let margin = 4.0 * s;
+    // The region's cut is not the person's outline either.
     let on_border = |p: &P| {
-        p[0] < margin || p[1] < margin || p[0] > w - 1.0 - margin || p[1] > h - 1.0 - margin
+        p[0] < margin
+            || p[1] < margin
+            || p[0] > w - 1.0 - margin
+            || p[1] > h - 1.0 - margin
+            || !region.inside(*p, margin)
     };
     // Start the walk at a border point so a run is not split at the array's seam.
     let start = sm.iter().position(on_border).unwrap_or(0);
