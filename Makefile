@@ -42,3 +42,4 @@ check-layers:
 
 clean:
 	$(CARGO) clean
+include deploy/sketches.mk

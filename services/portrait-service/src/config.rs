@@ -3,7 +3,7 @@
 use std::net::SocketAddr;
 use std::time::Duration;
 
-pub use crate::model::SketchBackendChoice;
+pub use crate::model::{FaceDetectorChoice, SketchBackendChoice};
 
 /// A robot agent given on the command line: `URL` or `URL#token`.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -64,6 +64,7 @@ pub struct Config {
     /// Allowed CORS origins (`*` for any); empty: no CORS headers (same-origin web client).
     pub cors_origins: Vec<String>,
     pub sketch_backend: SketchBackendChoice,
+    pub face_detector: FaceDetectorChoice,
     /// Sketches in flight at once (Gemini calls take seconds and are I/O bound).
     pub sketch_concurrency: usize,
     /// Plans computed at once (CPU bound): the cores.
@@ -109,6 +110,7 @@ impl Default for Config {
             read_rate_per_sec: 0,
             cors_origins: Vec::new(),
             sketch_backend: SketchBackendChoice::Auto,
+            face_detector: FaceDetectorChoice::Learned,
             sketch_concurrency: 8,
             plan_concurrency: cores,
             lease: Duration::from_secs(30),

@@ -30,4 +30,7 @@ pub use app::{App, Service};
 pub use cli::main;
 pub use config::Config;
 pub use metrics::Metrics;
-pub use model::{ArtifactKind, Attempt, ErrorCode, JobState, SketchBackendChoice, now_ms, rfc3339};
+pub use model::{
+    ArtifactKind, Attempt, ErrorCode, FaceDetectorChoice, JobState, SketchBackendChoice, now_ms,
+    rfc3339,
+};

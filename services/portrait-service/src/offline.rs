@@ -4,16 +4,24 @@
 //! and `timings.json` (`{"face", "sketch", "strokes", "planning"}` in ms) to DIR. A photo
 //! that cannot be used (not an image, no face, …) is an error whose message says why.
 
-use crate::model::SketchBackendChoice;
+use crate::model::{FaceDetectorChoice, SketchBackendChoice};
 use crate::pipeline::canvas::{CanvasConfig, PlanConfig, plan_from_sketch};
 use crate::pipeline::decode::DecodeLimits;
-use crate::pipeline::face::{FaceConfig, HaarFaceDetector, detect_face};
+use crate::pipeline::face::{FaceConfig, detect_face, face_detector};
 use crate::pipeline::order::OrderConfig;
-use crate::pipeline::sketch::{LocalSketchConfig, sketch_backend_from_env};
+use crate::pipeline::sketch::{LocalSketchConfig, LocalStyle, sketch_backend_from_env};
 use crate::pipeline::strokes::{StrokeConfig, StrokeMode};
 use anyhow::{Context, anyhow};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LocalStyleArg {
+    /// Face mesh and person mask (falls back to dog when no face is confirmed).
+    Learned,
+    /// The classical difference-of-Gaussians drawing.
+    Dog,
+}
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum StrokesArg {
@@ -58,6 +66,12 @@ pub struct PlanArgs {
     /// Haar cascade XML for face detection.
     #[arg(long, env = "PAINTER_FACE_CASCADE")]
     pub cascade: Option<PathBuf>,
+    /// Face detector: learned (BlazeFace) or haar (the paper's cascade).
+    #[arg(long, env = "PAINTER_FACE_DETECTOR", value_enum, default_value = "learned")]
+    pub detector: FaceDetectorChoice,
+    /// Local generator's drawing.
+    #[arg(long, value_enum, default_value_t = LocalStyleArg::Learned)]
+    pub local_style: LocalStyleArg,
 }
 
 impl PlanArgs {
@@ -116,10 +130,11 @@ pub async fn plan_command(args: PlanArgs) -> anyhow::Result<()> {
     if let Some(c) = &args.cascade {
         face_cfg.cascade_path = c.clone();
     }
+    let choice = args.detector;
     let t = Instant::now();
     let face = tokio::task::spawn_blocking(move || {
-        let detector = HaarFaceDetector::new(face_cfg)?;
-        detect_face(&bytes, &DecodeLimits::default(), &detector)
+        let detector = face_detector(choice, face_cfg)?;
+        detect_face(&bytes, &DecodeLimits::default(), detector.as_ref())
     })
     .await
     .context("face detection task")?
@@ -128,8 +143,15 @@ pub async fn plan_command(args: PlanArgs) -> anyhow::Result<()> {
     write(&args.out.join("face.png"), png(&face.crop)?).await?;
 
     let choice = args.backend.unwrap_or_default();
-    let setup = sketch_backend_from_env(choice, LocalSketchConfig::default())
-        .map_err(|e| anyhow!("sketch backend: {e}"))?;
+    let local = LocalSketchConfig {
+        style: match args.local_style {
+            LocalStyleArg::Learned => LocalStyle::Learned,
+            LocalStyleArg::Dog => LocalStyle::Dog,
+        },
+        ..LocalSketchConfig::default()
+    };
+    let setup =
+        sketch_backend_from_env(choice, local).map_err(|e| anyhow!("sketch backend: {e}"))?;
     let t = Instant::now();
     let sketch = setup
         .backend

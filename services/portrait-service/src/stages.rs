@@ -1,7 +1,7 @@
 //! The pipeline as the service runs it: three swappable stages and the errors they return.
 //!
 //! The service only needs "photo → face crop", "face crop → sketch" and "sketch → plan"; the
-//! real implementations (OpenCV Haar, Gemini/local, the strokes planner) live in
+//! real implementations (BlazeFace or OpenCV Haar, Gemini/local, the strokes planner) live in
 //! [`crate::pipeline`] and are put together by [`real_stages`]; tests may plug their own.
 //! Each stage has one adapter at most: the face stage is the pipeline's [`FaceDetector`] with
 //! the decode limits (and [`Stages::sniff`]/[`Stages::find_face`] turn its errors into a
@@ -17,7 +17,7 @@ use crate::config::Config;
 use crate::model::ErrorCode;
 use crate::pipeline::canvas::{PlanConfig, PlannedSketch, plan_from_sketch};
 use crate::pipeline::decode::{DecodeLimits, ImageError, decode_image, sniff_image};
-use crate::pipeline::face::{FaceConfig, FaceDetector, FaceError, HaarFaceDetector, detect_face};
+use crate::pipeline::face::{FaceConfig, FaceDetector, FaceError, detect_face, face_detector};
 use crate::pipeline::sketch::{
     GeminiStats, LocalSketchConfig, SketchBackend, sketch_backend_from_env,
 };
@@ -124,8 +124,8 @@ impl PlanStage for PlannerStage {
 /// Builds the production stages from the configuration.
 pub fn real_stages(config: &Config) -> anyhow::Result<Stages> {
     let limits = DecodeLimits { max_bytes: config.max_upload_bytes, ..DecodeLimits::default() };
-    let detector =
-        HaarFaceDetector::new(FaceConfig::default()).context("loading the Haar face cascade")?;
+    let detector = face_detector(config.face_detector, FaceConfig::default())
+        .context("loading the face detector")?;
     let setup = sketch_backend_from_env(config.sketch_backend, LocalSketchConfig::default())
         .context("setting up the sketch backend")?;
     tracing::info!(backend = setup.backend.name(), "sketch backend");
@@ -136,7 +136,7 @@ pub fn real_stages(config: &Config) -> anyhow::Result<Stages> {
     }
     plan.canvas.validate().map_err(|e| anyhow::anyhow!("invalid canvas: {e}"))?;
     Ok(Stages {
-        face: Arc::new(detector),
+        face: Arc::from(detector),
         limits,
         sketch: setup.backend,
         plan: Arc::new(PlannerStage(plan)),

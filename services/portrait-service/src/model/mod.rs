@@ -146,6 +146,28 @@ impl std::str::FromStr for SketchBackendChoice {
     }
 }
 
+/// Which face detector finds the face: one enum for the command line, the configuration and
+/// the pipeline.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum FaceDetectorChoice {
+    /// BlazeFace (learned), confirmed by the face mesh.
+    #[default]
+    Learned,
+    /// The paper's OpenCV Haar cascade.
+    Haar,
+}
+
+impl std::str::FromStr for FaceDetectorChoice {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "learned" | "blazeface" | "" => Ok(Self::Learned),
+            "haar" => Ok(Self::Haar),
+            other => Err(format!("unknown face detector {other:?} (expected learned or haar)")),
+        }
+    }
+}
+
 /// Milliseconds since the Unix epoch, the store's clock.
 pub fn now_ms() -> i64 {
     let now =

@@ -5,10 +5,12 @@ mod api;
 mod dispatch;
 mod face;
 mod gemini;
+mod models;
 mod order;
 /// Ignored unless asked for (`--ignored`): exports the LKH comparison instance.
 mod order_lkh;
 mod plan;
+mod portrait;
 mod sketch;
 mod store;
 mod strokes;

@@ -3,7 +3,8 @@
 
 use painter_proto::plan::CanvasPlan;
 use portrait_service::SketchBackendChoice;
-use portrait_service::offline::{PlanArgs, StrokesArg, plan_command};
+use portrait_service::config::FaceDetectorChoice;
+use portrait_service::offline::{LocalStyleArg, PlanArgs, StrokesArg, plan_command};
 use portrait_service::pipeline::canvas::{CanvasConfig, PlanConfig, PlanError, plan_from_sketch};
 use portrait_service::pipeline::order::travel;
 use portrait_service::pipeline::strokes::geom::length;
@@ -180,6 +181,8 @@ fn args(photo: PathBuf, out: PathBuf) -> PlanArgs {
         home_y_mm: 0.0,
         order_budget_ms: 40,
         cascade: None,
+        detector: FaceDetectorChoice::Learned,
+        local_style: LocalStyleArg::Learned,
     }
 }
 
