@@ -33,6 +33,12 @@ pub struct App {
     open: bool,
 }
 
+/// Largest request accepted (bytes): tonic's default, stated so it cannot change unnoticed. The
+/// default plan limits (50,000 points) fit in under 1 MB.
+const MAX_MESSAGE_BYTES: usize = 4 * 1024 * 1024;
+/// Concurrent calls (HTTP/2 streams) on one connection.
+const MAX_STREAMS_PER_CONNECTION: u32 = 32;
+
 /// How often an agent serving a network without a token says so.
 const OPEN_WARNING_EVERY: Duration = Duration::from_secs(60);
 
@@ -171,11 +177,17 @@ impl App {
             // Detects a client whose host vanished without closing the connection.
             .http2_keepalive_interval(Some(Duration::from_secs(2)))
             .http2_keepalive_timeout(Some(Duration::from_secs(5)))
+            // A request body is decoded whole (up to MAX_MESSAGE_BYTES): bound how many one
+            // connection can have in flight, instead of hyper's 200 streams.
+            .max_concurrent_streams(Some(MAX_STREAMS_PER_CONNECTION))
             .layer(InterceptorLayer::new(self.auth.clone()))
             .add_service(health_service)
             .add_service(reflection)
             .add_service(reflection_alpha)
-            .add_service(RobotAgentServer::new(AgentService { agent: agent.clone() }))
+            .add_service(
+                RobotAgentServer::new(AgentService { agent: agent.clone() })
+                    .max_decoding_message_size(MAX_MESSAGE_BYTES),
+            )
             .serve_with_incoming_shutdown(incoming, async move {
                 shutdown.await;
                 agent.shutdown().await;
