@@ -132,6 +132,11 @@ impl Agent {
             sim_speed.to_string(),
             "--robot-id".into(),
             id.into(),
+            // The simulated controller runs on a loaded 2-core CI machine beside a dozen other
+            // processes; the production 150 ms watchdog would fault it on a scheduling stall,
+            // which is not what these tests are about.
+            "--watchdog-ms".into(),
+            "2000".into(),
         ];
         if let Some(t) = token {
             args.push("--token".into());
