@@ -195,7 +195,14 @@ pub fn document() -> Value {
                 "responses": { "200": { "description": "Metrics", "content": { "application/openmetrics-text": { "schema": { "type": "string" } } } } } } },
             "/openapi.json": { "get": { "summary": "This document", "tags": ["service"], "security": [{}],
                 "responses": { "200": { "description": "OpenAPI 3 document", "content": { "application/json": { "schema": { "type": "object" } } } } } } },
+            "/v1/config": { "get": { "summary": "Public settings the web client shows before an upload (consent wording)", "tags": ["service"], "security": [{}],
+                "responses": { "200": { "description": "Settings", "content": { "application/json": { "schema": { "$ref": "#/components/schemas/PublicConfig" } } } } } } },
             "/": { "get": { "summary": "The web client", "tags": ["service"], "security": [{}],
+                "responses": { "200": { "description": "HTML page", "content": { "text/html": { "schema": { "type": "string" } } } } } } },
+            "/jobs/{id}": { "get": { "summary": "The web client following one job (a link a visitor can reopen)", "tags": ["service"], "security": [{}],
+                "parameters": [id_param()],
+                "responses": { "200": { "description": "HTML page", "content": { "text/html": { "schema": { "type": "string" } } } } } } },
+            "/operator": { "get": { "summary": "The operator page (it asks for the admin key and calls the admin endpoints)", "tags": ["service"], "security": [{}],
                 "responses": { "200": { "description": "HTML page", "content": { "text/html": { "schema": { "type": "string" } } } } } } }
         },
         "components": {
@@ -230,6 +237,18 @@ pub fn document() -> Value {
                         "links": { "type": "object", "required": ["self"], "properties": {
                             "self": { "type": "string" }, "cancel": { "type": "string" }, "sketch": { "type": "string" },
                             "plan": { "type": "string" }, "plan_json": { "type": "string" }, "drawing": { "type": "string" } } }
+                    }
+                },
+                "PublicConfig": {
+                    "type": "object",
+                    "required": ["sketch_backend", "photo_retention_s", "artifact_retention_s", "max_upload_bytes", "max_draw_attempts", "api_key_required"],
+                    "properties": {
+                        "sketch_backend": { "type": "string", "enum": ["gemini", "local"], "description": "gemini: face crops are sent to Google's Gemini API" },
+                        "photo_retention_s": { "type": "integer", "description": "Seconds the photo and face crop are kept once the sketch exists (0: deleted at once)" },
+                        "artifact_retention_s": { "type": "integer", "nullable": true, "description": "Seconds sketches, plans and drawings are kept; null: until an operator deletes them" },
+                        "max_upload_bytes": { "type": "integer" },
+                        "max_draw_attempts": { "type": "integer", "description": "Drawings started for one job before it fails" },
+                        "api_key_required": { "type": "boolean" }
                     }
                 },
                 "Event": { "type": "object", "properties": {

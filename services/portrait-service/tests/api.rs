@@ -334,7 +334,10 @@ async fn service_endpoints_healthz_metrics_openapi_web() {
         ("/healthz", "get"),
         ("/metrics", "get"),
         ("/openapi.json", "get"),
+        ("/v1/config", "get"),
         ("/", "get"),
+        ("/jobs/{id}", "get"),
+        ("/operator", "get"),
     ] {
         assert!(
             doc["paths"][path][method].is_object(),
@@ -347,9 +350,36 @@ async fn service_endpoints_healthz_metrics_openapi_web() {
         let name = &r[..r.find('"').unwrap()];
         assert!(doc["components"]["schemas"][name].is_object(), "dangling $ref {name}");
     }
-    let (s, _, html) = t.send(Request::get("/").body(Body::empty()).unwrap()).await;
+    // The pages: HTML with a strict CSP, and the script and style files they name.
+    for page in ["/", "/jobs/0190aaaa-bbbb-7ccc-8ddd-eeeeeeeeeeee", "/operator"] {
+        let (s, hd, html) = t.send(Request::get(page).body(Body::empty()).unwrap()).await;
+        assert_eq!(s, StatusCode::OK, "{page}");
+        assert!(hd[header::CONTENT_TYPE].to_str().unwrap().starts_with("text/html"), "{page}");
+        let csp = hd[header::CONTENT_SECURITY_POLICY].to_str().unwrap();
+        assert!(csp.contains("script-src 'self'") && !csp.contains("unsafe-inline"), "{csp}");
+        let html = String::from_utf8_lossy(&html).to_string();
+        assert!(!html.contains("<style") && !html.contains("style=\""), "{page}: inline style");
+        for tag in html.split("<script").skip(1) {
+            assert!(tag.trim_start().starts_with("src="), "{page}: inline script");
+        }
+    }
+    for (path, ct, needle) in [
+        ("/app.js", "text/javascript", "/v1/jobs"),
+        ("/operator.js", "text/javascript", "use strict"),
+        ("/app.css", "text/css", "body"),
+        ("/favicon.svg", "image/svg+xml", "<svg"),
+        ("/favicon.ico", "image/svg+xml", "<svg"),
+    ] {
+        let (s, hd, body) = t.send(Request::get(path).body(Body::empty()).unwrap()).await;
+        assert_eq!(s, StatusCode::OK, "{path}");
+        assert!(hd[header::CONTENT_TYPE].to_str().unwrap().starts_with(ct), "{path}");
+        assert!(String::from_utf8_lossy(&body).contains(needle), "{path}");
+    }
+    let (s, _, c) = t.get("/v1/config").await;
     assert_eq!(s, StatusCode::OK);
-    assert!(String::from_utf8_lossy(&html).contains("/v1/jobs"));
+    assert_eq!(c["photo_retention_s"], 0);
+    assert_eq!(c["sketch_backend"], "local", "{c}");
+    assert!(c["max_draw_attempts"].as_i64().unwrap() >= 1, "{c}");
     let (s, _, v) = t.get("/nope").await;
     assert_eq!(s, StatusCode::NOT_FOUND);
     assert_error(&v, "not_found");

@@ -5,6 +5,7 @@ mod jobs;
 pub mod ratelimit;
 mod robots;
 mod view;
+mod web;
 
 pub use view::{JobCache, job_view};
 
@@ -13,7 +14,7 @@ use std::time::{Duration, Instant};
 use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
 use axum::http::{HeaderValue, StatusCode};
 use axum::middleware::{self, Next};
-use axum::response::{Html, IntoResponse, Response};
+use axum::response::{IntoResponse, Response};
 use axum::routing::{delete, get, post};
 use axum::{Json, Router};
 use serde_json::json;
@@ -116,7 +117,15 @@ pub fn app(state: AppState) -> Router {
         .route("/v1/robots/{id}", delete(robots::remove).get(robots::get))
         .route_layer(middleware::from_fn_with_state(state.clone(), auth::admin_auth));
     let mut router = Router::new()
-        .route("/", get(index))
+        .route("/", get(web::index))
+        .route("/jobs/{id}", get(web::index))
+        .route("/operator", get(web::operator))
+        .route("/app.js", get(web::app_js))
+        .route("/operator.js", get(web::operator_js))
+        .route("/app.css", get(web::app_css))
+        .route("/favicon.svg", get(web::favicon))
+        .route("/favicon.ico", get(web::favicon))
+        .route("/v1/config", get(web::config))
         .route("/healthz", get(healthz))
         .route("/metrics", get(metrics))
         .route("/openapi.json", get(openapi))
@@ -172,10 +181,6 @@ async fn http_metrics(State(state): State<AppState>, req: Request, next: Next) -
         .inc();
     m.http_seconds.get_or_create(&RouteLabel { route }).observe(start.elapsed().as_secs_f64());
     resp
-}
-
-async fn index() -> Html<&'static str> {
-    Html(include_str!("../web/index.html"))
 }
 
 async fn healthz(State(state): State<AppState>) -> Response {
