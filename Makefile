@@ -4,10 +4,14 @@ CARGO ?= cargo
 LISTEN ?= 127.0.0.1:8080
 AGENT_LISTEN ?= 127.0.0.1:50051
 
-.PHONY: deps build run test bench bench-http fmt lint clean
+.PHONY: deps browser-deps build run test screenshots bench bench-http fmt lint clean
 
 deps:
 	@./deploy/install-deps.sh
+
+# Headless Chromium + chromedriver for the page tests (tests/tests/browser.rs).
+browser-deps:
+	@./deploy/install-browser.sh
 
 build: deps
 	$(CARGO) build --release --workspace --bins
@@ -15,9 +19,14 @@ build: deps
 run: deps
 	@./deploy/run-local.sh
 
-test: deps
+test: deps browser-deps
 	$(CARGO) build --workspace --bins
 	$(CARGO) test --workspace --no-fail-fast
+
+# Re-runs the page tests and keeps their screenshots in docs/screenshots (shown in the README).
+screenshots: deps browser-deps
+	$(CARGO) build --workspace --bins
+	SCREENSHOTS=docs $(CARGO) test -p painter-system-tests --test browser
 
 bench: deps
 	$(CARGO) bench --workspace

@@ -17,6 +17,8 @@ use tokio::process::{Child, Command};
 
 pub use gemini_mock;
 
+pub mod browser;
+
 /// The photo most tests upload (public domain, see tests/fixtures/LICENSES.md).
 pub const FACE_JPG: &[u8] = include_bytes!("../fixtures/matplotlib_grace_hopper.jpg");
 /// A second face photo, so not every job is the same drawing.
@@ -124,6 +126,17 @@ impl Agent {
         sim_speed: f64,
         token: Option<&str>,
     ) -> anyhow::Result<Agent> {
+        Self::start_with(log_dir, id, sim_speed, token, &[]).await
+    }
+
+    /// Like [`Agent::start`], with more `serve` flags (e.g. failure injection).
+    pub async fn start_with(
+        log_dir: &Path,
+        id: &str,
+        sim_speed: f64,
+        token: Option<&str>,
+        extra: &[&str],
+    ) -> anyhow::Result<Agent> {
         let mut args = vec![
             "serve".to_string(),
             "--listen".into(),
@@ -137,6 +150,7 @@ impl Agent {
             args.push("--token".into());
             args.push(t.into());
         }
+        args.extend(extra.iter().map(|a| a.to_string()));
         let (proc, addr) =
             Proc::start(id, &bin("robot-agent"), &args, &[], log_dir, "listening on ").await?;
         Ok(Agent { proc, addr, id: id.into(), token: token.map(Into::into) })

@@ -2,6 +2,7 @@
 
 pub mod auth;
 mod jobs;
+mod operator;
 pub mod ratelimit;
 mod robots;
 mod view;
@@ -115,6 +116,10 @@ pub fn app(state: AppState) -> Router {
     let fleet_routes = Router::new()
         .route("/v1/robots", get(robots::list).post(robots::add))
         .route("/v1/robots/{id}", delete(robots::remove).get(robots::get))
+        .route("/v1/robots/{id}/reset", post(operator::reset_robot))
+        .route("/v1/queue", get(operator::queue))
+        .route("/v1/stats", get(operator::stats))
+        .route("/v1/jobs/{id}/retry", post(operator::retry))
         .route_layer(middleware::from_fn_with_state(state.clone(), auth::admin_auth));
     let mut router = Router::new()
         .route("/", get(web::index))

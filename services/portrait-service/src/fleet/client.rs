@@ -5,7 +5,7 @@ use std::time::Duration;
 use painter_proto::v1::robot_agent_client::RobotAgentClient;
 use painter_proto::v1::{
     AbortRequest, DrawEvent, DrawRequest, GetDrawingRequest, GetDrawingResponse, InfoRequest,
-    InfoResponse,
+    InfoResponse, ResetRequest, ResetResponse,
 };
 use tonic::metadata::{AsciiMetadataValue, MetadataValue};
 use tonic::service::Interceptor;
@@ -125,6 +125,12 @@ impl AgentClient {
             )
             .await?;
         Ok(r.aborted)
+    }
+
+    /// Acknowledges the agent's fault and re-engages the arm.
+    pub async fn reset(&self) -> Result<ResetResponse, AgentError> {
+        let mut g = self.grpc.clone();
+        self.bounded(g.reset(ResetRequest {})).await
     }
 
     pub async fn get_drawing(&self, job_id: &str) -> Result<GetDrawingResponse, AgentError> {

@@ -52,3 +52,18 @@ pub async fn health_loop(
         }
     }
 }
+
+/// Checks one robot now (after an operator action), recorded as a round would record it.
+pub async fn check_one(fleet: &Fleet, id: &str) -> bool {
+    let Some(client) = fleet.client(id) else { return false };
+    match client.info().await {
+        Ok(info) => {
+            fleet.record_ok(id, &info);
+            true
+        }
+        Err(e) => {
+            fleet.record_failure(id, &e.to_string());
+            false
+        }
+    }
+}

@@ -8,7 +8,7 @@ mod client;
 mod health;
 
 pub use client::{AgentClient, AgentError};
-pub use health::{check_all, health_loop};
+pub use health::{check_all, check_one, health_loop};
 
 use std::collections::HashMap;
 use std::sync::{Arc, RwLock};

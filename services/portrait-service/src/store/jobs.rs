@@ -123,7 +123,7 @@ const JOB_COLUMNS: &str = "seq, id, state, created_at, updated_at, client, idemp
     estimated_draw_s, draw_started_at, plan_width_mm, plan_height_mm, face_ms, sketch_ms, \
     strokes_ms, planning_ms, ik_ms, sketch_backend, fallback_reason, error_code, error_message";
 
-fn select_jobs() -> String {
+pub(super) fn select_jobs() -> String {
     format!(
         "SELECT {JOB_COLUMNS}, (SELECT group_concat(kind) FROM artifacts a WHERE a.job_id = jobs.id) \
          AS artifacts FROM jobs"
@@ -273,7 +273,7 @@ async fn delete_inputs(tx: &mut Transaction<'_, Sqlite>, job_id: &str) -> Result
 }
 
 impl Store {
-    async fn begin(&self) -> Result<Transaction<'static, Sqlite>, sqlx::Error> {
+    pub(super) async fn begin(&self) -> Result<Transaction<'static, Sqlite>, sqlx::Error> {
         // IMMEDIATE: take the write lock up front instead of failing a read→write upgrade.
         self.write.begin_with("BEGIN IMMEDIATE").await
     }
@@ -333,7 +333,7 @@ impl Store {
     }
 
     /// Reads through the writer: sees its own just-committed rows without WAL lag.
-    async fn get_job_writer(&self, id: &str) -> Result<Option<JobRow>, sqlx::Error> {
+    pub(super) async fn get_job_writer(&self, id: &str) -> Result<Option<JobRow>, sqlx::Error> {
         let sql = format!("{} WHERE id = ?", select_jobs());
         sqlx::query_as(&sql).bind(id).fetch_optional(&self.write).await
     }

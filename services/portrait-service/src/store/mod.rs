@@ -8,9 +8,11 @@
 //! canceled) can never overwrite someone else's result.
 
 mod jobs;
+mod ops;
 mod robots;
 
 pub use jobs::*;
+pub use ops::*;
 pub use robots::*;
 
 use std::str::FromStr;

@@ -50,8 +50,9 @@
       const m = Math.floor(s / 60), r = s % 60;
       return m + " min" + (r ? " " + r + " s" : "");
     }
-    if (s < 2 * 86400) return Math.round(s / 3600) + " hours";
-    return Math.round(s / 86400) + " days";
+    const plural = (n, unit) => n + " " + unit + (n === 1 ? "" : "s");
+    if (s < 2 * 86400) return plural(Math.round(s / 3600), "hour");
+    return plural(Math.round(s / 86400), "day");
   }
 
   function setStatus(kind, text, detail) {

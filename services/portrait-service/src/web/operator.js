@@ -1,1 +1,266 @@
+// GeminiPainter operator page: fleet, queue, failures and today's numbers, behind the admin key.
 "use strict";
+(() => {
+  const $ = (id) => document.getElementById(id);
+  const KEY_STORE = "painter-admin-key";
+  let key = sessionStorage.getItem(KEY_STORE) || "";
+  let timer = null;
+  let busy = false;
+
+  function headers(extra) {
+    return Object.assign({ Authorization: "Bearer " + key }, extra || {});
+  }
+
+  async function api(method, path, body) {
+    const init = { method, headers: headers(body ? { "Content-Type": "application/json" } : {}) };
+    if (body) init.body = JSON.stringify(body);
+    const resp = await fetch(path, init);
+    let data = null;
+    if (resp.status !== 204) {
+      try { data = await resp.json(); } catch (_) { data = null; }
+    }
+    if (resp.status === 401 || resp.status === 403) {
+      const why = data && data.error && data.error.message;
+      const e = new Error("The admin key was refused." + (why ? " (" + why + ")" : ""));
+      e.auth = true;
+      throw e;
+    }
+    if (!resp.ok) {
+      throw new Error((data && data.error && data.error.message) || ("The service answered " + resp.status + "."));
+    }
+    return data;
+  }
+
+  function el(tag, attrs, ...children) {
+    const e = document.createElement(tag);
+    for (const [k, v] of Object.entries(attrs || {})) {
+      if (v == null || v === false) continue;
+      if (k === "class") e.className = v;
+      else if (k === "text") e.textContent = v;
+      else if (k.startsWith("on")) e.addEventListener(k.slice(2), v);
+      else e.setAttribute(k, v === true ? "" : v);
+    }
+    for (const c of children) if (c != null) e.append(c);
+    return e;
+  }
+
+  function ago(iso) {
+    if (!iso) return "—";
+    const s = Math.max(0, (Date.now() - Date.parse(iso)) / 1000);
+    return duration(s) + " ago";
+  }
+
+  function duration(s) {
+    if (s == null) return "—";
+    s = Math.round(s);
+    if (s < 60) return s + " s";
+    if (s < 3600) return Math.floor(s / 60) + " min " + (s % 60) + " s";
+    return Math.floor(s / 3600) + " h " + Math.floor((s % 3600) / 60) + " min";
+  }
+
+  function ms(v) {
+    if (v == null) return "—";
+    return v >= 1000 ? (v / 1000).toFixed(1) + " s" : Math.round(v) + " ms";
+  }
+
+  function jobLink(id) {
+    return id ? el("a", { href: "/jobs/" + encodeURIComponent(id), text: id.slice(-12), title: id }) : "—";
+  }
+
+  function pill(state) {
+    return el("span", { class: "pill " + state, text: state });
+  }
+
+  function banner(text) {
+    $("banner").textContent = text || "";
+    $("banner").hidden = !text;
+  }
+
+  // The local midnight, so "today" is the venue's day.
+  function since() {
+    const d = new Date();
+    d.setHours(0, 0, 0, 0);
+    return d.toISOString();
+  }
+
+  async function act(button, what, fn) {
+    button.disabled = true;
+    try {
+      await fn();
+      banner("");
+      await refresh();
+    } catch (e) {
+      if (e.auth) return showLogin(e.message);
+      banner(what + ": " + e.message);
+    } finally {
+      button.disabled = false;
+    }
+  }
+
+  function renderFleet(robots, byRobot) {
+    const body = $("fleet").querySelector("tbody");
+    body.replaceChildren(...robots.map((r) => {
+      const actions = el("td", {});
+      if (r.state === "fault" || r.state === "unhealthy") {
+        const b = el("button", { type: "button", class: "small", text: "Reset", "aria-label": "Reset " + r.id });
+        b.addEventListener("click", () => act(b, "Reset " + r.id, () => api("POST", "/v1/robots/" + encodeURIComponent(r.id) + "/reset")));
+        actions.append(b, " ");
+      }
+      const rm = el("button", { type: "button", class: "small danger", text: "Remove", "aria-label": "Remove " + r.id });
+      rm.addEventListener("click", () => {
+        if (!window.confirm("Remove robot " + r.id + "?")) return;
+        act(rm, "Remove " + r.id, () => api("DELETE", "/v1/robots/" + encodeURIComponent(r.id)));
+      });
+      actions.append(rm);
+      const health = r.healthy
+        ? "answering, seen " + ago(r.last_seen_at)
+        : (r.last_seen_at ? "no answer since " + ago(r.last_seen_at) : "never answered");
+      const calib = r.calibration_source || (r.calibrated == null ? "—" : (r.calibrated ? "calibrated" : "default board"));
+      const err = r.fault || r.last_error;
+      return el("tr", { "data-robot": r.id },
+        el("td", {}, el("b", { text: r.id }), el("br"), el("span", { class: "muted", text: r.address })),
+        el("td", {}, pill(r.state)),
+        el("td", { text: health + (r.consecutive_failures ? " (" + r.consecutive_failures + " failed checks)" : "") }),
+        el("td", { text: r.driver || "—" }),
+        el("td", { text: r.model || "—" }),
+        el("td", { text: calib }),
+        el("td", {}, jobLink(r.current_job)),
+        el("td", { class: err ? "err-text" : "", text: err || "—" }),
+        el("td", { class: "num", text: String(byRobot[r.id] || 0) }),
+        actions);
+    }));
+    $("fleet-empty").hidden = robots.length > 0;
+  }
+
+  function renderQueue(jobs) {
+    const body = $("queue").querySelector("tbody");
+    body.replaceChildren(...jobs.map((j) => {
+      const cancel = el("button", { type: "button", class: "small danger", text: "Cancel", "aria-label": "Cancel job " + j.id });
+      cancel.addEventListener("click", () => act(cancel, "Cancel", () => api("POST", "/v1/jobs/" + encodeURIComponent(j.id) + "/cancel")));
+      return el("tr", { "data-job": j.id },
+        el("td", { class: "num", text: j.queue_position == null ? "—" : String(j.queue_position) }),
+        el("td", {}, jobLink(j.id)),
+        el("td", {}, pill(j.state), j.state === "drawing" ? " " + j.progress.strokes_done + " / " + j.progress.strokes_total : ""),
+        el("td", { text: ago(j.created_at).replace(" ago", "") }),
+        el("td", { text: j.robot_id || "—" }),
+        el("td", { class: "num", text: String(j.attempts) }),
+        el("td", {}, cancel));
+    }));
+    $("queue-empty").hidden = jobs.length > 0;
+  }
+
+  function renderFailures(jobs) {
+    const body = $("failures").querySelector("tbody");
+    body.replaceChildren(...jobs.map((j) => {
+      const retry = el("button", { type: "button", class: "small", text: "Retry", "aria-label": "Retry job " + j.id });
+      retry.addEventListener("click", () => act(retry, "Retry", () => api("POST", "/v1/jobs/" + encodeURIComponent(j.id) + "/retry")));
+      const reason = j.error ? j.error.code + ": " + j.error.message : "—";
+      return el("tr", { "data-job": j.id },
+        el("td", { text: ago(j.updated_at) }),
+        el("td", {}, jobLink(j.id)),
+        el("td", { class: "err-text", text: reason }),
+        el("td", { text: j.robot_id || "—" }),
+        el("td", {}, retry));
+    }));
+    $("failures-empty").hidden = jobs.length > 0;
+  }
+
+  function renderStats(s) {
+    const cards = [
+      ["Portraits done", String(s.portraits_done)],
+      ["Median time to portrait", duration(s.median_time_to_portrait_s)],
+      ["Waiting now", String(s.waiting)],
+      ["Drawing now", String(s.drawing)],
+      ["Failed", String(s.failed)],
+      ["Canceled", String(s.canceled)],
+    ];
+    $("stats").replaceChildren(...cards.map(([label, value]) =>
+      el("div", { class: "stat" }, el("b", { text: value }), el("span", { class: "muted", text: label }))));
+    const st = s.stage_median_ms || {};
+    $("stages").querySelector("tbody").replaceChildren(el("tr", {},
+      ...["face", "sketch", "strokes", "planning", "ik", "draw"].map((k) => el("td", { text: ms(st[k]) }))));
+  }
+
+  async function refresh() {
+    if (busy) return;
+    busy = true;
+    try {
+      const [robots, queue, failures, stats] = await Promise.all([
+        api("GET", "/v1/robots"),
+        api("GET", "/v1/queue"),
+        api("GET", "/v1/jobs?state=failed&limit=10"),
+        api("GET", "/v1/stats?since=" + encodeURIComponent(since())),
+      ]);
+      renderStats(stats);
+      renderFleet(robots.robots, stats.drawings_by_robot || {});
+      renderQueue(queue.jobs);
+      renderFailures(failures.jobs);
+      $("updated").textContent = "Updated " + new Date().toLocaleTimeString();
+      document.body.dataset.loaded = "1";
+      banner("");
+    } catch (e) {
+      if (e.auth) { showLogin(e.message); return; }
+      banner("Could not refresh: " + e.message);
+    } finally {
+      busy = false;
+    }
+  }
+
+  function showLogin(message) {
+    clearInterval(timer);
+    timer = null;
+    key = "";
+    sessionStorage.removeItem(KEY_STORE);
+    $("dash").hidden = true;
+    $("login").hidden = false;
+    $("login-error").textContent = message || "";
+    $("login-error").hidden = !message;
+    document.body.dataset.loaded = "";
+    $("admin-key").focus();
+  }
+
+  function showDash() {
+    $("login").hidden = true;
+    $("dash").hidden = false;
+    refresh();
+    clearInterval(timer);
+    timer = setInterval(refresh, 2000);
+  }
+
+  $("login-form").addEventListener("submit", (e) => {
+    e.preventDefault();
+    key = $("admin-key").value.trim();
+    $("admin-key").value = "";
+    sessionStorage.setItem(KEY_STORE, key);
+    showDash();
+  });
+
+  $("logout").addEventListener("click", () => showLogin(""));
+
+  $("add-form").addEventListener("submit", async (e) => {
+    e.preventDefault();
+    const body = { address: $("add-address").value.trim() };
+    const token = $("add-token").value.trim();
+    const id = $("add-id").value.trim();
+    if (token) body.token = token;
+    if (id) body.id = id;
+    const btn = $("add-form").querySelector("button");
+    btn.disabled = true;
+    try {
+      const r = await api("POST", "/v1/robots", body);
+      $("add-result").textContent = "Added " + r.id + ".";
+      $("add-result").className = "";
+      $("add-form").reset();
+      await refresh();
+    } catch (err) {
+      if (err.auth) return showLogin(err.message);
+      $("add-result").textContent = "Not added: " + err.message;
+      $("add-result").className = "err-text";
+    } finally {
+      btn.disabled = false;
+    }
+  });
+
+  if (key) showDash();
+  else showLogin("");
+})();

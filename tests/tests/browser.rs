@@ -1,0 +1,594 @@
+//! The web pages in a real browser: Debian's headless Chromium over WebDriver, against the
+//! real `portrait-service` and `robot-agent` binaries (sim driver).
+//!
+//! The pages are served under a strict Content-Security-Policy, and each test ends by checking
+//! the browser logged no error (a refused inline script, a 404, a script exception).
+//! Screenshots land in the target directory, or in docs/screenshots with `SCREENSHOTS=docs`.
+
+use std::path::Path;
+use std::time::Duration;
+
+use painter_system_tests::browser::*;
+use painter_system_tests::*;
+use serde_json::{Value, json};
+
+const T: Duration = Duration::from_secs(90);
+
+fn shot(name: &str) -> std::path::PathBuf {
+    screenshot_dir().join(format!("{name}.png"))
+}
+
+async fn no_console_errors(b: &Browser) {
+    let errors = b.console_errors().await.unwrap();
+    assert!(errors.is_empty(), "the page logged errors: {errors:#?}");
+}
+
+/// Consent, then a photo chosen from the file picker.
+async fn agree_and_choose(b: &Browser, svc: &Service, photo: &Path) {
+    if !b.js("return location.pathname").await.unwrap().as_str().is_some_and(|p| p == "/") {
+        b.goto(&svc.url("/")).await.unwrap();
+    }
+    b.wait_js(
+        "the consent text from /v1/config",
+        "document.getElementById('consent-text').children.length > 3",
+        T,
+    )
+    .await
+    .unwrap();
+    assert!(!b.is_displayed("#capture").await.unwrap(), "the photo step waits for consent");
+    b.click("#agree").await.unwrap();
+    assert!(b.is_displayed("#capture").await.unwrap());
+    b.choose_file("#photo", photo).await.unwrap();
+    b.wait_js("the photo preview", "!document.getElementById('review').hidden", T).await.unwrap();
+}
+
+fn job_id_of(path: &Value) -> String {
+    let p = path.as_str().unwrap();
+    p.strip_prefix("/jobs/").unwrap_or_else(|| panic!("not a job URL: {p}")).to_string()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn upload_follow_reload_reopen_elsewhere_and_download() {
+    let _lock = browser_lock().await;
+    let dir = tempfile::tempdir().unwrap();
+    let svc = Service::start(dir.path(), &dir.path().join("p.db"), &ServiceOpts::default())
+        .await
+        .unwrap();
+    let desk = Browser::start(dir.path(), "desk", &BrowserOpts::desktop()).await.unwrap();
+    desk.goto(&svc.url("/")).await.unwrap();
+    agree_and_choose(&desk, &svc, &fixture("matplotlib_grace_hopper.jpg")).await;
+    let consent = desk.text("#consent-text").await.unwrap();
+    assert!(consent.contains("deleted as soon as the sketch exists"), "retention 0: {consent}");
+    assert!(consent.contains("nothing is sent to anyone else"), "local sketches: {consent}");
+    desk.screenshot(&shot("visitor-photo-desktop")).await.unwrap();
+
+    desk.click("#send").await.unwrap();
+    // No robot yet: the job waits, ready, with its plan on screen.
+    desk.wait_state("ready", T).await.unwrap();
+    let id = job_id_of(&desk.js("return location.pathname").await.unwrap());
+    assert_eq!(svc.job(&id).await.unwrap()["state"], "ready");
+    desk.wait_js(
+        "the planned strokes",
+        "document.querySelectorAll('#live-svg polyline').length > 0",
+        T,
+    )
+    .await
+    .unwrap();
+    assert!(desk.text("#status").await.unwrap().contains("Waiting for a free robot"));
+    assert!(desk.text("#job-link").await.unwrap().ends_with(&format!("/jobs/{id}")));
+
+    // A reload keeps the job: the URL is the job.
+    desk.client.refresh().await.unwrap();
+    desk.wait_state("ready", T).await.unwrap();
+    assert!(!desk.is_displayed("#consent").await.unwrap(), "a job link skips the consent step");
+    desk.wait_js(
+        "the sketch after reload",
+        "document.getElementById('sketch').naturalWidth > 0",
+        T,
+    )
+    .await
+    .unwrap();
+    desk.screenshot(&shot("visitor-waiting-desktop")).await.unwrap();
+
+    // A slow arm, so the drawing is watched in progress.
+    let agent = Agent::start(dir.path(), "arm-1", 20.0, None).await.unwrap();
+    let (s, v) = svc.post_json("/v1/robots", Some(json!({ "address": agent.addr }))).await.unwrap();
+    assert_eq!(s, 201, "{v}");
+    desk.wait_js(
+        "inked strokes",
+        "document.querySelectorAll('#live-svg polyline.done').length > 0 || document.getElementById('job').dataset.state === 'done'",
+        T,
+    )
+    .await
+    .unwrap();
+    if desk.job_state().await.unwrap() == "drawing" {
+        desk.screenshot(&shot("visitor-drawing-desktop")).await.unwrap();
+        // Reloading mid-drawing shows the drawing again, not a fresh start.
+        desk.client.refresh().await.unwrap();
+        desk.wait_js(
+            "the job after a reload mid-drawing",
+            "['drawing', 'done'].includes(document.getElementById('job').dataset.state)",
+            T,
+        )
+        .await
+        .unwrap();
+    }
+
+    // The same link on a phone shows the same job as it is now.
+    let phone = Browser::start(dir.path(), "phone", &BrowserOpts::phone()).await.unwrap();
+    phone.goto(&svc.url(&format!("/jobs/{id}"))).await.unwrap();
+    phone
+        .wait_js(
+            "the job on the phone",
+            "['drawing', 'done'].includes(document.getElementById('job').dataset.state)",
+            T,
+        )
+        .await
+        .unwrap();
+    let vw = phone.js("return window.innerWidth").await.unwrap();
+    assert_eq!(vw, 360, "phone viewport");
+    if phone.job_state().await.unwrap() == "drawing" {
+        phone
+            .wait_js("inked strokes on the phone", "document.querySelectorAll('#live-svg polyline.done').length > 0 || document.getElementById('job').dataset.state === 'done'", T)
+            .await
+            .unwrap();
+        phone.screenshot(&shot("visitor-drawing-phone")).await.unwrap();
+    }
+
+    desk.wait_state("done", T).await.unwrap();
+    let done = svc.job(&id).await.unwrap();
+    assert_eq!(done["state"], "done");
+    desk.wait_js("the drawing", "document.getElementById('drawing').naturalWidth > 0", T)
+        .await
+        .unwrap();
+    assert!(desk.text("#status").await.unwrap().contains("Done"));
+    // Both downloads hold the real files: the PNG is the drawing on screen, the SVG renders.
+    let (png_href, img_src) = (
+        desk.js("return document.getElementById('dl-png').href").await.unwrap(),
+        desk.js("return document.getElementById('drawing').src").await.unwrap(),
+    );
+    assert!(png_href.as_str().unwrap().starts_with("blob:"), "{png_href}");
+    assert_eq!(png_href, img_src, "the PNG download is the drawing shown");
+    let svg_width = desk
+        .js("return new Promise((done) => { const i = new Image(); i.onload = () => done(i.naturalWidth); i.onerror = () => done(0); i.src = document.getElementById('dl-svg').href; })")
+        .await
+        .unwrap();
+    assert!(svg_width.as_f64().unwrap() > 0.0, "the SVG download renders: {svg_width}");
+    let name = desk.js("return document.getElementById('dl-svg').download").await.unwrap();
+    assert!(name.as_str().unwrap().ends_with(".svg"), "{name}");
+    desk.screenshot(&shot("visitor-done-desktop")).await.unwrap();
+    phone.wait_state("done", T).await.unwrap();
+    phone
+        .wait_js(
+            "the drawing on the phone",
+            "document.getElementById('drawing').naturalWidth > 0",
+            T,
+        )
+        .await
+        .unwrap();
+    phone.screenshot(&shot("visitor-done-phone")).await.unwrap();
+    // Nothing wider than the phone: no sideways scrolling at 360 px.
+    let sw = phone.js("return document.documentElement.scrollWidth").await.unwrap();
+    assert!(sw.as_i64().unwrap() <= 360, "page is {sw} px wide at 360 px");
+    no_console_errors(&desk).await;
+    no_console_errors(&phone).await;
+
+    // The operator sees the day's numbers from the same service.
+    desk.goto(&svc.url("/operator")).await.unwrap();
+    desk.client
+        .find(fantoccini::Locator::Css("#admin-key"))
+        .await
+        .unwrap()
+        .send_keys("no-key-configured")
+        .await
+        .unwrap();
+    desk.click("#login-form button").await.unwrap();
+    desk.wait_js("the operator data", "document.body.dataset.loaded === '1'", T).await.unwrap();
+    desk.wait_js(
+        "the robot row",
+        "document.querySelector('#fleet tr[data-robot=\"arm-1\"] .pill.idle')",
+        T,
+    )
+    .await
+    .unwrap();
+    let stats = desk.text("#stats").await.unwrap();
+    assert!(stats.contains("1\nPortraits done"), "{stats}");
+    let (_, api_stats) = svc.get_json("/v1/stats").await.unwrap();
+    assert_eq!(api_stats["portraits_done"], 1, "{api_stats}");
+    assert_eq!(api_stats["drawings_by_robot"]["arm-1"], 1, "{api_stats}");
+    let row = desk.text("#fleet tr[data-robot=\"arm-1\"]").await.unwrap();
+    assert!(row.contains("sim") && row.contains("1"), "driver and drawings today: {row}");
+    desk.screenshot(&shot("operator-desktop")).await.unwrap();
+    no_console_errors(&desk).await;
+    phone.close().await.unwrap();
+    desk.close().await.unwrap();
+}
+
+async fn type_into(b: &Browser, css: &str, text: &str) {
+    let el = b.client.find(fantoccini::Locator::Css(css)).await.unwrap();
+    el.clear().await.unwrap();
+    el.send_keys(text).await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn operator_page_needs_the_key_then_resets_removes_retries_cancels_and_adds() {
+    let _lock = browser_lock().await;
+    let dir = tempfile::tempdir().unwrap();
+    // An arm whose joints fault a moment into its first drawing.
+    let faulty = Agent::start_with(
+        dir.path(),
+        "arm-faulty",
+        20.0,
+        None,
+        &["--sim-joint-fault-after-s", "0.5"],
+    )
+    .await
+    .unwrap();
+    let spare = Agent::start(dir.path(), "arm-spare", 200.0, None).await.unwrap();
+    let opts = ServiceOpts {
+        robots: vec![faulty.robot_flag()],
+        args: ["--admin-key", "root", "--max-draw-attempts", "1"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect(),
+        ..Default::default()
+    };
+    let mut svc = Service::start(dir.path(), &dir.path().join("p.db"), &opts).await.unwrap();
+    let b = Browser::start(dir.path(), "desk", &BrowserOpts::desktop()).await.unwrap();
+    b.goto(&svc.url("/operator")).await.unwrap();
+    assert!(b.is_displayed("#login").await.unwrap());
+    assert!(!b.is_displayed("#dash").await.unwrap());
+    type_into(&b, "#admin-key", "not-the-key").await;
+    b.click("#login-form button").await.unwrap();
+    b.wait_js("the refusal", "!document.getElementById('login-error').hidden", T).await.unwrap();
+    let refusal = b.text("#login-error").await.unwrap();
+    assert!(refusal.contains("admin key"), "{refusal}");
+    assert!(!b.is_displayed("#dash").await.unwrap(), "nothing shown without the key");
+    b.screenshot(&shot("operator-login-refused")).await.unwrap();
+
+    type_into(&b, "#admin-key", "root").await;
+    b.click("#login-form button").await.unwrap();
+    b.wait_js("the operator data", "document.body.dataset.loaded === '1'", T).await.unwrap();
+    b.wait_js(
+        "arm-faulty idle",
+        "document.querySelector('#fleet tr[data-robot=\"arm-faulty\"] .pill.idle')",
+        T,
+    )
+    .await
+    .unwrap();
+
+    // A drawing on the faulty arm: the arm faults, the job fails (one attempt allowed).
+    let (s, _, v) = svc.upload(FACE_JPG, None).await.unwrap();
+    assert_eq!(s, 202, "{v}");
+    let id = v["id"].as_str().unwrap().to_string();
+    b.wait_js(
+        "the failure",
+        &format!("document.querySelector('#failures tr[data-job=\"{id}\"]')"),
+        T,
+    )
+    .await
+    .unwrap();
+    b.wait_js(
+        "the fault",
+        "document.querySelector('#fleet tr[data-robot=\"arm-faulty\"] .pill.fault')",
+        T,
+    )
+    .await
+    .unwrap();
+    let failure = b.text(&format!("#failures tr[data-job=\"{id}\"]")).await.unwrap();
+    assert!(failure.contains("robot"), "the reason is shown: {failure}");
+    b.screenshot(&shot("operator-fault-desktop")).await.unwrap();
+
+    b.click("button[aria-label=\"Reset arm-faulty\"]").await.unwrap();
+    b.wait_js(
+        "arm-faulty reset",
+        "document.querySelector('#fleet tr[data-robot=\"arm-faulty\"] .pill.idle')",
+        T,
+    )
+    .await
+    .unwrap();
+    b.click("button[aria-label=\"Remove arm-faulty\"]").await.unwrap();
+    b.client.accept_alert().await.unwrap();
+    b.wait_js(
+        "arm-faulty gone",
+        "!document.querySelector('#fleet tr[data-robot=\"arm-faulty\"]')",
+        T,
+    )
+    .await
+    .unwrap();
+    svc.key = Some("root".into());
+    let (_, robots) = svc.get_json("/v1/robots").await.unwrap();
+    assert_eq!(robots["robots"].as_array().unwrap().len(), 0, "{robots}");
+
+    // Retry: with no robot left the job waits in the queue, where it is canceled.
+    b.click(&format!("button[aria-label=\"Retry job {id}\"]")).await.unwrap();
+    b.wait_js(
+        "the job back in the queue",
+        &format!("document.querySelector('#queue tr[data-job=\"{id}\"]')"),
+        T,
+    )
+    .await
+    .unwrap();
+    let kinds: Vec<String> = svc
+        .events(&id)
+        .await
+        .unwrap()
+        .iter()
+        .map(|e| e["kind"].as_str().unwrap().to_string())
+        .collect();
+    assert!(kinds.contains(&"retried".to_string()), "{kinds:?}");
+    assert_eq!(svc.job(&id).await.unwrap()["state"], "ready");
+    b.screenshot(&shot("operator-queue-desktop")).await.unwrap();
+    b.click(&format!("button[aria-label=\"Cancel job {id}\"]")).await.unwrap();
+    b.wait_js(
+        "the queue empty",
+        &format!("!document.querySelector('#queue tr[data-job=\"{id}\"]')"),
+        T,
+    )
+    .await
+    .unwrap();
+    assert_eq!(svc.job(&id).await.unwrap()["state"], "canceled");
+
+    type_into(&b, "#add-address", &spare.addr).await;
+    b.click("#add-form button").await.unwrap();
+    b.wait_js(
+        "arm-spare listed",
+        "document.querySelector('#fleet tr[data-robot=\"arm-spare\"] .pill.idle')",
+        T,
+    )
+    .await
+    .unwrap();
+    assert!(b.text("#add-result").await.unwrap().contains("Added arm-spare"));
+    let (_, robots) = svc.get_json("/v1/robots").await.unwrap();
+    assert_eq!(robots["robots"][0]["id"], "arm-spare", "{robots}");
+
+    // A phone-sized operator screen: tables scroll inside their boxes, the page does not.
+    b.client.set_window_size(360, 800).await.unwrap();
+    let vw = b.js("return window.innerWidth").await.unwrap();
+    if vw.as_i64() == Some(360) {
+        let sw = b.js("return document.documentElement.scrollWidth").await.unwrap();
+        assert!(sw.as_i64().unwrap() <= 360, "operator page is {sw} px wide at 360 px");
+        b.screenshot(&shot("operator-phone")).await.unwrap();
+    }
+    let errors: Vec<String> = b
+        .console_errors()
+        .await
+        .unwrap()
+        .into_iter()
+        .filter(|e| !(e.contains("401") || e.contains("403")))
+        .collect();
+    assert!(errors.is_empty(), "{errors:#?}");
+    b.close().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn refusals_each_show_their_own_message_on_a_phone() {
+    let _lock = browser_lock().await;
+    let dir = tempfile::tempdir().unwrap();
+    // Four uploads in a burst, then the limiter; one waiting job fills the queue.
+    let opts = ServiceOpts {
+        args: ["--upload-rate", "1", "--upload-burst", "4", "--max-backlog", "1"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect(),
+        ..Default::default()
+    };
+    let svc = Service::start(dir.path(), &dir.path().join("p.db"), &opts).await.unwrap();
+    let blank = dir.path().join("wall.png");
+    std::fs::write(&blank, blank_png()).unwrap();
+    let b = Browser::start(dir.path(), "phone", &BrowserOpts::phone()).await.unwrap();
+    b.goto(&svc.url("/")).await.unwrap();
+    // Phones get the system camera through the file input.
+    let capture =
+        b.js("return document.getElementById('photo').getAttribute('capture')").await.unwrap();
+    assert_eq!(capture, "user");
+    b.wait_js("the consent text", "document.getElementById('consent-text').children.length > 3", T)
+        .await
+        .unwrap();
+    b.screenshot(&shot("visitor-consent-phone")).await.unwrap();
+
+    agree_and_choose(&b, &svc, &blank).await;
+    b.click("#send").await.unwrap();
+    b.wait_state("error:no_face", T).await.unwrap();
+    let text = b.text("#status").await.unwrap();
+    assert!(text.contains("could not find a face"), "{text}");
+    assert!(text.contains("good light"), "the server's advice is shown: {text}");
+    assert!(b.is_displayed("#retake").await.unwrap(), "another photo is one tap away");
+    b.screenshot(&shot("visitor-no-face-phone")).await.unwrap();
+
+    b.choose_file("#photo", &fixture("dlib_voc_2008_004176.jpg")).await.unwrap();
+    b.click("#send").await.unwrap();
+    b.wait_state("error:face_too_small", T).await.unwrap();
+    let text = b.text("#status").await.unwrap();
+    assert!(text.contains("too small") && text.contains("closer"), "{text}");
+
+    b.choose_file("#photo", &fixture("matplotlib_grace_hopper.jpg")).await.unwrap();
+    b.click("#send").await.unwrap();
+    b.wait_state("ready", T).await.unwrap();
+    // The next visitor opens the page afresh while that job waits.
+    b.goto(&svc.url("/")).await.unwrap();
+    agree_and_choose(&b, &svc, &fixture("matplotlib_grace_hopper.jpg")).await;
+    b.click("#send").await.unwrap();
+    b.wait_state("error:no_capacity", T).await.unwrap();
+    let text = b.text("#status").await.unwrap();
+    assert!(text.contains("queue is full"), "{text}");
+    b.screenshot(&shot("visitor-queue-full-phone")).await.unwrap();
+
+    // The fifth upload within the minute: the page counts down, and cancel stops it.
+    b.click("#send").await.unwrap();
+    b.wait_state("rate_limited", T).await.unwrap();
+    let text = b.text("#status").await.unwrap();
+    assert!(text.contains("send yours again in"), "{text}");
+    b.screenshot(&shot("visitor-rate-limited-phone")).await.unwrap();
+    b.click("#cancel").await.unwrap();
+    b.wait_state("canceled", T).await.unwrap();
+    assert!(b.text("#status").await.unwrap().contains("not sent"));
+    let (_, list) = svc.get_json("/v1/jobs").await.unwrap();
+    assert_eq!(list["jobs"].as_array().unwrap().len(), 1, "only the one accepted job: {list}");
+    let sw = b.js("return document.documentElement.scrollWidth").await.unwrap();
+    assert!(sw.as_i64().unwrap() <= 360, "page is {sw} px wide at 360 px");
+    // The refusals are answers the page expects; only real failures count as errors.
+    let errors: Vec<String> = b
+        .console_errors()
+        .await
+        .unwrap()
+        .into_iter()
+        .filter(|e| {
+            !(e.contains("/v1/jobs")
+                && (e.contains("422") || e.contains("503") || e.contains("429")))
+        })
+        .collect();
+    assert!(errors.is_empty(), "{errors:#?}");
+    b.close().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cancel_while_waiting_and_while_drawing() {
+    let _lock = browser_lock().await;
+    let dir = tempfile::tempdir().unwrap();
+    let svc = Service::start(dir.path(), &dir.path().join("p.db"), &ServiceOpts::default())
+        .await
+        .unwrap();
+    let b = Browser::start(dir.path(), "desk", &BrowserOpts::desktop()).await.unwrap();
+    b.goto(&svc.url("/")).await.unwrap();
+    agree_and_choose(&b, &svc, &fixture("matplotlib_grace_hopper.jpg")).await;
+    b.click("#send").await.unwrap();
+    b.wait_state("ready", T).await.unwrap();
+    let first = job_id_of(&b.js("return location.pathname").await.unwrap());
+    b.click("#cancel").await.unwrap();
+    b.wait_state("canceled", T).await.unwrap();
+    assert_eq!(svc.job(&first).await.unwrap()["state"], "canceled");
+    assert!(!b.is_displayed("#cancel").await.unwrap());
+    b.screenshot(&shot("visitor-canceled-desktop")).await.unwrap();
+
+    // A very slow arm: cancel lands mid-drawing and stops the robot.
+    let agent = Agent::start(dir.path(), "arm-slow", 2.0, None).await.unwrap();
+    let (s, v) = svc.post_json("/v1/robots", Some(json!({ "address": agent.addr }))).await.unwrap();
+    assert_eq!(s, 201, "{v}");
+    svc.wait_robots_idle(1, T).await.unwrap();
+    b.click("#again").await.unwrap();
+    agree_and_choose(&b, &svc, &fixture("matplotlib_grace_hopper.jpg")).await;
+    b.click("#send").await.unwrap();
+    b.wait_state("drawing", T).await.unwrap();
+    let second = job_id_of(&b.js("return location.pathname").await.unwrap());
+    assert_ne!(first, second);
+    b.click("#cancel").await.unwrap();
+    b.wait_state("canceled", T).await.unwrap();
+    assert_eq!(svc.job(&second).await.unwrap()["state"], "canceled");
+    svc.wait_robots_idle(1, T).await.unwrap();
+    no_console_errors(&b).await;
+    b.close().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn robot_lost_mid_drawing_says_it_will_retry() {
+    let _lock = browser_lock().await;
+    let dir = tempfile::tempdir().unwrap();
+    let mut agent = Agent::start(dir.path(), "arm-doomed", 2.0, None).await.unwrap();
+    let opts = ServiceOpts { robots: vec![agent.robot_flag()], ..Default::default() };
+    let svc = Service::start(dir.path(), &dir.path().join("p.db"), &opts).await.unwrap();
+    svc.wait_robots_idle(1, T).await.unwrap();
+    let b = Browser::start(dir.path(), "phone", &BrowserOpts::phone()).await.unwrap();
+    b.goto(&svc.url("/")).await.unwrap();
+    agree_and_choose(&b, &svc, &fixture("matplotlib_grace_hopper.jpg")).await;
+    b.click("#send").await.unwrap();
+    b.wait_state("drawing", T).await.unwrap();
+    agent.proc.kill9().await;
+    b.wait_state("ready:retrying", T).await.unwrap();
+    b.wait_js(
+        "the reason from the job's events",
+        "document.getElementById('status').textContent.includes('lost contact')",
+        T,
+    )
+    .await
+    .unwrap();
+    let text = b.text("#status").await.unwrap();
+    assert!(text.contains("attempt 2 of 3"), "{text}");
+    b.screenshot(&shot("visitor-robot-lost-phone")).await.unwrap();
+    no_console_errors(&b).await;
+    b.close().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn camera_view_counts_down_and_sends_the_frame() {
+    let _lock = browser_lock().await;
+    let dir = tempfile::tempdir().unwrap();
+    let svc = Service::start(dir.path(), &dir.path().join("p.db"), &ServiceOpts::default())
+        .await
+        .unwrap();
+    let cam = dir.path().join("visitor.y4m");
+    camera_y4m(FACE_JPG, &cam).unwrap();
+    let opts = BrowserOpts { fake_camera: Some(cam), ..BrowserOpts::desktop() };
+    let b = Browser::start(dir.path(), "kiosk", &opts).await.unwrap();
+    b.goto(&svc.url("/")).await.unwrap();
+    b.wait_js("the consent text", "document.getElementById('consent-text').children.length > 3", T)
+        .await
+        .unwrap();
+    b.click("#agree").await.unwrap();
+    assert!(b.is_displayed("#camera-btn").await.unwrap(), "laptops get the live camera");
+    b.click("#camera-btn").await.unwrap();
+    b.wait_js("the live camera", "document.getElementById('video').videoWidth > 0", T)
+        .await
+        .unwrap();
+    let mirrored =
+        b.js("return getComputedStyle(document.getElementById('video')).transform").await.unwrap();
+    assert!(mirrored.as_str().unwrap().starts_with("matrix(-1"), "preview is mirrored: {mirrored}");
+    b.screenshot(&shot("visitor-camera-desktop")).await.unwrap();
+    b.click("#shoot").await.unwrap();
+    b.wait_js("the countdown", "!document.getElementById('countdown').hidden", T).await.unwrap();
+    b.wait_js("the taken photo", "!document.getElementById('review').hidden", T).await.unwrap();
+    // Retake opens the camera again; the second frame is the one sent.
+    b.click("#retake").await.unwrap();
+    b.wait_js("the camera again", "document.getElementById('video').videoWidth > 0", T)
+        .await
+        .unwrap();
+    b.click("#shoot").await.unwrap();
+    b.wait_js("the taken photo", "!document.getElementById('review').hidden", T).await.unwrap();
+    assert_eq!(
+        b.js("return document.getElementById('video').srcObject").await.unwrap(),
+        Value::Null,
+        "the camera is released once the photo is taken"
+    );
+    b.click("#send").await.unwrap();
+    // The face in the camera frame was found: the job exists and is planned.
+    b.wait_state("ready", T).await.unwrap();
+    let id = job_id_of(&b.js("return location.pathname").await.unwrap());
+    let events = svc.events(&id).await.unwrap();
+    assert_eq!(events[0]["kind"], "created", "{events:?}");
+    no_console_errors(&b).await;
+    b.close().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn gemini_failure_is_explained_and_consent_names_google() {
+    let _lock = browser_lock().await;
+    let dir = tempfile::tempdir().unwrap();
+    let mock = gemini_mock::spawn(gemini_mock::MockConfig {
+        default_scenario: gemini_mock::Scenario::BadKey,
+        ..Default::default()
+    })
+    .await
+    .unwrap();
+    let opts = ServiceOpts {
+        envs: vec![
+            ("GEMINI_API_KEY".into(), "wrong-key".into()),
+            ("GOOGLE_GEMINI_BASE_URL".into(), mock.base_url()),
+        ],
+        args: vec!["--photo-retention-secs".into(), "3600".into()],
+        ..Default::default()
+    };
+    let svc = Service::start(dir.path(), &dir.path().join("p.db"), &opts).await.unwrap();
+    let b = Browser::start(dir.path(), "desk", &BrowserOpts::desktop()).await.unwrap();
+    b.goto(&svc.url("/")).await.unwrap();
+    agree_and_choose(&b, &svc, &fixture("matplotlib_grace_hopper.jpg")).await;
+    let consent = b.text("#consent-text").await.unwrap();
+    assert!(consent.contains("Google's Gemini"), "{consent}");
+    assert!(consent.contains("kept for 1 hour after"), "{consent}");
+    b.click("#send").await.unwrap();
+    b.wait_state("ready", T).await.unwrap();
+    b.wait_js("the sketch", "document.getElementById('sketch').naturalWidth > 0", T).await.unwrap();
+    let caption = b.text("#sketch-cap").await.unwrap();
+    assert!(caption.contains("Gemini") && caption.contains("built-in"), "{caption}");
+    no_console_errors(&b).await;
+    b.close().await.unwrap();
+}
