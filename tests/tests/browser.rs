@@ -390,16 +390,17 @@ async fn refusals_each_show_their_own_message_on_a_phone() {
     agree_and_choose(&b, &svc, &blank).await;
     b.click("#send").await.unwrap();
     b.wait_state("error:no_face", T).await.unwrap();
-    let text = b.text("#status").await.unwrap();
-    assert!(text.contains("could not find a face"), "{text}");
+    let text = b.text("#upload-error").await.unwrap();
+    assert!(text.contains("No face found"), "{text}");
     assert!(text.contains("good light"), "the server's advice is shown: {text}");
     assert!(b.is_displayed("#retake").await.unwrap(), "another photo is one tap away");
+    assert!(!b.is_displayed("#send").await.unwrap(), "the same photo would fail again");
     b.screenshot(&shot("visitor-no-face-phone")).await.unwrap();
 
     b.choose_file("#photo", &fixture("dlib_voc_2008_004176.jpg")).await.unwrap();
     b.click("#send").await.unwrap();
     b.wait_state("error:face_too_small", T).await.unwrap();
-    let text = b.text("#status").await.unwrap();
+    let text = b.text("#upload-error").await.unwrap();
     assert!(text.contains("too small") && text.contains("closer"), "{text}");
 
     b.choose_file("#photo", &fixture("matplotlib_grace_hopper.jpg")).await.unwrap();
@@ -410,8 +411,9 @@ async fn refusals_each_show_their_own_message_on_a_phone() {
     agree_and_choose(&b, &svc, &fixture("matplotlib_grace_hopper.jpg")).await;
     b.click("#send").await.unwrap();
     b.wait_state("error:no_capacity", T).await.unwrap();
-    let text = b.text("#status").await.unwrap();
+    let text = b.text("#upload-error").await.unwrap();
     assert!(text.contains("queue is full"), "{text}");
+    assert!(b.is_displayed("#send").await.unwrap(), "a full queue is worth another try");
     b.screenshot(&shot("visitor-queue-full-phone")).await.unwrap();
 
     // The fifth upload within the minute: the page counts down, and cancel stops it.

@@ -155,22 +155,22 @@ impl Store {
             ("draw", vec![]),
         ];
         for (state, created, updated, robot, face, sketch, strokes, planning, ik, started) in rows {
+            // Every stage a job went through counts; the drawing and the whole portrait
+            // only when it was finished.
+            let done = state == "done";
             match state.as_str() {
                 "done" => s.done += 1,
-                "failed" => {
-                    s.failed += 1;
-                    continue;
-                }
-                _ => {
-                    s.canceled += 1;
-                    continue;
-                }
+                "failed" => s.failed += 1,
+                _ => s.canceled += 1,
             }
-            total.push((updated - created) as f64 / 1000.0);
-            if let Some(r) = robot {
-                *s.done_by_robot.entry(r).or_default() += 1;
+            let mut draw = None;
+            if done {
+                total.push((updated - created) as f64 / 1000.0);
+                if let Some(r) = robot {
+                    *s.done_by_robot.entry(r).or_default() += 1;
+                }
+                draw = started.map(|t| (updated - t) as f64);
             }
-            let draw = started.map(|t| (updated - t) as f64);
             for (slot, v) in stages.iter_mut().zip([face, sketch, strokes, planning, ik, draw]) {
                 if let Some(v) = v {
                     slot.1.push(v);

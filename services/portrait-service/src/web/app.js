@@ -21,7 +21,7 @@
   let planLines = null;
   let planSvgText = null;
   let retryChecked = -1;
-  let retryNote = "";
+  let retryWhy = "";
 
   // ---------------------------------------------------------------- helpers
   const keyInput = $("key");
@@ -154,6 +154,11 @@
 
   function review(blob) {
     photo = blob;
+    $("upload-error").hidden = true;
+    $("send").hidden = false;
+    $("send").querySelector("span").textContent = "Send";
+    $("retake").classList.remove("primary");
+    $("retake").querySelector("span").textContent = photoFromCamera ? "Retake" : "Another photo";
     $("preview").src = objectUrl("preview", blob);
     $("review").hidden = false;
     $("pickers").hidden = true;
@@ -275,7 +280,7 @@
         if (uploadAbort.signal.aborted) return;
         netFailures += 1;
         if (netFailures >= 4) {
-          uploadFailed("network", "We could not reach the service.", "Check the Wi-Fi and try again.");
+          uploadFailed("network", "We could not reach the service.", "Check the Wi-Fi and try again.", true);
           return;
         }
         await sleep(1500 * netFailures);
@@ -296,7 +301,8 @@
         if (!(await countdown(wait, "Lots of photos from here right now.", (s) => "We will send yours again in " + s + "."))) return;
         continue;
       }
-      uploadFailed(err.code, ...uploadWords(resp.status, err));
+      const [title, detail, resend] = uploadWords(resp.status, err);
+      uploadFailed(err.code, title, detail, resend);
       return;
     }
   }
@@ -312,41 +318,54 @@
     return !token.signal.aborted;
   }
 
+  // [title, detail, whether sending the same photo again can work]
   function uploadWords(status, err) {
     switch (err.code) {
       case "no_face":
-        return ["We could not find a face in this photo.", err.message];
+        return ["No face found.", err.message, false];
       case "face_too_small":
-        return ["Your face is too small in this photo.", err.message];
+        return ["Move a little closer.", err.message, false];
       case "no_capacity":
-        return ["The queue is full right now.", "Lots of portraits are waiting. Please try again in a few minutes."];
+        return ["The queue is full right now.", "Lots of portraits are waiting. Please try again in a few minutes.", true];
       case "shutting_down":
-        return ["The service is restarting.", "Please try again in a moment."];
+        return ["The service is restarting.", "Please try again in a moment.", true];
       case "unauthorized":
         document.querySelector("footer details").open = true;
-        return ["This service needs an API key.", "Ask the organisers for one and enter it under Settings below."];
+        return ["This service needs an API key.", "Ask the organisers for one and enter it under Settings below.", true];
       case "image_too_large":
       case "not_an_image":
       case "unsupported_image":
       case "corrupt_image":
-        return ["We cannot use this file.", err.message];
+        return ["We cannot use this file.", err.message, false];
       default:
-        return [status >= 500 ? "Something went wrong on our side." : "The photo was not accepted.", err.message];
+        return [status >= 500 ? "Something went wrong on our side." : "The photo was not accepted.", err.message, status >= 500];
     }
   }
 
-  function uploadFailed(code, text, detail) {
+  // The refusal is shown on the photo it is about, with the way forward as the main button.
+  function uploadFailed(code, text, detail, resend) {
     markState("error:" + code);
-    setStatus("error", text, detail);
-    $("cancel").hidden = true;
-    $("again").hidden = true;
-    // Back to the photo, so trying another one is one tap away.
+    $("job").hidden = true;
+    $("consent").hidden = true;
     $("capture").hidden = false;
-    $("consent").hidden = false;
     $("review").hidden = false;
     $("pickers").hidden = true;
+    const box = $("upload-error");
+    box.replaceChildren(document.createTextNode(text));
+    if (detail) {
+      const d = document.createElement("span");
+      d.className = "detail";
+      d.textContent = detail;
+      box.appendChild(d);
+    }
+    box.className = "status " + (resend ? "warn" : "error");
+    box.hidden = false;
+    $("send").hidden = !resend;
     $("send").querySelector("span").textContent = "Send again";
-    $("retake").querySelector("span").textContent = "Another photo";
+    $("retake").classList.toggle("primary", !resend);
+    $("retake").querySelector("span").textContent = photoFromCamera ? "Retake" : "Another photo";
+    box.scrollIntoView({ block: "nearest" });
+    (resend ? $("send") : $("retake")).focus();
   }
 
   // ---------------------------------------------------------------- the job
@@ -371,7 +390,7 @@
         if (gen !== pollGen) return;
         if (resp.ok) {
           render(await resp.json());
-          setNote(retryNote);
+          setNote("");
         } else if (resp.status === 404) {
           markState("error:not_found");
           setStatus("error", "There is no portrait at this link.", "It may have been cleared by the organisers.");
@@ -435,7 +454,6 @@
     $("cancel").hidden = FINAL.includes(j.state);
     $("again").hidden = !FINAL.includes(j.state);
 
-    retryNote = "";
     if (j.state === "ready" && j.attempts > 0) checkRetry(j);
     if (j.sketch_backend === "local" && j.fallback_reason) {
       $("sketch-cap").textContent = "The sketch. The online artist (Gemini) was not available, so the built-in one drew it.";
@@ -456,11 +474,14 @@
   async function checkRetry(j) {
     const max = (config && config.max_draw_attempts) || null;
     const attemptText = "It will start again on a fresh sheet" + (max ? " (attempt " + (j.attempts + 1) + " of " + max + ")." : ".");
-    retryNote = "The robot stopped before finishing. " + attemptText;
     markState("ready:retrying");
-    setStatus("warn", "The robot stopped before finishing.", attemptText);
-    if (retryChecked === j.attempts) return;
+    if (retryChecked === j.attempts) {
+      setStatus("warn", retryWhy || "The robot stopped before finishing.", attemptText);
+      return;
+    }
     retryChecked = j.attempts;
+    retryWhy = "";
+    setStatus("warn", "The robot stopped before finishing.", attemptText);
     try {
       const resp = await fetch("/v1/jobs/" + encodeURIComponent(j.id) + "/events", { headers: headers() });
       if (!resp.ok) return;
@@ -468,7 +489,7 @@
       const last = ev.filter((e) => e.kind === "requeued").pop();
       if (!last || !last.detail) return;
       const code = last.detail.split(":")[0];
-      const why = {
+      retryWhy = {
         robot_lost: "We lost contact with the robot.",
         robot_stalled: "The robot stopped answering.",
         robot_auth: "The robot refused our connection.",
@@ -477,8 +498,7 @@
         plan_out_of_reach: "The drawing did not fit that robot's paper.",
         robot_busy: "The robot was busy.",
       }[code] || "The robot stopped before finishing.";
-      retryNote = why + " " + attemptText;
-      if (job.state === "ready") setStatus("warn", why, attemptText);
+      if (job.state === "ready") setStatus("warn", retryWhy, attemptText);
     } catch (_) { /* the generic words stay */ }
   }
 
@@ -585,7 +605,7 @@
     planLines = null;
     planSvgText = null;
     retryChecked = -1;
-    retryNote = "";
+    retryWhy = "";
     for (const k of Object.keys(urls)) if (k !== "preview") { URL.revokeObjectURL(urls[k]); delete urls[k]; }
     ["sketch-fig", "drawing-fig", "downloads", "live", "bar", "note", "again", "link-row"].forEach((id) => { $(id).hidden = true; });
     $("live-svg").replaceChildren();
