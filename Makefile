@@ -4,7 +4,7 @@ CARGO ?= cargo
 LISTEN ?= 127.0.0.1:8080
 AGENT_LISTEN ?= 127.0.0.1:50051
 
-.PHONY: deps browser-deps build run test screenshots bench bench-http fmt lint clean
+.PHONY: deps browser-deps build run test screenshots verify-systemd bench bench-http fmt lint clean
 
 deps:
 	@./deploy/install-deps.sh
@@ -22,6 +22,12 @@ run: deps
 test: deps browser-deps
 	$(CARGO) build --workspace --bins
 	$(CARGO) test --workspace --no-fail-fast
+	@./deploy/verify-systemd.sh
+
+# The systemd units: `systemd-analyze verify` and a ceiling on `systemd-analyze security`.
+verify-systemd:
+	$(CARGO) build --workspace --bins
+	@./deploy/verify-systemd.sh
 
 # Re-runs the page tests and keeps their screenshots in docs/screenshots (shown in the README).
 screenshots: deps browser-deps
