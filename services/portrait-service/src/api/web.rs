@@ -8,7 +8,7 @@ use axum::http::header;
 use axum::response::{IntoResponse, Response};
 use serde_json::json;
 
-use crate::app::AppState;
+use super::ApiState;
 
 /// What the pages may load: only this origin, plus the `data:`/`blob:` images and camera
 /// stream the visitor's own photo and downloads become.
@@ -70,10 +70,10 @@ pub async fn favicon() -> Response {
 }
 
 /// `GET /v1/config`: what the consent text needs (public: it is shown before any key).
-pub async fn config(State(state): State<AppState>) -> axum::Json<serde_json::Value> {
+pub async fn config(State(state): State<ApiState>) -> axum::Json<serde_json::Value> {
     let cfg = &state.config;
     axum::Json(json!({
-        "sketch_backend": if state.stages.gemini.is_some() { "gemini" } else { "local" },
+        "sketch_backend": if state.gemini.is_some() { "gemini" } else { "local" },
         "photo_retention_s": cfg.photo_retention.as_secs(),
         // Sketches, plans and drawings are not purged by the service.
         "artifact_retention_s": null,

@@ -3,7 +3,8 @@
 
 use std::collections::BTreeMap;
 
-use super::{JobRow, JobState, Store, StoreError, kind, now_ms};
+use super::{ArtifactKind, JobRow, JobState, Store, StoreError};
+use crate::model::now_ms;
 
 /// Outcome of [`Store::retry`].
 #[derive(Debug)]
@@ -78,12 +79,12 @@ impl Store {
             .bind(id)
             .fetch_all(&mut *tx)
             .await?;
-        let has = |k: &str| kinds.iter().any(|(x,)| x == k);
-        let to = if has(kind::PLAN_JSON) {
+        let has = |k: ArtifactKind| kinds.iter().any(|(x,)| x == k.as_str());
+        let to = if has(ArtifactKind::PlanJson) {
             JobState::Ready
-        } else if has(kind::SKETCH) {
+        } else if has(ArtifactKind::Sketch) {
             JobState::Planning
-        } else if has(kind::FACE) {
+        } else if has(ArtifactKind::Face) {
             JobState::Queued
         } else {
             tx.rollback().await?;
@@ -104,7 +105,7 @@ impl Store {
         // A half-finished sheet from the failed attempt is not this job's drawing any more.
         sqlx::query("DELETE FROM artifacts WHERE job_id = ? AND kind = ?")
             .bind(id)
-            .bind(kind::DRAWING)
+            .bind(ArtifactKind::Drawing.as_str())
             .execute(&mut *tx)
             .await?;
         sqlx::query(

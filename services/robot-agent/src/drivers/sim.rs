@@ -16,15 +16,15 @@ use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use super::{ArmLimits, Driver, DriverError, DriverFault, DriverKind, Feedback};
-use crate::motion::{JOINTS, Joints};
+use super::{Driver, DriverError, DriverFault, DriverKind, Feedback};
+use crate::model::{JOINTS, JointLimits, Joints};
 
 /// How the simulated arm behaves, including the failures tests inject.
 #[derive(Debug, Clone)]
 pub struct SimConfig {
     /// Simulated seconds per wall-clock second (1 = real time).
     pub speed: f64,
-    pub limits: ArmLimits,
+    pub limits: JointLimits,
     /// Relative slack on the velocity check (the planner samples exactly at the limit).
     pub velocity_tolerance: f64,
     /// Relative slack on the acceleration check.
@@ -47,7 +47,7 @@ impl Default for SimConfig {
     fn default() -> Self {
         SimConfig {
             speed: 1.0,
-            limits: ArmLimits::wide(),
+            limits: JointLimits::wide(),
             velocity_tolerance: 0.02,
             acceleration_tolerance: 0.10,
             lag_s: 0.003,
@@ -96,7 +96,7 @@ struct Link {
 }
 
 impl Link {
-    fn start(cfg: &SimConfig, cycle_s: f64, q0: Joints) -> Link {
+    fn start(cfg: &SimConfig, cycle_s: f64, q0: Joints) -> Result<Link, DriverError> {
         let shared = Arc::new(Shared {
             state: Mutex::new(LinkState {
                 setpoints: VecDeque::with_capacity(cfg.lookahead),
@@ -115,9 +115,11 @@ impl Link {
             std::thread::Builder::new()
                 .name("sim-controller".into())
                 .spawn(move || controller(&shared, &cfg, cycle_s, q0))
-                .expect("spawning the sim controller thread")
+                .map_err(|e| {
+                    DriverError::Disconnected(format!("cannot start the sim controller: {e}"))
+                })?
         };
-        Link { shared, cycle_s, thread: Some(thread) }
+        Ok(Link { shared, cycle_s, thread: Some(thread) })
     }
 
     fn healthy(&self) -> bool {
@@ -299,7 +301,7 @@ impl Driver for SimDriver {
                 // A hung or faulted controller is "power-cycled": the arm stays where it was.
                 self.parked = old.shared.lock().actual;
             }
-            self.link = Some(Link::start(&self.cfg, cycle_s, self.parked));
+            self.link = Some(Link::start(&self.cfg, cycle_s, self.parked)?);
         }
         Ok(self.link()?.shared.lock().actual)
     }
@@ -469,7 +471,7 @@ mod tests {
 
     #[test]
     fn position_limits_are_enforced() {
-        let mut limits = ArmLimits::wide();
+        let mut limits = JointLimits::wide();
         limits.position_max[0] = 0.2;
         let mut d =
             SimDriver::new(fast(SimConfig { limits, ..SimConfig::default() }), [0.0; JOINTS]);

@@ -1,0 +1,56 @@
+//! The agent as a network service: `painter.v1.RobotAgent` over gRPC, with health, reflection
+//! and bearer auth.
+//!
+//! One agent drives one arm, so at most one drawing exists at a time:
+//! - `config`: what a served agent is configured with;
+//! - `arm`: ownership of the driver (a claim holds it, dropping the claim gives it back);
+//! - `agent`: jobs, faults and finished drawings around the arm, and the executor thread;
+//! - `validation`: structural checks of a Draw request;
+//! - `status`: every refusal and its `Status` code, in one place;
+//! - `service`: the tonic service;
+//! - `bootstrap`: building the agent from its configuration and serving it.
+
+mod agent;
+mod arm;
+mod bootstrap;
+mod config;
+mod service;
+mod status;
+mod validation;
+
+pub use bootstrap::{App, RunningAgent, serve, spawn};
+pub use config::{ServeConfig, SimOptions};
+pub use service::AgentService;
+
+use crate::drivers::{DriverError, DriverKind};
+use crate::motion::MotionError;
+
+/// Why an agent cannot be built from its configuration.
+#[derive(Debug, thiserror::Error)]
+pub enum BuildError {
+    #[error("setting up the motion planner")]
+    Motion(#[source] MotionError),
+    #[error("the simulated arm's speed must be a positive number, got {0}")]
+    SimSpeed(f64),
+    #[error("starting the {kind} driver")]
+    Driver {
+        kind: DriverKind,
+        #[source]
+        source: DriverError,
+    },
+}
+
+/// Why serving stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    #[error(transparent)]
+    Build(#[from] BuildError),
+    #[error("binding the listener")]
+    Bind(#[source] std::io::Error),
+    #[error("building the reflection service")]
+    Reflection(#[from] tonic_reflection::server::Error),
+    #[error("gRPC server")]
+    Transport(#[from] tonic::transport::Error),
+    #[error("agent task panicked")]
+    Task(#[from] tokio::task::JoinError),
+}
