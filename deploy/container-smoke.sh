@@ -1,9 +1,14 @@
 #!/usr/bin/env bash
 # Exercises the container deployment on this machine with Debian's podman, without pulling any
 # image: a Debian 12 base is built with debootstrap from Debian packages and imported
-# (`podman import`), the binaries are copied in (deploy/Containerfile.local), and then a
-# pod like docker-compose.yml's runs: two simulated agents and the service, sharing the pod's
-# network. A photo is uploaded and followed until the robot's drawing comes back.
+# (`podman import`), the binaries are copied in (deploy/Containerfile.local, built with
+# `--isolation chroot`), then two simulated agents and the service run from that image and a
+# photo is uploaded and followed until the robot's drawing comes back.
+#
+# Where the OCI runtime cannot start containers (a sandbox without CAP_SYS_RESOURCE refuses
+# the rlimits crun and runc set; crun refuses hybrid cgroups), the same image is mounted
+# (`podman image mount`) and its binaries run chrooted into it, so the image's files,
+# libraries and user are still what is tested; the script says which way it ran.
 #
 #   deploy/container-smoke.sh            # uses ${CARGO_TARGET_DIR:-target}/release binaries
 #   BIN_DIR=target/debug deploy/container-smoke.sh
@@ -15,7 +20,9 @@ IMAGE=localhost/geminipainter:local
 ROOTFS=${ROOTFS:-/var/tmp/painter-rootfs}
 BIN_DIR=${BIN_DIR:-${CARGO_TARGET_DIR:-target}/release}
 PORT=${PORT:-18080}
-POD=painter-smoke-$$
+AGENT1=${AGENT1:-18051}
+AGENT2=${AGENT2:-18052}
+TAG=painter-smoke-$$
 MIRROR=${MIRROR:-http://deb.debian.org/debian}
 RUNTIME_PKGS=ca-certificates,libopencv-core406,libopencv-imgproc406,libopencv-imgcodecs406,libopencv-objdetect406,opencv-data
 
@@ -23,6 +30,7 @@ need() { command -v "$1" >/dev/null || { echo "container-smoke: $1 missing (apt-
 need podman podman
 need debootstrap debootstrap
 need curl curl
+CHROOT=$(command -v chroot)
 for b in portrait-service robot-agent; do
   [[ -x "$BIN_DIR/$b" ]] || { echo "container-smoke: $BIN_DIR/$b missing (cargo build --release --bins)" >&2; exit 1; }
 done
@@ -39,30 +47,68 @@ if ! podman image exists "$BASE_IMAGE"; then
 fi
 
 ctx=$(mktemp -d)
+pids=()
+mnt=""
 cleanup() {
-  podman pod rm -f "$POD" >/dev/null 2>&1 || true
+  for c in agent-1 agent-2 service; do podman rm -f "$TAG-$c" >/dev/null 2>&1 || true; done
+  for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; done
+  wait 2>/dev/null || true
+  if [[ -n "$mnt" ]]; then
+    umount "$mnt/var/lib/painter" 2>/dev/null || true
+    umount "$mnt/proc" 2>/dev/null || true
+    podman image unmount "$IMAGE" >/dev/null 2>&1 || true
+  fi
   rm -rf "$ctx"
 }
 trap cleanup EXIT
 cp "$BIN_DIR/portrait-service" "$BIN_DIR/robot-agent" "$ctx/"
-podman build -q -f deploy/Containerfile.local -t "$IMAGE" "$ctx" >/dev/null
+podman build --isolation=chroot -q -f deploy/Containerfile.local -t "$IMAGE" "$ctx" >/dev/null
 echo "container-smoke: built $IMAGE"
 
-# The pod stands in for compose's network: its containers reach each other on localhost.
-podman pod create --name "$POD" -p "127.0.0.1:$PORT:8080" >/dev/null
-podman run -d --pod "$POD" --name "$POD-agent-1" "$IMAGE" \
-  robot-agent serve --listen 127.0.0.1:50051 --driver sim --robot-id sim-1 --sim-speed 50 >/dev/null
-podman run -d --pod "$POD" --name "$POD-agent-2" "$IMAGE" \
-  robot-agent serve --listen 127.0.0.1:50052 --driver sim --robot-id sim-2 --sim-speed 50 >/dev/null
-podman run -d --pod "$POD" --name "$POD-service" -e GEMINI_API_KEY= "$IMAGE" \
-  portrait-service serve --listen 0.0.0.0:8080 --database sqlite:///var/lib/painter/painter.db \
-  --robot http://127.0.0.1:50051 --robot http://127.0.0.1:50052 >/dev/null
+# Can this machine start a container at all?
+mode=podman
+if ! why=$(podman run --rm --network host "$IMAGE" /bin/true 2>&1); then
+  mode=chroot
+  echo "container-smoke: podman cannot start containers here: ${why##*Error: }" >&2
+  echo "container-smoke: running the image's binaries chrooted into the mounted image instead" >&2
+  mnt=$(podman image mount "$IMAGE")
+  mount -t proc proc "$mnt/proc"
+  # The image mount is read-only; the state directory gets a scratch tmpfs owned by the
+  # image's own `painter` user, as a volume would be.
+  uid=$(awk -F: '$1 == "painter" { print $3 }' "$mnt/etc/passwd")
+  gid=$(awk -F: '$1 == "painter" { print $4 }' "$mnt/etc/passwd")
+  mount -t tmpfs -o "uid=$uid,gid=$gid,mode=0700" tmpfs "$mnt/var/lib/painter"
+fi
+
+# launch NAME ARGS...: one process from the image, on the host network like compose's ports.
+launch() {
+  local name=$1; shift
+  if [[ $mode == podman ]]; then
+    podman run -d --name "$TAG-$name" --network host -e GEMINI_API_KEY= "$IMAGE" "$@" >/dev/null
+  else
+    env -i PATH=/usr/local/bin:/usr/bin:/bin GEMINI_API_KEY= RUST_LOG=info \
+      "$CHROOT" --userspec=painter:painter "$mnt" /bin/sh -c 'cd /var/lib/painter && exec "$@"' sh "$@" \
+      >"$ctx/$name.out" 2>"$ctx/$name.log" &
+    pids+=($!)
+  fi
+}
+logs() {
+  if [[ $mode == podman ]]; then podman logs "$TAG-service" 2>&1 | tail -20; else tail -20 "$ctx/service.log"; fi
+}
+
+launch agent-1 robot-agent serve --listen "127.0.0.1:$AGENT1" --driver sim --robot-id sim-1 --sim-speed 50
+launch agent-2 robot-agent serve --listen "127.0.0.1:$AGENT2" --driver sim --robot-id sim-2 --sim-speed 50
+launch service portrait-service serve --listen "127.0.0.1:$PORT" \
+  --database sqlite:///var/lib/painter/smoke.db \
+  --robot "http://127.0.0.1:$AGENT1" --robot "http://127.0.0.1:$AGENT2"
 
 base="http://127.0.0.1:$PORT"
-fail() { echo "container-smoke: $*" >&2; podman logs "$POD-service" 2>&1 | tail -20 >&2; exit 1; }
+fail() { echo "container-smoke: $*" >&2; logs >&2; exit 1; }
+h=""
 for _ in $(seq 1 120); do
   h=$(curl -fsS "$base/healthz" 2>/dev/null || true)
   [[ "$h" == *'"healthy":2'* ]] && break
+  for p in "${pids[@]}"; do kill -0 "$p" 2>/dev/null || fail "a process from the image exited"; done
   sleep 0.5
 done
 [[ "$h" == *'"healthy":2'* ]] || fail "service not healthy with two robots: $h"
@@ -84,4 +130,4 @@ magic=$(curl -fsS "$base/v1/jobs/$id/drawing.png" | head -c 4 | od -An -tx1 | tr
 page=$(curl -fsS "$base/")
 [[ "$page" == *"/app.js"* ]] || fail "the web page is not served"
 robot=$(sed -n 's/.*"robot_id":"\([^"]*\)".*/\1/p' <<<"$j")
-echo "container-smoke: job $id done on $robot, drawing.png served; pod $POD ok"
+echo "container-smoke: ok ($mode): job $id done on $robot, drawing.png and the web page served from $IMAGE"

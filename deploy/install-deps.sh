@@ -14,6 +14,8 @@ PACKAGES=(
 )
 # Load tools for `make bench-http`; not needed to build or test.
 if [[ "${WITH_BENCH_TOOLS:-0}" == 1 ]]; then PACKAGES+=(wrk hyperfine); fi
+# Container tools for `make container-smoke`.
+if [[ "${WITH_CONTAINER_TOOLS:-0}" == 1 ]]; then PACKAGES+=(podman debootstrap curl); fi
 
 missing=()
 for p in "${PACKAGES[@]}"; do

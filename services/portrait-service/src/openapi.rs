@@ -188,6 +188,50 @@ pub fn document() -> Value {
                     }
                 }
             },
+            "/v1/robots/{id}/reset": {
+                "post": {
+                    "summary": "Acknowledge a robot's fault and re-engage its arm (the agent's Reset)", "tags": ["robots"], "parameters": [id_param()],
+                    "responses": {
+                        "200": { "description": "Reset; the robot as checked right after", "content": { "application/json": { "schema": {
+                            "type": "object", "properties": { "robot": { "$ref": "#/components/schemas/Robot" },
+                                "previous_fault": { "type": "string", "nullable": true } } } } } },
+                        "401": err("Missing or invalid key"), "403": err("Not the admin key"), "404": err("No such robot"),
+                        "409": err("The robot is drawing (code robot_busy)"),
+                        "502": err("The arm still cannot be engaged (robot_still_faulted) or the agent did not answer (robot_unreachable)")
+                    }
+                }
+            },
+            "/v1/queue": {
+                "get": {
+                    "summary": "Every job not yet final, oldest first, with its place in line (admin)", "tags": ["robots"],
+                    "responses": {
+                        "200": { "description": "The queue", "content": { "application/json": { "schema": {
+                            "type": "object", "properties": { "jobs": { "type": "array", "items": { "$ref": "#/components/schemas/Job" } } } } } } },
+                        "401": err("Missing or invalid key"), "403": err("Not the admin key")
+                    }
+                }
+            },
+            "/v1/stats": {
+                "get": {
+                    "summary": "Portraits done, median time to portrait and per stage, drawings per robot, since a moment (admin)", "tags": ["robots"],
+                    "parameters": [{ "name": "since", "in": "query", "description": "RFC 3339; default midnight UTC today", "schema": { "type": "string", "format": "date-time" } }],
+                    "responses": {
+                        "200": { "description": "The numbers", "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Stats" } } } },
+                        "400": err("since is not RFC 3339"),
+                        "401": err("Missing or invalid key"), "403": err("Not the admin key")
+                    }
+                }
+            },
+            "/v1/jobs/{id}/retry": {
+                "post": {
+                    "summary": "Send a failed or canceled job round again, from its plan, sketch or face crop (admin)", "tags": ["jobs"], "parameters": [id_param()],
+                    "responses": {
+                        "200": job_ok("Back in the queue"),
+                        "401": err("Missing or invalid key"), "403": err("Not the admin key"), "404": err("No such job"),
+                        "409": err("Not failed or canceled (job_not_final), or nothing left to start from (inputs_gone)")
+                    }
+                }
+            },
             "/healthz": { "get": { "summary": "Liveness and database check", "tags": ["service"], "security": [{}],
                 "responses": { "200": { "description": "Healthy", "content": { "application/json": { "schema": { "type": "object" } } } },
                                "503": { "description": "Database unavailable", "content": { "application/json": { "schema": { "type": "object" } } } } } } },
@@ -237,6 +281,19 @@ pub fn document() -> Value {
                         "links": { "type": "object", "required": ["self"], "properties": {
                             "self": { "type": "string" }, "cancel": { "type": "string" }, "sketch": { "type": "string" },
                             "plan": { "type": "string" }, "plan_json": { "type": "string" }, "drawing": { "type": "string" } } }
+                    }
+                },
+                "Stats": {
+                    "type": "object",
+                    "properties": {
+                        "since": { "type": "string", "format": "date-time" },
+                        "portraits_done": { "type": "integer" }, "failed": { "type": "integer" }, "canceled": { "type": "integer" },
+                        "waiting": { "type": "integer", "description": "Jobs queued … ready now" },
+                        "drawing": { "type": "integer", "description": "Jobs drawing now" },
+                        "median_time_to_portrait_s": { "type": "number", "nullable": true, "description": "Upload to finished drawing" },
+                        "stage_median_ms": { "type": "object", "additionalProperties": { "type": "number" },
+                            "description": "face, sketch, strokes, planning, ik, draw" },
+                        "drawings_by_robot": { "type": "object", "additionalProperties": { "type": "integer" } }
                     }
                 },
                 "PublicConfig": {

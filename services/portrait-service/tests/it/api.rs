@@ -450,3 +450,74 @@ async fn robots_are_validated_and_unknown_ones_404() {
     assert_eq!(s, StatusCode::NOT_FOUND);
     assert_error(&v, "not_found");
 }
+
+#[tokio::test]
+async fn operator_queue_retry_stats_and_reset() {
+    let t = setup(|c| c.admin_key = Some("root".into())).await;
+    let admin = |r: http::request::Builder| r.header(header::AUTHORIZATION, "Bearer root");
+    let post = |path: &str| admin(Request::post(path)).body(Body::empty()).unwrap();
+    let get = |path: &str| admin(Request::get(path)).body(Body::empty()).unwrap();
+    // The operator endpoints need the admin key.
+    for path in ["/v1/queue", "/v1/stats"] {
+        let (s, _, v) = t.get(path).await;
+        assert_eq!(s, StatusCode::UNAUTHORIZED, "{path}: {v}");
+    }
+
+    let (_, _, a) = t.upload(FACE.to_vec(), &[]).await;
+    let (_, _, b) = t.upload(FACE.to_vec(), &[]).await;
+    let (a, b) = (a["id"].as_str().unwrap().to_string(), b["id"].as_str().unwrap().to_string());
+    sketch_once(t.state.workers()).await.unwrap();
+    plan_once(t.state.workers()).await.unwrap();
+    let (s, _, q) = t.json(get("/v1/queue")).await;
+    assert_eq!(s, StatusCode::OK, "{q}");
+    let ids: Vec<&str> =
+        q["jobs"].as_array().unwrap().iter().map(|j| j["id"].as_str().unwrap()).collect();
+    assert_eq!(ids, [a.as_str(), b.as_str()], "oldest first: {q}");
+    assert_eq!(q["jobs"][0]["queue_position"], 1);
+    assert_eq!(q["jobs"][1]["queue_position"], 2);
+    assert_eq!(q["jobs"][0]["state"], "ready");
+
+    // Retry: only ended jobs; a canceled one goes back to `ready` (its plan is kept).
+    let (s, _, v) = t.json(post(&format!("/v1/jobs/{a}/retry"))).await;
+    assert_eq!(s, StatusCode::CONFLICT);
+    assert_error(&v, "job_not_final");
+    t.json(post(&format!("/v1/jobs/{a}/cancel"))).await;
+    let (s, _, v) = t.json(post(&format!("/v1/jobs/{a}/retry"))).await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    assert_eq!(v["state"], "ready");
+    assert!(v["error"].is_null(), "{v}");
+    assert_eq!(v["attempts"], 0);
+    let (_, _, ev) = t.get(&format!("/v1/jobs/{a}/events")).await;
+    let kinds: Vec<&str> =
+        ev["events"].as_array().unwrap().iter().map(|e| e["kind"].as_str().unwrap()).collect();
+    assert_eq!(kinds.last(), Some(&"retried"), "{kinds:?}");
+    // A job canceled before its sketch lost its photo (retention 0 deletes it only once
+    // sketched, so the face crop is still there): it restarts at the sketch.
+    let (_, _, c) = t.upload(FACE.to_vec(), &[]).await;
+    let c = c["id"].as_str().unwrap().to_string();
+    t.json(post(&format!("/v1/jobs/{c}/cancel"))).await;
+    let (s, _, v) = t.json(post(&format!("/v1/jobs/{c}/retry"))).await;
+    assert_eq!((s, v["state"].as_str()), (StatusCode::OK, Some("queued")), "{v}");
+    let (s, _, v) = t.json(post("/v1/jobs/nope/retry")).await;
+    assert_eq!(s, StatusCode::NOT_FOUND, "{v}");
+
+    // The day's numbers count the ended jobs; stage times come from every ended job that has
+    // them (b was canceled after its face was found, before its sketch).
+    t.json(post(&format!("/v1/jobs/{b}/cancel"))).await;
+    let (s, _, st) = t.json(get("/v1/stats")).await;
+    assert_eq!(s, StatusCode::OK, "{st}");
+    assert_eq!(st["canceled"], 1, "{st}");
+    assert_eq!(st["portraits_done"], 0);
+    assert!(st["median_time_to_portrait_s"].is_null());
+    assert!(st["stage_median_ms"]["face"].as_f64().unwrap() > 0.0, "{st}");
+    assert_eq!(st["waiting"], 2, "a (ready) and c (queued): {st}");
+    let (s, _, st) = t.json(get("/v1/stats?since=2999-01-01T00:00:00Z")).await;
+    assert_eq!((s, st["canceled"].as_i64()), (StatusCode::OK, Some(0)), "{st}");
+    let (s, _, v) = t.json(get("/v1/stats?since=yesterday")).await;
+    assert_eq!(s, StatusCode::BAD_REQUEST);
+    assert_error(&v, "bad_request");
+
+    let (s, _, v) = t.json(post("/v1/robots/nope/reset")).await;
+    assert_eq!(s, StatusCode::NOT_FOUND);
+    assert_error(&v, "not_found");
+}
