@@ -14,6 +14,12 @@ use serde_json::{Value, json};
 
 const T: Duration = Duration::from_secs(90);
 
+/// A simulated arm whose feedback watchdog tolerates a loaded test machine: a starved sim
+/// thread would otherwise fault the arm mid-drawing, which is not what these tests are about.
+async fn agent(dir: &Path, id: &str, sim_speed: f64) -> Agent {
+    Agent::start_with(dir, id, sim_speed, None, &["--watchdog-ms", "2000"]).await.unwrap()
+}
+
 fn shot(name: &str) -> std::path::PathBuf {
     screenshot_dir().join(format!("{name}.png"))
 }
@@ -91,8 +97,8 @@ async fn upload_follow_reload_reopen_elsewhere_and_download() {
     desk.screenshot(&shot("visitor-waiting-desktop")).await.unwrap();
 
     // A slow arm, so the drawing is watched in progress.
-    let agent = Agent::start(dir.path(), "arm-1", 20.0, None).await.unwrap();
-    let (s, v) = svc.post_json("/v1/robots", Some(json!({ "address": agent.addr }))).await.unwrap();
+    let arm = agent(dir.path(), "arm-1", 40.0).await;
+    let (s, v) = svc.post_json("/v1/robots", Some(json!({ "address": arm.addr }))).await.unwrap();
     assert_eq!(s, 201, "{v}");
     desk.wait_js(
         "inked strokes",
@@ -135,7 +141,7 @@ async fn upload_follow_reload_reopen_elsewhere_and_download() {
         phone.screenshot(&shot("visitor-drawing-phone")).await.unwrap();
     }
 
-    desk.wait_state("done", T).await.unwrap();
+    desk.wait_state("done", 2 * T).await.unwrap();
     let done = svc.job(&id).await.unwrap();
     assert_eq!(done["state"], "done");
     desk.wait_js("the drawing", "document.getElementById('drawing').naturalWidth > 0", T)
@@ -224,7 +230,7 @@ async fn operator_page_needs_the_key_then_resets_removes_retries_cancels_and_add
     )
     .await
     .unwrap();
-    let spare = Agent::start(dir.path(), "arm-spare", 200.0, None).await.unwrap();
+    let spare = agent(dir.path(), "arm-spare", 200.0).await;
     let opts = ServiceOpts {
         robots: vec![faulty.robot_flag()],
         args: ["--admin-key", "root", "--max-draw-attempts", "1"]
@@ -464,8 +470,8 @@ async fn cancel_while_waiting_and_while_drawing() {
     b.screenshot(&shot("visitor-canceled-desktop")).await.unwrap();
 
     // A very slow arm: cancel lands mid-drawing and stops the robot.
-    let agent = Agent::start(dir.path(), "arm-slow", 2.0, None).await.unwrap();
-    let (s, v) = svc.post_json("/v1/robots", Some(json!({ "address": agent.addr }))).await.unwrap();
+    let arm = agent(dir.path(), "arm-slow", 2.0).await;
+    let (s, v) = svc.post_json("/v1/robots", Some(json!({ "address": arm.addr }))).await.unwrap();
     assert_eq!(s, 201, "{v}");
     svc.wait_robots_idle(1, T).await.unwrap();
     b.click("#again").await.unwrap();
@@ -486,8 +492,8 @@ async fn cancel_while_waiting_and_while_drawing() {
 async fn robot_lost_mid_drawing_says_it_will_retry() {
     let _lock = browser_lock().await;
     let dir = tempfile::tempdir().unwrap();
-    let mut agent = Agent::start(dir.path(), "arm-doomed", 2.0, None).await.unwrap();
-    let opts = ServiceOpts { robots: vec![agent.robot_flag()], ..Default::default() };
+    let mut arm = agent(dir.path(), "arm-doomed", 2.0).await;
+    let opts = ServiceOpts { robots: vec![arm.robot_flag()], ..Default::default() };
     let svc = Service::start(dir.path(), &dir.path().join("p.db"), &opts).await.unwrap();
     svc.wait_robots_idle(1, T).await.unwrap();
     let b = Browser::start(dir.path(), "phone", &BrowserOpts::phone()).await.unwrap();
@@ -495,7 +501,7 @@ async fn robot_lost_mid_drawing_says_it_will_retry() {
     agree_and_choose(&b, &svc, &fixture("matplotlib_grace_hopper.jpg")).await;
     b.click("#send").await.unwrap();
     b.wait_state("drawing", T).await.unwrap();
-    agent.proc.kill9().await;
+    arm.proc.kill9().await;
     b.wait_state("ready:retrying", T).await.unwrap();
     b.wait_js(
         "the reason from the job's events",
