@@ -31,7 +31,7 @@ async fn no_console_errors(b: &Browser) {
 
 /// Consent, then a photo chosen from the file picker.
 async fn agree_and_choose(b: &Browser, svc: &Service, photo: &Path) {
-    if !b.js("return location.pathname").await.unwrap().as_str().is_some_and(|p| p == "/") {
+    if b.js("return location.pathname").await.unwrap().as_str().is_none_or(|p| p != "/") {
         b.goto(&svc.url("/")).await.unwrap();
     }
     b.wait_js(
