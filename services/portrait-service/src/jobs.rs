@@ -14,7 +14,7 @@ use crate::fleet::Fleet;
 use crate::metrics::Metrics;
 use crate::model::JobState;
 use crate::stages::{Rejection, Stages};
-use crate::store::{CancelOutcome, Inserted, NewJob, Store, StoreError};
+use crate::store::{CancelOutcome, Inserted, NewJob, RetryOutcome, Store, StoreError};
 
 /// Wake-ups between stages, so a job moves on at once instead of at the next poll.
 #[derive(Debug, Clone, Default)]
@@ -146,6 +146,21 @@ impl Jobs {
             tracing::info!(job_id = %id, was = %previous, "job canceled");
             if *previous == JobState::Drawing {
                 self.stop_drawing(id, robot_id.as_deref(), "canceled by the client").await;
+            }
+        }
+        Ok(outcome)
+    }
+
+    /// Sends a failed or canceled job round again (the operator's Retry) and wakes the
+    /// stage it restarts at.
+    pub async fn retry(&self, id: &str) -> Result<RetryOutcome, StoreError> {
+        let outcome = self.store.retry(id).await?;
+        if let RetryOutcome::Retried { from, job } = &outcome {
+            tracing::info!(job_id = %id, was = %from, now = %job.state(), "job retried");
+            match job.state() {
+                JobState::Queued => self.wake.sketch.notify_one(),
+                JobState::Planning => self.wake.plan.notify_one(),
+                _ => self.wake.dispatch.notify_one(),
             }
         }
         Ok(outcome)

@@ -188,6 +188,50 @@ pub fn document() -> Value {
                     }
                 }
             },
+            "/v1/robots/{id}/reset": {
+                "post": {
+                    "summary": "Acknowledge a robot's fault and re-engage its arm (the agent's Reset)", "tags": ["robots"], "parameters": [id_param()],
+                    "responses": {
+                        "200": { "description": "Reset; the robot as checked right after", "content": { "application/json": { "schema": {
+                            "type": "object", "properties": { "robot": { "$ref": "#/components/schemas/Robot" },
+                                "previous_fault": { "type": "string", "nullable": true } } } } } },
+                        "401": err("Missing or invalid key"), "403": err("Not the admin key"), "404": err("No such robot"),
+                        "409": err("The robot is drawing (code robot_busy)"),
+                        "502": err("The arm still cannot be engaged (robot_still_faulted) or the agent did not answer (robot_unreachable)")
+                    }
+                }
+            },
+            "/v1/queue": {
+                "get": {
+                    "summary": "Every job not yet final, oldest first, with its place in line (admin)", "tags": ["robots"],
+                    "responses": {
+                        "200": { "description": "The queue", "content": { "application/json": { "schema": {
+                            "type": "object", "properties": { "jobs": { "type": "array", "items": { "$ref": "#/components/schemas/Job" } } } } } } },
+                        "401": err("Missing or invalid key"), "403": err("Not the admin key")
+                    }
+                }
+            },
+            "/v1/stats": {
+                "get": {
+                    "summary": "Portraits done, median time to portrait and per stage, drawings per robot, since a moment (admin)", "tags": ["robots"],
+                    "parameters": [{ "name": "since", "in": "query", "description": "RFC 3339; default midnight UTC today", "schema": { "type": "string", "format": "date-time" } }],
+                    "responses": {
+                        "200": { "description": "The numbers", "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Stats" } } } },
+                        "400": err("since is not RFC 3339"),
+                        "401": err("Missing or invalid key"), "403": err("Not the admin key")
+                    }
+                }
+            },
+            "/v1/jobs/{id}/retry": {
+                "post": {
+                    "summary": "Send a failed or canceled job round again, from its plan, sketch or face crop (admin)", "tags": ["jobs"], "parameters": [id_param()],
+                    "responses": {
+                        "200": job_ok("Back in the queue"),
+                        "401": err("Missing or invalid key"), "403": err("Not the admin key"), "404": err("No such job"),
+                        "409": err("Not failed or canceled (job_not_final), or nothing left to start from (inputs_gone)")
+                    }
+                }
+            },
             "/healthz": { "get": { "summary": "Liveness and database check", "tags": ["service"], "security": [{}],
                 "responses": { "200": { "description": "Healthy", "content": { "application/json": { "schema": { "type": "object" } } } },
                                "503": { "description": "Database unavailable", "content": { "application/json": { "schema": { "type": "object" } } } } } } },
@@ -195,7 +239,14 @@ pub fn document() -> Value {
                 "responses": { "200": { "description": "Metrics", "content": { "application/openmetrics-text": { "schema": { "type": "string" } } } } } } },
             "/openapi.json": { "get": { "summary": "This document", "tags": ["service"], "security": [{}],
                 "responses": { "200": { "description": "OpenAPI 3 document", "content": { "application/json": { "schema": { "type": "object" } } } } } } },
+            "/v1/config": { "get": { "summary": "Public settings the web client shows before an upload (consent wording)", "tags": ["service"], "security": [{}],
+                "responses": { "200": { "description": "Settings", "content": { "application/json": { "schema": { "$ref": "#/components/schemas/PublicConfig" } } } } } } },
             "/": { "get": { "summary": "The web client", "tags": ["service"], "security": [{}],
+                "responses": { "200": { "description": "HTML page", "content": { "text/html": { "schema": { "type": "string" } } } } } } },
+            "/jobs/{id}": { "get": { "summary": "The web client following one job (a link a visitor can reopen)", "tags": ["service"], "security": [{}],
+                "parameters": [id_param()],
+                "responses": { "200": { "description": "HTML page", "content": { "text/html": { "schema": { "type": "string" } } } } } } },
+            "/operator": { "get": { "summary": "The operator page (it asks for the admin key and calls the admin endpoints)", "tags": ["service"], "security": [{}],
                 "responses": { "200": { "description": "HTML page", "content": { "text/html": { "schema": { "type": "string" } } } } } } }
         },
         "components": {
@@ -230,6 +281,31 @@ pub fn document() -> Value {
                         "links": { "type": "object", "required": ["self"], "properties": {
                             "self": { "type": "string" }, "cancel": { "type": "string" }, "sketch": { "type": "string" },
                             "plan": { "type": "string" }, "plan_json": { "type": "string" }, "drawing": { "type": "string" } } }
+                    }
+                },
+                "Stats": {
+                    "type": "object",
+                    "properties": {
+                        "since": { "type": "string", "format": "date-time" },
+                        "portraits_done": { "type": "integer" }, "failed": { "type": "integer" }, "canceled": { "type": "integer" },
+                        "waiting": { "type": "integer", "description": "Jobs queued … ready now" },
+                        "drawing": { "type": "integer", "description": "Jobs drawing now" },
+                        "median_time_to_portrait_s": { "type": "number", "nullable": true, "description": "Upload to finished drawing" },
+                        "stage_median_ms": { "type": "object", "additionalProperties": { "type": "number" },
+                            "description": "face, sketch, strokes, planning, ik, draw" },
+                        "drawings_by_robot": { "type": "object", "additionalProperties": { "type": "integer" } }
+                    }
+                },
+                "PublicConfig": {
+                    "type": "object",
+                    "required": ["sketch_backend", "photo_retention_s", "artifact_retention_s", "max_upload_bytes", "max_draw_attempts", "api_key_required"],
+                    "properties": {
+                        "sketch_backend": { "type": "string", "enum": ["gemini", "local"], "description": "gemini: face crops are sent to Google's Gemini API" },
+                        "photo_retention_s": { "type": "integer", "description": "Seconds the photo and face crop are kept once the sketch exists (0: deleted at once)" },
+                        "artifact_retention_s": { "type": "integer", "nullable": true, "description": "Seconds sketches, plans and drawings are kept; null: until an operator deletes them" },
+                        "max_upload_bytes": { "type": "integer" },
+                        "max_draw_attempts": { "type": "integer", "description": "Drawings started for one job before it fails" },
+                        "api_key_required": { "type": "boolean" }
                     }
                 },
                 "Event": { "type": "object", "properties": {

@@ -2,9 +2,11 @@
 
 mod auth;
 mod jobs;
+mod operator;
 mod ratelimit;
 mod robots;
 mod view;
+mod web;
 
 pub use ratelimit::RateLimiter;
 pub use view::{JobCache, job_view};
@@ -16,7 +18,7 @@ use axum::extract::rejection::{JsonRejection, PathRejection, QueryRejection};
 use axum::extract::{DefaultBodyLimit, FromRef, MatchedPath, Request, State};
 use axum::http::{HeaderValue, StatusCode};
 use axum::middleware::{self, Next};
-use axum::response::{Html, IntoResponse, Response};
+use axum::response::{IntoResponse, Response};
 use axum::routing::{delete, get, post};
 use axum::{Json, Router};
 use serde_json::json;
@@ -205,9 +207,21 @@ pub fn router(state: ApiState) -> Router {
     let fleet_routes = Router::new()
         .route("/v1/robots", get(robots::list).post(robots::add))
         .route("/v1/robots/{id}", delete(robots::remove).get(robots::get))
+        .route("/v1/robots/{id}/reset", post(operator::reset_robot))
+        .route("/v1/queue", get(operator::queue))
+        .route("/v1/stats", get(operator::stats))
+        .route("/v1/jobs/{id}/retry", post(operator::retry))
         .route_layer(middleware::from_fn_with_state(state.clone(), auth::admin_auth));
     let mut router = Router::new()
-        .route("/", get(index))
+        .route("/", get(web::index))
+        .route("/jobs/{id}", get(web::index))
+        .route("/operator", get(web::operator))
+        .route("/app.js", get(web::app_js))
+        .route("/operator.js", get(web::operator_js))
+        .route("/app.css", get(web::app_css))
+        .route("/favicon.svg", get(web::favicon))
+        .route("/favicon.ico", get(web::favicon))
+        .route("/v1/config", get(web::config))
         .route("/healthz", get(healthz))
         .route("/metrics", get(metrics))
         .route("/openapi.json", get(openapi))
@@ -263,10 +277,6 @@ async fn http_metrics(State(metrics): State<Arc<Metrics>>, req: Request, next: N
         .inc();
     m.http_seconds.get_or_create(&RouteLabel { route }).observe(start.elapsed().as_secs_f64());
     resp
-}
-
-async fn index() -> Html<&'static str> {
-    Html(include_str!("../web/index.html"))
 }
 
 async fn healthz(State(state): State<ApiState>) -> Response {

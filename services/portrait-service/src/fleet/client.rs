@@ -7,7 +7,7 @@ use futures::stream::BoxStream;
 use painter_proto::v1::robot_agent_client::RobotAgentClient;
 use painter_proto::v1::{
     AbortRequest, DrawEvent, DrawRequest, GetDrawingRequest, GetDrawingResponse, InfoRequest,
-    InfoResponse,
+    InfoResponse, ResetRequest, ResetResponse,
 };
 use tonic::metadata::{AsciiMetadataValue, MetadataValue};
 use tonic::service::Interceptor;
@@ -63,6 +63,10 @@ pub trait Agent: Send + Sync + std::fmt::Debug {
     /// Stops the drawing of `job_id`; true when one was running.
     async fn abort(&self, job_id: &str, reason: &str) -> Result<bool, AgentError>;
     async fn get_drawing(&self, job_id: &str) -> Result<GetDrawingResponse, AgentError>;
+    /// Acknowledges the agent's fault and re-engages the arm (the operator's Reset).
+    async fn reset(&self) -> Result<ResetResponse, AgentError> {
+        Err(AgentError::Status(tonic::Status::unimplemented("this agent cannot be reset")))
+    }
     /// Starts a drawing; the agent validates and plans it before answering, so the first
     /// answer may take a while (bounded by `first_answer`).
     async fn draw(
@@ -152,6 +156,11 @@ impl Agent for AgentClient {
             )
             .await?;
         Ok(r.aborted)
+    }
+
+    async fn reset(&self) -> Result<ResetResponse, AgentError> {
+        let mut g = self.grpc.clone();
+        self.bounded(g.reset(ResetRequest {})).await
     }
 
     async fn get_drawing(&self, job_id: &str) -> Result<GetDrawingResponse, AgentError> {

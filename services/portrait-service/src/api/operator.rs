@@ -1,0 +1,124 @@
+//! Admin endpoints behind the operator page: the live queue, retrying a failed job, the day's
+//! numbers, and acknowledging a robot's fault.
+
+use axum::extract::State;
+use axum::response::{IntoResponse, Response};
+use serde::Deserialize;
+use serde_json::json;
+
+use super::{ApiError, ApiPath, ApiQuery, job_view};
+use crate::fleet::{Fleet, check_one};
+use crate::jobs::Jobs;
+use crate::model::{ErrorCode, JobState, rfc3339};
+use crate::store::{RetryOutcome, Store};
+
+/// At most this many jobs are listed in the queue (the page shows the head of it).
+const QUEUE_LIMIT: i64 = 200;
+
+/// `GET /v1/queue`: every job not yet final, oldest first, with its place in line.
+pub async fn queue(State(store): State<Store>) -> Result<Response, ApiError> {
+    let rows = store.active_jobs(QUEUE_LIMIT).await?;
+    // Positions count the waiting jobs in order, as `queue_position` does one by one.
+    let mut place = 0;
+    let jobs: Vec<_> = rows
+        .iter()
+        .map(|r| {
+            let pos = (r.state() != JobState::Drawing).then(|| {
+                place += 1;
+                place
+            });
+            job_view(r, pos)
+        })
+        .collect();
+    Ok(axum::Json(json!({ "jobs": jobs })).into_response())
+}
+
+/// `POST /v1/jobs/{id}/retry`: a failed or canceled job goes round again.
+pub async fn retry(
+    State(jobs): State<Jobs>,
+    State(store): State<Store>,
+    ApiPath(id): ApiPath<String>,
+) -> Result<Response, ApiError> {
+    match jobs.retry(&id).await? {
+        RetryOutcome::NotFound => Err(ApiError::not_found("No such job.")),
+        RetryOutcome::NotFinished(job) => Err(ApiError::new(
+            ErrorCode::JobNotFinal,
+            format!("The job is {}; only failed or canceled jobs can be retried.", job.state()),
+        )),
+        RetryOutcome::InputsGone(_) => Err(ApiError::new(
+            ErrorCode::InputsGone,
+            "Nothing is left to start this job from (the photo was deleted); the visitor needs to upload again.",
+        )),
+        RetryOutcome::Retried { job, .. } => {
+            let pos = Some(store.queue_position(job.seq).await?);
+            Ok(axum::Json(job_view(&job, pos)).into_response())
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+pub struct StatsQuery {
+    /// RFC 3339; default: midnight UTC today.
+    since: Option<String>,
+}
+
+/// `GET /v1/stats`: portraits done, median time to portrait and per stage, per robot.
+pub async fn stats(
+    State(store): State<Store>,
+    ApiQuery(q): ApiQuery<StatsQuery>,
+) -> Result<Response, ApiError> {
+    let since = match q.since.as_deref() {
+        None | Some("") => time::OffsetDateTime::now_utc().replace_time(time::Time::MIDNIGHT),
+        Some(s) => time::OffsetDateTime::parse(s, &time::format_description::well_known::Rfc3339)
+            .map_err(|_| {
+            ApiError::new(
+                ErrorCode::BadRequest,
+                "since must be an RFC 3339 time, e.g. 2026-05-01T00:00:00Z.",
+            )
+        })?,
+    };
+    let since_ms = (since.unix_timestamp_nanos() / 1_000_000) as i64;
+    let s = store.day_stats(since_ms).await?;
+    let (waiting, drawing) = store.active_counts().await?;
+    Ok(axum::Json(json!({
+        "since": rfc3339(since_ms),
+        "portraits_done": s.done,
+        "failed": s.failed,
+        "canceled": s.canceled,
+        "waiting": waiting,
+        "drawing": drawing,
+        "median_time_to_portrait_s": s.median_time_to_portrait_s,
+        "stage_median_ms": s.stage_median_ms,
+        "drawings_by_robot": s.done_by_robot,
+    }))
+    .into_response())
+}
+
+/// `POST /v1/robots/{id}/reset`: acknowledges a robot's fault and re-engages its arm.
+pub async fn reset_robot(
+    State(fleet): State<Fleet>,
+    ApiPath(id): ApiPath<String>,
+) -> Result<Response, ApiError> {
+    let client = fleet.client(&id).ok_or_else(|| ApiError::not_found("No such robot."))?;
+    match client.reset().await {
+        Ok(r) => {
+            tracing::info!(robot = %id, previous_fault = %r.previous_fault, "robot reset");
+            // Look again now, so the fleet shows the new state without waiting a round.
+            check_one(&fleet, &id).await;
+            let view = fleet.view(&id).ok_or_else(|| ApiError::not_found("No such robot."))?;
+            Ok(axum::Json(json!({
+                "robot": view,
+                "previous_fault": (!r.previous_fault.is_empty()).then_some(r.previous_fault),
+            }))
+            .into_response())
+        }
+        Err(e) => {
+            let code = match e.status().map(|s| s.code()) {
+                Some(tonic::Code::FailedPrecondition) => ErrorCode::RobotBusy,
+                Some(tonic::Code::Unavailable) => ErrorCode::RobotStillFaulted,
+                _ => ErrorCode::RobotUnreachable,
+            };
+            Err(ApiError::new(code, format!("Robot {id} was not reset: {e}")))
+        }
+    }
+}
