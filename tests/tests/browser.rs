@@ -14,10 +14,9 @@ use serde_json::{Value, json};
 
 const T: Duration = Duration::from_secs(90);
 
-/// A simulated arm whose feedback watchdog tolerates a loaded test machine: a starved sim
-/// thread would otherwise fault the arm mid-drawing, which is not what these tests are about.
+/// A simulated arm (its watchdog already tolerates a loaded test machine: see `Agent::start`).
 async fn agent(dir: &Path, id: &str, sim_speed: f64) -> Agent {
-    Agent::start_with(dir, id, sim_speed, None, &["--watchdog-ms", "2000"]).await.unwrap()
+    Agent::start(dir, id, sim_speed, None).await.unwrap()
 }
 
 fn shot(name: &str) -> std::path::PathBuf {
