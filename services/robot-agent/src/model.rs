@@ -64,7 +64,8 @@ pub struct Trajectory {
     pub duration_s: f64,
     /// Pen-down length / draw speed + pen-up length / travel speed + lifts / approach speed.
     pub lower_bound_s: f64,
-    /// The same path stopping at every waypoint (no blending), Cartesian limits only.
+    /// The raw drawing stopping at every polyline vertex (no blending, no simplification),
+    /// timed by the same parameterisation under the same joint, tool and approach limits.
     pub stop_and_go_s: f64,
     pub board: BoardFrame,
     pub planning_ms: f64,
@@ -77,6 +78,10 @@ pub struct Trajectory {
     pub pen_up_mm: f64,
     /// The IK branch (0..8) the whole drawing runs on.
     pub branch: u8,
+    /// Largest and RMS distance (mm) of the pen-down samples, projected on the canvas, from
+    /// the plan's polylines.
+    pub deviation_max_mm: f64,
+    pub deviation_rms_mm: f64,
 }
 
 /// Where the pen tip is relative to the board, for the sim's ink rendering.

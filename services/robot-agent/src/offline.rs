@@ -66,6 +66,8 @@ pub struct TrajectoryJson<'a> {
     pub branch: u8,
     pub planning_ms: f64,
     pub ik_ms: f64,
+    pub deviation_max_mm: f64,
+    pub deviation_rms_mm: f64,
 }
 
 impl<'a> TrajectoryJson<'a> {
@@ -90,6 +92,8 @@ impl<'a> TrajectoryJson<'a> {
             branch: t.branch,
             planning_ms: t.planning_ms,
             ik_ms: t.ik_ms,
+            deviation_max_mm: t.deviation_max_mm,
+            deviation_rms_mm: t.deviation_rms_mm,
         }
     }
 }
@@ -123,6 +127,8 @@ pub fn plan_command(job: &PlanJob) -> Result<(), OfflineError> {
         duration_s = traj.duration_s,
         lower_bound_s = traj.lower_bound_s,
         stop_and_go_s = traj.stop_and_go_s,
+        deviation_max_mm = traj.deviation_max_mm,
+        deviation_rms_mm = traj.deviation_rms_mm,
         planning_ms = traj.planning_ms,
         out = %job.out.display(),
         "trajectory written"

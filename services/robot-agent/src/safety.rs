@@ -199,6 +199,8 @@ mod tests {
             duration_s: n as f64 * 0.004,
             lower_bound_s: 0.0,
             stop_and_go_s: 0.0,
+            deviation_max_mm: 0.0,
+            deviation_rms_mm: 0.0,
             board: BoardFrame { origin: [0.0; 3], normal: [0.0, 0.0, -1.0] },
             planning_ms: 0.0,
             ik_ms: 0.0,

@@ -2,7 +2,7 @@
 //! grid in x = ṡ² under joint velocity/acceleration limits (through dq/ds and d²q/ds² of the
 //! joint-space Hermite spline the trajectory is sampled from), a tool-speed cap and a Cartesian
 //! acceleration limit (tangential and centripetal), from rest to rest; plus the closed-form
-//! trapezoid used for the stop-and-go comparison.
+//! trapezoid the tests compare a straight line with.
 
 // Joint loops index several parallel arrays at once; iterator zips would hide that.
 #![allow(clippy::needless_range_loop)]
@@ -342,6 +342,7 @@ pub fn s_at(s: &[f64], x: &[f64], k: usize, tau: f64) -> f64 {
 }
 
 /// Rest-to-rest time over `len` with speed cap `v` and acceleration `a` (trapezoid/triangle).
+#[cfg(test)]
 pub fn trapezoid_time(len: f64, v: f64, a: f64) -> f64 {
     if len <= 0.0 {
         return 0.0;

@@ -1,5 +1,6 @@
-//! Tool-path geometry: corner blends on stroke polylines (Pilz-style radius rules, typed errors)
-//! and the sampled path grid (position, arc length, curvature) that IK and timing run on.
+//! Tool-path geometry: stroke simplification within a tolerance, corner blends on polylines
+//! (Pilz-style radius rules, typed errors), the sampled path grid (position, arc length,
+//! curvature) that IK and timing run on, and the distance of a drawn path from its polyline.
 //!
 //! A blend radius `r` at a corner is the distance from the corner at which the blend leaves the
 //! incoming segment and joins the outgoing one (UR / Pilz "blend sphere" semantics); the blend
@@ -166,6 +167,104 @@ impl PathGrid {
     }
 }
 
+/// Indices of the points Douglas–Peucker keeps of `points_m` at tolerance `eps_m` (both ends
+/// always). Every dropped point lies within `eps_m` of the kept chord spanning it, and every
+/// point of a chord lies within `eps_m` of the original chain it replaces (the chain runs
+/// continuously from one chord end to the other, so it passes every chord point's normal
+/// plane within the tolerance): the simplified polyline stays within `eps_m` of the original
+/// both ways. Traced strokes are pixel staircases; their chords are what can be drawn fast.
+pub fn simplify(points_m: &[Vector3<f64>], eps_m: f64, out: &mut Vec<usize>) {
+    out.clear();
+    let n = points_m.len();
+    if n <= 2 {
+        out.extend(0..n);
+        return;
+    }
+    let mut keep = vec![false; n];
+    keep[0] = true;
+    keep[n - 1] = true;
+    let mut stack = vec![(0usize, n - 1)];
+    let eps2 = eps_m * eps_m;
+    while let Some((a, z)) = stack.pop() {
+        if z <= a + 1 {
+            continue;
+        }
+        let (pa, pz) = (points_m[a], points_m[z]);
+        let mut worst = (0.0, a);
+        for i in a + 1..z {
+            let d2 = segment_distance2(&points_m[i], &pa, &pz);
+            if d2 > worst.0 {
+                worst = (d2, i);
+            }
+        }
+        if worst.0 > eps2 {
+            keep[worst.1] = true;
+            stack.push((a, worst.1));
+            stack.push((worst.1, z));
+        }
+    }
+    out.extend((0..n).filter(|&i| keep[i]));
+}
+
+/// Squared distance of `p` from the segment `a`–`b`.
+#[inline]
+pub fn segment_distance2(p: &Vector3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
+    let ab = b - a;
+    let l2 = ab.norm_squared();
+    let t = if l2 > 0.0 { ((p - a).dot(&ab) / l2).clamp(0.0, 1.0) } else { 0.0 };
+    (a + ab * t - p).norm_squared()
+}
+
+/// Squared distance of a 2-D point from the segment `a`–`b` (canvas millimetres).
+#[inline]
+pub fn segment_distance2_2d(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+    let ab = [b[0] - a[0], b[1] - a[1]];
+    let ap = [p[0] - a[0], p[1] - a[1]];
+    let l2 = ab[0] * ab[0] + ab[1] * ab[1];
+    let t = if l2 > 0.0 { ((ap[0] * ab[0] + ap[1] * ab[1]) / l2).clamp(0.0, 1.0) } else { 0.0 };
+    let d = [a[0] + ab[0] * t - p[0], a[1] + ab[1] * t - p[1]];
+    d[0] * d[0] + d[1] * d[1]
+}
+
+/// Distance (mm) of each drawn canvas point from a stroke polyline, found by a search that
+/// follows the pen along the stroke (a window around the last nearest segment, the whole
+/// polyline when the window finds nothing close). Feeds `on_point` with each distance.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct PolylineTracker {
+    seg: usize,
+}
+
+/// Segments either side of the last nearest one searched first.
+const TRACK_WINDOW: usize = 48;
+
+impl PolylineTracker {
+    pub fn distance_mm(&mut self, stroke: &[[f64; 2]], p: [f64; 2], near_mm: f64) -> f64 {
+        if stroke.len() < 2 {
+            let q = stroke.first().copied().unwrap_or(p);
+            return ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt();
+        }
+        let segs = stroke.len() - 1;
+        let scan = |lo: usize, hi: usize| {
+            let mut best = (f64::INFINITY, lo);
+            for i in lo..hi {
+                let d = segment_distance2_2d(p, stroke[i], stroke[i + 1]);
+                if d < best.0 {
+                    best = (d, i);
+                }
+            }
+            best
+        };
+        let lo = self.seg.saturating_sub(TRACK_WINDOW);
+        let hi = (self.seg + TRACK_WINDOW + 1).min(segs);
+        let mut best = scan(lo, hi);
+        if best.0 > near_mm * near_mm && (lo > 0 || hi < segs) {
+            best = scan(0, segs);
+        }
+        self.seg = best.1;
+        best.0.sqrt()
+    }
+}
+
 /// Max angle (rad) one arc grid interval may subtend.
 const ARC_STEP_RAD: f64 = 0.35;
 
@@ -204,6 +303,19 @@ pub fn blended_grid(
     ds_max: f64,
     out: &mut PathGrid,
 ) {
+    blended_grid_spaced(points_m, radii_mm, first, last, &|_| ds_max, out);
+}
+
+/// [`blended_grid`] with a grid spacing per segment (`ds_of(i)` for the segment starting at
+/// point i; an arc at corner i uses the finer of its two segments).
+pub fn blended_grid_spaced(
+    points_m: &[Vector3<f64>],
+    radii_mm: &[f64],
+    first: usize,
+    last: usize,
+    ds_of: &dyn Fn(usize) -> f64,
+    out: &mut PathGrid,
+) {
     out.clear();
     out.push(points_m[first], 0.0, first);
     if last == first {
@@ -217,13 +329,15 @@ pub fn blended_grid(
         let b = points_m[i + 1] - c;
         let (ua, ub) = (a.normalize(), b.normalize());
         let phi = ua.dot(&ub).clamp(-1.0, 1.0).acos();
+        let ds_in = ds_of(i - 1);
         if r <= 0.0 || phi < STRAIGHT_RAD {
-            out.line_to(c, ds_max, i - 1, 1);
+            out.line_to(c, ds_in, i - 1, 1);
             continue;
         }
+        let ds_max = ds_in.min(ds_of(i));
         let t1 = c - ua * r;
         let rho = r / (phi / 2.0).tan();
-        out.line_to(t1, ds_max, i - 1, 1);
+        out.line_to(t1, ds_in, i - 1, 1);
         let k = out.kappa.len() - 1;
         out.kappa[k] = out.kappa[k].max(1.0 / rho);
         // Centre is ρ from T1 along the in-plane normal towards the turn.
@@ -239,7 +353,7 @@ pub fn blended_grid(
             out.push(p, 1.0 / rho, i);
         }
     }
-    out.line_to(points_m[last], ds_max, last - 1, min_int);
+    out.line_to(points_m[last], ds_of(last - 1), last - 1, min_int);
 }
 
 #[cfg(test)]

@@ -28,6 +28,8 @@ fn planned_event(t: &Trajectory) -> pb::DrawEvent {
             samples: t.joints.len() as u32,
             planning_ms: t.planning_ms,
             ik_ms: t.ik_ms,
+            deviation_max_mm: t.deviation_max_mm,
+            deviation_rms_mm: t.deviation_rms_mm,
         })),
     }
 }

@@ -1,12 +1,15 @@
-//! Planning one drawing: canvas mm → board points → stroke-by-stroke tool path (travel at
-//! lift height, lower, trace with corner blends, lift) → IK on the planner's branch with
-//! singularity guards → time parameterisation → samples at the controller rate → final safety
-//! check of the samples. All or nothing.
+//! Planning one drawing: canvas mm → board points → one polyline for the whole drawing (travel
+//! at lift height, lower, trace, lift, …) → strokes simplified within the fidelity budget →
+//! corner blends everywhere a stop is not needed (in the air, at touch-down and lift-off, and
+//! within tolerance on the strokes) → IK on the planner's branch with singularity guards → time
+//! parameterisation of each stop-to-stop run → samples at the controller rate → final safety
+//! check of the samples, the honest stop-and-go baseline and the drawn deviation. All or
+//! nothing.
 //!
 //! [`MotionPlanner::plan`] is the single entry point and runs the phases in order; the
 //! per-stroke loop in `build_path` is the one place that grows with the plan, so a bound on the
 //! work or a cancellation check belongs there. `path` builds the IK'd grid pieces it strings
-//! together.
+//! together and the stop-and-go baseline.
 
 mod path;
 
@@ -16,11 +19,11 @@ use nalgebra::Vector3;
 
 use super::error::violation_error;
 use super::input::Settings;
-use super::{MotionError, MotionPlanner, PenOverrides, SingularityKind};
+use super::{MotionError, MotionPlanner, PenOverrides};
 use crate::model::{JOINTS, Joints, Phase, Trajectory};
 use crate::safety;
 use crate::timing::{self, Profile, SplineData};
-use crate::toolpath::PathGrid;
+use crate::toolpath::{PathGrid, PolylineTracker};
 
 /// Grid spacing of pen-down, travel and approach paths (m).
 const DS_TRACE: f64 = 0.004;
@@ -32,20 +35,52 @@ const APPROACH_ZONE_MM: f64 = 6.0;
 /// Largest joint step (rad) allowed between neighbouring grid points before the motion is
 /// treated as a branch switch.
 const MAX_GRID_STEP_RAD: f64 = 0.5;
+/// How far the drawn pen path may leave the plan's polylines (mm), split between stroke
+/// simplification and corner blends; the rest absorbs interpolation between grid points.
+const FIDELITY_MM: f64 = 0.3;
+const SIMPLIFY_MM: f64 = 0.12;
+const BLEND_BUDGET_MM: f64 = 0.16;
+/// Touch-down and lift-off corners are blended with a radius of at most this share of the
+/// press depth: the arc then starts below the board surface, so the pen lands on the stroke's
+/// first point and only then turns along it (and leaves from its last point).
+const TOUCH_BLEND_SHARE: f64 = 0.8;
 
-/// One timed piece of the path inside the planner's flat buffers.
+/// One timed piece (stop to stop) of the path inside the planner's flat buffers.
 #[derive(Debug, Clone, Copy)]
 struct Piece {
     start: usize,
     end: usize, // exclusive
-    phase: Phase,
-    stroke: usize,
 }
 
-/// A pen-up polyline and the role of each of its segments.
-struct AirMove {
+/// One segment of the drawing's polyline: what the arm does along it, and which stroke and
+/// plan point an error there is about.
+#[derive(Debug, Clone, Copy)]
+struct Seg {
+    phase: Phase,
+    stroke: u32,
+    point: u32,
+}
+
+/// The drawing as one polyline with a role per segment (`segs[i]` runs from `points[i]` to
+/// `points[i + 1]`).
+#[derive(Debug, Default)]
+struct Polyline {
     points: Vec<Vector3<f64>>,
-    roles: Vec<Phase>,
+    segs: Vec<Seg>,
+}
+
+impl Polyline {
+    /// Appends a segment to `p`; a zero-length one is dropped.
+    fn to(&mut self, p: Vector3<f64>, seg: Seg) {
+        match self.points.last() {
+            Some(l) if (p - l).norm() <= 1e-9 => {}
+            Some(_) => {
+                self.points.push(p);
+                self.segs.push(seg);
+            }
+            None => self.points.push(p),
+        }
+    }
 }
 
 /// Running totals of one `plan` call.
@@ -58,7 +93,7 @@ struct Estimates {
     ik_s: f64,
 }
 
-/// Scratch buffers of one `plan` call, reused across its strokes.
+/// Scratch buffers of one `plan` call.
 #[derive(Default)]
 struct Buffers {
     s: Vec<f64>,
@@ -67,12 +102,16 @@ struct Buffers {
     pt: Vec<Vector3<f64>>,
     cap: Vec<f64>,
     kappa: Vec<f64>,
+    /// Plan point, phase and stroke of each grid point (for errors and the stroke spans).
     source: Vec<u32>,
+    phase: Vec<Phase>,
+    stroke: Vec<u32>,
     q: Vec<Joints>,
     pieces: Vec<Piece>,
     grid: PathGrid,
     pts: Vec<Vector3<f64>>,
     idx: Vec<usize>,
+    keep: Vec<usize>,
     radii: Vec<f64>,
     runs: Vec<(usize, usize)>,
     spline: SplineData,
@@ -108,20 +147,19 @@ impl MotionPlanner {
         self.validate_input(strokes, home_mm)?;
         let mut b = Buffers::default();
         let mut est = Estimates::default();
-        let marks = self.build_path(strokes, home_mm, &settings, &mut b, &mut est)?;
+        let (path, raw) = self.polylines(strokes, home_mm, &settings, &mut b, &mut est)?;
+        let marks = self.build_path(&path, strokes.len(), &settings, &mut b, &mut est)?;
         let timeline = self.time_pieces(&mut b)?;
         let mut traj = self.sample(&b, &marks, &timeline, &est);
         safety::check_samples(&self.arm, &self.limits, &traj).map_err(|v| {
-            // The piece running at the failing sample's time.
+            // The grid point the arm passes at the failing sample's time.
             let t = v.sample() as f64 * self.dt;
-            let idx = timeline
-                .piece_t0
-                .partition_point(|&t0| t0 <= t)
-                .saturating_sub(1)
-                .min(b.pieces.len() - 1);
-            let pc = b.pieces[idx];
-            violation_error(v, pc.stroke, pc.phase, self.dt)
+            let gi = b.t.partition_point(|&tg| tg <= t).saturating_sub(1).min(b.t.len() - 1);
+            violation_error(v, b.stroke[gi] as usize, b.phase[gi], self.dt)
         })?;
+        traj.stop_and_go_s = self.stop_and_go(&raw, &settings, &mut b, &mut est);
+        (traj.deviation_max_mm, traj.deviation_rms_mm) = self.deviation(strokes, &traj);
+        traj.ik_ms = est.ik_s * 1e3;
         traj.planning_ms = t0.elapsed().as_secs_f64() * 1e3;
         tracing::debug!(
             strokes = strokes.len(),
@@ -130,6 +168,7 @@ impl MotionPlanner {
             duration_s = traj.duration_s,
             lower_bound_s = traj.lower_bound_s,
             stop_and_go_s = traj.stop_and_go_s,
+            deviation_max_mm = traj.deviation_max_mm,
             planning_ms = traj.planning_ms,
             ik_ms = traj.ik_ms,
             "motion planned"
@@ -137,41 +176,27 @@ impl MotionPlanner {
         Ok(traj)
     }
 
-    /// The whole tool path as IK'd grid pieces: home → (travel, lower, trace, lift) per stroke →
-    /// home.
-    fn build_path(
+    /// The drawing as polylines: the path that is drawn (strokes simplified within the
+    /// fidelity budget) and the raw one the stop-and-go baseline stops at every vertex of.
+    /// Both run home → (travel, lower, trace, lift) per stroke → home. Also the lower bound.
+    fn polylines(
         &self,
         strokes: &[Vec<[f64; 2]>],
         home_mm: [f64; 2],
         settings: &Settings,
         b: &mut Buffers,
         est: &mut Estimates,
-    ) -> Result<StrokeMarks, MotionError> {
+    ) -> Result<(Polyline, Polyline), MotionError> {
         let lift = settings.lift_mm;
         let press = settings.press_mm;
-        let n_strokes = strokes.len();
         let home_up = self.board.point(home_mm, -lift);
-        let t_ik = Instant::now();
-        let home_sol = self
-            .solve(&home_up, &self.home_q)
-            .map_err(|e| self.ik_error(e, &home_up, 0, 0, Phase::Home))?;
-        est.ik_s += t_ik.elapsed().as_secs_f64();
-        let c = self.arm.condition_number(&home_sol.q);
-        if c > self.thresholds.max_condition {
-            return Err(MotionError::Singularity {
-                stroke: 0,
-                point: 0,
-                phase: Phase::Home,
-                kind: SingularityKind::Condition,
-                value: c,
-                threshold: self.thresholds.max_condition,
-            });
-        }
-        let mut q_prev = home_sol.q;
-        let mut touch = vec![0usize; n_strokes];
-        let mut leave = vec![0usize; n_strokes];
-        let mut prev: Option<(usize, usize, Vector3<f64>, Vector3<f64>)> = None;
+        let mut path = Polyline::default();
+        let mut raw = Polyline::default();
+        path.to(home_up, Seg { phase: Phase::Home, stroke: 0, point: 0 });
+        raw.to(home_up, Seg { phase: Phase::Home, stroke: 0, point: 0 });
+        let mut last: Option<(u32, u32, Vector3<f64>)> = None;
         for (si, stroke) in strokes.iter().enumerate() {
+            let st = si as u32;
             b.pts.clear();
             b.idx.clear();
             for (pi, mm) in stroke.iter().enumerate() {
@@ -181,40 +206,48 @@ impl MotionPlanner {
                     b.idx.push(pi);
                 }
             }
+            crate::toolpath::simplify(&b.pts, SIMPLIFY_MM * 1e-3, &mut b.keep);
             let first_up = self.board.point(stroke[0], -lift);
-            let first_down = b.pts[0];
-            let air = match prev {
-                None => AirMove {
-                    points: vec![home_up, first_up, first_down],
-                    roles: vec![Phase::Travel, Phase::Lower],
-                },
-                Some((_, _, down, up)) => AirMove {
-                    points: vec![down, up, first_up, first_down],
-                    roles: vec![Phase::Lift, Phase::Travel, Phase::Lower],
-                },
-            };
-            let prev_stroke = prev.map(|p| (p.0, p.1));
-            let (t_idx, l_idx) =
-                self.push_air(b, &air, prev_stroke, Some(si), settings, &mut q_prev, est)?;
-            touch[si] = t_idx;
-            if let (Some((pk, _, _, _)), Some(l)) = (prev, l_idx) {
-                leave[pk] = l;
+            for line in [&mut path, &mut raw] {
+                if let Some((ps, pp, up)) = last {
+                    line.to(up, Seg { phase: Phase::Lift, stroke: ps, point: pp });
+                }
+                line.to(first_up, Seg { phase: Phase::Travel, stroke: st, point: 0 });
+                line.to(b.pts[0], Seg { phase: Phase::Lower, stroke: st, point: 0 });
             }
-            if b.pts.len() > 1 {
-                self.push_trace(b, si, settings, &mut q_prev, est)?;
+            for w in b.keep.windows(2) {
+                let seg = Seg { phase: Phase::Trace, stroke: st, point: b.idx[w[0]] as u32 };
+                path.to(b.pts[w[1]], seg);
+            }
+            for k in 1..b.pts.len() {
+                let seg = Seg { phase: Phase::Trace, stroke: st, point: b.idx[k - 1] as u32 };
+                raw.to(b.pts[k], seg);
             }
             let last_idx = stroke.len() - 1;
-            let last_down = *b.pts.last().expect("non-empty stroke");
-            let last_up = self.board.point(stroke[last_idx], -lift);
-            prev = Some((si, last_idx, last_down, last_up));
+            last = Some((st, last_idx as u32, self.board.point(stroke[last_idx], -lift)));
         }
-        let (pk, plast, down, up) = prev.expect("validated: at least one stroke");
-        let air =
-            AirMove { points: vec![down, up, home_up], roles: vec![Phase::Lift, Phase::Return] };
-        let (_, l_idx) =
-            self.push_air(b, &air, Some((pk, plast)), None, settings, &mut q_prev, est)?;
-        leave[pk] = l_idx.unwrap_or(b.s.len() - 1);
-        Ok(StrokeMarks { touch, leave })
+        let (ps, pp, up) = last.expect("validated: at least one stroke");
+        for line in [&mut path, &mut raw] {
+            line.to(up, Seg { phase: Phase::Lift, stroke: ps, point: pp });
+            line.to(home_up, Seg { phase: Phase::Return, stroke: ps, point: pp });
+        }
+        // The lower bound is of the raw drawing, whatever the planner makes of it.
+        for (w, seg) in raw.points.windows(2).zip(&raw.segs) {
+            let len = (w[1] - w[0]).norm();
+            match seg.phase {
+                Phase::Trace => est.lower_bound += len / settings.draw,
+                Phase::Lift | Phase::Lower => {
+                    est.pen_up_m += len;
+                    let near = (APPROACH_ZONE_MM * 1e-3).min(len);
+                    est.lower_bound += near / self.approach_speed + (len - near) / settings.travel;
+                }
+                _ => {
+                    est.pen_up_m += len;
+                    est.lower_bound += len / settings.travel;
+                }
+            }
+        }
+        Ok((path, raw))
     }
 
     /// Times every piece rest to rest and lays them end to end.
@@ -245,8 +278,8 @@ impl MotionPlanner {
             .map_err(|st| {
                 let gi = pc.start + st.grid_index;
                 MotionError::VelocityLimit {
-                    stroke: pc.stroke,
-                    phase: pc.phase,
+                    stroke: b.stroke[gi] as usize,
+                    phase: b.phase[gi],
                     quantity: "joint velocity",
                     what: match st.joint {
                         Some(j) => format!(
@@ -268,11 +301,13 @@ impl MotionPlanner {
                 b.x[i] = b.profile.x[k];
                 b.m[i] = b.spline.m[k];
             }
-            let dur = *b.profile.t.last().unwrap_or(&0.0);
-            if pc.phase == Phase::Trace {
-                pen_down_s += dur;
+            // An interval belongs to the phase of the grid point it ends at.
+            for i in pc.start + 1..pc.end {
+                if b.phase[i] == Phase::Trace {
+                    pen_down_s += b.t[i] - b.t[i - 1];
+                }
             }
-            clock += dur;
+            clock += *b.profile.t.last().unwrap_or(&0.0);
         }
         piece_t0.push(clock);
         Ok(Timeline { piece_t0, duration_s: clock, pen_down_s })
@@ -343,7 +378,29 @@ impl MotionPlanner {
             pen_down_mm: est.pen_down_m * 1e3,
             pen_up_mm: est.pen_up_m * 1e3,
             branch: self.branch,
+            deviation_max_mm: 0.0,
+            deviation_rms_mm: 0.0,
         }
+    }
+
+    /// Max and RMS distance (mm) of the pen-down samples, projected on the canvas, from their
+    /// stroke's polyline as planned.
+    fn deviation(&self, strokes: &[Vec<[f64; 2]>], t: &Trajectory) -> (f64, f64) {
+        let (mut worst, mut sum2, mut n) = (0.0f64, 0.0, 0usize);
+        for (stroke, &(a, z)) in strokes.iter().zip(&t.stroke_spans) {
+            let mut tracker = PolylineTracker::default();
+            for i in a..z.min(t.tcp.len()) {
+                if !t.pen_down[i] {
+                    continue;
+                }
+                let (mm, _) = self.board.locate(&Vector3::from(t.tcp[i]));
+                let d = tracker.distance_mm(stroke, mm, FIDELITY_MM);
+                worst = worst.max(d);
+                sum2 += d * d;
+                n += 1;
+            }
+        }
+        (worst, if n > 0 { (sum2 / n as f64).sqrt() } else { 0.0 })
     }
 }
 

@@ -1,212 +1,229 @@
-//! The tool path as IK'd grid pieces: pen-up moves (lift, travel, lower) and pen-down traces,
-//! each blended, gridded, solved on the drawing's branch with continuity and singularity guards,
-//! and appended to the plan's flat buffers; plus the stop-and-go baseline of the same path.
+//! The tool path as IK'd grid pieces: corner radii for the whole drawing's polyline (air
+//! corners, touch-down and lift-off, tolerance-bounded stroke corners), gridded, solved on the
+//! drawing's branch with continuity and singularity guards and appended to the plan's flat
+//! buffers; plus the honest stop-and-go baseline of the raw drawing under the same timing.
 
 use std::time::Instant;
 
 use nalgebra::Vector3;
 
 use super::{
-    AIR_BLEND_MM, APPROACH_ZONE_MM, AirMove, Buffers, DS_TRACE, DS_TRAVEL, Estimates,
-    MAX_GRID_STEP_RAD, Piece,
+    AIR_BLEND_MM, APPROACH_ZONE_MM, BLEND_BUDGET_MM, Buffers, DS_TRACE, DS_TRAVEL, Estimates,
+    MAX_GRID_STEP_RAD, Piece, Polyline, Seg, StrokeMarks, TOUCH_BLEND_SHARE,
 };
 use crate::kinematics::joint_distance;
-use crate::model::{JOINTS, Joints, Phase};
+use crate::model::{Joints, Phase};
 use crate::motion::error::blend_error;
 use crate::motion::input::Settings;
 use crate::motion::{MotionError, MotionPlanner, SingularityKind};
 use crate::timing;
-use crate::toolpath::{self, PathGrid};
+use crate::toolpath::{self, PathGrid, REVERSAL_RAD, STRAIGHT_RAD};
+
+/// Grid spacing of a segment by what the arm does along it.
+fn ds_of(seg: &Seg) -> f64 {
+    if seg.phase == Phase::Trace { DS_TRACE } else { DS_TRAVEL }
+}
 
 impl MotionPlanner {
-    /// A pen-up move (lift, travel at lift height, lower) as one blended polyline: corners in
-    /// the air are rounded (radius ≤ half of each neighbouring segment), the ends on the board
-    /// are at rest. Returns the grid index where lowering starts and where lifting ends.
-    pub(super) fn push_air(
+    /// The corner radii (mm) of the drawing's polyline: stroke corners pass within the blend
+    /// budget of the (simplified) corner; touch-down and lift-off corners stay under the board
+    /// surface; corners in the air stay at most the lift height from theirs. Reversals (a dot's
+    /// lower and lift, a stroke that turns back) stop.
+    fn radii(&self, line: &Polyline, st: &Settings, out: &mut Vec<f64>) {
+        let pts = &line.points;
+        let n = pts.len();
+        out.clear();
+        out.resize(n, 0.0);
+        let trace_tol = self.blend_tol_mm.min(BLEND_BUDGET_MM);
+        for i in 1..n.saturating_sub(1) {
+            let a = pts[i] - pts[i - 1];
+            let b = pts[i + 1] - pts[i];
+            let (la, lb) = (a.norm() * 1e3, b.norm() * 1e3);
+            let phi = (a.dot(&b) / (a.norm() * b.norm())).clamp(-1.0, 1.0).acos();
+            if !(STRAIGHT_RAD..=REVERSAL_RAD).contains(&phi) {
+                continue;
+            }
+            let (pa, pb) = (line.segs[i - 1].phase, line.segs[i].phase);
+            let r = match (pa, pb) {
+                (Phase::Trace, Phase::Trace) => st.blend_mm.min(trace_tol / (phi / 4.0).tan()),
+                (Phase::Lower, Phase::Trace) | (Phase::Trace, Phase::Lift) => {
+                    TOUCH_BLEND_SHARE * st.press_mm
+                }
+                _ => AIR_BLEND_MM.min(st.lift_mm).min(st.lift_mm / (phi / 4.0).tan()),
+            };
+            out[i] = r.min(la / 2.0).min(lb / 2.0).max(0.0);
+        }
+    }
+
+    /// The whole tool path as IK'd grid pieces, one per stop-to-stop run of the drawing's
+    /// polyline.
+    pub(super) fn build_path(
         &self,
-        b: &mut Buffers,
-        air: &AirMove,
-        prev: Option<(usize, usize)>,
-        next: Option<usize>,
+        line: &Polyline,
+        n_strokes: usize,
         st: &Settings,
-        q_prev: &mut Joints,
+        b: &mut Buffers,
         est: &mut Estimates,
-    ) -> Result<(usize, Option<usize>), MotionError> {
-        // Drop zero-length segments (a stroke starting where the last ended).
-        let mut pts: Vec<Vector3<f64>> = Vec::with_capacity(4);
-        let mut roles: Vec<Phase> = Vec::with_capacity(3);
-        pts.push(air.points[0]);
-        for (i, p) in air.points.iter().enumerate().skip(1) {
-            if (p - pts[pts.len() - 1]).norm() > 1e-9 {
-                pts.push(*p);
-                roles.push(air.roles[i - 1]);
-            }
+    ) -> Result<StrokeMarks, MotionError> {
+        let home_up = line.points[0];
+        let t_ik = Instant::now();
+        let home_sol = self
+            .solve(&home_up, &self.home_q)
+            .map_err(|e| self.ik_error(e, &home_up, 0, 0, Phase::Home))?;
+        est.ik_s += t_ik.elapsed().as_secs_f64();
+        let c = self.arm.condition_number(&home_sol.q);
+        if c > self.thresholds.max_condition {
+            return Err(MotionError::Singularity {
+                stroke: 0,
+                point: 0,
+                phase: Phase::Home,
+                kind: SingularityKind::Condition,
+                value: c,
+                threshold: self.thresholds.max_condition,
+            });
         }
-        let locate = |source: usize| -> (Phase, usize, usize) {
-            let role = roles.get(source).copied().unwrap_or(Phase::Travel);
-            match (role, prev, next) {
-                (Phase::Lift | Phase::Return, Some((s, p)), _) => (role, s, p),
-                (_, _, Some(s)) => (role, s, 0),
-                (_, Some((s, p)), None) => (role, s, p),
-                _ => (role, 0, 0),
-            }
-        };
-        let stroke_of_piece = next.or(prev.map(|p| p.0)).unwrap_or(0);
-        if pts.len() < 2 {
-            return Ok((b.s.len().saturating_sub(1), Some(b.s.len().saturating_sub(1))));
-        }
+        let mut q_prev = home_sol.q;
         let mut radii = std::mem::take(&mut b.radii);
-        toolpath::auto_radii(&pts, AIR_BLEND_MM.min(st.lift_mm), st.lift_mm, &mut radii);
-        toolpath::validate_radii(&pts, &radii).map_err(|e| {
-            let (_, s, p) = locate(e.point());
-            blend_error(s, &[p], e)
+        self.radii(line, st, &mut radii);
+        toolpath::validate_radii(&line.points, &radii).map_err(|e| {
+            let seg = line.segs[e.point().min(line.segs.len() - 1)];
+            blend_error(seg.stroke as usize, &[seg.point as usize], e)
         })?;
         let mut runs = std::mem::take(&mut b.runs);
-        toolpath::runs(&pts, &radii, &mut runs);
+        toolpath::runs(&line.points, &radii, &mut runs);
         let mut grid = std::mem::take(&mut b.grid);
         let zone = -APPROACH_ZONE_MM * 1e-3;
-        let mut touch = None;
-        let mut leave = None;
+        let ds = |i: usize| ds_of(&line.segs[i]);
         for &(a, z) in &runs {
-            toolpath::blended_grid(&pts, &radii, a, z, DS_TRAVEL, &mut grid);
-            let start = b.s.len();
-            let phase = locate(grid.source[grid.len() / 2] as usize).0;
-            self.push_grid(b, &grid, phase, stroke_of_piece, &locate, q_prev, est, |p| {
-                if (p - self.board.origin).dot(&self.board.normal) > zone {
+            toolpath::blended_grid_spaced(&line.points, &radii, a, z, &ds, &mut grid);
+            self.push_grid(b, &grid, line, &mut q_prev, est, |p, seg_i| {
+                let seg = line.segs[seg_i];
+                let depth = (p - self.board.origin).dot(&self.board.normal);
+                // The touch-down arc turns from lowering into the stroke: it is part of the
+                // lowering, at approach speed like every move near the board that is not
+                // tracing a stroke (and never faster than drawing while the pen is down).
+                let touching = seg_i > 0
+                    && line.segs[seg_i - 1].phase == Phase::Lower
+                    && (p - line.points[seg_i]).norm() <= radii[seg_i] * 1e-3 + 1e-9;
+                let cap = if seg.phase == Phase::Trace && !touching {
+                    st.draw
+                } else if depth > 0.0 {
+                    self.approach_speed.min(st.draw)
+                } else if depth > zone {
                     self.approach_speed
                 } else {
                     st.travel
-                }
+                };
+                (cap, if touching { Phase::Lower } else { seg.phase })
             })?;
-            for gi in start..b.s.len() {
-                let role = roles.get(b.source[gi] as usize).copied();
-                if role == Some(Phase::Lower) && touch.is_none() {
-                    touch = Some(gi);
-                }
-                if role == Some(Phase::Lift) {
-                    leave = Some(gi);
-                }
-            }
-            // Stop-and-go at travel speed even near the board: an optimistic baseline.
-            self.stop_and_go_estimate(b, start, &pts, |_| st.travel, est);
         }
-        for (i, w) in pts.windows(2).enumerate() {
-            let len = (w[1] - w[0]).norm();
-            est.pen_up_m += len;
-            est.lower_bound += if roles[i] == Phase::Travel || roles[i] == Phase::Return {
-                len / st.travel
-            } else {
-                let near = (APPROACH_ZONE_MM * 1e-3).min(len);
-                near / self.approach_speed + (len - near) / st.travel
-            };
+        let mut touch = vec![usize::MAX; n_strokes];
+        let mut leave = vec![0usize; n_strokes];
+        for gi in 0..b.s.len() {
+            let k = b.stroke[gi] as usize;
+            match b.phase[gi] {
+                Phase::Lower | Phase::Trace if touch[k] == usize::MAX => touch[k] = gi,
+                Phase::Lift => leave[k] = gi,
+                _ => {}
+            }
+            if gi > 0 && b.phase[gi] == Phase::Trace && b.phase[gi - 1] == Phase::Trace {
+                est.pen_down_m += (b.p[gi] - b.p[gi - 1]).norm();
+            }
+        }
+        for k in 0..n_strokes {
+            touch[k] = touch[k].min(leave[k]);
         }
         b.grid = grid;
         b.radii = radii;
         b.runs = runs;
-        Ok((touch.unwrap_or(b.s.len() - 1), leave))
+        Ok(StrokeMarks { touch, leave })
     }
 
-    /// The pen-down part of a stroke (b.pts / b.idx hold its deduplicated board points).
-    pub(super) fn push_trace(
+    /// The honest stop-and-go time of the raw drawing: every polyline segment (every vertex of
+    /// every stroke, every lift, travel and lower) from rest to rest, IK'd on the same branch,
+    /// gridded like the blended path and timed by the same parameterisation under the same
+    /// joint, tool-speed, tool-acceleration and approach limits. NaN when a segment cannot be
+    /// solved or timed (the baseline is a comparison, never a reason to refuse a drawing).
+    pub(super) fn stop_and_go(
         &self,
-        b: &mut Buffers,
-        si: usize,
+        raw: &Polyline,
         st: &Settings,
-        q_prev: &mut Joints,
+        b: &mut Buffers,
         est: &mut Estimates,
-    ) -> Result<(), MotionError> {
-        let mut radii = std::mem::take(&mut b.radii);
-        toolpath::auto_radii(&b.pts, st.blend_mm, self.blend_tol_mm, &mut radii);
-        toolpath::validate_radii(&b.pts, &radii).map_err(|e| blend_error(si, &b.idx, e))?;
-        let mut runs = std::mem::take(&mut b.runs);
-        toolpath::runs(&b.pts, &radii, &mut runs);
-        let pts = std::mem::take(&mut b.pts);
-        let idx = std::mem::take(&mut b.idx);
-        let mut grid = std::mem::take(&mut b.grid);
-        let locate = |source: usize| (Phase::Trace, si, source);
-        for &(a, z) in &runs {
-            toolpath::blended_grid(&pts, &radii, a, z, DS_TRACE, &mut grid);
-            for s in grid.source.iter_mut() {
-                *s = idx[*s as usize] as u32;
+    ) -> f64 {
+        let t_ik = Instant::now();
+        let zone = -APPROACH_ZONE_MM * 1e-3;
+        let Ok(first) = self.solve(&raw.points[0], &self.home_q) else { return f64::NAN };
+        let mut q_prev = first.q;
+        let mut total = 0.0;
+        let (mut s, mut q, mut kappa, mut cap) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let mut ik_s = 0.0;
+        for (i, seg) in raw.segs.iter().enumerate() {
+            let (a, z) = (raw.points[i], raw.points[i + 1]);
+            let len = (z - a).norm();
+            let n = ((len / ds_of(seg)).ceil() as usize).max(2);
+            s.clear();
+            q.clear();
+            cap.clear();
+            kappa.clear();
+            kappa.resize(n + 1, 0.0);
+            q.push(q_prev);
+            let t = Instant::now();
+            for k in 0..=n {
+                let f = k as f64 / n as f64;
+                let p = a + (z - a) * f;
+                if k > 0 {
+                    match self.solve(&p, &q_prev) {
+                        Ok(sol) => q_prev = sol.q,
+                        Err(_) => return f64::NAN,
+                    }
+                    q.push(q_prev);
+                }
+                s.push(len * f);
+                let depth = (p - self.board.origin).dot(&self.board.normal);
+                cap.push(if seg.phase == Phase::Trace {
+                    st.draw
+                } else if depth > 0.0 {
+                    self.approach_speed.min(st.draw)
+                } else if depth > zone {
+                    self.approach_speed
+                } else {
+                    st.travel
+                });
             }
-            est.pen_down_m += grid.length();
-            let start = b.s.len();
-            self.push_grid(b, &grid, Phase::Trace, si, &locate, q_prev, est, |_| st.draw)?;
-            // Stop-and-go segments in deduplicated indices: map back through `idx`.
-            for g in &mut b.source[start..] {
-                *g = idx.partition_point(|&v| v < *g as usize) as u32;
-            }
-            self.stop_and_go_estimate(b, start, &pts, |_| st.draw, est);
-            for (g, v) in b.source[start..].iter_mut().zip(grid.source.iter()) {
-                *g = *v;
+            ik_s += t.elapsed().as_secs_f64();
+            timing::spline(&s, &q, &mut b.spline);
+            match timing::time_piece(&s, &kappa, &b.spline, &self.timing, &cap, &mut b.profile) {
+                Ok(()) => total += b.profile.t.last().copied().unwrap_or(0.0),
+                Err(_) => return f64::NAN,
             }
         }
-        est.lower_bound += pts.windows(2).map(|w| (w[1] - w[0]).norm()).sum::<f64>() / st.draw;
-        b.pts = pts;
-        b.idx = idx;
-        b.grid = grid;
-        b.radii = radii;
-        b.runs = runs;
-        Ok(())
-    }
-
-    /// Adds the stop-and-go time of the polyline segments covered by the grid points from
-    /// `start` (their `source` = segment index into `pts`): each segment rest to rest, as slow as
-    /// the slower of its Cartesian trapezoid and the slowest joint's trapezoid over the joint
-    /// displacement the segment needs.
-    pub(super) fn stop_and_go_estimate(
-        &self,
-        b: &Buffers,
-        start: usize,
-        pts: &[Vector3<f64>],
-        cap: impl Fn(usize) -> f64,
-        est: &mut Estimates,
-    ) {
-        let a_tan = self.timing.tool_accel * std::f64::consts::FRAC_1_SQRT_2;
-        let end = b.s.len();
-        let mut seg_start = start;
-        for gi in start + 1..=end {
-            if gi < end && b.source[gi] == b.source[seg_start] {
-                continue;
-            }
-            let last = (gi).min(end - 1);
-            let seg = b.source[seg_start] as usize;
-            let len = if seg + 1 < pts.len() { (pts[seg + 1] - pts[seg]).norm() } else { 0.0 };
-            let mut t = timing::trapezoid_time(len, cap(seg), a_tan);
-            for j in 0..JOINTS {
-                let dq = (b.q[last][j] - b.q[seg_start][j]).abs();
-                t = t.max(timing::trapezoid_time(
-                    dq,
-                    self.limits.velocity[j],
-                    self.limits.acceleration[j],
-                ));
-            }
-            est.stop_and_go += t;
-            seg_start = gi;
-        }
+        est.ik_s += ik_s;
+        tracing::trace!(ms = t_ik.elapsed().as_secs_f64() * 1e3, "stop-and-go baseline");
+        total
     }
 
     /// IK on every grid point on the drawing's branch, with continuity and singularity guards,
-    /// appended to the flat buffers as one timed piece.
-    pub(super) fn push_grid(
+    /// appended to the flat buffers as one timed piece. `cap(p, segment)` is the speed limit at
+    /// a grid point and the phase it belongs to.
+    fn push_grid(
         &self,
         b: &mut Buffers,
         grid: &PathGrid,
-        phase: Phase,
-        stroke: usize,
-        locate: &dyn Fn(usize) -> (Phase, usize, usize),
+        line: &Polyline,
         q_prev: &mut Joints,
         est: &mut Estimates,
-        cap: impl Fn(&Vector3<f64>) -> f64,
+        cap: impl Fn(&Vector3<f64>, usize) -> (f64, Phase),
     ) -> Result<(), MotionError> {
         let start = b.s.len();
         let th = &self.thresholds;
         let t = Instant::now();
         for k in 0..grid.len() {
             let p = grid.p[k];
+            let seg_i = grid.source[k] as usize;
+            let seg = line.segs[seg_i];
             let fail = |make: &dyn Fn(Phase, usize, usize) -> MotionError| {
-                let (ph, s, pt) = locate(grid.source[k] as usize);
-                make(ph, s, pt)
+                make(seg.phase, seg.stroke as usize, seg.point as usize)
             };
             let sol = match self.solve(&p, q_prev) {
                 Ok(s) => s,
@@ -251,12 +268,15 @@ impl MotionPlanner {
             b.q.push(sol.q);
             b.s.push(grid.s[k]);
             b.kappa.push(grid.kappa[k]);
-            b.source.push(grid.source[k]);
-            b.cap.push(cap(&p));
+            b.source.push(seg.point);
+            let (v, phase) = cap(&p, seg_i);
+            b.phase.push(phase);
+            b.stroke.push(seg.stroke);
+            b.cap.push(v);
             b.p.push(p);
         }
         est.ik_s += t.elapsed().as_secs_f64();
-        b.pieces.push(Piece { start, end: b.s.len(), phase, stroke });
+        b.pieces.push(Piece { start, end: b.s.len() });
         Ok(())
     }
 }
