@@ -167,6 +167,62 @@ impl PathGrid {
     }
 }
 
+/// Relaxes a stroke towards a smooth curve without leaving a tube around it: the polyline
+/// (segments longer than `max_step_m` subdivided) is diffused `iterations` times, each point
+/// moving half-way to the mean of its neighbours and then pulled back to within `tol_m` of where it
+/// started (a point of the original polyline). The ends stay put. Every point, and so every
+/// chord between neighbours, stays within `tol_m` of the original polyline, while the pixel
+/// staircase of a traced stroke becomes a curve whose curvature is that of the feature it
+/// traces, which is what lets the pen keep its speed. `origins[k]` is the index of the input
+/// point at or before the one `out[k]` started from.
+pub fn relax(
+    points_m: &[Vector3<f64>],
+    tol_m: f64,
+    max_step_m: f64,
+    iterations: usize,
+    anchors: &mut Vec<Vector3<f64>>,
+    origins: &mut Vec<usize>,
+    out: &mut Vec<Vector3<f64>>,
+) {
+    anchors.clear();
+    origins.clear();
+    out.clear();
+    let Some(first) = points_m.first() else { return };
+    anchors.push(*first);
+    origins.push(0);
+    for (i, w) in points_m.windows(2).enumerate() {
+        let n = ((w[1] - w[0]).norm() / max_step_m).ceil().max(1.0) as usize;
+        for k in 1..=n {
+            anchors.push(w[0] + (w[1] - w[0]) * (k as f64 / n as f64));
+            origins.push(if k == n { i + 1 } else { i });
+        }
+    }
+    out.extend_from_slice(anchors);
+    let n = out.len();
+    if n < 3 {
+        return;
+    }
+    let tol2 = tol_m * tol_m;
+    let mut prev_old;
+    for _ in 0..iterations {
+        // In place, Jacobi-style: `prev_old` keeps the left neighbour's value of this sweep.
+        prev_old = out[0];
+        for i in 1..n - 1 {
+            let cur = out[i];
+            // Half a step towards the neighbours' mean: a full step would keep the
+            // alternating (pixel) mode forever instead of damping it.
+            let mut p = cur * 0.5 + (prev_old + out[i + 1]) * 0.25;
+            let d = p - anchors[i];
+            let d2 = d.norm_squared();
+            if d2 > tol2 {
+                p = anchors[i] + d * (tol_m / d2.sqrt());
+            }
+            prev_old = cur;
+            out[i] = p;
+        }
+    }
+}
+
 /// Indices of the points Douglas–Peucker keeps of `points_m` at tolerance `eps_m` (both ends
 /// always). Every dropped point lies within `eps_m` of the kept chord spanning it, and every
 /// point of a chord lies within `eps_m` of the original chain it replaces (the chain runs
@@ -362,6 +418,90 @@ mod tests {
 
     fn v(x: f64, y: f64) -> Vector3<f64> {
         Vector3::new(x * 1e-3, y * 1e-3, 0.0)
+    }
+
+    /// Distance (m) of `p` from the polyline `line`.
+    fn off(line: &[Vector3<f64>], p: &Vector3<f64>) -> f64 {
+        line.windows(2).map(|w| segment_distance2(p, &w[0], &w[1])).fold(f64::INFINITY, f64::min).sqrt()
+    }
+
+    /// A pixel staircase: unit steps of `px` mm in x or y, drawn from the strategy's choices.
+    fn staircase(steps: &[(bool, bool)], px: f64) -> Vec<Vector3<f64>> {
+        let mut p = vec![v(50.0, 50.0)];
+        for &(horizontal, sign) in steps {
+            let d = if sign { px } else { -px };
+            let l = *p.last().unwrap();
+            p.push(if horizontal { l + v(d, 0.0) } else { l + v(0.0, d) });
+        }
+        p
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn relaxed_and_simplified_strokes_stay_within_their_budget(
+            steps in proptest::collection::vec((proptest::bool::ANY, proptest::bool::ANY), 2..120),
+            px in 0.2f64..1.5,
+            tol_mm in 0.05f64..0.3,
+            eps_mm in 0.0f64..0.1,
+            sweeps in 0usize..60,
+        ) {
+            let line = staircase(&steps, px);
+            let (mut anchors, mut origins, mut relaxed, mut keep) = (vec![], vec![], vec![], vec![]);
+            relax(&line, tol_mm * 1e-3, 1e-3, sweeps, &mut anchors, &mut origins, &mut relaxed);
+            proptest::prop_assert_eq!(relaxed.first(), line.first());
+            proptest::prop_assert_eq!(relaxed.last(), line.last());
+            simplify(&relaxed, eps_mm * 1e-3, &mut keep);
+            let bound = (tol_mm + eps_mm) * 1e-3 * (1.0 + 1e-9) + 1e-12;
+            // Both the kept points and the chords between them (checked at 11 points each).
+            for w in keep.windows(2) {
+                let (a, b) = (relaxed[w[0]], relaxed[w[1]]);
+                for k in 0..=10 {
+                    let p = a + (b - a) * (k as f64 / 10.0);
+                    let d = off(&line, &p);
+                    proptest::prop_assert!(d <= bound, "{} mm off, budget {} mm", d * 1e3, bound * 1e3);
+                }
+            }
+            for (k, &o) in origins.iter().enumerate() {
+                proptest::prop_assert!(o < line.len());
+                proptest::prop_assert!((relaxed[k] - anchors[k]).norm() <= tol_mm * 1e-3 * (1.0 + 1e-9));
+            }
+        }
+
+        #[test]
+        fn blended_simplified_strokes_stay_within_the_sum_of_budgets(
+            steps in proptest::collection::vec((proptest::bool::ANY, proptest::bool::ANY), 2..80),
+            px in 0.2f64..1.5,
+        ) {
+            let line = staircase(&steps, px);
+            let (mut anchors, mut origins, mut relaxed, mut keep) = (vec![], vec![], vec![], vec![]);
+            relax(&line, 0.2e-3, 1e-3, 40, &mut anchors, &mut origins, &mut relaxed);
+            simplify(&relaxed, 0.03e-3, &mut keep);
+            let pts: Vec<_> = keep.iter().map(|&k| relaxed[k]).collect();
+            let mut r = Vec::new();
+            auto_radii(&pts, 2.0, 0.03, &mut r);
+            validate_radii(&pts, &r).unwrap();
+            let mut runs_ = Vec::new();
+            runs(&pts, &r, &mut runs_);
+            let mut g = PathGrid::default();
+            for &(a, z) in &runs_ {
+                blended_grid(&pts, &r, a, z, 0.2e-3, &mut g);
+                for p in &g.p {
+                    let d = off(&line, p);
+                    proptest::prop_assert!(d <= 0.26e-3, "{} mm off", d * 1e3);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn relaxing_a_staircase_straightens_it() {
+        // A 45° staircase of 0.35 mm pixels relaxes onto (nearly) its diagonal.
+        let steps: Vec<(bool, bool)> = (0..60).map(|k| (k % 2 == 0, true)).collect();
+        let line = staircase(&steps, 0.35);
+        let (mut anchors, mut origins, mut relaxed, mut keep) = (vec![], vec![], vec![], vec![]);
+        relax(&line, 0.2e-3, 1e-3, 40, &mut anchors, &mut origins, &mut relaxed);
+        simplify(&relaxed, 0.03e-3, &mut keep);
+        assert!(keep.len() < line.len() / 4, "{} of {} points kept", keep.len(), line.len());
     }
 
     #[test]

@@ -23,7 +23,7 @@ use super::{MotionError, MotionPlanner, PenOverrides};
 use crate::model::{JOINTS, Joints, Phase, Trajectory};
 use crate::safety;
 use crate::timing::{self, Profile, SplineData};
-use crate::toolpath::{PathGrid, PolylineTracker};
+use crate::toolpath::{self, PathGrid, PolylineTracker};
 
 /// Grid spacing of pen-down, travel and approach paths (m).
 const DS_TRACE: f64 = 0.004;
@@ -38,8 +38,14 @@ const MAX_GRID_STEP_RAD: f64 = 0.5;
 /// How far the drawn pen path may leave the plan's polylines (mm), split between stroke
 /// simplification and corner blends; the rest absorbs interpolation between grid points.
 const FIDELITY_MM: f64 = 0.3;
-const SIMPLIFY_MM: f64 = 0.12;
-const BLEND_BUDGET_MM: f64 = 0.16;
+/// Budget of relaxing each stroke towards a smooth curve, its sub-division step and the number
+/// of diffusion sweeps (the smoothing reaches about step × √sweeps along the stroke).
+const RELAX_MM: f64 = 0.2;
+const RELAX_STEP_MM: f64 = 1.0;
+const RELAX_SWEEPS: usize = 40;
+/// Budget of dropping the relaxed curve's points that a chord replaces, and of corner blends.
+const SIMPLIFY_MM: f64 = 0.03;
+const BLEND_BUDGET_MM: f64 = 0.03;
 /// Touch-down and lift-off corners are blended with a radius of at most this share of the
 /// press depth: the arc then starts below the board surface, so the pen lands on the stroke's
 /// first point and only then turns along it (and leaves from its last point).
@@ -112,6 +118,9 @@ struct Buffers {
     pts: Vec<Vector3<f64>>,
     idx: Vec<usize>,
     keep: Vec<usize>,
+    anchors: Vec<Vector3<f64>>,
+    origins: Vec<usize>,
+    relaxed: Vec<Vector3<f64>>,
     radii: Vec<f64>,
     runs: Vec<(usize, usize)>,
     spline: SplineData,
@@ -206,7 +215,18 @@ impl MotionPlanner {
                     b.idx.push(pi);
                 }
             }
-            crate::toolpath::simplify(&b.pts, SIMPLIFY_MM * 1e-3, &mut b.keep);
+            toolpath::relax(
+                &b.pts,
+                RELAX_MM * 1e-3,
+                RELAX_STEP_MM * 1e-3,
+                RELAX_SWEEPS,
+                &mut b.anchors,
+                &mut b.origins,
+                &mut b.relaxed,
+            );
+            toolpath::simplify(&b.relaxed, SIMPLIFY_MM * 1e-3, &mut b.keep);
+            // Errors name the plan point at or before a relaxed point's anchor.
+            let plan_point = |k: usize, b: &Buffers| b.idx[b.origins[k]] as u32;
             let first_up = self.board.point(stroke[0], -lift);
             for line in [&mut path, &mut raw] {
                 if let Some((ps, pp, up)) = last {
@@ -216,8 +236,8 @@ impl MotionPlanner {
                 line.to(b.pts[0], Seg { phase: Phase::Lower, stroke: st, point: 0 });
             }
             for w in b.keep.windows(2) {
-                let seg = Seg { phase: Phase::Trace, stroke: st, point: b.idx[w[0]] as u32 };
-                path.to(b.pts[w[1]], seg);
+                let seg = Seg { phase: Phase::Trace, stroke: st, point: plan_point(w[0], b) };
+                path.to(b.relaxed[w[1]], seg);
             }
             for k in 1..b.pts.len() {
                 let seg = Seg { phase: Phase::Trace, stroke: st, point: b.idx[k - 1] as u32 };
