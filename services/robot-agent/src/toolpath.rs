@@ -321,8 +321,10 @@ impl PolylineTracker {
     }
 }
 
-/// Max angle (rad) one arc grid interval may subtend.
-const ARC_STEP_RAD: f64 = 0.35;
+/// Max angle (rad) one arc grid interval may subtend. Fine enough that the three-point tangent
+/// where an arc meets a long line step barely leans off the line: at a touch-down corner that
+/// lean is what pushes the interpolated pen past the press depth.
+const ARC_STEP_RAD: f64 = 0.1;
 
 /// Splits a polyline into runs at its stop corners (r = 0 with a real turn): each run is timed
 /// from rest to rest. Returns `[start, end]` point index pairs (inclusive).
@@ -350,7 +352,7 @@ pub fn runs(points_m: &[Vector3<f64>], radii_mm: &[f64], out: &mut Vec<(usize, u
 }
 
 /// The grid of a blended run `points[first..=last]` (radii already validated). Arcs are sampled
-/// every ≤ 20° and ≤ `ds_max`; lines every ≤ `ds_max`.
+/// every ≤ 6° and ≤ `ds_max`; lines every ≤ `ds_max`.
 pub fn blended_grid(
     points_m: &[Vector3<f64>],
     radii_mm: &[f64],
@@ -422,7 +424,10 @@ mod tests {
 
     /// Distance (m) of `p` from the polyline `line`.
     fn off(line: &[Vector3<f64>], p: &Vector3<f64>) -> f64 {
-        line.windows(2).map(|w| segment_distance2(p, &w[0], &w[1])).fold(f64::INFINITY, f64::min).sqrt()
+        line.windows(2)
+            .map(|w| segment_distance2(p, &w[0], &w[1]))
+            .fold(f64::INFINITY, f64::min)
+            .sqrt()
     }
 
     /// A pixel staircase: unit steps of `px` mm in x or y, drawn from the strategy's choices.

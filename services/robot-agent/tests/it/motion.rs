@@ -324,7 +324,10 @@ fn bad_overrides_and_empty_input_are_invalid() {
         .plan(&s, [0.0, 0.0], &PenOverrides { draw_speed_mm_s: Some(20.0), ..Default::default() })
         .unwrap();
     let fast = p.plan(&s, [0.0, 0.0], &PenOverrides::default()).unwrap();
-    assert!(slow.pen_down_s > fast.pen_down_s * 3.0, "{} vs {}", slow.pen_down_s, fast.pen_down_s);
+    // The pen no longer stops at either end of the 10 mm stroke: the fast one enters and
+    // leaves it moving, joint-acceleration bound at the default limit scale, so 12.5× the speed
+    // is no longer 3× the time on so short a stroke (2.9× now).
+    assert!(slow.pen_down_s > fast.pen_down_s * 2.5, "{} vs {}", slow.pen_down_s, fast.pen_down_s);
     for w in slow.tcp.windows(2) {
         let v = (Vector3::from(w[1]) - Vector3::from(w[0])).norm() / slow.dt_s * 1e3;
         assert!(v <= 250.0 * (1.0 + 1e-9));
@@ -341,4 +344,96 @@ fn config_errors_are_config_errors() {
         let e = MotionPlanner::new(&args).unwrap_err();
         assert!(matches!(e, MotionError::Config(_)), "{e}");
     }
+}
+
+/// Largest |Δ²p/dt²| of the sampled pen tip (mm/s²).
+fn peak_tool_accel(t: &Trajectory) -> f64 {
+    let dt = t.dt_s;
+    t.tcp
+        .windows(3)
+        .map(|w| {
+            let a = Vector3::from(w[2]) - 2.0 * Vector3::from(w[1]) + Vector3::from(w[0]);
+            a.norm() / (dt * dt) * 1e3
+        })
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn blended_portraits_keep_every_limit_the_board_and_the_drawing() {
+    let p = planner(RobotModel::Arm95);
+    let [w, h] = p.canvas_mm();
+    let plan = portrait::portrait(40, 1_500, w, h, 7);
+    let t = p.plan(&plan, [0.0, 0.0], &PenOverrides::default()).unwrap();
+    check_limits(&p, &t);
+    let accel = peak_tool_accel(&t);
+    eprintln!("peak tool acceleration {accel:.0} mm/s² (limit 2000)");
+    assert!(accel <= 2000.0, "tool acceleration {accel} mm/s²");
+    // Pen down means on the board, and never deeper than the press depth (beyond the
+    // micrometres of interpolation between grid points).
+    let press = p.board().press_mm;
+    for (tcp, &down) in t.tcp.iter().zip(&t.pen_down) {
+        let c = p.board().locate(&Vector3::from(*tcp));
+        assert_eq!(down, c.1 > 0.0);
+        assert!(c.1 <= press + 0.05, "pressed {} mm", c.1);
+    }
+    // Fidelity: every pen-down sample within 0.3 mm of its stroke, by brute force.
+    let mut worst: f64 = 0.0;
+    for (s, &(a, z)) in plan.iter().zip(&t.stroke_spans) {
+        for i in a..z {
+            if !t.pen_down[i] {
+                continue;
+            }
+            let (mm, _) = p.board().locate(&Vector3::from(t.tcp[i]));
+            let d = s
+                .windows(2)
+                .map(|w| {
+                    let (ax, ay, bx, by) = (w[0][0], w[0][1], w[1][0], w[1][1]);
+                    let (dx, dy) = (bx - ax, by - ay);
+                    let l2 = dx * dx + dy * dy;
+                    let u = if l2 > 0.0 {
+                        (((mm[0] - ax) * dx + (mm[1] - ay) * dy) / l2).clamp(0.0, 1.0)
+                    } else {
+                        0.0
+                    };
+                    ((ax + u * dx - mm[0]).powi(2) + (ay + u * dy - mm[1]).powi(2)).sqrt()
+                })
+                .fold(f64::INFINITY, f64::min);
+            worst = worst.max(d);
+        }
+    }
+    eprintln!(
+        "deviation {worst:.3} mm (reported {:.3} max, {:.3} RMS)",
+        t.deviation_max_mm, t.deviation_rms_mm
+    );
+    assert!(worst <= 0.3, "drawn path {worst} mm from its stroke");
+    assert!((worst - t.deviation_max_mm).abs() < 1e-9, "{worst} vs {}", t.deviation_max_mm);
+    assert!(t.deviation_rms_mm > 0.0 && t.deviation_rms_mm <= t.deviation_max_mm);
+    assert!(t.duration_s >= t.lower_bound_s);
+}
+
+#[test]
+fn stop_and_go_stops_at_every_vertex_under_the_same_limits() {
+    let p = planner(RobotModel::Arm95);
+    let pen = PenOverrides::default();
+    let one = vec![vec![[20.0, 20.0], [80.0, 20.0]]];
+    let split = vec![(0..=12).map(|k| [20.0 + 5.0 * k as f64, 20.0]).collect::<Vec<_>>()];
+    let (a, b) =
+        (p.plan(&one, [0.0, 0.0], &pen).unwrap(), p.plan(&split, [0.0, 0.0], &pen).unwrap());
+    // Collinear points change nothing for the blended path, and cost a stop each in the baseline.
+    assert!((a.duration_s - b.duration_s).abs() < 0.02, "{} vs {}", a.duration_s, b.duration_s);
+    assert!(
+        b.stop_and_go_s > a.stop_and_go_s + 11.0 * 0.05,
+        "{} vs {}",
+        b.stop_and_go_s,
+        a.stop_and_go_s
+    );
+    for t in [&a, &b] {
+        assert!(t.stop_and_go_s > t.duration_s, "{} vs {}", t.stop_and_go_s, t.duration_s);
+    }
+    // Same limits: a slower arm slows the baseline as much as the drawing.
+    let slow = MotionPlanner::new(&MotionConfig { limit_scale: 0.1, ..MotionConfig::default() })
+        .unwrap()
+        .plan(&split, [0.0, 0.0], &pen)
+        .unwrap();
+    assert!(slow.stop_and_go_s > b.stop_and_go_s && slow.duration_s > b.duration_s);
 }
