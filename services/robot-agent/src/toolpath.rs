@@ -247,8 +247,8 @@ pub fn simplify(points_m: &[Vector3<f64>], eps_m: f64, out: &mut Vec<usize>) {
         }
         let (pa, pz) = (points_m[a], points_m[z]);
         let mut worst = (0.0, a);
-        for i in a + 1..z {
-            let d2 = segment_distance2(&points_m[i], &pa, &pz);
+        for (i, p) in points_m.iter().enumerate().take(z).skip(a + 1) {
+            let d2 = segment_distance2(p, &pa, &pz);
             if d2 > worst.0 {
                 worst = (d2, i);
             }
