@@ -17,6 +17,7 @@ use std::time::Instant;
 
 use nalgebra::Vector3;
 
+use super::budget::PlanBudget;
 use super::error::violation_error;
 use super::input::Settings;
 use super::{MotionError, MotionPlanner, PenOverrides};
@@ -50,6 +51,8 @@ const BLEND_BUDGET_MM: f64 = 0.03;
 /// press depth: the arc then starts below the board surface, so the pen lands on the stroke's
 /// first point and only then turns along it (and leaves from its last point).
 const TOUCH_BLEND_SHARE: f64 = 0.8;
+/// Samples between two cancellation checks (a few ms of work).
+const CANCEL_EVERY_SAMPLES: usize = 1 << 14;
 
 /// One timed piece (stop to stop) of the path inside the planner's flat buffers.
 #[derive(Debug, Clone, Copy)]
@@ -151,22 +154,36 @@ impl MotionPlanner {
         home_mm: [f64; 2],
         pen: &PenOverrides,
     ) -> Result<Trajectory, MotionError> {
+        self.plan_within(strokes, home_mm, pen, &PlanBudget::UNLIMITED)
+    }
+
+    /// [`Self::plan`] within a budget: refused as [`MotionError::TooLong`] once timed and before
+    /// sampling when over it, stopped as [`MotionError::Cancelled`] between strokes and pieces.
+    pub fn plan_within(
+        &self,
+        strokes: &[Vec<[f64; 2]>],
+        home_mm: [f64; 2],
+        pen: &PenOverrides,
+        budget: &PlanBudget<'_>,
+    ) -> Result<Trajectory, MotionError> {
         let t0 = Instant::now();
         let settings = self.settings(pen)?;
         self.validate_input(strokes, home_mm)?;
         let mut b = Buffers::default();
         let mut est = Estimates::default();
-        let (path, raw) = self.polylines(strokes, home_mm, &settings, &mut b, &mut est)?;
-        let marks = self.build_path(&path, strokes.len(), &settings, &mut b, &mut est)?;
-        let timeline = self.time_pieces(&mut b)?;
-        let mut traj = self.sample(&b, &marks, &timeline, &est);
+        let (path, raw) = self.polylines(strokes, home_mm, &settings, &mut b, &mut est, budget)?;
+        let marks = self.build_path(&path, strokes.len(), &settings, &mut b, &mut est, budget)?;
+        let timeline = self.time_pieces(&mut b, budget)?;
+        budget.check_timed(timeline.duration_s, self.dt)?;
+        let mut traj = self.sample(&b, &marks, &timeline, &est, budget)?;
+        budget.check_cancelled()?;
         safety::check_samples(&self.arm, &self.limits, &traj).map_err(|v| {
             // The grid point the arm passes at the failing sample's time.
             let t = v.sample() as f64 * self.dt;
             let gi = b.t.partition_point(|&tg| tg <= t).saturating_sub(1).min(b.t.len() - 1);
             violation_error(v, b.stroke[gi] as usize, b.phase[gi], self.dt)
         })?;
-        traj.stop_and_go_s = self.stop_and_go(&raw, &settings, &mut b, &mut est);
+        traj.stop_and_go_s = self.stop_and_go(&raw, &settings, &mut b, &mut est, budget)?;
         (traj.deviation_max_mm, traj.deviation_rms_mm) = self.deviation(strokes, &traj);
         traj.ik_ms = est.ik_s * 1e3;
         traj.planning_ms = t0.elapsed().as_secs_f64() * 1e3;
@@ -195,6 +212,7 @@ impl MotionPlanner {
         settings: &Settings,
         b: &mut Buffers,
         est: &mut Estimates,
+        budget: &PlanBudget<'_>,
     ) -> Result<(Polyline, Polyline), MotionError> {
         let lift = settings.lift_mm;
         let press = settings.press_mm;
@@ -205,6 +223,7 @@ impl MotionPlanner {
         raw.to(home_up, Seg { phase: Phase::Home, stroke: 0, point: 0 });
         let mut last: Option<(u32, u32, Vector3<f64>)> = None;
         for (si, stroke) in strokes.iter().enumerate() {
+            budget.check_cancelled()?;
             let st = si as u32;
             b.pts.clear();
             b.idx.clear();
@@ -271,7 +290,11 @@ impl MotionPlanner {
     }
 
     /// Times every piece rest to rest and lays them end to end.
-    fn time_pieces(&self, b: &mut Buffers) -> Result<Timeline, MotionError> {
+    fn time_pieces(
+        &self,
+        b: &mut Buffers,
+        budget: &PlanBudget<'_>,
+    ) -> Result<Timeline, MotionError> {
         let total_grid = b.s.len();
         b.t.clear();
         b.t.resize(total_grid, 0.0);
@@ -285,6 +308,7 @@ impl MotionPlanner {
         let mut clock = 0.0;
         let mut pen_down_s = 0.0;
         for pc in &b.pieces {
+            budget.check_cancelled()?;
             let r = pc.start..pc.end;
             timing::spline(&b.s[r.clone()], &b.q[r.clone()], &mut b.spline);
             timing::time_piece(
@@ -340,7 +364,8 @@ impl MotionPlanner {
         marks: &StrokeMarks,
         timeline: &Timeline,
         est: &Estimates,
-    ) -> Trajectory {
+        budget: &PlanBudget<'_>,
+    ) -> Result<Trajectory, MotionError> {
         let clock = timeline.duration_s;
         let piece_t0 = &timeline.piece_t0;
         let n_samples = (clock / self.dt).ceil() as usize + 1;
@@ -350,6 +375,9 @@ impl MotionPlanner {
         let mut pi = 0usize;
         let mut k = b.pieces.first().map(|p| p.start).unwrap_or(0);
         for n in 0..n_samples {
+            if n % CANCEL_EVERY_SAMPLES == 0 {
+                budget.check_cancelled()?;
+            }
             let t = n as f64 * self.dt;
             while pi + 1 < b.pieces.len() && t >= piece_t0[pi + 1] {
                 pi += 1;
@@ -381,7 +409,7 @@ impl MotionPlanner {
                 (a.min(z), z)
             })
             .collect();
-        Trajectory {
+        Ok(Trajectory {
             model: self.model_name().to_string(),
             dt_s: self.dt,
             joints,
@@ -400,7 +428,7 @@ impl MotionPlanner {
             branch: self.branch,
             deviation_max_mm: 0.0,
             deviation_rms_mm: 0.0,
-        }
+        })
     }
 
     /// Max and RMS distance (mm) of the pen-down samples, projected on the canvas, from their

@@ -13,6 +13,7 @@ use super::{
 };
 use crate::kinematics::joint_distance;
 use crate::model::{Joints, Phase};
+use crate::motion::budget::PlanBudget;
 use crate::motion::error::blend_error;
 use crate::motion::input::Settings;
 use crate::motion::{MotionError, MotionPlanner, SingularityKind};
@@ -64,6 +65,7 @@ impl MotionPlanner {
         st: &Settings,
         b: &mut Buffers,
         est: &mut Estimates,
+        budget: &PlanBudget<'_>,
     ) -> Result<StrokeMarks, MotionError> {
         let home_up = line.points[0];
         let t_ik = Instant::now();
@@ -95,6 +97,7 @@ impl MotionPlanner {
         let zone = -APPROACH_ZONE_MM * 1e-3;
         let ds = |i: usize| ds_of(&line.segs[i]);
         for &(a, z) in &runs {
+            budget.check_cancelled()?;
             toolpath::blended_grid_spaced(&line.points, &radii, a, z, &ds, &mut grid);
             self.push_grid(b, &grid, line, &mut q_prev, est, |p, seg_i| {
                 let seg = line.segs[seg_i];
@@ -143,22 +146,27 @@ impl MotionPlanner {
     /// every stroke, every lift, travel and lower) from rest to rest, IK'd on the same branch,
     /// gridded like the blended path and timed by the same parameterisation under the same
     /// joint, tool-speed, tool-acceleration and approach limits. NaN when a segment cannot be
-    /// solved or timed (the baseline is a comparison, never a reason to refuse a drawing).
+    /// solved or timed (the baseline is a comparison, never a reason to refuse a drawing);
+    /// cancelled between strokes like the rest of planning.
     pub(super) fn stop_and_go(
         &self,
         raw: &Polyline,
         st: &Settings,
         b: &mut Buffers,
         est: &mut Estimates,
-    ) -> f64 {
+        budget: &PlanBudget<'_>,
+    ) -> Result<f64, MotionError> {
         let t_ik = Instant::now();
         let zone = -APPROACH_ZONE_MM * 1e-3;
-        let Ok(first) = self.solve(&raw.points[0], &self.home_q) else { return f64::NAN };
+        let Ok(first) = self.solve(&raw.points[0], &self.home_q) else { return Ok(f64::NAN) };
         let mut q_prev = first.q;
         let mut total = 0.0;
         let (mut s, mut q, mut kappa, mut cap) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let mut ik_s = 0.0;
         for (i, seg) in raw.segs.iter().enumerate() {
+            if i > 0 && seg.stroke != raw.segs[i - 1].stroke {
+                budget.check_cancelled()?;
+            }
             let (a, z) = (raw.points[i], raw.points[i + 1]);
             let len = (z - a).norm();
             let n = ((len / ds_of(seg)).ceil() as usize).max(2);
@@ -175,7 +183,7 @@ impl MotionPlanner {
                 if k > 0 {
                     match self.solve(&p, &q_prev) {
                         Ok(sol) => q_prev = sol.q,
-                        Err(_) => return f64::NAN,
+                        Err(_) => return Ok(f64::NAN),
                     }
                     q.push(q_prev);
                 }
@@ -195,12 +203,12 @@ impl MotionPlanner {
             timing::spline(&s, &q, &mut b.spline);
             match timing::time_piece(&s, &kappa, &b.spline, &self.timing, &cap, &mut b.profile) {
                 Ok(()) => total += b.profile.t.last().copied().unwrap_or(0.0),
-                Err(_) => return f64::NAN,
+                Err(_) => return Ok(f64::NAN),
             }
         }
         est.ik_s += ik_s;
         tracing::trace!(ms = t_ik.elapsed().as_secs_f64() * 1e3, "stop-and-go baseline");
-        total
+        Ok(total)
     }
 
     /// IK on every grid point on the drawing's branch, with continuity and singularity guards,
