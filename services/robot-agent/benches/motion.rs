@@ -1,5 +1,6 @@
-//! Motion benchmarks: full planning of a 300-stroke, 10,000-point portrait-like plan, single
-//! IK and FK calls. Numbers go to docs/bench-notes/motion.md.
+//! Motion benchmarks: full planning of a 300-stroke, 10,000-point portrait-like plan (path,
+//! relaxation, blends, IK, timing, sampling, safety pass, the honest stop-and-go baseline and the
+//! deviation measurement), single IK and FK calls. Numbers go to docs/benchmarks.md.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use robot_agent::MotionConfig;
@@ -19,7 +20,8 @@ fn bench(c: &mut Criterion) {
         .expect("bench plan must be drawable");
     eprintln!(
         "portrait: {} strokes, {} points, {} samples; duration {:.1} s, pen-down {:.1} s, lower bound {:.1} s, stop-and-go {:.1} s; \
-         pen-down {:.0} mm, pen-up {:.0} mm; ratio to lower bound {:.2}, stop-and-go / blended {:.2}",
+         pen-down {:.0} mm, pen-up {:.0} mm; ratio to lower bound {:.2}, stop-and-go / blended {:.2}; \
+         deviation {:.3} mm max, {:.3} mm RMS",
         plan.len(),
         plan.iter().map(|s| s.len()).sum::<usize>(),
         t.joints.len(),
@@ -30,7 +32,9 @@ fn bench(c: &mut Criterion) {
         t.pen_down_mm,
         t.pen_up_mm,
         t.duration_s / t.lower_bound_s,
-        t.stop_and_go_s / t.duration_s
+        t.stop_and_go_s / t.duration_s,
+        t.deviation_max_mm,
+        t.deviation_rms_mm
     );
     // CPU time per plan (this thread's on-CPU ns from schedstat): the machine is shared, so wall
     // time overstates the single-core cost.
