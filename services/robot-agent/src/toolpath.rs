@@ -1,5 +1,6 @@
-//! Tool-path geometry: corner blends on stroke polylines (Pilz-style radius rules, typed errors)
-//! and the sampled path grid (position, arc length, curvature) that IK and timing run on.
+//! Tool-path geometry: stroke simplification within a tolerance, corner blends on polylines
+//! (Pilz-style radius rules, typed errors), the sampled path grid (position, arc length,
+//! curvature) that IK and timing run on, and the distance of a drawn path from its polyline.
 //!
 //! A blend radius `r` at a corner is the distance from the corner at which the blend leaves the
 //! incoming segment and joins the outgoing one (UR / Pilz "blend sphere" semantics); the blend
@@ -166,8 +167,164 @@ impl PathGrid {
     }
 }
 
-/// Max angle (rad) one arc grid interval may subtend.
-const ARC_STEP_RAD: f64 = 0.35;
+/// Relaxes a stroke towards a smooth curve without leaving a tube around it: the polyline
+/// (segments longer than `max_step_m` subdivided) is diffused `iterations` times, each point
+/// moving half-way to the mean of its neighbours and then pulled back to within `tol_m` of where it
+/// started (a point of the original polyline). The ends stay put. Every point, and so every
+/// chord between neighbours, stays within `tol_m` of the original polyline, while the pixel
+/// staircase of a traced stroke becomes a curve whose curvature is that of the feature it
+/// traces, which is what lets the pen keep its speed. `origins[k]` is the index of the input
+/// point at or before the one `out[k]` started from.
+pub fn relax(
+    points_m: &[Vector3<f64>],
+    tol_m: f64,
+    max_step_m: f64,
+    iterations: usize,
+    anchors: &mut Vec<Vector3<f64>>,
+    origins: &mut Vec<usize>,
+    out: &mut Vec<Vector3<f64>>,
+) {
+    anchors.clear();
+    origins.clear();
+    out.clear();
+    let Some(first) = points_m.first() else { return };
+    anchors.push(*first);
+    origins.push(0);
+    for (i, w) in points_m.windows(2).enumerate() {
+        let n = ((w[1] - w[0]).norm() / max_step_m).ceil().max(1.0) as usize;
+        for k in 1..=n {
+            anchors.push(w[0] + (w[1] - w[0]) * (k as f64 / n as f64));
+            origins.push(if k == n { i + 1 } else { i });
+        }
+    }
+    out.extend_from_slice(anchors);
+    let n = out.len();
+    if n < 3 {
+        return;
+    }
+    let tol2 = tol_m * tol_m;
+    let mut prev_old;
+    for _ in 0..iterations {
+        // In place, Jacobi-style: `prev_old` keeps the left neighbour's value of this sweep.
+        prev_old = out[0];
+        for i in 1..n - 1 {
+            let cur = out[i];
+            // Half a step towards the neighbours' mean: a full step would keep the
+            // alternating (pixel) mode forever instead of damping it.
+            let mut p = cur * 0.5 + (prev_old + out[i + 1]) * 0.25;
+            let d = p - anchors[i];
+            let d2 = d.norm_squared();
+            if d2 > tol2 {
+                p = anchors[i] + d * (tol_m / d2.sqrt());
+            }
+            prev_old = cur;
+            out[i] = p;
+        }
+    }
+}
+
+/// Indices of the points Douglas–Peucker keeps of `points_m` at tolerance `eps_m` (both ends
+/// always). Every dropped point lies within `eps_m` of the kept chord spanning it, and every
+/// point of a chord lies within `eps_m` of the original chain it replaces (the chain runs
+/// continuously from one chord end to the other, so it passes every chord point's normal
+/// plane within the tolerance): the simplified polyline stays within `eps_m` of the original
+/// both ways. Traced strokes are pixel staircases; their chords are what can be drawn fast.
+pub fn simplify(points_m: &[Vector3<f64>], eps_m: f64, out: &mut Vec<usize>) {
+    out.clear();
+    let n = points_m.len();
+    if n <= 2 {
+        out.extend(0..n);
+        return;
+    }
+    let mut keep = vec![false; n];
+    keep[0] = true;
+    keep[n - 1] = true;
+    let mut stack = vec![(0usize, n - 1)];
+    let eps2 = eps_m * eps_m;
+    while let Some((a, z)) = stack.pop() {
+        if z <= a + 1 {
+            continue;
+        }
+        let (pa, pz) = (points_m[a], points_m[z]);
+        let mut worst = (0.0, a);
+        for (i, p) in points_m.iter().enumerate().take(z).skip(a + 1) {
+            let d2 = segment_distance2(p, &pa, &pz);
+            if d2 > worst.0 {
+                worst = (d2, i);
+            }
+        }
+        if worst.0 > eps2 {
+            keep[worst.1] = true;
+            stack.push((a, worst.1));
+            stack.push((worst.1, z));
+        }
+    }
+    out.extend((0..n).filter(|&i| keep[i]));
+}
+
+/// Squared distance of `p` from the segment `a`–`b`.
+#[inline]
+pub fn segment_distance2(p: &Vector3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
+    let ab = b - a;
+    let l2 = ab.norm_squared();
+    let t = if l2 > 0.0 { ((p - a).dot(&ab) / l2).clamp(0.0, 1.0) } else { 0.0 };
+    (a + ab * t - p).norm_squared()
+}
+
+/// Squared distance of a 2-D point from the segment `a`–`b` (canvas millimetres).
+#[inline]
+pub fn segment_distance2_2d(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+    let ab = [b[0] - a[0], b[1] - a[1]];
+    let ap = [p[0] - a[0], p[1] - a[1]];
+    let l2 = ab[0] * ab[0] + ab[1] * ab[1];
+    let t = if l2 > 0.0 { ((ap[0] * ab[0] + ap[1] * ab[1]) / l2).clamp(0.0, 1.0) } else { 0.0 };
+    let d = [a[0] + ab[0] * t - p[0], a[1] + ab[1] * t - p[1]];
+    d[0] * d[0] + d[1] * d[1]
+}
+
+/// Distance (mm) of each drawn canvas point from a stroke polyline, found by a search that
+/// follows the pen along the stroke (a window around the last nearest segment, the whole
+/// polyline when the window finds nothing close). Feeds `on_point` with each distance.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct PolylineTracker {
+    seg: usize,
+}
+
+/// Segments either side of the last nearest one searched first.
+const TRACK_WINDOW: usize = 48;
+
+impl PolylineTracker {
+    pub fn distance_mm(&mut self, stroke: &[[f64; 2]], p: [f64; 2], near_mm: f64) -> f64 {
+        if stroke.len() < 2 {
+            let q = stroke.first().copied().unwrap_or(p);
+            return ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt();
+        }
+        let segs = stroke.len() - 1;
+        let scan = |lo: usize, hi: usize| {
+            let mut best = (f64::INFINITY, lo);
+            for i in lo..hi {
+                let d = segment_distance2_2d(p, stroke[i], stroke[i + 1]);
+                if d < best.0 {
+                    best = (d, i);
+                }
+            }
+            best
+        };
+        let lo = self.seg.saturating_sub(TRACK_WINDOW);
+        let hi = (self.seg + TRACK_WINDOW + 1).min(segs);
+        let mut best = scan(lo, hi);
+        if best.0 > near_mm * near_mm && (lo > 0 || hi < segs) {
+            best = scan(0, segs);
+        }
+        self.seg = best.1;
+        best.0.sqrt()
+    }
+}
+
+/// Max angle (rad) one arc grid interval may subtend. Fine enough that the three-point tangent
+/// where an arc meets a long line step barely leans off the line: at a touch-down corner that
+/// lean is what pushes the interpolated pen past the press depth.
+const ARC_STEP_RAD: f64 = 0.1;
 
 /// Splits a polyline into runs at its stop corners (r = 0 with a real turn): each run is timed
 /// from rest to rest. Returns `[start, end]` point index pairs (inclusive).
@@ -195,13 +352,26 @@ pub fn runs(points_m: &[Vector3<f64>], radii_mm: &[f64], out: &mut Vec<(usize, u
 }
 
 /// The grid of a blended run `points[first..=last]` (radii already validated). Arcs are sampled
-/// every ≤ 20° and ≤ `ds_max`; lines every ≤ `ds_max`.
+/// every ≤ 6° and ≤ `ds_max`; lines every ≤ `ds_max`.
 pub fn blended_grid(
     points_m: &[Vector3<f64>],
     radii_mm: &[f64],
     first: usize,
     last: usize,
     ds_max: f64,
+    out: &mut PathGrid,
+) {
+    blended_grid_spaced(points_m, radii_mm, first, last, &|_| ds_max, out);
+}
+
+/// [`blended_grid`] with a grid spacing per segment (`ds_of(i)` for the segment starting at
+/// point i; an arc at corner i uses the finer of its two segments).
+pub fn blended_grid_spaced(
+    points_m: &[Vector3<f64>],
+    radii_mm: &[f64],
+    first: usize,
+    last: usize,
+    ds_of: &dyn Fn(usize) -> f64,
     out: &mut PathGrid,
 ) {
     out.clear();
@@ -217,13 +387,15 @@ pub fn blended_grid(
         let b = points_m[i + 1] - c;
         let (ua, ub) = (a.normalize(), b.normalize());
         let phi = ua.dot(&ub).clamp(-1.0, 1.0).acos();
+        let ds_in = ds_of(i - 1);
         if r <= 0.0 || phi < STRAIGHT_RAD {
-            out.line_to(c, ds_max, i - 1, 1);
+            out.line_to(c, ds_in, i - 1, 1);
             continue;
         }
+        let ds_max = ds_in.min(ds_of(i));
         let t1 = c - ua * r;
         let rho = r / (phi / 2.0).tan();
-        out.line_to(t1, ds_max, i - 1, 1);
+        out.line_to(t1, ds_in, i - 1, 1);
         let k = out.kappa.len() - 1;
         out.kappa[k] = out.kappa[k].max(1.0 / rho);
         // Centre is ρ from T1 along the in-plane normal towards the turn.
@@ -239,7 +411,7 @@ pub fn blended_grid(
             out.push(p, 1.0 / rho, i);
         }
     }
-    out.line_to(points_m[last], ds_max, last - 1, min_int);
+    out.line_to(points_m[last], ds_of(last - 1), last - 1, min_int);
 }
 
 #[cfg(test)]
@@ -248,6 +420,93 @@ mod tests {
 
     fn v(x: f64, y: f64) -> Vector3<f64> {
         Vector3::new(x * 1e-3, y * 1e-3, 0.0)
+    }
+
+    /// Distance (m) of `p` from the polyline `line`.
+    fn off(line: &[Vector3<f64>], p: &Vector3<f64>) -> f64 {
+        line.windows(2)
+            .map(|w| segment_distance2(p, &w[0], &w[1]))
+            .fold(f64::INFINITY, f64::min)
+            .sqrt()
+    }
+
+    /// A pixel staircase: unit steps of `px` mm in x or y, drawn from the strategy's choices.
+    fn staircase(steps: &[(bool, bool)], px: f64) -> Vec<Vector3<f64>> {
+        let mut p = vec![v(50.0, 50.0)];
+        for &(horizontal, sign) in steps {
+            let d = if sign { px } else { -px };
+            let l = *p.last().unwrap();
+            p.push(if horizontal { l + v(d, 0.0) } else { l + v(0.0, d) });
+        }
+        p
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn relaxed_and_simplified_strokes_stay_within_their_budget(
+            steps in proptest::collection::vec((proptest::bool::ANY, proptest::bool::ANY), 2..120),
+            px in 0.2f64..1.5,
+            tol_mm in 0.05f64..0.3,
+            eps_mm in 0.0f64..0.1,
+            sweeps in 0usize..60,
+        ) {
+            let line = staircase(&steps, px);
+            let (mut anchors, mut origins, mut relaxed, mut keep) = (vec![], vec![], vec![], vec![]);
+            relax(&line, tol_mm * 1e-3, 1e-3, sweeps, &mut anchors, &mut origins, &mut relaxed);
+            proptest::prop_assert_eq!(relaxed.first(), line.first());
+            proptest::prop_assert_eq!(relaxed.last(), line.last());
+            simplify(&relaxed, eps_mm * 1e-3, &mut keep);
+            let bound = (tol_mm + eps_mm) * 1e-3 * (1.0 + 1e-9) + 1e-12;
+            // Both the kept points and the chords between them (checked at 11 points each).
+            for w in keep.windows(2) {
+                let (a, b) = (relaxed[w[0]], relaxed[w[1]]);
+                for k in 0..=10 {
+                    let p = a + (b - a) * (k as f64 / 10.0);
+                    let d = off(&line, &p);
+                    proptest::prop_assert!(d <= bound, "{} mm off, budget {} mm", d * 1e3, bound * 1e3);
+                }
+            }
+            for (k, &o) in origins.iter().enumerate() {
+                proptest::prop_assert!(o < line.len());
+                proptest::prop_assert!((relaxed[k] - anchors[k]).norm() <= tol_mm * 1e-3 * (1.0 + 1e-9));
+            }
+        }
+
+        #[test]
+        fn blended_simplified_strokes_stay_within_the_sum_of_budgets(
+            steps in proptest::collection::vec((proptest::bool::ANY, proptest::bool::ANY), 2..80),
+            px in 0.2f64..1.5,
+        ) {
+            let line = staircase(&steps, px);
+            let (mut anchors, mut origins, mut relaxed, mut keep) = (vec![], vec![], vec![], vec![]);
+            relax(&line, 0.2e-3, 1e-3, 40, &mut anchors, &mut origins, &mut relaxed);
+            simplify(&relaxed, 0.03e-3, &mut keep);
+            let pts: Vec<_> = keep.iter().map(|&k| relaxed[k]).collect();
+            let mut r = Vec::new();
+            auto_radii(&pts, 2.0, 0.03, &mut r);
+            validate_radii(&pts, &r).unwrap();
+            let mut runs_ = Vec::new();
+            runs(&pts, &r, &mut runs_);
+            let mut g = PathGrid::default();
+            for &(a, z) in &runs_ {
+                blended_grid(&pts, &r, a, z, 0.2e-3, &mut g);
+                for p in &g.p {
+                    let d = off(&line, p);
+                    proptest::prop_assert!(d <= 0.26e-3, "{} mm off", d * 1e3);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn relaxing_a_staircase_straightens_it() {
+        // A 45° staircase of 0.35 mm pixels relaxes onto (nearly) its diagonal.
+        let steps: Vec<(bool, bool)> = (0..60).map(|k| (k % 2 == 0, true)).collect();
+        let line = staircase(&steps, 0.35);
+        let (mut anchors, mut origins, mut relaxed, mut keep) = (vec![], vec![], vec![], vec![]);
+        relax(&line, 0.2e-3, 1e-3, 40, &mut anchors, &mut origins, &mut relaxed);
+        simplify(&relaxed, 0.03e-3, &mut keep);
+        assert!(keep.len() < line.len() / 4, "{} of {} points kept", keep.len(), line.len());
     }
 
     #[test]
