@@ -10,6 +10,8 @@ use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
 
 use crate::drivers::DriverKind;
+use crate::drivers::motorcortex::McConfig;
+use crate::drivers::motorcortex::probe::{ProbeReport, probe};
 use crate::motion::{InvalidSetting, MotionConfig, RobotModel};
 use crate::offline::PlanJob;
 use crate::server::{ServeConfig, SimOptions};
@@ -122,6 +124,20 @@ pub enum Command {
     Serve(ServeArgs),
     /// Plan the motion for a plan.json offline; writes trajectory.json and drawing.png.
     Plan(PlanArgs),
+    /// Check a Motorcortex controller before the first drawing: login, tree, paths, live
+    /// joints, our pose next to the controller's. Exits non-zero on any problem.
+    Probe(ProbeArgs),
+}
+
+/// `probe` flags.
+#[derive(Debug, Clone, Args)]
+pub struct ProbeArgs {
+    /// Agent TOML configuration with a `[motorcortex]` section.
+    #[arg(long, env = "AGENT_CONFIG")]
+    pub config: PathBuf,
+    /// Arm kinematics the pose is computed with.
+    #[arg(long, env = "AGENT_ROBOT_MODEL", value_enum, default_value_t = MotionConfig::default().robot_model)]
+    pub robot_model: RobotModel,
 }
 
 fn positive(s: &str) -> Result<f64, String> {
@@ -137,6 +153,10 @@ pub struct ServeArgs {
     /// Arm driver.
     #[arg(long, env = "AGENT_DRIVER", value_enum, default_value_t = DriverKind::Sim)]
     pub driver: DriverKind,
+    /// Agent TOML configuration; `--driver motorcortex` reads its `[motorcortex]` section
+    /// (controller URL, certificate pin, where the credentials are, parameter paths).
+    #[arg(long, env = "AGENT_CONFIG")]
+    pub config: Option<PathBuf>,
     #[command(flatten)]
     pub motion: MotionArgs,
     /// Run the simulated arm this many times faster than real time.
@@ -168,7 +188,19 @@ impl ServeArgs {
     /// The agent's configuration; fails with a message naming the flag of a setting out of range.
     pub fn to_config(&self) -> Result<ServeConfig, String> {
         let motion = self.motion.to_config()?;
+        let motorcortex = match (self.driver, &self.config) {
+            (DriverKind::Motorcortex, Some(path)) => {
+                Some(McConfig::from_file(path).map_err(|e| format!("--config {e}"))?)
+            }
+            (DriverKind::Motorcortex, None) => {
+                return Err("--driver motorcortex needs --config FILE with a [motorcortex] \
+                            section"
+                    .into());
+            }
+            (DriverKind::Sim, _) => None,
+        };
         Ok(ServeConfig {
+            motorcortex,
             robot_id: self.robot_id.clone(),
             driver: self.driver,
             motion: motion.clone(),
@@ -257,6 +289,45 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
     Ok(app.run(listener, shutdown_signal()).await?)
 }
 
+/// Prints the probe's findings; stdout is the probe's report.
+#[allow(clippy::print_stdout)]
+fn print_probe(r: &ProbeReport) {
+    println!("controller   {}", r.url);
+    let hash = r.tree_hash.map_or_else(|| "?".to_string(), |h| format!("{h:#010x}"));
+    println!(
+        "engine       tree hash {hash}, {} parameters, {} data stream, session token {}",
+        r.parameters,
+        if r.routed { "routed (cookie)" } else { "anonymous" },
+        if r.session_token { "yes" } else { "no" }
+    );
+    for p in &r.paths {
+        let found = p.found.as_deref().unwrap_or("MISSING");
+        println!("path         {:<17} {:<55} {found}", p.setting, p.path);
+    }
+    if let Some(s) = r.state {
+        println!("state        {s}");
+    }
+    let fmt = |v: &[f64]| v.iter().map(|x| format!("{x:+.5}")).collect::<Vec<_>>().join(" ");
+    if let Some(q) = &r.joints {
+        println!("joints (rad) {}", fmt(q));
+    }
+    if let Some(p) = &r.ours {
+        println!("pose ours    {}   (x y z m, rz ry rx rad)", fmt(p));
+    }
+    if let Some(p) = &r.controllers {
+        println!("pose ctrl    {}", fmt(p));
+    }
+    if let (Some(d), Some(o)) = (r.position_gap_mm, r.orientation_gap_rad) {
+        println!("pose gap     {d:.3} mm, {o:.5} rad");
+    }
+    if r.problems.is_empty() {
+        println!("result       ok");
+    }
+    for p in &r.problems {
+        println!("problem      {p}");
+    }
+}
+
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Serve(args) => tokio::runtime::Builder::new_multi_thread()
@@ -271,6 +342,19 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 motion: args.motion.to_config().map_err(anyhow::Error::msg)?,
             };
             Ok(crate::offline::plan_command(&job)?)
+        }
+        Command::Probe(args) => {
+            let cfg = McConfig::from_file(&args.config)
+                .map_err(|e| anyhow::anyhow!("--config {e}"))?;
+            let arm = args.robot_model.arm(0.0);
+            let report = probe(&cfg, &arm);
+            print_probe(&report);
+            anyhow::ensure!(
+                report.problems.is_empty(),
+                "the probe found {} problem(s)",
+                report.problems.len()
+            );
+            Ok(())
         }
     }
 }

@@ -311,7 +311,30 @@ pub fn execute(
         Err(e) => return finish(driver_failure(e), None),
     };
 
-    let approach = match approach_path(arm, &start, &traj.joints[0], dt, &settings, &limits) {
+    // A driver of a real arm may refuse to move it to the start unless asked to, and then
+    // only slowly.
+    let policy = driver.start_policy();
+    let gap = (0..JOINTS).map(|j| (start[j] - traj.joints[0][j]).abs()).fold(0.0, f64::max);
+    if gap > policy.tolerance_rad && !policy.move_to_start {
+        return finish(
+            Outcome::Failed {
+                code: "start_mismatch".into(),
+                message: format!(
+                    "the arm is {gap:.3} rad from the drawing's start pose (tolerance {} rad) \
+                     and moving there is not enabled",
+                    policy.tolerance_rad
+                ),
+                fault: false,
+            },
+            None,
+        );
+    }
+    let approach_settings = ExecSettings {
+        limit_scale: settings.limit_scale * policy.speed_scale.clamp(1e-3, 1.0),
+        ..settings
+    };
+    let approach =
+        match approach_path(arm, &start, &traj.joints[0], dt, &approach_settings, &limits) {
         Ok(p) => p,
         Err(message) => {
             return finish(

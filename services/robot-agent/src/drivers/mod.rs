@@ -24,7 +24,7 @@ use crate::model::Joints;
 pub enum DriverKind {
     /// The simulated arm (default): follows set-points, checks limits, feeds back its joints.
     Sim,
-    /// The ARM-95's Motorcortex controller (not available in this build).
+    /// The ARM-95's Motorcortex controller: joint set-points streamed over its protocol.
     Motorcortex,
 }
 
@@ -38,7 +38,7 @@ impl DriverKind {
                 "The simulated arm (default): follows set-points, checks limits, feeds back its joints"
             }
             DriverKind::Motorcortex => {
-                "The ARM-95's Motorcortex controller (not available in this build)"
+                "The ARM-95's Motorcortex controller (needs --config with a [motorcortex] section)"
             }
         }
     }
@@ -119,6 +119,24 @@ impl DriverError {
     }
 }
 
+/// How a driver wants a drawing to begin when the arm is not at its first pose.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StartPolicy {
+    /// The largest per-joint gap (rad) between the actual joints and the drawing's first pose
+    /// that counts as being there.
+    pub tolerance_rad: f64,
+    /// Whether the executor may move the arm there first; otherwise a larger gap refuses the job.
+    pub move_to_start: bool,
+    /// Share of the joint limits that move may use, on top of the executor's own scale.
+    pub speed_scale: f64,
+}
+
+impl StartPolicy {
+    /// Move from anywhere at the executor's own speed (the simulated arm).
+    pub const FREE: StartPolicy =
+        StartPolicy { tolerance_rad: f64::INFINITY, move_to_start: true, speed_scale: 1.0 };
+}
+
 /// A connection to one arm controller: what a new controller (Motorcortex, UR RTDE) implements.
 ///
 /// The executor drives it from one thread per drawing and never concurrently: `engage` once,
@@ -159,20 +177,32 @@ pub trait Driver: Send {
 
     /// The last actual joints the controller reported, if any.
     fn last_actual(&self) -> Option<Joints>;
+
+    /// How a drawing may begin away from its first pose.
+    fn start_policy(&self) -> StartPolicy {
+        StartPolicy::FREE
+    }
 }
 
-/// Builds the configured driver. Fails at start for drivers this build cannot provide, so an
-/// operator learns it before the first job.
+/// Builds the configured driver. Fails at start for a driver that cannot work (no
+/// configuration, a controller that refuses the login or the certificate), so an operator
+/// learns it before the first job and the agent never falls back to another driver.
 pub fn create(
     kind: DriverKind,
     sim: sim::SimConfig,
     home: Joints,
+    mcx: Option<&motorcortex::McConfig>,
 ) -> Result<Box<dyn Driver>, DriverError> {
     match kind {
         DriverKind::Sim => Ok(Box::new(sim::SimDriver::new(sim, home))),
-        DriverKind::Motorcortex => motorcortex::MotorcortexDriver::connect().map(|d| {
-            let d: Box<dyn Driver> = Box::new(d);
-            d
-        }),
+        DriverKind::Motorcortex => {
+            let cfg = mcx.ok_or_else(|| {
+                DriverError::NotAvailable(
+                    "driver motorcortex needs --config FILE with a [motorcortex] section".into(),
+                )
+            })?;
+            let d = motorcortex::MotorcortexDriver::connect(cfg.clone(), sim.limits)?;
+            Ok(Box::new(d))
+        }
     }
 }

@@ -69,7 +69,8 @@ impl App {
             joint_fault_after_s: cfg.sim.joint_fault_after_s,
             ..SimConfig::default()
         };
-        let driver = drivers::create(cfg.driver, sim, planner.home_joints())
+        let driver =
+            drivers::create(cfg.driver, sim, planner.home_joints(), cfg.motorcortex.as_ref())
             .map_err(|source| BuildError::Driver { kind: cfg.driver, source })?;
         let robot_id = cfg
             .robot_id
@@ -77,8 +78,16 @@ impl App {
             .filter(|s| !s.trim().is_empty())
             .unwrap_or_else(|| default_robot_id(addr.port()));
         let lift_mm = planner.board().lift_mm;
+        // The controller link's own frame watchdog must fire first, so a silent controller
+        // fails the job as `controller_lost` rather than a generic timeout.
+        let watchdog = match (cfg.driver, &cfg.motorcortex) {
+            (drivers::DriverKind::Motorcortex, Some(m)) => {
+                cfg.watchdog.max(m.watchdog + Duration::from_millis(100))
+            }
+            _ => cfg.watchdog,
+        };
         let settings = ExecSettings {
-            watchdog: cfg.watchdog,
+            watchdog,
             lift_clearance_mm: lift_mm,
             ..ExecSettings::default()
         };

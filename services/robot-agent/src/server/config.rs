@@ -4,6 +4,7 @@
 use std::time::Duration;
 
 use crate::drivers::DriverKind;
+use crate::drivers::motorcortex::McConfig;
 use crate::motion::MotionConfig;
 
 /// Everything `robot-agent serve` is configured with.
@@ -14,6 +15,8 @@ pub struct ServeConfig {
     pub driver: DriverKind,
     pub motion: MotionConfig,
     pub sim: SimOptions,
+    /// The controller link of `--driver motorcortex` (the config file's `[motorcortex]`).
+    pub motorcortex: Option<McConfig>,
     /// Bearer token required on every call; `None` disables auth.
     pub token: Option<String>,
     /// How many finished drawings GetDrawing can return (oldest dropped first).
@@ -52,6 +55,7 @@ impl ServeConfig {
             driver: DriverKind::Sim,
             motion,
             sim: SimOptions::default(),
+            motorcortex: None,
             token: None,
             keep_drawings: 16,
             watchdog: Duration::from_millis(150),

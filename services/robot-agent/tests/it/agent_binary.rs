@@ -1,5 +1,6 @@
 //! The real `robot-agent` binary: `serve` on port 0 announces its port, draws over gRPC, stops
-//! a drawing in a controlled way on SIGTERM, refuses the unavailable driver; `plan` errors.
+//! a drawing in a controlled way on SIGTERM, refuses a motorcortex driver it cannot connect
+//! (no config, refused login) with one line; `probe` against the mock; `plan` errors.
 
 use std::io::{BufRead as _, BufReader};
 use std::process::{Child, Command, Stdio};
@@ -111,17 +112,76 @@ async fn sigterm_stops_the_drawing_then_exits_cleanly() {
 }
 
 #[test]
-fn the_motorcortex_driver_is_refused_at_start() {
+fn the_motorcortex_driver_without_a_config_is_refused_at_start() {
     let out = Command::new(BIN)
         .args(["serve", "--listen", "127.0.0.1:0", "--driver", "motorcortex"])
+        .env_remove("AGENT_CONFIG")
         .env("RUST_LOG", "off")
         .output()
         .unwrap();
     assert!(!out.status.success());
     assert!(out.stdout.is_empty(), "no `listening` line for an agent that cannot draw");
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("not available in this build"), "{err}");
+    assert!(err.contains("needs --config"), "{err}");
     assert_eq!(err.lines().count(), 1, "one clear error line: {err}");
+}
+
+/// A `[motorcortex]` config for the mock at `url`, the password in a file beside it.
+fn mcx_config(dir: &std::path::Path, url: &str, password: &str) -> std::path::PathBuf {
+    std::fs::write(dir.join("pw"), format!("{password}\n")).unwrap();
+    let cfg = dir.join("agent.toml");
+    let text = format!(
+        "[motorcortex]\nurl = \"{url}\"\nlogin = \"operator\"\npassword_file = \"{}\"\n",
+        dir.join("pw").display()
+    );
+    std::fs::write(&cfg, text).unwrap();
+    cfg
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn serve_with_a_refused_login_exits_with_one_clear_line_and_probe_reports() {
+    let mock = motorcortex_mock::MockHandle::start(motorcortex_mock::MockConfig::default())
+        .await
+        .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let bad = mcx_config(dir.path(), &mock.url(), "not-the-password");
+    let out = tokio::process::Command::new(BIN)
+        .args(["serve", "--listen", "127.0.0.1:0", "--driver", "motorcortex", "--config"])
+        .arg(&bad)
+        .env("RUST_LOG", "off")
+        .output()
+        .await
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(out.stdout.is_empty(), "never serves (and never falls back to the sim)");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("refused the login"), "{err}");
+    assert!(!err.contains("not-the-password"), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+
+    let out = tokio::process::Command::new(BIN)
+        .args(["probe", "--config"])
+        .arg(&bad)
+        .env("RUST_LOG", "off")
+        .output()
+        .await
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stdout).contains("refused the login"));
+
+    let good = mcx_config(dir.path(), &mock.url(), "mock-password");
+    let out = tokio::process::Command::new(BIN)
+        .args(["probe", "--config"])
+        .arg(&good)
+        .env("RUST_LOG", "off")
+        .output()
+        .await
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
+    for want in ["engine", "jointPositionsActual", "joints (rad)", "pose ours", "pose ctrl", "result       ok"] {
+        assert!(text.contains(want), "{want:?} missing:\n{text}");
+    }
 }
 
 #[test]

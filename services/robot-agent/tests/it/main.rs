@@ -9,5 +9,6 @@ mod calibration;
 mod grpc;
 mod kinematics;
 mod motion;
+mod motorcortex;
 mod offline;
 mod sim_abort;
