@@ -142,6 +142,30 @@ impl Agent {
         Ok(Agent { proc, addr, id: id.into(), token: token.map(Into::into) })
     }
 
+    /// `robot-agent serve --driver motorcortex --config CONFIG` (plus `extra` flags).
+    pub async fn start_motorcortex(
+        log_dir: &Path,
+        id: &str,
+        config: &Path,
+        extra: &[&str],
+    ) -> anyhow::Result<Agent> {
+        let mut args = vec![
+            "serve".to_string(),
+            "--listen".into(),
+            "127.0.0.1:0".into(),
+            "--driver".into(),
+            "motorcortex".into(),
+            "--config".into(),
+            config.display().to_string(),
+            "--robot-id".into(),
+            id.into(),
+        ];
+        args.extend(extra.iter().map(|s| s.to_string()));
+        let (proc, addr) =
+            Proc::start(id, &bin("robot-agent"), &args, &[], log_dir, "listening on ").await?;
+        Ok(Agent { proc, addr, id: id.into(), token: None })
+    }
+
     /// `--robot` value for the service.
     pub fn robot_flag(&self) -> String {
         match &self.token {
@@ -370,4 +394,49 @@ pub fn blank_png() -> Vec<u8> {
     let mut out = Vec::new();
     img.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png).unwrap();
     out
+}
+
+/// A running `motorcortex-mock` (loopback controller) and its command log.
+#[derive(Debug)]
+pub struct McMock {
+    pub proc: Proc,
+    pub url: String,
+    pub command_log: PathBuf,
+}
+
+impl McMock {
+    pub async fn start(log_dir: &Path, extra: &[&str]) -> anyhow::Result<McMock> {
+        let command_log = log_dir.join("mock-commands.jsonl");
+        let mut args = vec!["--command-log".to_string(), command_log.display().to_string()];
+        args.extend(extra.iter().map(|s| s.to_string()));
+        let (proc, rest) =
+            Proc::start("motorcortex-mock", &bin("motorcortex-mock"), &args, &[], log_dir, "").await?;
+        let line: Value = serde_json::from_str(&rest).context("the mock's JSON line")?;
+        let url = line["url"].as_str().context("no url in the mock's line")?.to_string();
+        Ok(McMock { proc, url, command_log })
+    }
+
+    /// Every write the mock received, oldest first.
+    pub fn commands(&self) -> Vec<Value> {
+        std::fs::read_to_string(&self.command_log)
+            .unwrap_or_default()
+            .lines()
+            .filter_map(|l| serde_json::from_str(l).ok())
+            .collect()
+    }
+
+    /// An agent config for this mock; the password is in a file beside it.
+    pub fn agent_config(&self, dir: &Path, password: &str) -> PathBuf {
+        let pw = dir.join("mcx-password");
+        std::fs::write(&pw, format!("{password}\n")).expect("password file");
+        let cfg = dir.join("agent-motorcortex.toml");
+        let text = format!(
+            "[motorcortex]\nurl = \"{}\"\nlogin = \"operator\"\npassword_file = \"{}\"\n\
+             watchdog_ms = 500\nmove_to_start = true\nmove_to_start_speed_scale = 1.0\n",
+            self.url,
+            pw.display()
+        );
+        std::fs::write(&cfg, text).expect("agent config");
+        cfg
+    }
 }

@@ -100,6 +100,10 @@ fn main() {
     // Each abort leaves the arm mid-drawing; the next run moves back to the start.
     cfg.move_to_start = true;
     cfg.move_to_start_speed_scale = 1.0;
+    if let Some(n) = std::env::var("MCX_BENCH_LOOKAHEAD").ok().and_then(|v| v.parse().ok()) {
+        cfg.lookahead = n;
+    }
+    println!("lookahead {}", cfg.lookahead);
     let traj = planner.plan(&strokes(), [105.0, 150.0], &PenOverrides::default()).unwrap();
     let nominal_ms = traj.dt_s * 1e3;
     println!(
@@ -141,6 +145,18 @@ fn main() {
         .map(|w| (w[1].written_at - w[0].written_at).as_secs_f64() * 1e3)
         .collect();
     let (a50, a99, amax, an) = jitter(&acks, nominal_ms);
+    let frames: Vec<f64> = trace
+        .windows(2)
+        .map(|w| (w[1].frame_at - w[0].frame_at).as_secs_f64() * 1e3)
+        .collect();
+    let (g50, g99, gmax, gn) = jitter(&frames, nominal_ms);
+    println!("| joint frame period jitter as received (the mock's publisher, for comparison) | p50 {g50:.3} ms, p99 {g99:.3} ms, max {gmax:.2} ms ({gn} periods) |");
+    let mut react: Vec<f64> =
+        trace.iter().map(|t| (t.written_at - t.frame_at).as_secs_f64() * 1e3).collect();
+    let f50 = percentile(&mut react, 0.5);
+    let f99 = percentile(&mut react, 0.99);
+    let fmax = react.last().copied().unwrap_or(f64::NAN);
+    println!("| frame arrival → set-point acknowledged (driver + one loopback RPC) | p50 {f50:.3} ms, p99 {f99:.3} ms, max {fmax:.2} ms |");
     let log = m.commands();
     let recv: Vec<f64> = log[log_from..]
         .iter()

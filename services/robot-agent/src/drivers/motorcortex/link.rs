@@ -321,6 +321,7 @@ impl Link {
             self.set_fault(fault("controller_protocol", "a joint frame without joints or state"));
             return;
         };
+        let frame_at = Instant::now();
         let next = {
             let mut st = self.shared.lock();
             st.last_actual = Some(q);
@@ -357,7 +358,7 @@ impl Link {
                     st.written = Some(seq);
                 }
                 if let Some(t) = st.trace.as_mut() {
-                    t.push(SetpointTrace { seq, queued_at, written_at: Instant::now() });
+                    t.push(SetpointTrace { seq, queued_at, frame_at, written_at: Instant::now() });
                 }
             }
             Ok(Err(e)) if !e.is_connection_problem() => {

@@ -67,6 +67,8 @@ pub struct SetpointTrace {
     pub seq: u64,
     /// When the executor handed it to [`Driver::command`].
     pub queued_at: Instant,
+    /// When the joint frame that released it arrived.
+    pub frame_at: Instant,
     /// When the controller acknowledged the write.
     pub written_at: Instant,
 }
