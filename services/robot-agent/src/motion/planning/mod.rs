@@ -14,6 +14,7 @@ use std::time::Instant;
 
 use nalgebra::Vector3;
 
+use super::budget::PlanBudget;
 use super::error::violation_error;
 use super::input::Settings;
 use super::{MotionError, MotionPlanner, PenOverrides, SingularityKind};
@@ -32,6 +33,8 @@ const APPROACH_ZONE_MM: f64 = 6.0;
 /// Largest joint step (rad) allowed between neighbouring grid points before the motion is
 /// treated as a branch switch.
 const MAX_GRID_STEP_RAD: f64 = 0.5;
+/// Samples between two cancellation checks (a few ms of work).
+const CANCEL_EVERY_SAMPLES: usize = 1 << 14;
 
 /// One timed piece of the path inside the planner's flat buffers.
 #[derive(Debug, Clone, Copy)]
@@ -103,14 +106,28 @@ impl MotionPlanner {
         home_mm: [f64; 2],
         pen: &PenOverrides,
     ) -> Result<Trajectory, MotionError> {
+        self.plan_within(strokes, home_mm, pen, &PlanBudget::UNLIMITED)
+    }
+
+    /// [`Self::plan`] within a budget: refused as [`MotionError::TooLong`] once timed and before
+    /// sampling when over it, stopped as [`MotionError::Cancelled`] between strokes and pieces.
+    pub fn plan_within(
+        &self,
+        strokes: &[Vec<[f64; 2]>],
+        home_mm: [f64; 2],
+        pen: &PenOverrides,
+        budget: &PlanBudget<'_>,
+    ) -> Result<Trajectory, MotionError> {
         let t0 = Instant::now();
         let settings = self.settings(pen)?;
         self.validate_input(strokes, home_mm)?;
         let mut b = Buffers::default();
         let mut est = Estimates::default();
-        let marks = self.build_path(strokes, home_mm, &settings, &mut b, &mut est)?;
-        let timeline = self.time_pieces(&mut b)?;
-        let mut traj = self.sample(&b, &marks, &timeline, &est);
+        let marks = self.build_path(strokes, home_mm, &settings, &mut b, &mut est, budget)?;
+        let timeline = self.time_pieces(&mut b, budget)?;
+        budget.check_timed(timeline.duration_s, self.dt)?;
+        let mut traj = self.sample(&b, &marks, &timeline, &est, budget)?;
+        budget.check_cancelled()?;
         safety::check_samples(&self.arm, &self.limits, &traj).map_err(|v| {
             // The piece running at the failing sample's time.
             let t = v.sample() as f64 * self.dt;
@@ -146,6 +163,7 @@ impl MotionPlanner {
         settings: &Settings,
         b: &mut Buffers,
         est: &mut Estimates,
+        budget: &PlanBudget<'_>,
     ) -> Result<StrokeMarks, MotionError> {
         let lift = settings.lift_mm;
         let press = settings.press_mm;
@@ -172,6 +190,7 @@ impl MotionPlanner {
         let mut leave = vec![0usize; n_strokes];
         let mut prev: Option<(usize, usize, Vector3<f64>, Vector3<f64>)> = None;
         for (si, stroke) in strokes.iter().enumerate() {
+            budget.check_cancelled()?;
             b.pts.clear();
             b.idx.clear();
             for (pi, mm) in stroke.iter().enumerate() {
@@ -218,7 +237,11 @@ impl MotionPlanner {
     }
 
     /// Times every piece rest to rest and lays them end to end.
-    fn time_pieces(&self, b: &mut Buffers) -> Result<Timeline, MotionError> {
+    fn time_pieces(
+        &self,
+        b: &mut Buffers,
+        budget: &PlanBudget<'_>,
+    ) -> Result<Timeline, MotionError> {
         let total_grid = b.s.len();
         b.t.clear();
         b.t.resize(total_grid, 0.0);
@@ -232,6 +255,7 @@ impl MotionPlanner {
         let mut clock = 0.0;
         let mut pen_down_s = 0.0;
         for pc in &b.pieces {
+            budget.check_cancelled()?;
             let r = pc.start..pc.end;
             timing::spline(&b.s[r.clone()], &b.q[r.clone()], &mut b.spline);
             timing::time_piece(
@@ -285,7 +309,8 @@ impl MotionPlanner {
         marks: &StrokeMarks,
         timeline: &Timeline,
         est: &Estimates,
-    ) -> Trajectory {
+        budget: &PlanBudget<'_>,
+    ) -> Result<Trajectory, MotionError> {
         let clock = timeline.duration_s;
         let piece_t0 = &timeline.piece_t0;
         let n_samples = (clock / self.dt).ceil() as usize + 1;
@@ -295,6 +320,9 @@ impl MotionPlanner {
         let mut pi = 0usize;
         let mut k = b.pieces.first().map(|p| p.start).unwrap_or(0);
         for n in 0..n_samples {
+            if n % CANCEL_EVERY_SAMPLES == 0 {
+                budget.check_cancelled()?;
+            }
             let t = n as f64 * self.dt;
             while pi + 1 < b.pieces.len() && t >= piece_t0[pi + 1] {
                 pi += 1;
@@ -326,7 +354,7 @@ impl MotionPlanner {
                 (a.min(z), z)
             })
             .collect();
-        Trajectory {
+        Ok(Trajectory {
             model: self.model_name().to_string(),
             dt_s: self.dt,
             joints,
@@ -343,7 +371,7 @@ impl MotionPlanner {
             pen_down_mm: est.pen_down_m * 1e3,
             pen_up_mm: est.pen_up_m * 1e3,
             branch: self.branch,
-        }
+        })
     }
 }
 
