@@ -410,7 +410,8 @@ impl McMock {
         let mut args = vec!["--command-log".to_string(), command_log.display().to_string()];
         args.extend(extra.iter().map(|s| s.to_string()));
         let (proc, rest) =
-            Proc::start("motorcortex-mock", &bin("motorcortex-mock"), &args, &[], log_dir, "").await?;
+            Proc::start("motorcortex-mock", &bin("motorcortex-mock"), &args, &[], log_dir, "")
+                .await?;
         let line: Value = serde_json::from_str(&rest).context("the mock's JSON line")?;
         let url = line["url"].as_str().context("no url in the mock's line")?.to_string();
         Ok(McMock { proc, url, command_log })

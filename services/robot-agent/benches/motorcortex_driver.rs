@@ -3,14 +3,15 @@
 //! Abort → first stop set-point at the controller, and the driver's CPU while drawing (its link
 //! thread plus the executor thread, from /proc/self/task). Not criterion: one drawing is the
 //! sample. Prints a Markdown-ready summary.
+#![allow(clippy::print_stdout)]
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use motorcortex_mock::{MockConfig, MockHandle};
 use robot_agent::{
-    ExecSettings, McConfig, MotionConfig, MotionPlanner, MotorcortexDriver, PenOverrides,
-    Progress, ProgressSink, StopSignal, execute,
+    ExecSettings, McConfig, MotionConfig, MotionPlanner, MotorcortexDriver, PenOverrides, Progress,
+    ProgressSink, StopSignal, execute,
 };
 
 struct Quiet;
@@ -129,7 +130,15 @@ fn main() {
         .spawn(move || {
             let before = thread_ticks("mcx-link") + thread_ticks("draw-bench");
             let t0 = Instant::now();
-            let ex = execute(&mut driver, &*p, &t, &StopSignal::default(), &Quiet, &mut |_, _| {}, settings);
+            let ex = execute(
+                &mut driver,
+                &*p,
+                &t,
+                &StopSignal::default(),
+                &Quiet,
+                &mut |_, _| {},
+                settings,
+            );
             let wall = t0.elapsed();
             let after = thread_ticks("mcx-link") + thread_ticks("draw-bench");
             (driver, ex, after - before, wall)
@@ -138,25 +147,30 @@ fn main() {
         .join()
         .unwrap();
     let mut driver = driver_back;
-    println!("drawing: {:?}, {} set-points, wall {:.2} s", ex.outcome, ex.setpoints, wall.as_secs_f64());
+    println!(
+        "drawing: {:?}, {} set-points, wall {:.2} s",
+        ex.outcome,
+        ex.setpoints,
+        wall.as_secs_f64()
+    );
     let trace = driver.take_trace();
-    let acks: Vec<f64> = trace
-        .windows(2)
-        .map(|w| (w[1].written_at - w[0].written_at).as_secs_f64() * 1e3)
-        .collect();
+    let acks: Vec<f64> =
+        trace.windows(2).map(|w| (w[1].written_at - w[0].written_at).as_secs_f64() * 1e3).collect();
     let (a50, a99, amax, an) = jitter(&acks, nominal_ms);
-    let frames: Vec<f64> = trace
-        .windows(2)
-        .map(|w| (w[1].frame_at - w[0].frame_at).as_secs_f64() * 1e3)
-        .collect();
+    let frames: Vec<f64> =
+        trace.windows(2).map(|w| (w[1].frame_at - w[0].frame_at).as_secs_f64() * 1e3).collect();
     let (g50, g99, gmax, gn) = jitter(&frames, nominal_ms);
-    println!("| joint frame period jitter as received (the mock's publisher, for comparison) | p50 {g50:.3} ms, p99 {g99:.3} ms, max {gmax:.2} ms ({gn} periods) |");
+    println!(
+        "| joint frame period jitter as received (the mock's publisher, for comparison) | p50 {g50:.3} ms, p99 {g99:.3} ms, max {gmax:.2} ms ({gn} periods) |"
+    );
     let mut react: Vec<f64> =
         trace.iter().map(|t| (t.written_at - t.frame_at).as_secs_f64() * 1e3).collect();
     let f50 = percentile(&mut react, 0.5);
     let f99 = percentile(&mut react, 0.99);
     let fmax = react.last().copied().unwrap_or(f64::NAN);
-    println!("| frame arrival → set-point acknowledged (driver + one loopback RPC) | p50 {f50:.3} ms, p99 {f99:.3} ms, max {fmax:.2} ms |");
+    println!(
+        "| frame arrival → set-point acknowledged (driver + one loopback RPC) | p50 {f50:.3} ms, p99 {f99:.3} ms, max {fmax:.2} ms |"
+    );
     let log = m.commands();
     let recv: Vec<f64> = log[log_from..]
         .iter()
@@ -168,8 +182,12 @@ fn main() {
     let (r50, r99, rmax, rn) = jitter(&recv, nominal_ms);
     let tck = 100.0; // USER_HZ on Linux
     let cpu_s = cpu_ticks as f64 / tck;
-    println!("| set-point period jitter, driver side (ack to ack) | p50 {a50:.3} ms, p99 {a99:.3} ms, max {amax:.2} ms ({an} periods) |");
-    println!("| set-point period jitter, controller side (mock receipt) | p50 {r50:.3} ms, p99 {r99:.3} ms, max {rmax:.2} ms ({rn} periods) |");
+    println!(
+        "| set-point period jitter, driver side (ack to ack) | p50 {a50:.3} ms, p99 {a99:.3} ms, max {amax:.2} ms ({an} periods) |"
+    );
+    println!(
+        "| set-point period jitter, controller side (mock receipt) | p50 {r50:.3} ms, p99 {r99:.3} ms, max {rmax:.2} ms ({rn} periods) |"
+    );
     println!(
         "| driver CPU while drawing (link + executor threads) | {cpu_s:.2} s over {:.1} s = {:.2} % of one core |",
         wall.as_secs_f64(),
@@ -207,7 +225,9 @@ fn main() {
     let n = lat.len();
     let l50 = percentile(&mut lat, 0.5);
     let lmax = lat.last().copied().unwrap_or(f64::NAN);
-    println!("| Abort → first stop set-point acknowledged by the controller | median {l50:.2} ms, max {lmax:.2} ms ({n} aborts) |");
+    println!(
+        "| Abort → first stop set-point acknowledged by the controller | median {l50:.2} ms, max {lmax:.2} ms ({n} aborts) |"
+    );
     println!("load after: {}", loadavg());
     drop(driver);
     drop(m);

@@ -394,8 +394,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(crate::offline::plan_command(&job)?)
         }
         Command::Probe(args) => {
-            let cfg = McConfig::from_file(&args.config)
-                .map_err(|e| anyhow::anyhow!("--config {e}"))?;
+            let cfg =
+                McConfig::from_file(&args.config).map_err(|e| anyhow::anyhow!("--config {e}"))?;
             let arm = args.robot_model.arm(0.0);
             let report = probe(&cfg, &arm);
             print_probe(&report);

@@ -335,14 +335,14 @@ pub fn execute(
     };
     let approach =
         match approach_path(arm, &start, &traj.joints[0], dt, &approach_settings, &limits) {
-        Ok(p) => p,
-        Err(message) => {
-            return finish(
-                Outcome::Failed { code: "approach_blocked".into(), message, fault: false },
-                None,
-            );
-        }
-    };
+            Ok(p) => p,
+            Err(message) => {
+                return finish(
+                    Outcome::Failed { code: "approach_blocked".into(), message, fault: false },
+                    None,
+                );
+            }
+        };
 
     let mut run = Run {
         driver,

@@ -35,10 +35,10 @@ pub use safety::{SafetyThresholds, Violation, check_samples};
 pub use toolpath::{BlendError, PathGrid, auto_radii, blended_grid, validate_radii};
 
 // Drawing on an arm.
-pub use drivers::sim::{SimConfig, SimDriver};
-pub use drivers::motorcortex::probe::{ProbeReport, probe as probe_controller};
 pub use drivers::motorcortex::config::CertPin;
+pub use drivers::motorcortex::probe::{ProbeReport, probe as probe_controller};
 pub use drivers::motorcortex::{ConfigError, McConfig, McPaths, MotorcortexDriver, SetpointTrace};
+pub use drivers::sim::{SimConfig, SimDriver};
 pub use drivers::{Driver, DriverError, DriverFault, DriverKind, Feedback, StartPolicy};
 pub use executor::{
     ArmModel, ExecSettings, Execution, Outcome, Progress, ProgressSink, StopSignal, execute,

@@ -83,7 +83,7 @@ impl App {
         };
         let driver =
             drivers::create(cfg.driver, sim, planner.home_joints(), cfg.motorcortex.as_ref())
-            .map_err(|source| BuildError::Driver { kind: cfg.driver, source })?;
+                .map_err(|source| BuildError::Driver { kind: cfg.driver, source })?;
         let robot_id = cfg
             .robot_id
             .clone()
@@ -98,11 +98,8 @@ impl App {
             }
             _ => cfg.watchdog,
         };
-        let settings = ExecSettings {
-            watchdog,
-            lift_clearance_mm: lift_mm,
-            ..ExecSettings::default()
-        };
+        let settings =
+            ExecSettings { watchdog, lift_clearance_mm: lift_mm, ..ExecSettings::default() };
         let mut agent = Agent::new(
             robot_id,
             cfg.driver,

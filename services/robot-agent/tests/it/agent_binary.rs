@@ -140,9 +140,8 @@ fn mcx_config(dir: &std::path::Path, url: &str, password: &str) -> std::path::Pa
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn serve_with_a_refused_login_exits_with_one_clear_line_and_probe_reports() {
-    let mock = motorcortex_mock::MockHandle::start(motorcortex_mock::MockConfig::default())
-        .await
-        .unwrap();
+    let mock =
+        motorcortex_mock::MockHandle::start(motorcortex_mock::MockConfig::default()).await.unwrap();
     let dir = tempfile::tempdir().unwrap();
     let bad = mcx_config(dir.path(), &mock.url(), "not-the-password");
     let out = tokio::process::Command::new(BIN)
@@ -179,7 +178,14 @@ async fn serve_with_a_refused_login_exits_with_one_clear_line_and_probe_reports(
         .unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
-    for want in ["engine", "jointPositionsActual", "joints (rad)", "pose ours", "pose ctrl", "result       ok"] {
+    for want in [
+        "engine",
+        "jointPositionsActual",
+        "joints (rad)",
+        "pose ours",
+        "pose ctrl",
+        "result       ok",
+    ] {
         assert!(text.contains(want), "{want:?} missing:\n{text}");
     }
 }

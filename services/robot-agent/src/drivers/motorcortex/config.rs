@@ -331,7 +331,10 @@ impl McConfig {
         }
         let finite_pos = |v: f64| v.is_finite() && v > 0.0;
         if !finite_pos(r.controller_base_hz) || r.controller_base_hz > 100_000.0 {
-            return Err(invalid("controller_base_hz", format!("{} is not in (0, 100000]", r.controller_base_hz)));
+            return Err(invalid(
+                "controller_base_hz",
+                format!("{} is not in (0, 100000]", r.controller_base_hz),
+            ));
         }
         if !(5..=5000).contains(&r.watchdog_ms) {
             return Err(invalid("watchdog_ms", format!("{} is not in [5, 5000]", r.watchdog_ms)));
@@ -422,8 +425,8 @@ mod tests {
 
     #[test]
     fn a_minimal_section_gets_the_arm95_defaults() {
-        let c = McConfig::from_toml("[motorcortex]\nurl = \"ws://10.0.0.2:5558:5557\"\n", "t")
-            .unwrap();
+        let c =
+            McConfig::from_toml("[motorcortex]\nurl = \"ws://10.0.0.2:5558:5557\"\n", "t").unwrap();
         assert_eq!(c.paths, McPaths::default());
         assert_eq!(c.watchdog, Duration::from_millis(100));
         assert!(!c.move_to_start);

@@ -106,7 +106,8 @@ impl Link {
             c.close().await;
         }
         let url = self.cfg.url.clone();
-        let client = Client::connect(self.opts.clone()).await.map_err(|e| connect_error(&url, e))?;
+        let client =
+            Client::connect(self.opts.clone()).await.map_err(|e| connect_error(&url, e))?;
         let tree = client.tree();
         let missing: Vec<String> = self
             .cfg
@@ -123,7 +124,10 @@ impl Link {
                 missing.join(", ")
             )));
         }
-        for (name, p) in [("joints_actual", &self.cfg.paths.joints_actual), ("setpoint", &self.cfg.paths.setpoint)] {
+        for (name, p) in [
+            ("joints_actual", &self.cfg.paths.joints_actual),
+            ("setpoint", &self.cfg.paths.setpoint),
+        ] {
             let n = tree.get(p).map_or(0, |i| i.number_of_elements);
             if (n as usize) < JOINTS {
                 client.close().await;
@@ -151,9 +155,7 @@ impl Link {
 
     async fn send_event(&self, ev: i32) -> Result<(), DriverError> {
         let c = self.client()?;
-        c.set(&self.cfg.paths.state_command, ev)
-            .await
-            .map_err(|e| connect_error(&self.cfg.url, e))
+        c.set(&self.cfg.paths.state_command, ev).await.map_err(|e| connect_error(&self.cfg.url, e))
     }
 
     /// Polls the state until `done` holds for it, or the deadline passes.
@@ -336,7 +338,10 @@ impl Link {
             if state::is_estop(s) || s != state::ENGAGED {
                 drop(st);
                 self.set_fault(if state::is_estop(s) {
-                    fault("emergency_stop", format!("the controller reports an emergency stop (state {s})"))
+                    fault(
+                        "emergency_stop",
+                        format!("the controller reports an emergency stop (state {s})"),
+                    )
                 } else {
                     fault(
                         "controller_disengaged",
@@ -362,7 +367,10 @@ impl Link {
                 }
             }
             Ok(Err(e)) if !e.is_connection_problem() => {
-                self.set_fault(fault("setpoint_refused", format!("the controller refused a set-point: {e}")));
+                self.set_fault(fault(
+                    "setpoint_refused",
+                    format!("the controller refused a set-point: {e}"),
+                ));
             }
             Ok(Err(e)) => self.set_fault(controller_lost(format!("writing a set-point: {e}"))),
             Err(_) => self.set_fault(controller_lost(format!(

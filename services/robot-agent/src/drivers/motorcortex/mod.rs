@@ -120,7 +120,11 @@ impl Shared {
 
 /// A request from the driver to its link task.
 pub(crate) enum Ctl {
-    Engage { divider: u32, deadline: Instant, reply: std::sync::mpsc::SyncSender<Result<Joints, DriverError>> },
+    Engage {
+        divider: u32,
+        deadline: Instant,
+        reply: std::sync::mpsc::SyncSender<Result<Joints, DriverError>>,
+    },
     Shutdown,
 }
 
@@ -205,7 +209,10 @@ impl MotorcortexDriver {
     fn check_step(&self, q: &Joints, prev: &Joints) -> Result<(), DriverError> {
         for j in 0..JOINTS {
             if !q[j].is_finite() {
-                return Err(DriverError::Refused(format!("set-point joint {} is not finite", j + 1)));
+                return Err(DriverError::Refused(format!(
+                    "set-point joint {} is not finite",
+                    j + 1
+                )));
             }
             let allowed = self.limits.velocity[j] * self.cycle_s * 1.5 + 1e-6;
             let step = (q[j] - prev[j]).abs();
