@@ -5,6 +5,7 @@
 use std::time::Duration;
 
 use crate::drivers::DriverKind;
+use crate::drivers::motorcortex::McConfig;
 use crate::motion::MotionConfig;
 
 /// Everything `robot-agent serve` is configured with.
@@ -15,6 +16,8 @@ pub struct ServeConfig {
     pub driver: DriverKind,
     pub motion: MotionConfig,
     pub sim: SimOptions,
+    /// The controller link of `--driver motorcortex` (the config file's `[motorcortex]`).
+    pub motorcortex: Option<McConfig>,
     /// Bearer token required on every call; `None` disables auth, which is refused on a
     /// non-loopback address unless `insecure_no_token` is set.
     pub token: Option<String>,
@@ -105,6 +108,7 @@ impl ServeConfig {
             driver: DriverKind::Sim,
             motion,
             sim: SimOptions::default(),
+            motorcortex: None,
             token: None,
             insecure_no_token: false,
             limits: PlanLimits::default(),

@@ -10,5 +10,6 @@ mod grpc;
 mod hostile;
 mod kinematics;
 mod motion;
+mod motorcortex;
 mod offline;
 mod sim_abort;
