@@ -11,7 +11,7 @@ use tokio_util::task::TaskTracker;
 use crate::api::{ApiState, JobCache, Limits};
 use crate::config::Config;
 use crate::fleet::Fleet;
-use crate::jobs::{Draws, Jobs, Wakers};
+use crate::jobs::{Admission, Draws, Jobs, Wakers};
 use crate::metrics::Metrics;
 use crate::robots::Robots;
 use crate::stages::Stages;
@@ -51,12 +51,15 @@ impl App {
             face_permits: Arc::new(tokio::sync::Semaphore::new(
                 std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2),
             )),
+            face_wait: config.face_wait,
+            admission: Admission::new(config.max_backlog, config.max_uploads_in_flight),
         };
         let robots = Robots {
             store: store.clone(),
             fleet: fleet.clone(),
             rpc_timeout: config.rpc_timeout,
             wake_dispatch: wake.dispatch.clone(),
+            networks: config.robot_networks.clone(),
         };
         let api = ApiState {
             limits: Limits::from_config(&config),
@@ -130,6 +133,7 @@ impl Service {
 
     /// [`Service::build`] with given stages (tests plug their own).
     pub async fn build_with(config: Config, stages: Stages) -> anyhow::Result<Service> {
+        config.check_secure().map_err(anyhow::Error::msg)?;
         let store = Store::open(&config.database)
             .await
             .with_context(|| format!("opening the job database {}", config.database))?;
@@ -181,6 +185,23 @@ impl Service {
                 stop.cancel();
             }
         });
+        let cfg = app.config();
+        if cfg.admin_key.is_none() && !cfg.listen.ip().is_loopback() {
+            // Only reachable with --insecure-open-fleet (check_secure refused it otherwise).
+            let stop = stop.clone();
+            tokio::spawn(async move {
+                let mut every = tokio::time::interval(std::time::Duration::from_secs(60));
+                loop {
+                    tokio::select! {
+                        _ = every.tick() => tracing::warn!(
+                            "--insecure-open-fleet: anyone on the network can add, remove and \
+                             redirect robots; set --admin-key"
+                        ),
+                        _ = stop.cancelled() => break,
+                    }
+                }
+            });
+        }
         let router = app.router();
         let serve =
             axum::serve(listener, router.into_make_service_with_connect_info::<SocketAddr>())

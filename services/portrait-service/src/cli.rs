@@ -6,7 +6,7 @@ use std::time::Duration;
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 
-use crate::config::{Config, RobotSpec, SketchBackendChoice, sweep_interval_for};
+use crate::config::{Config, Network, RobotSpec, SketchBackendChoice, sweep_interval_for};
 
 #[derive(Debug, Parser)]
 #[command(name = "portrait-service", version, about = "GeminiPainter portrait-job service")]
@@ -41,9 +41,18 @@ pub struct ServeArgs {
     /// Client API key (Bearer). Repeatable; none means uploads are open.
     #[arg(long = "api-key", env = "PAINTER_API_KEYS", value_delimiter = ',')]
     pub api_keys: Vec<String>,
-    /// Admin key required by the fleet endpoints (/v1/robots).
+    /// Admin key required by the fleet endpoints (/v1/robots) and to list every job. Without
+    /// it a non-loopback --listen is refused (see --insecure-open-fleet).
     #[arg(long, env = "PAINTER_ADMIN_KEY")]
     pub admin_key: Option<String>,
+    /// Start on a non-loopback address without an admin key: anyone can change the fleet.
+    /// A warning is logged every minute.
+    #[arg(long, env = "PAINTER_INSECURE_OPEN_FLEET")]
+    pub insecure_open_fleet: bool,
+    /// A network robots registered over the API may be on, CIDR (`10.0.0.0/24`), besides
+    /// loopback. Repeatable.
+    #[arg(long = "robot-network", env = "PAINTER_ROBOT_NETWORKS", value_delimiter = ',')]
+    pub robot_networks: Vec<String>,
     /// Largest accepted upload, in bytes.
     #[arg(long, env = "PAINTER_MAX_UPLOAD_BYTES", default_value_t = 15 * 1024 * 1024)]
     pub max_upload_bytes: usize,
@@ -90,6 +99,9 @@ pub struct ServeArgs {
     /// Waiting jobs beyond which uploads are refused with 503.
     #[arg(long, env = "PAINTER_MAX_BACKLOG", default_value_t = 1000)]
     pub max_backlog: i64,
+    /// Uploads read and checked at once (each up to --max-upload-bytes); more get 503.
+    #[arg(long, env = "PAINTER_MAX_UPLOADS_IN_FLIGHT", default_value_t = 32)]
+    pub max_uploads_in_flight: usize,
     /// Width of the canvas plans are fitted to, in mm (default: A4 portrait, 210).
     #[arg(long, env = "PAINTER_CANVAS_WIDTH_MM", requires = "canvas_height_mm")]
     pub canvas_width_mm: Option<f64>,
@@ -99,6 +111,21 @@ pub struct ServeArgs {
     /// Seconds shutdown waits for in-flight work before handing leases back.
     #[arg(long, env = "PAINTER_SHUTDOWN_GRACE", default_value_t = 10.0)]
     pub shutdown_grace: f64,
+    /// Seconds an upload may wait for a face-detection slot before it gets 503.
+    #[arg(long, env = "PAINTER_FACE_WAIT_SECS", default_value_t = 20.0)]
+    pub face_wait_secs: f64,
+    /// Seconds a client has to send a request's headers.
+    #[arg(long, env = "PAINTER_HEADER_TIMEOUT_SECS", default_value_t = 10.0)]
+    pub header_timeout_secs: f64,
+    /// Seconds a client has to send a whole request body.
+    #[arg(long, env = "PAINTER_BODY_TIMEOUT_SECS", default_value_t = 60.0)]
+    pub body_timeout_secs: f64,
+    /// Seconds an idle keep-alive connection is kept.
+    #[arg(long, env = "PAINTER_IDLE_TIMEOUT_SECS", default_value_t = 30.0)]
+    pub idle_timeout_secs: f64,
+    /// Open connections per client IP.
+    #[arg(long, env = "PAINTER_MAX_CONNS_PER_IP", default_value_t = 64)]
+    pub max_conns_per_ip: usize,
 }
 
 fn secs(name: &str, v: f64) -> anyhow::Result<Duration> {
@@ -121,6 +148,11 @@ impl ServeArgs {
             anyhow::bail!("--lease-secs must be at least 0.3");
         }
         let defaults = Config::default();
+        let mut robot_networks = Network::loopback();
+        for n in self.robot_networks.iter().filter(|n| !n.trim().is_empty()) {
+            robot_networks
+                .push(Network::parse(n).map_err(|e| anyhow::anyhow!("--robot-network {e}"))?);
+        }
         let lease = secs("lease-secs", self.lease_secs)?;
         Ok(Config {
             listen: self.listen,
@@ -128,6 +160,8 @@ impl ServeArgs {
             robots,
             api_keys: self.api_keys.into_iter().filter(|k| !k.is_empty()).collect(),
             admin_key: self.admin_key.filter(|k| !k.is_empty()),
+            insecure_open_fleet: self.insecure_open_fleet,
+            robot_networks,
             max_upload_bytes: self.max_upload_bytes,
             upload_rate_per_min: self.upload_rate,
             upload_burst: self.upload_burst,
@@ -144,8 +178,14 @@ impl ServeArgs {
             max_draw_attempts: self.max_draw_attempts,
             photo_retention: Duration::from_secs(self.photo_retention_secs),
             max_backlog: self.max_backlog,
+            max_uploads_in_flight: self.max_uploads_in_flight.max(1),
             canvas_mm: self.canvas_width_mm.zip(self.canvas_height_mm),
             shutdown_grace: secs("shutdown-grace", self.shutdown_grace)?,
+            face_wait: secs("face-wait-secs", self.face_wait_secs)?,
+            header_timeout: secs("header-timeout-secs", self.header_timeout_secs)?,
+            body_timeout: secs("body-timeout-secs", self.body_timeout_secs)?,
+            idle_timeout: secs("idle-timeout-secs", self.idle_timeout_secs)?,
+            max_conns_per_ip: self.max_conns_per_ip.max(1),
         })
     }
 }

@@ -1,6 +1,6 @@
 //! Service configuration: everything `serve` can be told, with defaults fit for a public event.
 
-use std::net::SocketAddr;
+use std::net::{IpAddr, SocketAddr};
 use std::time::Duration;
 
 pub use crate::model::SketchBackendChoice;
@@ -25,6 +25,59 @@ impl RobotSpec {
     }
 }
 
+/// An IP network in CIDR form (`10.0.0.0/24`, `::1/128`; a bare address is one host).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Network {
+    pub addr: IpAddr,
+    pub prefix: u8,
+}
+
+impl Network {
+    pub fn parse(s: &str) -> Result<Network, String> {
+        let s = s.trim();
+        let (a, p) = s.split_once('/').map(|(a, p)| (a, Some(p))).unwrap_or((s, None));
+        let addr: IpAddr =
+            a.parse().map_err(|_| format!("{s:?} is not an IP network (a.b.c.d/n)"))?;
+        let max = if addr.is_ipv4() { 32 } else { 128 };
+        let prefix = match p {
+            None => max,
+            Some(p) => p
+                .parse::<u8>()
+                .ok()
+                .filter(|p| *p <= max)
+                .ok_or_else(|| format!("{s:?}: the prefix must be 0–{max}"))?,
+        };
+        Ok(Network { addr, prefix })
+    }
+
+    /// Whether `ip` lies inside (an IPv4-mapped IPv6 address counts as its IPv4 form).
+    pub fn contains(&self, ip: IpAddr) -> bool {
+        let ip = match ip {
+            IpAddr::V6(v6) => v6.to_ipv4_mapped().map(IpAddr::V4).unwrap_or(ip),
+            v4 => v4,
+        };
+        match (self.addr, ip) {
+            (IpAddr::V4(n), IpAddr::V4(a)) => {
+                let mask = u32::MAX.checked_shl(32 - u32::from(self.prefix)).unwrap_or(0);
+                u32::from(n) & mask == u32::from(a) & mask
+            }
+            (IpAddr::V6(n), IpAddr::V6(a)) => {
+                let mask = u128::MAX.checked_shl(128 - u32::from(self.prefix)).unwrap_or(0);
+                u128::from(n) & mask == u128::from(a) & mask
+            }
+            _ => false,
+        }
+    }
+
+    /// Loopback, the networks robots may always be registered on.
+    pub fn loopback() -> Vec<Network> {
+        vec![
+            Network { addr: IpAddr::from([127, 0, 0, 0]), prefix: 8 },
+            Network { addr: IpAddr::from([0u16, 0, 0, 0, 0, 0, 0, 1]), prefix: 128 },
+        ]
+    }
+}
+
 /// `host:port` or `http://host:port` → `http://host:port` (agents speak plaintext gRPC).
 pub fn normalize_address(a: &str) -> Result<String, String> {
     let a = a.trim().trim_end_matches('/');
@@ -35,6 +88,9 @@ pub fn normalize_address(a: &str) -> Result<String, String> {
     let rest = url.split_once("://").map(|(_, r)| r).unwrap_or("");
     if !(url.starts_with("http://") || url.starts_with("https://")) {
         return Err(format!("robot address {a:?} must be http://host:port or host:port"));
+    }
+    if rest.contains('@') {
+        return Err("a robot address carries no credentials; pass the token separately".into());
     }
     let (host, port) = rest.rsplit_once(':').ok_or(format!("robot address {a:?} has no port"))?;
     if host.is_empty() || port.parse::<u16>().is_err() || rest.contains('/') {
@@ -52,8 +108,14 @@ pub struct Config {
     pub robots: Vec<RobotSpec>,
     /// Client API keys (Bearer). Empty: uploads and reads are open.
     pub api_keys: Vec<String>,
-    /// Admin key for the fleet endpoints. None: they follow the client rules.
+    /// Admin key for the fleet endpoints and for listing every job. None: the fleet
+    /// endpoints answer only loopback callers (or anyone with `insecure_open_fleet`).
     pub admin_key: Option<String>,
+    /// Run on a non-loopback address without an admin key, fleet open to anyone (logged
+    /// every minute). Off: such a start is refused.
+    pub insecure_open_fleet: bool,
+    /// Networks a robot registered over the API may be on (resolved addresses are checked).
+    pub robot_networks: Vec<Network>,
     pub max_upload_bytes: usize,
     /// Uploads per minute per client (token bucket); 0 turns the limit off.
     pub upload_rate_per_min: u32,
@@ -80,13 +142,42 @@ pub struct Config {
     pub max_draw_attempts: i64,
     /// How long the photo and face crop are kept once the sketch exists (0: deleted at once).
     pub photo_retention: Duration,
-    /// Jobs waiting (queued … ready) beyond which uploads get 503.
+    /// Jobs waiting (queued … ready), uploads in progress included, beyond which uploads
+    /// get 503.
     pub max_backlog: i64,
+    /// Uploads read and checked at once (each holds up to `max_upload_bytes`); more get 503.
+    pub max_uploads_in_flight: usize,
     /// Canvas the plans are fitted to (mm); None: the planner's default (A4 portrait).
     /// Only robots whose canvas is at least this large get the job.
     pub canvas_mm: Option<(f64, f64)>,
     /// How long shutdown waits for in-flight stages before handing their leases back.
     pub shutdown_grace: Duration,
+    /// How long an upload may wait for a face-detection slot before it gets 503.
+    pub face_wait: Duration,
+    /// Time a client has to send a request's headers.
+    pub header_timeout: Duration,
+    /// Time a client has to send a request's whole body (uploads).
+    pub body_timeout: Duration,
+    /// An idle keep-alive connection is closed after this long.
+    pub idle_timeout: Duration,
+    /// Open connections one client IP may hold.
+    pub max_conns_per_ip: usize,
+}
+
+impl Config {
+    /// Refuses settings that would leave the fleet open on a reachable address.
+    pub fn check_secure(&self) -> Result<(), String> {
+        if !self.listen.ip().is_loopback() && self.admin_key.is_none() && !self.insecure_open_fleet
+        {
+            return Err(format!(
+                "listening on {} (not loopback) without an admin key would let anyone take over \
+                 the robots: set --admin-key (PAINTER_ADMIN_KEY), or --insecure-open-fleet to \
+                 accept that",
+                self.listen
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// How often leases are swept for a given lease length: a few times per lease, at most every 5 s.
@@ -103,6 +194,8 @@ impl Default for Config {
             robots: Vec::new(),
             api_keys: Vec::new(),
             admin_key: None,
+            insecure_open_fleet: false,
+            robot_networks: Network::loopback(),
             max_upload_bytes: 15 * 1024 * 1024,
             upload_rate_per_min: 30,
             upload_burst: 10,
@@ -119,8 +212,47 @@ impl Default for Config {
             max_draw_attempts: 3,
             photo_retention: Duration::ZERO,
             max_backlog: 1000,
+            max_uploads_in_flight: 32,
             canvas_mm: None,
             shutdown_grace: Duration::from_secs(10),
+            face_wait: Duration::from_secs(20),
+            header_timeout: Duration::from_secs(10),
+            body_timeout: Duration::from_secs(60),
+            idle_timeout: Duration::from_secs(30),
+            max_conns_per_ip: 64,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn networks_contain_what_they_should() {
+        let n = Network::parse("10.1.0.0/16").unwrap();
+        assert!(n.contains("10.1.200.3".parse().unwrap()));
+        assert!(!n.contains("10.2.0.1".parse().unwrap()));
+        assert!(n.contains("::ffff:10.1.0.9".parse().unwrap()));
+        assert!(Network::parse("0.0.0.0/0").unwrap().contains("8.8.8.8".parse().unwrap()));
+        assert!(Network::loopback().iter().any(|n| n.contains("::1".parse().unwrap())));
+        assert!(Network::parse("10.0.0.0/33").is_err());
+        assert!(Network::parse("example.com").is_err());
+    }
+
+    #[test]
+    fn a_reachable_address_needs_an_admin_key() {
+        let open = Config { listen: "0.0.0.0:8080".parse().unwrap(), ..Config::default() };
+        assert!(open.check_secure().is_err());
+        assert!(Config { admin_key: Some("k".into()), ..open.clone() }.check_secure().is_ok());
+        assert!(Config { insecure_open_fleet: true, ..open }.check_secure().is_ok());
+        assert!(Config::default().check_secure().is_ok());
+    }
+
+    #[test]
+    fn addresses_carry_no_credentials() {
+        assert!(normalize_address("http://user:pw@127.0.0.1:50051").is_err());
+        assert!(normalize_address("ftp://127.0.0.1:21").is_err());
+        assert!(normalize_address("127.0.0.1:50051").is_ok());
     }
 }

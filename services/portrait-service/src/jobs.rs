@@ -2,8 +2,9 @@
 //! (the wake-ups between stages, the registry of drawings in progress).
 
 use std::collections::HashMap;
+use std::sync::atomic::{AtomicI64, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use bytes::Bytes;
 use tokio::sync::{Notify, Semaphore};
@@ -58,6 +59,9 @@ pub enum SubmitError {
     Rejected(#[from] Rejection),
     #[error(transparent)]
     Store(#[from] StoreError),
+    /// Every face-detection slot stayed busy for the whole wait.
+    #[error("no face-detection slot within {0:?}")]
+    Busy(Duration),
 }
 
 /// The job use cases over their dependencies; cheap to clone.
@@ -72,6 +76,67 @@ pub struct Jobs {
     /// Face detections at once: the cores. A burst of uploads queues here in arrival order
     /// instead of oversubscribing the CPU (and growing the detector pool to the burst size).
     pub face_permits: Arc<Semaphore>,
+    /// How long an upload waits for a face permit before it is refused (503).
+    pub face_wait: Duration,
+    /// Uploads being read or checked now, next to the store's backlog (see [`Admission`]).
+    pub admission: Admission,
+}
+
+/// The backlog limit, reserved *before* a photo is read: a counter of uploads in progress
+/// checked together with the store's backlog under one lock, so parallel uploads cannot all
+/// pass the check and then all be queued, and memory is bounded by the reservations.
+#[derive(Debug, Clone)]
+pub struct Admission {
+    /// Held while one reservation is decided, so two cannot both take the last place.
+    deciding: Arc<tokio::sync::Mutex<()>>,
+    in_flight: Arc<AtomicI64>,
+    max_backlog: i64,
+    /// Photos being read at once, whatever the backlog (each may be `max_upload_bytes`).
+    max_in_flight: i64,
+}
+
+/// One reserved place in the backlog; handed back when dropped, which happens after the job
+/// (if one was created) is committed and so counted by the store instead.
+#[derive(Debug)]
+pub struct Reservation {
+    in_flight: Arc<AtomicI64>,
+}
+
+impl Drop for Reservation {
+    fn drop(&mut self) {
+        self.in_flight.fetch_sub(1, Ordering::AcqRel);
+    }
+}
+
+impl Admission {
+    pub fn new(max_backlog: i64, max_in_flight: usize) -> Admission {
+        Admission {
+            deciding: Arc::new(tokio::sync::Mutex::new(())),
+            in_flight: Arc::new(AtomicI64::new(0)),
+            max_backlog,
+            max_in_flight: max_in_flight.max(1) as i64,
+        }
+    }
+
+    /// A place for one more upload, or `None` when the backlog (jobs waiting plus uploads
+    /// in progress) is full.
+    pub async fn reserve(&self, store: &Store) -> Result<Option<Reservation>, StoreError> {
+        let _deciding = self.deciding.lock().await;
+        // Read the counter before the store: a reservation released in between was
+        // committed first, so it is counted once or twice, never zero times.
+        let n = self.in_flight.load(Ordering::Acquire);
+        if n >= self.max_in_flight || store.backlog().await? + n >= self.max_backlog {
+            return Ok(None);
+        }
+        self.in_flight.fetch_add(1, Ordering::AcqRel);
+        Ok(Some(Reservation { in_flight: self.in_flight.clone() }))
+    }
+}
+
+/// SHA-256 of an upload, hex: what an idempotency key is bound to.
+pub fn upload_digest(photo: &[u8]) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(photo).iter().map(|b| format!("{b:02x}")).collect()
 }
 
 impl std::fmt::Debug for Jobs {
@@ -92,16 +157,27 @@ impl Jobs {
         if photo.is_empty() {
             return Err(SubmitError::Empty);
         }
-        let id = uuid::Uuid::now_v7().to_string();
+        // Random (v4, 122 bits), not time-ordered: a job id is the visitor's capability to
+        // read the job when keys are off, so it must not be guessable from another one.
+        let id = uuid::Uuid::new_v4().to_string();
+        let upload_sha256 = upload_digest(&photo);
         let span = tracing::info_span!("job", job_id = %id, stage = "face");
         let stages = self.stages.clone();
         let content_type = stages.sniff(&photo)?.to_string();
         let photo_for_detect = photo.clone();
         let permit =
-            self.face_permits.acquire().await.map_err(|e| Rejection::Internal(e.to_string()))?;
+            match tokio::time::timeout(self.face_wait, self.face_permits.clone().acquire_owned())
+                .await
+            {
+                Ok(p) => p.map_err(|e| Rejection::Internal(e.to_string()))?,
+                Err(_) => return Err(SubmitError::Busy(self.face_wait)),
+            };
         let detected = tokio::task::spawn_blocking({
             let span = span.clone();
             move || {
+                // The permit goes with the work: a decode that outlives its caller still
+                // holds it, so abandoned uploads cannot pile up CPU work.
+                let _permit = permit;
                 let _g = span.enter();
                 let t = Instant::now();
                 let crop = stages.find_face(&photo_for_detect)?;
@@ -114,7 +190,6 @@ impl Jobs {
         })
         .await
         .map_err(|e| Rejection::Internal(e.to_string()))?;
-        drop(permit);
         let (face_png, face_ms) = detected.inspect_err(|r| {
             span.in_scope(|| tracing::info!(code = %r.code(), "upload refused"));
         })?;
@@ -125,6 +200,7 @@ impl Jobs {
                 id,
                 client: client.to_string(),
                 idempotency_key,
+                upload_sha256,
                 face_ms,
                 photo: photo.to_vec(),
                 photo_content_type: content_type,

@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use tokio::sync::Notify;
 
-use crate::config::RobotSpec;
+use crate::config::{Network, RobotSpec};
 use crate::fleet::{Agent, AgentClient, AgentError, Fleet};
 use crate::store::{Store, StoreError};
 
@@ -18,6 +18,13 @@ pub enum RegisterError {
     Store(#[from] StoreError),
     #[error("robot {address}: {source}")]
     Flagged { address: String, source: Box<RegisterError> },
+    /// The address is outside the robot networks (or does not resolve): the details are for
+    /// the log, not for the caller.
+    #[error("robot address not allowed: {0}")]
+    NotAllowed(String),
+    /// Another robot already has this id.
+    #[error("the robot id {0} is taken")]
+    IdTaken(String),
 }
 
 /// The robot use cases over their dependencies; cheap to clone.
@@ -28,6 +35,16 @@ pub struct Robots {
     pub rpc_timeout: Duration,
     /// Woken when a robot becomes usable, so the dispatcher looks at once.
     pub wake_dispatch: Arc<Notify>,
+    /// Where robots registered over the API may be (every resolved address must be inside).
+    pub networks: Vec<Network>,
+}
+
+/// `http(s)://host:port` → (host, port), brackets of an IPv6 host removed.
+fn host_port(address: &str) -> Option<(&str, u16)> {
+    let rest = address.split_once("://").map(|(_, r)| r).unwrap_or(address);
+    let (host, port) = rest.rsplit_once(':')?;
+    let host = host.strip_prefix('[').and_then(|h| h.strip_suffix(']')).unwrap_or(host);
+    Some((host, port.parse().ok()?))
 }
 
 fn slug(address: &str) -> String {
@@ -74,6 +91,31 @@ impl Robots {
     /// Adds (or updates) the robot at `address` in the store and the fleet; returns its id: the
     /// given one, the one it already had, the agent's own robot id when free, or one made from
     /// the address.
+    /// Every address `address` resolves to must lie in the allowed networks: a registration
+    /// must not make the service probe the venue's network (or anything else) for a caller.
+    pub async fn check_allowed(&self, address: &str) -> Result<(), RegisterError> {
+        let (host, port) =
+            host_port(address).ok_or_else(|| RegisterError::NotAllowed("no host:port".into()))?;
+        let lookup = tokio::time::timeout(self.rpc_timeout, tokio::net::lookup_host((host, port)));
+        let addrs: Vec<_> = match lookup.await {
+            Ok(Ok(a)) => a.collect(),
+            Ok(Err(e)) => return Err(RegisterError::NotAllowed(format!("{host}: {e}"))),
+            Err(_) => return Err(RegisterError::NotAllowed(format!("{host}: lookup timed out"))),
+        };
+        if addrs.is_empty() {
+            return Err(RegisterError::NotAllowed(format!("{host} resolves to nothing")));
+        }
+        for a in addrs {
+            if !self.networks.iter().any(|n| n.contains(a.ip())) {
+                return Err(RegisterError::NotAllowed(format!(
+                    "{host} is {} (outside --robot-network)",
+                    a.ip()
+                )));
+            }
+        }
+        Ok(())
+    }
+
     pub async fn register(
         &self,
         id: Option<&str>,
@@ -81,6 +123,9 @@ impl Robots {
         token: Option<&str>,
         source: &str,
     ) -> Result<String, RegisterError> {
+        if source == "api" {
+            self.check_allowed(address).await?;
+        }
         let known =
             self.store.robots().await?.into_iter().find(|r| r.address == address).map(|r| r.id);
         let chosen = match (known, id) {
@@ -91,8 +136,7 @@ impl Robots {
                 let taken = self.store.robots().await?;
                 match probe.info().await {
                     Ok(info)
-                        if !info.robot_id.is_empty()
-                            && info.robot_id.len() <= 64
+                        if crate::model::valid_robot_id(&info.robot_id)
                             && !taken.iter().any(|r| r.id == info.robot_id) =>
                     {
                         info.robot_id
@@ -101,7 +145,10 @@ impl Robots {
                 }
             }
         };
-        let row = self.store.upsert_robot(&chosen, address, token, source).await?;
+        let row = match self.store.upsert_robot(&chosen, address, token, source).await {
+            Err(StoreError::Conflict) => return Err(RegisterError::IdTaken(chosen)),
+            r => r?,
+        };
         self.fleet.add(&row.id, &row.address, row.token.as_deref(), source)?;
         // First look right away, so a new robot is usable without waiting for the health loop.
         if let Some(c) = self.fleet.client(&row.id) {

@@ -10,13 +10,32 @@ use http::header::AUTHORIZATION;
 use super::ApiError;
 use super::ApiState;
 
-/// Who is calling: the identity idempotency keys and rate limits are scoped to.
+/// Who is calling: the identity jobs, idempotency keys and rate limits are scoped to.
 #[derive(Debug, Clone)]
 pub struct Client {
-    /// `key<N>` (the N-th configured API key), `admin`, or `public` when keys are off.
+    /// `key:<first 16 hex digits of the key's SHA-256>` (stable when keys are reordered or
+    /// added), `admin`, or `public` when keys are off.
     pub id: String,
     /// Rate-limit key: the client id, or the peer IP when nobody presents a key.
     pub bucket: String,
+}
+
+impl Client {
+    pub fn is_admin(&self) -> bool {
+        self.id == "admin"
+    }
+
+    /// Whether this client may see and change a job owned by `owner`.
+    pub fn owns(&self, owner: &str) -> bool {
+        self.is_admin() || self.id == owner
+    }
+}
+
+fn key_identity(key: &str) -> String {
+    use sha2::Digest;
+    let d = sha2::Sha256::digest(key.as_bytes());
+    let hex: String = d.iter().take(8).map(|b| format!("{b:02x}")).collect();
+    format!("key:{hex}")
 }
 
 fn bearer(req: &Request) -> Option<&str> {
@@ -32,6 +51,11 @@ fn same(a: &str, b: &str) -> bool {
         return false;
     }
     a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+/// Whether the caller connects from this machine (in-process requests carry no peer).
+fn from_loopback(req: &Request) -> bool {
+    req.extensions().get::<ConnectInfo<SocketAddr>>().is_none_or(|c| c.0.ip().is_loopback())
 }
 
 fn peer(req: &Request) -> String {
@@ -51,8 +75,8 @@ fn identify(state: &ApiState, req: &Request) -> Result<Option<Client>, ApiError>
     {
         return Ok(Some(Client { id: "admin".into(), bucket: "admin".into() }));
     }
-    if let Some(i) = cfg.api_keys.iter().position(|k| same(token, k)) {
-        let id = format!("key{i}");
+    if let Some(k) = cfg.api_keys.iter().find(|k| same(token, k)) {
+        let id = key_identity(k);
         return Ok(Some(Client { bucket: id.clone(), id }));
     }
     if cfg.api_keys.is_empty() && cfg.admin_key.is_none() {
@@ -88,17 +112,23 @@ pub async fn client_auth(
     Ok(next.run(req).await)
 }
 
-/// Fleet endpoints: the admin key when one is configured, else the client rules.
+/// Fleet endpoints: the admin key when one is configured; without one only callers on this
+/// machine (or anyone, with `insecure_open_fleet`). Client API keys never open them.
 pub async fn admin_auth(
     State(state): State<ApiState>,
     mut req: Request,
     next: Next,
 ) -> Result<Response, ApiError> {
-    let Some(_) = &state.config.admin_key else {
-        return client_auth(State(state), req, next).await;
-    };
+    if state.config.admin_key.is_none() {
+        if state.config.insecure_open_fleet || from_loopback(&req) {
+            return Ok(next.run(req).await);
+        }
+        return Err(ApiError::forbidden(
+            "The fleet endpoints need the admin key, and none is configured.",
+        ));
+    }
     match identify(&state, &req)? {
-        Some(c) if c.id == "admin" => {
+        Some(c) if c.is_admin() => {
             req.extensions_mut().insert(c);
             Ok(next.run(req).await)
         }

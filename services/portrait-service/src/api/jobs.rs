@@ -128,6 +128,31 @@ async fn position(store: &Store, job: &JobRow) -> Result<Option<i64>, ApiError> 
     Ok(if job.state().is_waiting() { Some(store.queue_position(job.seq).await?) } else { None })
 }
 
+fn no_capacity() -> ApiError {
+    let mut e = ApiError::new(
+        ErrorCode::NoCapacity,
+        "Too many portraits are waiting right now; please try again in a few minutes.",
+    );
+    e.retry_after = Some(30);
+    e
+}
+
+fn key_reused() -> ApiError {
+    ApiError::new(
+        ErrorCode::IdempotencyConflict,
+        "This Idempotency-Key was already used with a different photo; use a new key.",
+    )
+}
+
+/// The job `id` when `client` may see it; someone else's job is "not found", the same answer
+/// as a job that does not exist, so ids of other clients cannot be probed.
+async fn owned_job(store: &Store, client: &Client, id: &str) -> Result<JobRow, ApiError> {
+    match store.get_job(id).await? {
+        Some(job) if client.owns(&job.client) => Ok(job),
+        _ => Err(ApiError::not_found("No such job.")),
+    }
+}
+
 pub async fn create(
     State(jobs): State<Jobs>,
     State(config): State<Arc<Config>>,
@@ -144,23 +169,38 @@ pub async fn create(
     }
     let store = &jobs.store;
     let key = idempotency_key(&headers)?;
+    // The place in the backlog is taken before a byte of the photo is read, and handed back
+    // (dropped) on every refusal below.
+    let Some(reservation) = jobs.admission.reserve(store).await? else {
+        return Err(no_capacity());
+    };
+    let photo =
+        match tokio::time::timeout(config.body_timeout, read_photo(req, config.max_upload_bytes))
+            .await
+        {
+            Ok(r) => r?,
+            Err(_) => {
+                return Err(ApiError::new(
+                    ErrorCode::RequestTimeout,
+                    "The upload took too long to arrive; please try again.",
+                ));
+            }
+        };
     if let Some(k) = &key
         && let Some(job) = store.find_idempotent(&client.id, k).await?
     {
+        if job.upload_sha256.as_deref() != Some(crate::jobs::upload_digest(&photo).as_str()) {
+            return Err(key_reused());
+        }
         let pos = position(store, &job).await?;
         return Ok(job_response(StatusCode::OK, &job, pos));
     }
-    if store.backlog().await? >= config.max_backlog {
-        return Err(ApiError::new(
-            ErrorCode::NoCapacity,
-            "Too many portraits are waiting right now; please try again in a few minutes.",
-        ));
-    }
-    let photo = read_photo(req, config.max_upload_bytes).await?;
     let (status, job) = match jobs.submit(&client.id, key, photo).await? {
         Inserted::Created(job) => (StatusCode::ACCEPTED, job),
         Inserted::Existing(job) => (StatusCode::OK, job),
+        Inserted::KeyReused(_) => return Err(key_reused()),
     };
+    drop(reservation);
     let pos = position(store, &job).await?;
     Ok(job_response(status, &job, pos))
 }
@@ -168,19 +208,23 @@ pub async fn create(
 pub async fn get(
     State(store): State<Store>,
     State(cache): State<Arc<JobCache>>,
+    Extension(client): Extension<Client>,
     ApiPath(id): ApiPath<String>,
 ) -> Result<Response, ApiError> {
     let generation = store.generation();
-    if let Some(json) = cache.get(&id, generation) {
+    if let Some((owner, json)) = cache.get(&id, generation) {
+        if !client.owns(&owner) {
+            return Err(ApiError::not_found("No such job."));
+        }
         return Ok(([(header::CONTENT_TYPE, "application/json")], json).into_response());
     }
-    let job = store.get_job(&id).await?.ok_or_else(|| ApiError::not_found("No such job."))?;
+    let job = owned_job(&store, &client, &id).await?;
     let pos = position(&store, &job).await?;
     let body = serde_json::to_vec(&job_view(&job, pos)).map_err(ApiError::internal)?;
     let body = Bytes::from(body);
     // An ETA counts down with the clock, not with writes: never cache a drawing job.
     if job.state() != JobState::Drawing {
-        cache.put(&id, generation, job.state().is_final(), body.clone());
+        cache.put(&id, &job.client, generation, job.state().is_final(), body.clone());
     }
     Ok(([(header::CONTENT_TYPE, "application/json")], body).into_response())
 }
@@ -188,14 +232,26 @@ pub async fn get(
 #[derive(Debug, Deserialize)]
 pub struct ListQuery {
     state: Option<String>,
-    limit: Option<i64>,
+    /// Text, so an out-of-range number is our `bad_limit`, not a deserializer's message.
+    limit: Option<String>,
     cursor: Option<String>,
 }
 
 pub async fn list(
     State(store): State<Store>,
+    Extension(client): Extension<Client>,
     ApiQuery(q): ApiQuery<ListQuery>,
 ) -> Result<Response, ApiError> {
+    // With keys off everybody is `public`: a shared listing would hand out everyone's ids.
+    let owner = if client.is_admin() {
+        None
+    } else if client.id == "public" {
+        return Err(ApiError::forbidden(
+            "Listing jobs needs the admin key when clients have no API keys.",
+        ));
+    } else {
+        Some(client.id.as_str())
+    };
     let filter = match q.state.as_deref() {
         None | Some("") => None,
         Some(s) => Some(JobState::parse(s).ok_or_else(|| {
@@ -207,7 +263,22 @@ pub async fn list(
             )
         })?),
     };
-    let limit = q.limit.unwrap_or(20);
+    let limit = match q.limit.as_deref() {
+        None | Some("") => 20,
+        Some(l)
+            if l.strip_prefix('-').unwrap_or(l).bytes().all(|b| b.is_ascii_digit())
+                && l.trim_start_matches('-').len() > 0 =>
+        {
+            // Digits beyond i64 are out of range like any other large number.
+            l.parse::<i64>().unwrap_or(i64::MAX)
+        }
+        Some(_) => {
+            return Err(ApiError::new(
+                ErrorCode::BadRequest,
+                "Bad query string: limit is a number.",
+            ));
+        }
+    };
     if !(1..=100).contains(&limit) {
         return Err(ApiError::new(ErrorCode::BadLimit, "limit must be between 1 and 100."));
     }
@@ -218,7 +289,7 @@ pub async fn list(
                 ApiError::new(ErrorCode::BadCursor, "cursor is not one we gave out.")
             })?),
         };
-    let rows = store.list_jobs(filter, before, limit + 1).await?;
+    let rows = store.list_jobs_of(owner, filter, before, limit + 1).await?;
     let more = rows.len() as i64 > limit;
     let rows = &rows[..rows.len().min(limit as usize)];
     let jobs: Vec<_> = rows.iter().map(|r| job_view(&r.job, r.queue_position)).collect();
@@ -228,8 +299,10 @@ pub async fn list(
 
 pub async fn cancel(
     State(jobs): State<Jobs>,
+    Extension(client): Extension<Client>,
     ApiPath(id): ApiPath<String>,
 ) -> Result<Response, ApiError> {
+    owned_job(&jobs.store, &client, &id).await?;
     match jobs.cancel(&id).await? {
         CancelOutcome::NotFound => Err(ApiError::not_found("No such job.")),
         CancelOutcome::Final(job) => Err(ApiError::new(
@@ -242,11 +315,10 @@ pub async fn cancel(
 
 pub async fn events(
     State(store): State<Store>,
+    Extension(client): Extension<Client>,
     ApiPath(id): ApiPath<String>,
 ) -> Result<Response, ApiError> {
-    if store.get_job(&id).await?.is_none() {
-        return Err(ApiError::not_found("No such job."));
-    }
+    owned_job(&store, &client, &id).await?;
     let events = store.events(&id).await?;
     let events: Vec<_> = events
         .into_iter()
@@ -259,10 +331,12 @@ pub async fn events(
 
 async fn artifact(
     store: &Store,
+    client: &Client,
     id: &str,
     k: ArtifactKind,
     what: &str,
 ) -> Result<Response, ApiError> {
+    owned_job(store, client, id).await?;
     match store.artifact(id, k).await? {
         Some((ct, data)) => Ok((
             [
@@ -272,40 +346,38 @@ async fn artifact(
             Body::from(data),
         )
             .into_response()),
-        None => {
-            if store.get_job(id).await?.is_none() {
-                Err(ApiError::not_found("No such job."))
-            } else {
-                Err(ApiError::not_found(format!("This job has no {what} (yet).")))
-            }
-        }
+        None => Err(ApiError::not_found(format!("This job has no {what} (yet)."))),
     }
 }
 
 pub async fn sketch_png(
     State(s): State<Store>,
+    Extension(c): Extension<Client>,
     ApiPath(id): ApiPath<String>,
 ) -> Result<Response, ApiError> {
-    artifact(&s, &id, ArtifactKind::Sketch, "sketch").await
+    artifact(&s, &c, &id, ArtifactKind::Sketch, "sketch").await
 }
 
 pub async fn plan_svg(
     State(s): State<Store>,
+    Extension(c): Extension<Client>,
     ApiPath(id): ApiPath<String>,
 ) -> Result<Response, ApiError> {
-    artifact(&s, &id, ArtifactKind::PlanSvg, "plan").await
+    artifact(&s, &c, &id, ArtifactKind::PlanSvg, "plan").await
 }
 
 pub async fn plan_json(
     State(s): State<Store>,
+    Extension(c): Extension<Client>,
     ApiPath(id): ApiPath<String>,
 ) -> Result<Response, ApiError> {
-    artifact(&s, &id, ArtifactKind::PlanJson, "plan").await
+    artifact(&s, &c, &id, ArtifactKind::PlanJson, "plan").await
 }
 
 pub async fn drawing_png(
     State(s): State<Store>,
+    Extension(c): Extension<Client>,
     ApiPath(id): ApiPath<String>,
 ) -> Result<Response, ApiError> {
-    artifact(&s, &id, ArtifactKind::Drawing, "drawing").await
+    artifact(&s, &c, &id, ArtifactKind::Drawing, "drawing").await
 }

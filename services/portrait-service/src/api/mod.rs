@@ -138,6 +138,14 @@ impl From<SubmitError> for ApiError {
             }
             SubmitError::Rejected(r) => r.into(),
             SubmitError::Store(e) => e.into(),
+            SubmitError::Busy(_) => {
+                let mut e = ApiError::new(
+                    ErrorCode::NoCapacity,
+                    "Every photo checker is busy right now; please try again in a moment.",
+                );
+                e.retry_after = Some(5);
+                e
+            }
         }
     }
 }
@@ -218,6 +226,7 @@ pub fn router(state: ApiState) -> Router {
         // this only lifts axum's 2 MB default for the multipart extractor.
         .layer(DefaultBodyLimit::max(cfg.max_upload_bytes + 64 * 1024))
         .layer(middleware::from_fn_with_state(state.clone(), http_metrics))
+        .layer(middleware::from_fn(security_headers))
         .layer(TraceLayer::new_for_http().make_span_with(|req: &Request| {
             let route = req
                 .extensions()
@@ -248,13 +257,60 @@ pub fn router(state: ApiState) -> Router {
     router.with_state(state)
 }
 
+/// Most headers a request may carry, and their total size, before it gets 431 (JSON); hyper
+/// itself refuses far beyond this, with a plain answer, so the JSON one is what clients see.
+const MAX_HEADERS: usize = 100;
+const MAX_HEADER_BYTES: usize = 16 * 1024;
+
+/// A page without its own policy (the embedded visitor page) still may not be framed or
+/// load from elsewhere; everything else (JSON, PNG, SVG) may load nothing at all, so an SVG
+/// or an artifact opened directly cannot run script.
+const HTML_CSP: &str = "default-src 'self'; img-src 'self' data: blob:; media-src 'self' blob:; \
+    style-src 'self' 'unsafe-inline'; script-src 'self' 'unsafe-inline'; object-src 'none'; \
+    base-uri 'none'; form-action 'self'; frame-ancestors 'none'";
+const OTHER_CSP: &str = "default-src 'none'; base-uri 'none'; frame-ancestors 'none'";
+
+async fn security_headers(req: Request, next: Next) -> Response {
+    let headers = req.headers();
+    let bytes: usize = headers.iter().map(|(k, v)| k.as_str().len() + v.len() + 4).sum();
+    let mut resp = if headers.len() > MAX_HEADERS || bytes > MAX_HEADER_BYTES {
+        ApiError::new(
+            ErrorCode::HeadersTooLarge,
+            format!(
+                "The request headers are too large (at most {MAX_HEADERS} headers, \
+                 {MAX_HEADER_BYTES} bytes)."
+            ),
+        )
+        .into_response()
+    } else {
+        next.run(req).await
+    };
+    let h = resp.headers_mut();
+    h.insert("x-content-type-options", HeaderValue::from_static("nosniff"));
+    if !h.contains_key(http::header::CONTENT_SECURITY_POLICY) {
+        let html = h
+            .get(http::header::CONTENT_TYPE)
+            .and_then(|v| v.to_str().ok())
+            .is_some_and(|ct| ct.starts_with("text/html"));
+        let csp = if html { HTML_CSP } else { OTHER_CSP };
+        h.insert(http::header::CONTENT_SECURITY_POLICY, HeaderValue::from_static(csp));
+    }
+    h.entry(http::header::REFERRER_POLICY).or_insert(HeaderValue::from_static("no-referrer"));
+    resp
+}
+
 async fn http_metrics(State(metrics): State<Arc<Metrics>>, req: Request, next: Next) -> Response {
     let route = req
         .extensions()
         .get::<MatchedPath>()
         .map(|m| m.as_str().to_string())
         .unwrap_or_else(|| "unmatched".to_string());
-    let method = req.method().to_string();
+    // Labels come from fixed sets only: any other method is "other", any unmatched path is
+    // "unmatched", so a client cannot grow the registry.
+    let method = match req.method().as_str() {
+        m @ ("GET" | "POST" | "DELETE" | "PUT" | "PATCH" | "HEAD" | "OPTIONS") => m.to_string(),
+        _ => "other".to_string(),
+    };
     let start = Instant::now();
     let resp = next.run(req).await;
     let m = &metrics;

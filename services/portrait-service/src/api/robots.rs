@@ -11,7 +11,8 @@ use super::{ApiError, ApiPath};
 use crate::config::normalize_address;
 use crate::fleet::Fleet;
 use crate::model::ErrorCode;
-use crate::robots::Robots;
+use crate::model::clean_text;
+use crate::robots::{RegisterError, Robots};
 use crate::store::Store;
 
 pub async fn list(State(fleet): State<Fleet>) -> Json {
@@ -46,9 +47,7 @@ pub async fn add(State(robots): State<Robots>, body: Bytes) -> Result<Response, 
     let address =
         normalize_address(&req.address).map_err(|m| ApiError::new(ErrorCode::BadAddress, m))?;
     if let Some(id) = &req.id
-        && (id.is_empty()
-            || id.len() > 64
-            || !id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_'))
+        && !crate::model::valid_robot_id(id)
     {
         return Err(ApiError::new(
             ErrorCode::BadRobotId,
@@ -64,7 +63,21 @@ pub async fn add(State(robots): State<Robots>, body: Bytes) -> Result<Response, 
             "api",
         )
         .await
-        .map_err(|e| ApiError::new(ErrorCode::BadAddress, e.to_string()))?;
+        .map_err(|e| match e {
+            RegisterError::IdTaken(id) => {
+                ApiError::new(ErrorCode::RobotExists, format!("A robot with id {id} exists."))
+            }
+            RegisterError::NotAllowed(why) => {
+                // Which hosts exist, and which ports answer, is not the caller's to learn.
+                tracing::warn!(address = %clean_text(&address, 200), why = %why, "robot refused");
+                ApiError::new(
+                    ErrorCode::BadAddress,
+                    "This robot address is not allowed; the operator decides which networks \
+                     robots may be on (--robot-network).",
+                )
+            }
+            other => ApiError::internal(other),
+        })?;
     let view = robots.fleet.view(&id).ok_or_else(|| ApiError::internal("robot vanished"))?;
     let status = if existed.is_some() { StatusCode::OK } else { StatusCode::CREATED };
     let mut resp = (status, axum::Json(view)).into_response();

@@ -119,30 +119,34 @@ pub fn job_view(job: &JobRow, queue_position: Option<i64>) -> JobView {
 /// dashboards then cost a map lookup instead of two queries.
 #[derive(Debug, Default)]
 pub struct JobCache {
-    map: RwLock<HashMap<String, (u64, Bytes)>>,
+    /// id → (generation, owner, JSON): the owner is checked before a cached job is served.
+    map: RwLock<HashMap<String, (u64, String, Bytes)>>,
 }
 
 impl JobCache {
     const MAX: usize = 20_000;
     const FINAL: u64 = u64::MAX;
 
-    pub fn get(&self, id: &str, generation: u64) -> Option<Bytes> {
+    pub fn get(&self, id: &str, generation: u64) -> Option<(String, Bytes)> {
         let m = self.map.read().unwrap_or_else(|e| e.into_inner());
         match m.get(id) {
-            Some((g, json)) if *g == Self::FINAL || *g == generation => Some(json.clone()),
+            Some((g, owner, json)) if *g == Self::FINAL || *g == generation => {
+                Some((owner.clone(), json.clone()))
+            }
             _ => None,
         }
     }
 
     /// Stores `json` rendered from data read at `generation` (read before the query).
-    pub fn put(&self, id: &str, generation: u64, is_final: bool, json: Bytes) {
+    pub fn put(&self, id: &str, owner: &str, generation: u64, is_final: bool, json: Bytes) {
         let mut m = self.map.write().unwrap_or_else(|e| e.into_inner());
         if m.len() >= Self::MAX {
-            m.retain(|_, (g, _)| *g == Self::FINAL);
+            m.retain(|_, (g, _, _)| *g == Self::FINAL);
             if m.len() >= Self::MAX {
                 m.clear();
             }
         }
-        m.insert(id.to_string(), (if is_final { Self::FINAL } else { generation }, json));
+        let g = if is_final { Self::FINAL } else { generation };
+        m.insert(id.to_string(), (g, owner.to_string(), json));
     }
 }

@@ -15,7 +15,31 @@ use std::sync::{Arc, RwLock};
 
 use serde::Serialize;
 
-use crate::model::{now_ms, rfc3339};
+use crate::model::{MAX_FOREIGN_TEXT, clean_text, now_ms, rfc3339, valid_robot_id};
+
+/// Largest drawing an agent may hand back, in bytes and per side.
+pub const MAX_DRAWING_BYTES: usize = 16 * 1024 * 1024;
+pub const MAX_DRAWING_SIDE: u32 = 8192;
+
+/// Checks that an agent's drawing really is a PNG of sane size (it is stored and served as
+/// `image/png`, so anything else would be an agent speaking to visitors' browsers).
+pub fn check_drawing_png(bytes: &[u8]) -> Result<(u32, u32), String> {
+    if bytes.len() > MAX_DRAWING_BYTES {
+        return Err(format!("{} bytes (at most {MAX_DRAWING_BYTES})", bytes.len()));
+    }
+    if !bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
+        return Err("not a PNG".into());
+    }
+    let mut reader =
+        image::ImageReader::with_format(std::io::Cursor::new(bytes), image::ImageFormat::Png);
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(MAX_DRAWING_SIDE);
+    limits.max_image_height = Some(MAX_DRAWING_SIDE);
+    limits.max_alloc = Some(512 * 1024 * 1024);
+    reader.limits(limits);
+    let img = reader.decode().map_err(|e| format!("not a readable PNG: {e}"))?;
+    Ok((img.width(), img.height()))
+}
 
 /// Health and state of one robot as the service last saw it.
 #[derive(Debug, Clone, Serialize)]
@@ -298,11 +322,12 @@ impl Fleet {
         r.agent_state = info.state;
         r.agent_job = info.current_job.clone();
         r.canvas = Some(info.canvas);
-        r.model = Some(info.model.clone());
-        r.driver = Some(info.driver.clone());
-        r.agent_robot_id = Some(info.robot_id.clone());
+        // What the agent says about itself is shown to operators: bounded, no control text.
+        r.model = Some(clean_text(&info.model, 100));
+        r.driver = Some(clean_text(&info.driver, 100));
+        r.agent_robot_id = valid_robot_id(&info.robot_id).then(|| info.robot_id.clone());
         r.calibrated = Some(info.calibrated);
-        r.fault = info.fault.clone();
+        r.fault = info.fault.as_deref().map(|f| clean_text(f, MAX_FOREIGN_TEXT));
         r.last_seen_ms = Some(now_ms());
         r.last_error = None;
         r.failures = 0;
@@ -317,7 +342,7 @@ impl Fleet {
         r.checked = true;
         r.healthy = false;
         r.agent_state = AgentState::Unknown;
-        r.last_error = Some(error.to_string());
+        r.last_error = Some(clean_text(error, MAX_FOREIGN_TEXT));
         r.failures = r.failures.saturating_add(1);
         was_healthy
     }

@@ -2,8 +2,10 @@
 //! the store clock and how timestamps are written. Plain data; imports nothing of the crate.
 
 mod codes;
+mod text;
 
 pub use codes::ErrorCode;
+pub use text::{MAX_FOREIGN_TEXT, clean_text, valid_robot_id};
 
 use serde::Serialize;
 

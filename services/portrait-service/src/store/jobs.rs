@@ -50,6 +50,9 @@ pub struct JobRow {
     pub fallback_reason: Option<String>,
     pub error_code: Option<String>,
     pub error_message: Option<String>,
+    /// SHA-256 (hex) of the upload (absent for jobs from before it was recorded).
+    #[sqlx(default)]
+    pub upload_sha256: Option<String>,
     /// Comma-separated artifact kinds (absent in `RETURNING` rows).
     #[sqlx(default)]
     pub artifacts: Option<String>,
@@ -68,7 +71,8 @@ impl JobRow {
 const JOB_COLUMNS: &str = "seq, id, state, created_at, updated_at, client, idempotency_key, \
     lease_owner, lease_until, attempts, robot_id, avoid_robot_id, strokes_done, strokes_total, \
     estimated_draw_s, draw_started_at, plan_width_mm, plan_height_mm, face_ms, sketch_ms, \
-    strokes_ms, planning_ms, ik_ms, sketch_backend, fallback_reason, error_code, error_message";
+    strokes_ms, planning_ms, ik_ms, sketch_backend, fallback_reason, error_code, error_message, \
+    upload_sha256";
 
 fn select_jobs() -> String {
     format!(
@@ -112,6 +116,8 @@ pub struct NewJob {
     pub id: String,
     pub client: String,
     pub idempotency_key: Option<String>,
+    /// SHA-256 (hex) of the photo: the same idempotency key with another photo is a conflict.
+    pub upload_sha256: String,
     pub face_ms: f64,
     pub photo: Vec<u8>,
     pub photo_content_type: String,
@@ -124,6 +130,8 @@ pub enum Inserted {
     Created(JobRow),
     /// The idempotency key was already used by this client: the original job.
     Existing(JobRow),
+    /// The idempotency key was already used by this client for a different upload.
+    KeyReused(JobRow),
 }
 
 /// A claim on a job: the fencing token every later write must present.
@@ -259,22 +267,27 @@ impl Store {
     pub async fn insert_job(&self, new: NewJob) -> Result<Inserted, StoreError> {
         let mut tx = self.begin().await?;
         if let Some(key) = &new.idempotency_key {
-            let existing: Option<(String,)> =
-                sqlx::query_as("SELECT id FROM jobs WHERE client = ? AND idempotency_key = ?")
-                    .bind(&new.client)
-                    .bind(key)
-                    .fetch_optional(&mut *tx)
-                    .await?;
-            if let Some((id,)) = existing {
+            let existing: Option<(String, Option<String>)> = sqlx::query_as(
+                "SELECT id, upload_sha256 FROM jobs WHERE client = ? AND idempotency_key = ?",
+            )
+            .bind(&new.client)
+            .bind(key)
+            .fetch_optional(&mut *tx)
+            .await?;
+            if let Some((id, digest)) = existing {
                 tx.rollback().await?;
                 let job = self.get_job_writer(&id).await?.ok_or(sqlx::Error::RowNotFound)?;
-                return Ok(Inserted::Existing(job));
+                return Ok(if digest.as_deref() == Some(new.upload_sha256.as_str()) {
+                    Inserted::Existing(job)
+                } else {
+                    Inserted::KeyReused(job)
+                });
             }
         }
         let now = now_ms();
         sqlx::query(
-            "INSERT INTO jobs (id, state, created_at, updated_at, client, idempotency_key, face_ms) \
-             VALUES (?, 'queued', ?, ?, ?, ?, ?)",
+            "INSERT INTO jobs (id, state, created_at, updated_at, client, idempotency_key, face_ms, \
+             upload_sha256) VALUES (?, 'queued', ?, ?, ?, ?, ?, ?)",
         )
         .bind(&new.id)
         .bind(now)
@@ -282,6 +295,7 @@ impl Store {
         .bind(&new.client)
         .bind(&new.idempotency_key)
         .bind(new.face_ms)
+        .bind(&new.upload_sha256)
         .execute(&mut *tx)
         .await?;
         put_artifact(&mut tx, &new.id, kind::PHOTO, &new.photo_content_type, &new.photo).await?;
@@ -322,6 +336,17 @@ impl Store {
         before_seq: Option<i64>,
         limit: i64,
     ) -> Result<Vec<ListedJob>, StoreError> {
+        self.list_jobs_of(None, state, before_seq, limit).await
+    }
+
+    /// [`Store::list_jobs`] of one owner (`Some(client)`) or of everyone (`None`).
+    pub async fn list_jobs_of(
+        &self,
+        client: Option<&str>,
+        state: Option<JobState>,
+        before_seq: Option<i64>,
+        limit: i64,
+    ) -> Result<Vec<ListedJob>, StoreError> {
         let sql = format!(
             "SELECT {JOB_COLUMNS}, \
              (SELECT group_concat(kind) FROM artifacts a WHERE a.job_id = jobs.id) AS artifacts, \
@@ -329,12 +354,13 @@ impl Store {
                (SELECT COUNT(*) FROM jobs w WHERE w.state IN ({WAITING}) AND w.seq < jobs.seq) \
              END AS queue_position \
              FROM jobs WHERE (?1 IS NULL OR state = ?1) AND (?2 IS NULL OR seq < ?2) \
-             ORDER BY seq DESC LIMIT ?3"
+             AND (?4 IS NULL OR client = ?4) ORDER BY seq DESC LIMIT ?3"
         );
         Ok(sqlx::query_as(&sql)
             .bind(state)
             .bind(before_seq)
             .bind(limit)
+            .bind(client)
             .fetch_all(&self.read)
             .await?)
     }

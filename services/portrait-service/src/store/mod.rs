@@ -30,6 +30,9 @@ pub enum StoreError {
     Migrate(#[from] sqlx::migrate::MigrateError),
     #[error("invalid database URL {url:?}: {source}")]
     Url { url: String, source: sqlx::Error },
+    /// A uniqueness rule refused the write (a robot id already in use, …).
+    #[error("already exists")]
+    Conflict,
 }
 
 /// Handle to the job database; cheap to clone.

@@ -40,7 +40,11 @@ impl Store {
         .bind(source)
         .bind(now_ms())
         .fetch_one(&self.write)
-        .await?)
+        .await
+        .map_err(|e| match &e {
+            sqlx::Error::Database(d) if d.is_unique_violation() => StoreError::Conflict,
+            _ => StoreError::Db(e),
+        })?)
     }
 
     pub async fn delete_robot(&self, id: &str) -> Result<bool, StoreError> {

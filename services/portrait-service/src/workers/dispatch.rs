@@ -17,7 +17,7 @@ use tracing::Instrument;
 use super::WorkerState;
 use crate::fleet::{Agent, AgentError};
 use crate::metrics::OutcomeLabel;
-use crate::model::{Attempt, ErrorCode};
+use crate::model::{Attempt, ErrorCode, MAX_FOREIGN_TEXT, clean_text};
 use crate::store::{DrawRetry, JobRow, Lease, Requeue, kind};
 
 const FIT_TOLERANCE_MM: f64 = 0.01;
@@ -124,6 +124,31 @@ enum End {
     Shutdown,
 }
 
+impl End {
+    /// Reasons carry agent text (gRPC messages, Abort reasons): bounded and without control
+    /// characters before they reach a log line or a visitor's error.
+    fn cleaned(self) -> End {
+        let clean = |r: String| clean_text(&r, MAX_FOREIGN_TEXT);
+        match self {
+            End::Retry { code, reason, attempt, robot } => {
+                End::Retry { code, reason: clean(reason), attempt, robot }
+            }
+            End::Refused { code, reason } => End::Refused { code, reason: clean(reason) },
+            other => other,
+        }
+    }
+}
+
+/// An agent that reports what cannot be: the drawing is stopped and the robot marked lost.
+fn impossible(what: String) -> End {
+    End::Retry {
+        code: ErrorCode::RobotFailed,
+        reason: format!("The robot reported impossible progress ({what})"),
+        attempt: Attempt::Counts,
+        robot: Robot::Lost,
+    }
+}
+
 /// What a failed drawing says about its robot.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Robot {
@@ -154,6 +179,7 @@ async fn draw(
             End::Canceled
         }
     };
+    let end = end.cleaned();
     let m = &state.metrics;
     let max = state.config.max_draw_attempts;
     let (label, result) = match end {
@@ -212,7 +238,14 @@ async fn fetch_drawing(state: &WorkerState, robot_id: &str, job_id: &str) -> Opt
     let client = state.fleet.client(robot_id)?;
     for attempt in 0..3 {
         match client.get_drawing(job_id).await {
-            Ok(d) if !d.png.is_empty() => return Some(d.png),
+            Ok(d) if !d.png.is_empty() => match crate::fleet::check_drawing_png(&d.png) {
+                Ok(_) => return Some(d.png),
+                Err(why) => {
+                    // Not retried: the agent answered, and what it answered is not a drawing.
+                    tracing::warn!(why = %why, "robot returned something that is not a drawing");
+                    return None;
+                }
+            },
             Ok(_) => tracing::warn!("robot returned an empty drawing"),
             Err(e) => tracing::warn!(error = %e, attempt, "fetching drawing.png failed"),
         }
@@ -299,6 +332,7 @@ async fn follow(
             };
         }
     };
+    let expected = plan.strokes.len() as i64;
     let req = DrawRequest { job_id: job.id.clone(), plan: Some((&plan).into()), pen: None };
     // The agent plans the whole drawing before answering: allow it the stall budget.
     let mut stream = tokio::select! {
@@ -345,6 +379,16 @@ async fn follow(
         };
         match event.event {
             Some(draw_event::Event::Planned(p)) => {
+                if i64::from(p.strokes_total) != expected
+                    || !(p.estimated_duration_s.is_finite() && p.estimated_duration_s >= 0.0)
+                    || !(p.ik_ms.is_finite() && p.ik_ms >= 0.0)
+                {
+                    let _ = client.abort(&job.id, "impossible progress").await;
+                    return impossible(format!(
+                        "planned {} strokes of {expected}, {} s",
+                        p.strokes_total, p.estimated_duration_s
+                    ));
+                }
                 total = Some(p.strokes_total as i64);
                 tracing::info!(
                     strokes = p.strokes_total,
@@ -365,7 +409,11 @@ async fn follow(
             }
             Some(draw_event::Event::StrokeStarted(_)) => {}
             Some(draw_event::Event::StrokeFinished(f)) => {
-                done = f.index as i64 + 1;
+                if i64::from(f.index) >= expected || i64::from(f.total) != expected {
+                    let _ = client.abort(&job.id, "impossible progress").await;
+                    return impossible(format!("stroke {}/{} of {expected}", f.index, f.total));
+                }
+                done = done.max(f.index as i64 + 1);
                 if total.is_none() {
                     total = Some(f.total as i64);
                 }
@@ -379,6 +427,9 @@ async fn follow(
                 }
             }
             Some(draw_event::Event::Done(d)) => {
+                if i64::from(d.strokes_done) > expected {
+                    return impossible(format!("done {} of {expected}", d.strokes_done));
+                }
                 return End::Done { strokes: (d.strokes_done as i64).max(done) };
             }
             Some(draw_event::Event::Aborted(a)) => {

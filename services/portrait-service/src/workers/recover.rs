@@ -102,7 +102,11 @@ async fn reconcile(state: &WorkerState, job: &JobRow, lease: &Lease) -> anyhow::
         Ok(_) => {
             // Not drawing it (any more): it may have finished while we were away.
             match client.get_drawing(&job.id).await {
-                Ok(d) if d.complete && !d.png.is_empty() => {
+                Ok(d)
+                    if d.complete
+                        && !d.png.is_empty()
+                        && crate::fleet::check_drawing_png(&d.png).is_ok() =>
+                {
                     let total = job.strokes_total;
                     if state.store.draw_done(lease, total, Some(&d.png), &robot_id).await? {
                         tracing::info!(robot = %robot_id, "orphaned drawing had finished; job done");
@@ -134,7 +138,10 @@ async fn reconcile(state: &WorkerState, job: &JobRow, lease: &Lease) -> anyhow::
                     &DrawRetry {
                         robot_id: &robot_id,
                         code: ErrorCode::RobotLost,
-                        reason: &format!("Lost contact with the robot: {e}"),
+                        reason: &crate::model::clean_text(
+                            &format!("Lost contact with the robot: {e}"),
+                            crate::model::MAX_FOREIGN_TEXT,
+                        ),
                         max_attempts: max,
                         attempt: Attempt::Counts,
                     },

@@ -71,6 +71,18 @@ impl T {
     async fn get(&self, path: &str) -> (StatusCode, http::HeaderMap, Value) {
         self.json(Request::get(path).body(Body::empty()).unwrap()).await
     }
+
+    /// GET with the admin key (listing jobs needs it when clients have no keys).
+    async fn admin_get(&self, path: &str) -> (StatusCode, http::HeaderMap, Value) {
+        let req = Request::get(path).header(header::AUTHORIZATION, format!("Bearer {ADMIN}"));
+        self.json(req.body(Body::empty()).unwrap()).await
+    }
+}
+
+const ADMIN: &str = "admin-secret";
+
+fn with_admin(c: &mut Config) {
+    c.admin_key = Some(ADMIN.into());
 }
 
 fn assert_error(v: &Value, code: &str) {
@@ -171,7 +183,11 @@ async fn multipart_upload_is_accepted_and_missing_field_is_400() {
 
 #[tokio::test]
 async fn bad_uploads_get_clear_errors_and_create_nothing() {
-    let t = setup(|c| c.max_upload_bytes = 1024 * 1024).await;
+    let t = setup(|c| {
+        c.max_upload_bytes = 1024 * 1024;
+        with_admin(c);
+    })
+    .await;
     let (s, _, v) = t.upload(blank_png(400, 400), &[]).await;
     assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
     assert_error(&v, "no_face");
@@ -192,13 +208,13 @@ async fn bad_uploads_get_clear_errors_and_create_nothing() {
     let (s, _, v) = t.upload(Vec::new(), &[]).await;
     assert_eq!(s, StatusCode::BAD_REQUEST);
     assert_error(&v, "empty_upload");
-    let (_, _, list) = t.get("/v1/jobs").await;
+    let (_, _, list) = t.admin_get("/v1/jobs").await;
     assert_eq!(list["jobs"].as_array().unwrap().len(), 0);
 }
 
 #[tokio::test]
 async fn idempotent_retry_returns_the_same_job() {
-    let t = setup(|_| {}).await;
+    let t = setup(with_admin).await;
     let (s1, _, a) = t.upload(FACE.to_vec(), &[("idempotency-key", "phone-42-photo-1")]).await;
     let (s2, h2, b) = t.upload(FACE.to_vec(), &[("idempotency-key", "phone-42-photo-1")]).await;
     assert_eq!(s1, StatusCode::ACCEPTED);
@@ -208,7 +224,7 @@ async fn idempotent_retry_returns_the_same_job() {
     let (s3, _, c) = t.upload(FACE.to_vec(), &[("idempotency-key", "phone-42-photo-2")]).await;
     assert_eq!(s3, StatusCode::ACCEPTED);
     assert_ne!(a["id"], c["id"]);
-    let (_, _, list) = t.get("/v1/jobs").await;
+    let (_, _, list) = t.admin_get("/v1/jobs").await;
     assert_eq!(list["jobs"].as_array().unwrap().len(), 2);
 }
 
@@ -245,37 +261,37 @@ async fn cancel_then_conflict_and_worker_loses_the_job() {
 
 #[tokio::test]
 async fn list_is_paginated_and_filtered() {
-    let t = setup(|_| {}).await;
+    let t = setup(with_admin).await;
     let mut ids = Vec::new();
     for _ in 0..3 {
         ids.push(t.upload(FACE.to_vec(), &[]).await.2["id"].as_str().unwrap().to_string());
     }
-    let (_, _, p1) = t.get("/v1/jobs?limit=2").await;
+    let (_, _, p1) = t.admin_get("/v1/jobs?limit=2").await;
     let got: Vec<&str> =
         p1["jobs"].as_array().unwrap().iter().map(|j| j["id"].as_str().unwrap()).collect();
     assert_eq!(got, [ids[2].as_str(), ids[1].as_str()]);
     let cursor = p1["next_cursor"].as_str().unwrap();
-    let (_, _, p2) = t.get(&format!("/v1/jobs?limit=2&cursor={cursor}")).await;
+    let (_, _, p2) = t.admin_get(&format!("/v1/jobs?limit=2&cursor={cursor}")).await;
     assert_eq!(p2["jobs"][0]["id"], ids[0].as_str());
     assert!(p2["next_cursor"].is_null());
     sketch_once(t.state.workers()).await.unwrap();
-    let (_, _, f) = t.get("/v1/jobs?state=planning").await;
+    let (_, _, f) = t.admin_get("/v1/jobs?state=planning").await;
     assert_eq!(f["jobs"].as_array().unwrap().len(), 1);
     assert_eq!(f["jobs"][0]["id"], ids[0].as_str());
-    let (s, _, v) = t.get("/v1/jobs?state=bogus").await;
+    let (s, _, v) = t.admin_get("/v1/jobs?state=bogus").await;
     assert_eq!(s, StatusCode::BAD_REQUEST);
     assert_error(&v, "bad_state");
 }
 
 #[tokio::test]
 async fn list_positions_match_the_single_job_view() {
-    let t = setup(|_| {}).await;
+    let t = setup(with_admin).await;
     let mut ids = Vec::new();
     for _ in 0..3 {
         ids.push(t.upload(FACE.to_vec(), &[]).await.2["id"].as_str().unwrap().to_string());
     }
     sketch_once(t.state.workers()).await.unwrap();
-    let (_, _, list) = t.get("/v1/jobs").await;
+    let (_, _, list) = t.admin_get("/v1/jobs").await;
     let listed = list["jobs"].as_array().unwrap();
     assert_eq!(listed.len(), 3);
     for j in listed {
@@ -290,14 +306,14 @@ async fn list_positions_match_the_single_job_view() {
 
 #[tokio::test]
 async fn malformed_query_strings_and_paths_get_the_json_error() {
-    let t = setup(|_| {}).await;
+    let t = setup(with_admin).await;
     for path in ["/v1/jobs?limit=x", "/v1/jobs?limit=-", "/v1/jobs?cursor=1&limit=1.5"] {
-        let (s, h, v) = t.get(path).await;
+        let (s, h, v) = t.admin_get(path).await;
         assert_eq!(s, StatusCode::BAD_REQUEST, "{path}");
         assert_eq!(h[header::CONTENT_TYPE], "application/json", "{path}");
         assert_error(&v, "bad_request");
     }
-    let (s, _, v) = t.get("/v1/jobs?limit=0").await;
+    let (s, _, v) = t.admin_get("/v1/jobs?limit=0").await;
     assert_eq!(s, StatusCode::BAD_REQUEST);
     assert_error(&v, "bad_limit");
 }

@@ -25,6 +25,12 @@ enum Script {
     CloseEarly,
     /// Refuses at once with this gRPC code.
     Refuse(tonic::Code),
+    /// A hostile agent: impossible progress (`4000000001/47`), markup as its robot id.
+    Liar,
+    /// Draws every stroke but hands back an HTML page as the drawing.
+    HtmlDrawing,
+    /// Aborts with a reason that tries to forge a log line and flood the visitor's error.
+    ForgedAbort,
 }
 
 #[derive(Debug)]
@@ -46,7 +52,13 @@ impl FakeAgent {
     }
 }
 
-const PNG: &[u8] = b"\x89PNG\r\n\x1a\nfake";
+/// A real (tiny) PNG: drawings that do not decode as one are not stored.
+fn drawing_png() -> Vec<u8> {
+    let img = image::GrayImage::from_pixel(4, 3, image::Luma([255]));
+    let mut out = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png).unwrap();
+    out
+}
 
 #[async_trait::async_trait]
 impl Agent for FakeAgent {
@@ -62,7 +74,11 @@ impl Agent for FakeAgent {
             canvas: CanvasView { width_mm: 210.0, height_mm: 297.0 },
             model: "fake".into(),
             driver: "fake".into(),
-            robot_id: "fake".into(),
+            robot_id: if matches!(self.script, Script::Liar) {
+                "<script>alert(1)</script>".into()
+            } else {
+                "fake".into()
+            },
             calibrated: true,
             fault: None,
         })
@@ -95,12 +111,30 @@ impl Agent for FakeAgent {
         match self.script {
             Script::Refuse(code) => Err(AgentError::Status(tonic::Status::new(code, "no"))),
             Script::CloseEarly => Ok(futures::stream::iter(vec![planned]).boxed()),
-            Script::Finish => {
-                *self.drawing.lock().unwrap() = Some(GetDrawingResponse {
-                    job_id: req.job_id.clone(),
-                    png: PNG.to_vec(),
-                    complete: true,
-                });
+            Script::Liar => {
+                let lie = ev(draw_event::Event::StrokeFinished(StrokeFinished {
+                    index: 4_000_000_000,
+                    total: 47,
+                    elapsed_s: 0.0,
+                }));
+                Ok(futures::stream::iter(vec![planned, lie]).boxed())
+            }
+            Script::ForgedAbort => {
+                let reason = format!("x\nINFO forged log line {}", "A".repeat(100_000));
+                let abort = ev(draw_event::Event::Aborted(painter_proto::v1::Aborted {
+                    reason,
+                    ..Default::default()
+                }));
+                Ok(futures::stream::iter(vec![planned, abort]).boxed())
+            }
+            Script::Finish | Script::HtmlDrawing => {
+                let png = if matches!(self.script, Script::HtmlDrawing) {
+                    b"<html><script>steal()</script></html>".to_vec()
+                } else {
+                    drawing_png()
+                };
+                *self.drawing.lock().unwrap() =
+                    Some(GetDrawingResponse { job_id: req.job_id.clone(), png, complete: true });
                 let mut events = vec![planned];
                 for i in 0..n {
                     events.push(ev(draw_event::Event::StrokeFinished(StrokeFinished {
@@ -128,12 +162,17 @@ struct T {
 }
 
 async fn setup() -> T {
+    setup_with(|_| {}).await
+}
+
+async fn setup_with(tweak: impl FnOnce(&mut Config)) -> T {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = Config {
+    let mut cfg = Config {
         database: format!("sqlite://{}", dir.path().join("d.db").display()),
         sketch_backend: SketchBackendChoice::Local,
         ..Config::default()
     };
+    tweak(&mut cfg);
     let store = Store::open(&cfg.database).await.unwrap();
     let stages = real_stages(&cfg).unwrap();
     T { _dir: dir, app: App::new(cfg, store, stages) }
@@ -149,6 +188,7 @@ async fn ready_job(s: &Store, id: &str) {
         id: id.into(),
         client: "c".into(),
         idempotency_key: None,
+        upload_sha256: "0".into(),
         face_ms: 1.0,
         photo: vec![1],
         photo_content_type: "image/jpeg".into(),
@@ -216,7 +256,7 @@ async fn a_ready_job_is_drawn_on_a_fake_robot_and_its_drawing_kept() {
     assert_eq!(job.strokes_done, 2);
     assert!(job.has_artifact(kind::DRAWING));
     let (_, png) = t.app.store().artifact("j1", kind::DRAWING).await.unwrap().unwrap();
-    assert_eq!(png, PNG);
+    assert_eq!(png, drawing_png());
     assert_eq!(
         t.event_kinds("j1").await,
         ["created", "sketched", "planned", "dispatched", "drawn"]
@@ -272,7 +312,7 @@ async fn an_orphan_the_robot_finished_is_done_with_its_drawing() {
     orphan(&t).await;
     let agent = FakeAgent::new(Script::Finish);
     *agent.drawing.lock().unwrap() =
-        Some(GetDrawingResponse { job_id: "j1".into(), png: PNG.to_vec(), complete: true });
+        Some(GetDrawingResponse { job_id: "j1".into(), png: drawing_png(), complete: true });
     t.robot("r1", agent.clone()).await;
     assert_eq!(reconcile_orphans(t.app.workers()).await.unwrap(), 1);
     let job = t.job("j1").await;
@@ -307,4 +347,47 @@ async fn an_orphan_whose_robot_is_gone_is_requeued() {
     assert_eq!(job.state(), JobState::Ready);
     let events = t.app.store().events("j1").await.unwrap();
     assert!(events.last().unwrap().detail.as_deref().unwrap().starts_with("robot_removed:"));
+}
+
+#[tokio::test]
+async fn impossible_progress_stops_the_drawing_and_a_markup_robot_id_is_not_kept() {
+    let t = setup().await;
+    ready_job(t.app.store(), "j1").await;
+    let agent = FakeAgent::new(Script::Liar);
+    t.robot("r1", agent.clone()).await;
+    let view = t.app.workers().fleet.view("r1").unwrap();
+    assert_eq!(view.agent_robot_id, None, "an id outside the API's rules is not shown");
+    assert_eq!(t.dispatch().await, 1);
+    let job = t.job("j1").await;
+    assert_eq!(job.state(), JobState::Ready, "requeued for another robot");
+    assert!(job.strokes_done <= job.strokes_total, "{} / {}", job.strokes_done, job.strokes_total);
+    assert_eq!(job.strokes_total, 2);
+    assert_eq!(job.avoid_robot_id.as_deref(), Some("r1"));
+    assert_eq!(agent.aborts.lock().unwrap().as_slice(), ["j1"], "the liar is told to stop");
+}
+
+#[tokio::test]
+async fn a_drawing_that_is_not_a_png_is_never_stored() {
+    let t = setup().await;
+    ready_job(t.app.store(), "j1").await;
+    t.robot("r1", FakeAgent::new(Script::HtmlDrawing)).await;
+    assert_eq!(t.dispatch().await, 1);
+    let job = t.job("j1").await;
+    assert_eq!(job.state(), JobState::Done);
+    assert!(!job.has_artifact(kind::DRAWING));
+    assert!(t.app.store().artifact("j1", kind::DRAWING).await.unwrap().is_none());
+}
+
+#[tokio::test]
+async fn an_abort_reason_reaches_the_job_bounded_and_on_one_line() {
+    // One attempt: the abort fails the job and its message is what a visitor reads.
+    let t = setup_with(|c| c.max_draw_attempts = 1).await;
+    ready_job(t.app.store(), "j1").await;
+    t.robot("r1", FakeAgent::new(Script::ForgedAbort)).await;
+    assert_eq!(t.dispatch().await, 1);
+    let job = t.job("j1").await;
+    assert_eq!(job.state(), JobState::Failed);
+    let msg = job.error_message.unwrap();
+    assert!(!msg.contains('\n'), "{msg}");
+    assert!(msg.chars().count() < 400, "{} chars", msg.chars().count());
 }

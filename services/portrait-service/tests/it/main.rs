@@ -5,6 +5,7 @@ mod api;
 mod dispatch;
 mod face;
 mod gemini;
+mod hardening;
 mod order;
 /// Ignored unless asked for (`--ignored`): exports the LKH comparison instance.
 mod order_lkh;

@@ -14,6 +14,7 @@ fn new_job(id: &str, key: Option<&str>) -> NewJob {
         id: id.into(),
         client: "c1".into(),
         idempotency_key: key.map(Into::into),
+        upload_sha256: "0".into(),
         face_ms: 3.0,
         photo: vec![1, 2, 3],
         photo_content_type: "image/jpeg".into(),

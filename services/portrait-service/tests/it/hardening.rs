@@ -1,0 +1,332 @@
+//! The service on an open network: fleet closed by default, clients isolated, every input
+//! bounded (issue #8). In-process (`oneshot`), real pipeline, temp-file SQLite.
+
+use std::net::SocketAddr;
+use std::time::Duration;
+
+use axum::body::Body;
+use axum::extract::ConnectInfo;
+use http::{Request, StatusCode, header};
+use http_body_util::BodyExt;
+use portrait_service::App;
+use portrait_service::config::{Config, SketchBackendChoice};
+use portrait_service::stages::real_stages;
+use portrait_service::store::Store;
+use serde_json::Value;
+use tower::ServiceExt;
+
+const FACE: &[u8] = include_bytes!("../../../../tests/fixtures/matplotlib_grace_hopper.jpg");
+const ADMIN: &str = "admin-secret";
+
+struct T {
+    _dir: tempfile::TempDir,
+    app: App,
+}
+
+async fn setup(tweak: impl FnOnce(&mut Config)) -> T {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = Config {
+        database: format!("sqlite://{}", dir.path().join("h.db").display()),
+        sketch_backend: SketchBackendChoice::Local,
+        upload_rate_per_min: 0,
+        ..Config::default()
+    };
+    tweak(&mut cfg);
+    let store = Store::open(&cfg.database).await.unwrap();
+    let stages = real_stages(&cfg).unwrap();
+    T { _dir: dir, app: App::new(cfg, store, stages) }
+}
+
+fn req(method: &str, path: &str, key: Option<&str>) -> http::request::Builder {
+    let mut b = Request::builder().method(method).uri(path);
+    if let Some(k) = key {
+        b = b.header(header::AUTHORIZATION, format!("Bearer {k}"));
+    }
+    b
+}
+
+impl T {
+    async fn send(&self, req: Request<Body>) -> (StatusCode, http::HeaderMap, Vec<u8>) {
+        let resp = self.app.router().oneshot(req).await.unwrap();
+        let status = resp.status();
+        let headers = resp.headers().clone();
+        let body = resp.into_body().collect().await.unwrap().to_bytes().to_vec();
+        (status, headers, body)
+    }
+
+    async fn json(&self, req: Request<Body>) -> (StatusCode, http::HeaderMap, Value) {
+        let (s, h, b) = self.send(req).await;
+        let v = serde_json::from_slice(&b)
+            .unwrap_or_else(|_| panic!("{s}: not JSON: {}", String::from_utf8_lossy(&b)));
+        (s, h, v)
+    }
+
+    async fn upload(
+        &self,
+        key: Option<&str>,
+        idem: Option<&str>,
+        photo: &[u8],
+    ) -> (StatusCode, Value) {
+        let mut b = req("POST", "/v1/jobs", key).header(header::CONTENT_TYPE, "image/jpeg");
+        if let Some(i) = idem {
+            b = b.header("idempotency-key", i);
+        }
+        let (s, _, v) = self.json(b.body(Body::from(photo.to_vec())).unwrap()).await;
+        (s, v)
+    }
+
+    async fn get(&self, path: &str, key: Option<&str>) -> (StatusCode, Value) {
+        let (s, _, v) = self.json(req("GET", path, key).body(Body::empty()).unwrap()).await;
+        (s, v)
+    }
+}
+
+fn from_peer(mut r: Request<Body>, ip: [u8; 4]) -> Request<Body> {
+    r.extensions_mut().insert(ConnectInfo(SocketAddr::from((ip, 40000))));
+    r
+}
+
+#[tokio::test]
+async fn two_api_keys_never_see_each_others_jobs() {
+    let t = setup(|c| {
+        c.api_keys = vec!["key-a".into(), "key-b".into()];
+        c.admin_key = Some(ADMIN.into());
+    })
+    .await;
+    let (s, a) = t.upload(Some("key-a"), None, FACE).await;
+    assert_eq!(s, StatusCode::ACCEPTED, "{a}");
+    let id = a["id"].as_str().unwrap();
+    for path in [
+        format!("/v1/jobs/{id}"),
+        format!("/v1/jobs/{id}/events"),
+        format!("/v1/jobs/{id}/sketch.png"),
+        format!("/v1/jobs/{id}/plan.json"),
+    ] {
+        let (s, v) = t.get(&path, Some("key-b")).await;
+        assert_eq!(s, StatusCode::NOT_FOUND, "{path}: {v}");
+        assert_eq!(v["error"]["code"], "not_found");
+    }
+    let cancel = req("POST", &format!("/v1/jobs/{id}/cancel"), Some("key-b"));
+    let (s, _, _) = t.json(cancel.body(Body::empty()).unwrap()).await;
+    assert_eq!(s, StatusCode::NOT_FOUND);
+    let (_, list) = t.get("/v1/jobs", Some("key-b")).await;
+    assert_eq!(list["jobs"].as_array().unwrap().len(), 0, "{list}");
+    // The owner and the admin still see it (and the cache does not leak it afterwards).
+    assert_eq!(t.get(&format!("/v1/jobs/{id}"), Some("key-a")).await.0, StatusCode::OK);
+    assert_eq!(t.get(&format!("/v1/jobs/{id}"), Some("key-b")).await.0, StatusCode::NOT_FOUND);
+    assert_eq!(t.get(&format!("/v1/jobs/{id}"), Some(ADMIN)).await.0, StatusCode::OK);
+    let (_, list) = t.get("/v1/jobs", Some("key-a")).await;
+    assert_eq!(list["jobs"].as_array().unwrap().len(), 1);
+    let (_, list) = t.get("/v1/jobs", Some(ADMIN)).await;
+    assert_eq!(list["jobs"].as_array().unwrap().len(), 1);
+    // The same idempotency key under another client makes that client's own job.
+    let (s1, j1) = t.upload(Some("key-a"), Some("k"), FACE).await;
+    let (s2, j2) = t.upload(Some("key-b"), Some("k"), FACE).await;
+    assert_eq!((s1, s2), (StatusCode::ACCEPTED, StatusCode::ACCEPTED));
+    assert_ne!(j1["id"], j2["id"]);
+}
+
+#[tokio::test]
+async fn with_keys_off_listing_is_for_the_admin_only() {
+    let t = setup(|c| c.admin_key = Some(ADMIN.into())).await;
+    let (s, a) = t.upload(None, None, FACE).await;
+    assert_eq!(s, StatusCode::ACCEPTED);
+    let (s, v) = t.get("/v1/jobs", None).await;
+    assert_eq!(s, StatusCode::FORBIDDEN, "{v}");
+    assert_eq!(v["error"]["code"], "forbidden");
+    let (s, v) = t.get("/v1/jobs", Some(ADMIN)).await;
+    assert_eq!(s, StatusCode::OK);
+    assert_eq!(v["jobs"][0]["id"], a["id"]);
+    // The job itself is reachable by its (unguessable) id.
+    let id = a["id"].as_str().unwrap();
+    assert_eq!(t.get(&format!("/v1/jobs/{id}"), None).await.0, StatusCode::OK);
+    let uuid = uuid::Uuid::parse_str(id).unwrap();
+    assert_eq!(uuid.get_version_num(), 4, "random ids, not time-ordered ones");
+}
+
+#[tokio::test]
+async fn an_idempotency_key_with_another_photo_is_a_conflict() {
+    let t = setup(|_| {}).await;
+    let (s, a) = t.upload(None, Some("photo-1"), FACE).await;
+    assert_eq!(s, StatusCode::ACCEPTED);
+    let mut other = FACE.to_vec();
+    other.extend_from_slice(b"different");
+    let (s, v) = t.upload(None, Some("photo-1"), &other).await;
+    assert_eq!(s, StatusCode::CONFLICT, "{v}");
+    assert_eq!(v["error"]["code"], "idempotency_conflict");
+    let (s, b) = t.upload(None, Some("photo-1"), FACE).await;
+    assert_eq!(s, StatusCode::OK);
+    assert_eq!(a["id"], b["id"]);
+}
+
+#[tokio::test]
+async fn the_fleet_is_closed_to_the_network_without_an_admin_key() {
+    let t = setup(|c| c.api_keys = vec!["client".into()]).await;
+    let add = || {
+        req("POST", "/v1/robots", Some("client"))
+            .header(header::CONTENT_TYPE, "application/json")
+            .body(Body::from(r#"{"address": "127.0.0.1:9"}"#))
+            .unwrap()
+    };
+    // A client key from another machine never opens the fleet.
+    let (s, _, v) = t.json(from_peer(add(), [192, 168, 1, 20])).await;
+    assert_eq!(s, StatusCode::FORBIDDEN, "{v}");
+    let del = req("DELETE", "/v1/robots/x", Some("client")).body(Body::empty()).unwrap();
+    assert_eq!(t.json(from_peer(del, [192, 168, 1, 20])).await.0, StatusCode::FORBIDDEN);
+    // The operator on this machine may.
+    let (s, _, v) = t.json(from_peer(add(), [127, 0, 0, 1])).await;
+    assert_eq!(s, StatusCode::CREATED, "{v}");
+}
+
+#[tokio::test]
+async fn a_reachable_listen_address_needs_an_admin_key_to_start() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = Config {
+        listen: "0.0.0.0:0".parse().unwrap(),
+        database: format!("sqlite://{}", dir.path().join("s.db").display()),
+        sketch_backend: SketchBackendChoice::Local,
+        ..Config::default()
+    };
+    let stages = real_stages(&cfg).unwrap();
+    let err = portrait_service::Service::build_with(cfg.clone(), stages.clone()).await.unwrap_err();
+    assert!(format!("{err:#}").contains("admin key"), "{err:#}");
+    let open = Config { insecure_open_fleet: true, ..cfg.clone() };
+    assert!(portrait_service::Service::build_with(open, stages.clone()).await.is_ok());
+    let keyed = Config { admin_key: Some(ADMIN.into()), ..cfg };
+    assert!(portrait_service::Service::build_with(keyed, stages).await.is_ok());
+}
+
+#[tokio::test]
+async fn robot_registration_is_restricted_and_duplicates_are_a_clean_409() {
+    let t = setup(|_| {}).await;
+    let post = |body: &str| {
+        req("POST", "/v1/robots", None)
+            .header(header::CONTENT_TYPE, "application/json")
+            .body(Body::from(body.to_string()))
+            .unwrap()
+    };
+    for addr in ["http://user:pw@127.0.0.1:9", "ftp://127.0.0.1:21", "file:///etc/passwd"] {
+        let (s, _, v) = t.json(post(&format!(r#"{{"address": "{addr}"}}"#))).await;
+        assert_eq!(s, StatusCode::BAD_REQUEST, "{addr}: {v}");
+        assert_eq!(v["error"]["code"], "bad_address");
+        assert!(!v.to_string().contains("pw"), "credentials are not echoed: {v}");
+    }
+    // Outside the allowed networks: refused before any connection, with a generic message.
+    for addr in ["10.9.8.7:50051", "203.0.113.5:22", "[2001:db8::1]:80"] {
+        let (s, _, v) = t.json(post(&format!(r#"{{"address": "{addr}"}}"#))).await;
+        assert_eq!(s, StatusCode::BAD_REQUEST, "{addr}: {v}");
+        let msg = v["error"]["message"].as_str().unwrap();
+        assert!(!msg.contains("refused") && !msg.contains("timed out"), "{msg}");
+    }
+    assert_eq!(t.get("/v1/robots", None).await.1["robots"].as_array().unwrap().len(), 0);
+    let (s, _, v) = t.json(post(r#"{"address": "127.0.0.1:9", "id": "arm-1"}"#)).await;
+    assert_eq!(s, StatusCode::CREATED, "{v}");
+    let (s, _, v) = t.json(post(r#"{"address": "127.0.0.1:10", "id": "arm-1"}"#)).await;
+    assert_eq!(s, StatusCode::CONFLICT, "{v}");
+    assert_eq!(v["error"]["code"], "robot_exists");
+    assert!(!v.to_string().to_lowercase().contains("unique"), "{v}");
+    // An operator-named network is allowed.
+    let t = setup(|c| c.robot_networks.push("10.9.8.0/24".parse_net())).await;
+    let (s, _, v) = t.json(post(r#"{"address": "10.9.8.7:1", "id": "lan"}"#)).await;
+    assert!(s == StatusCode::CREATED, "{v}");
+}
+
+trait ParseNet {
+    fn parse_net(&self) -> portrait_service::config::Network;
+}
+
+impl ParseNet for str {
+    fn parse_net(&self) -> portrait_service::config::Network {
+        portrait_service::config::Network::parse(self).unwrap()
+    }
+}
+
+#[tokio::test]
+async fn metrics_labels_stay_bounded() {
+    let t = setup(|_| {}).await;
+    for i in 0..50 {
+        let r = Request::builder().method(format!("X{i}").as_str()).uri(format!("/nope/{i}"));
+        t.send(r.body(Body::empty()).unwrap()).await;
+    }
+    let (_, _, body) = t.send(req("GET", "/metrics", None).body(Body::empty()).unwrap()).await;
+    let text = String::from_utf8(body).unwrap();
+    assert!(!text.contains("X17"), "a method became a label");
+    assert!(!text.contains("/nope/"), "a path became a label");
+    assert!(text.contains("method=\"other\""), "{text}");
+}
+
+#[tokio::test]
+async fn every_answer_is_json_nosniff_and_the_page_has_a_csp() {
+    let t = setup(|c| c.admin_key = Some(ADMIN.into())).await;
+    let (s, h, v) = t
+        .json(
+            req("GET", "/v1/jobs?limit=99999999999999999999", Some(ADMIN))
+                .body(Body::empty())
+                .unwrap(),
+        )
+        .await;
+    assert_eq!(s, StatusCode::BAD_REQUEST);
+    assert_eq!(v["error"]["code"], "bad_limit");
+    assert_eq!(h["x-content-type-options"], "nosniff");
+    let (_, h, _) = t.send(req("GET", "/", None).body(Body::empty()).unwrap()).await;
+    assert_eq!(h["x-content-type-options"], "nosniff");
+    let csp = h[header::CONTENT_SECURITY_POLICY].to_str().unwrap();
+    assert!(csp.contains("default-src 'self'") && csp.contains("frame-ancestors 'none'"), "{csp}");
+    let (_, h, _) = t.send(req("GET", "/nope", None).body(Body::empty()).unwrap()).await;
+    assert_eq!(h["x-content-type-options"], "nosniff");
+}
+
+#[tokio::test]
+async fn the_backlog_is_reserved_before_the_photo_is_read() {
+    let t = setup(|c| c.max_backlog = 5).await;
+    let router = t.app.router();
+    let uploads = (0..40).map(|_| {
+        let r = router.clone();
+        tokio::spawn(async move {
+            let req = Request::post("/v1/jobs")
+                .header(header::CONTENT_TYPE, "image/jpeg")
+                .body(Body::from(FACE.to_vec()))
+                .unwrap();
+            let resp = r.oneshot(req).await.unwrap();
+            (resp.status(), resp.headers().get(header::RETRY_AFTER).is_some())
+        })
+    });
+    let mut accepted = 0;
+    for u in futures::future::join_all(uploads).await {
+        let (s, retry) = u.unwrap();
+        match s {
+            StatusCode::ACCEPTED => accepted += 1,
+            StatusCode::SERVICE_UNAVAILABLE => assert!(retry, "503 says when to retry"),
+            other => panic!("unexpected {other}"),
+        }
+    }
+    assert!((1..=5).contains(&accepted), "{accepted} accepted with a backlog of 5");
+    assert_eq!(t.app.store().backlog().await.unwrap(), accepted);
+}
+
+#[tokio::test]
+async fn a_wait_for_a_face_slot_is_bounded() {
+    let t = setup(|c| c.face_wait = Duration::from_millis(1)).await;
+    let router = t.app.router();
+    let uploads = (0..12).map(|_| {
+        let r = router.clone();
+        tokio::spawn(async move {
+            let req = Request::post("/v1/jobs")
+                .header(header::CONTENT_TYPE, "image/jpeg")
+                .body(Body::from(FACE.to_vec()))
+                .unwrap();
+            let resp = r.oneshot(req).await.unwrap();
+            (resp.status(), resp.headers().get(header::RETRY_AFTER).cloned())
+        })
+    });
+    let mut busy = 0;
+    for u in futures::future::join_all(uploads).await {
+        let (s, retry) = u.unwrap();
+        assert!(s == StatusCode::ACCEPTED || s == StatusCode::SERVICE_UNAVAILABLE, "{s}");
+        if s == StatusCode::SERVICE_UNAVAILABLE {
+            assert!(retry.is_some());
+            busy += 1;
+        }
+    }
+    assert!(busy > 0, "12 uploads at once on a few slots with a 1 ms wait: some are refused");
+}
