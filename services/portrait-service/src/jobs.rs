@@ -49,6 +49,9 @@ impl Draws {
     }
 }
 
+/// Longest a photo may take to decode and search for a face before the upload is refused.
+pub const DECODE_DEADLINE: Duration = Duration::from_secs(10);
+
 /// Why an upload did not become a job.
 #[derive(Debug, thiserror::Error)]
 pub enum SubmitError {
@@ -187,9 +190,19 @@ impl Jobs {
                     .map_err(|e| Rejection::Internal(e.to_string()))?;
                 Ok::<_, Rejection>((png, ms))
             }
-        })
-        .await
-        .map_err(|e| Rejection::Internal(e.to_string()))?;
+        });
+        // A decode that outlives this still holds its permit (see above): the visitor gets an
+        // answer, the CPU stays bounded by the permits.
+        let detected = match tokio::time::timeout(DECODE_DEADLINE, detected).await {
+            Ok(r) => r.map_err(|e| Rejection::Internal(e.to_string()))?,
+            Err(_) => {
+                return Err(SubmitError::Rejected(Rejection::Image(
+                    crate::pipeline::decode::ImageError::Corrupt(
+                        "it took too long to decode".into(),
+                    ),
+                )));
+            }
+        };
         let (face_png, face_ms) = detected.inspect_err(|r| {
             span.in_scope(|| tracing::info!(code = %r.code(), "upload refused"));
         })?;

@@ -25,11 +25,20 @@ pub struct DecodeLimits {
     pub max_bytes: usize,
     /// JPEGs are decoded reduced by 2, 4 or 8 while the longer side stays at least this long.
     pub work_max_side: u32,
+    /// Most scans a JPEG may have: every progressive scan is a pass over the whole
+    /// coefficient buffer, so thousands of them are a CPU bomb in a small file. Encoders
+    /// write 1 (baseline) or about 10 (progressive).
+    pub max_scans: usize,
 }
 
 impl Default for DecodeLimits {
     fn default() -> Self {
-        Self { max_pixels: 50_000_000, max_bytes: 32 * 1024 * 1024, work_max_side: 640 }
+        Self {
+            max_pixels: 50_000_000,
+            max_bytes: 32 * 1024 * 1024,
+            work_max_side: 640,
+            max_scans: 32,
+        }
     }
 }
 
@@ -141,6 +150,17 @@ pub fn decode_image(bytes: &[u8], limits: &DecodeLimits) -> Result<DecodedImage,
     if bytes.len() > limits.max_bytes {
         return Err(ImageError::TooManyBytes { bytes: bytes.len(), max_bytes: limits.max_bytes });
     }
+    if format == "image/jpeg" {
+        // Before anything else reads the file: scan count, frame size, complete data.
+        crate::pipeline::jpeg::walk(bytes, limits.max_scans, limits.max_pixels).map_err(
+            |e| match e {
+                crate::pipeline::jpeg::JpegError::TooLarge { width, height } => {
+                    ImageError::TooLarge { width, height, max_pixels: limits.max_pixels }
+                }
+                other => ImageError::Corrupt(other.to_string()),
+            },
+        )?;
+    }
     let header = read_header(bytes, format)?;
     let pixels = u64::from(header.width) * u64::from(header.height);
     if pixels > limits.max_pixels || header.width == 0 || header.height == 0 {
@@ -153,10 +173,6 @@ pub fn decode_image(bytes: &[u8], limits: &DecodeLimits) -> Result<DecodedImage,
             max_pixels: limits.max_pixels,
         });
     }
-    if format == "image/jpeg" {
-        check_jpeg_complete(bytes)?;
-    }
-
     let (ow, oh) = if header.swaps_axes {
         (header.height, header.width)
     } else {
@@ -215,39 +231,6 @@ fn read_header(bytes: &[u8], format: &'static str) -> Result<Header, ImageError>
             | Orientation::Rotate270FlipH
     );
     Ok(Header { width, height, swaps_axes })
-}
-
-/// libjpeg only *warns* on a truncated file and pads it with grey, so a cut-off upload would
-/// decode "successfully"; require the end-of-image marker after the first scan of the main image.
-fn check_jpeg_complete(bytes: &[u8]) -> Result<(), ImageError> {
-    let mut i = 2; // past SOI
-    let sos = loop {
-        // Skip fill bytes between markers.
-        while i < bytes.len() && bytes[i] == 0xFF && bytes.get(i + 1) == Some(&0xFF) {
-            i += 1;
-        }
-        if i + 4 > bytes.len() || bytes[i] != 0xFF {
-            return Err(ImageError::Corrupt("the JPEG file is truncated".into()));
-        }
-        let marker = bytes[i + 1];
-        if marker == 0xDA {
-            break i;
-        }
-        if (0xD0..=0xD7).contains(&marker) || marker == 0x01 {
-            i += 2;
-            continue;
-        }
-        let len = usize::from(u16::from_be_bytes([bytes[i + 2], bytes[i + 3]]));
-        if len < 2 {
-            return Err(ImageError::Corrupt("bad JPEG segment length".into()));
-        }
-        i += 2 + len;
-    };
-    if bytes[sos..].windows(2).any(|w| w == [0xFF, 0xD9]) {
-        Ok(())
-    } else {
-        Err(ImageError::Corrupt("the JPEG file is truncated".into()))
-    }
 }
 
 fn opencv_decode(bytes: &[u8], flags: i32) -> Result<GrayImage, ImageError> {

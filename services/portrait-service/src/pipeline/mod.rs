@@ -7,6 +7,7 @@
 pub mod canvas;
 pub mod decode;
 pub mod face;
+pub mod jpeg;
 pub mod order;
 pub mod sketch;
 pub mod strokes;

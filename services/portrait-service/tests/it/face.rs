@@ -387,3 +387,77 @@ fn reduced_decode_maps_the_face_back_to_original_pixels() {
     // Three people in the photo; all are counted, the largest is used.
     assert_eq!(small.faces_found, 3, "{small:?}");
 }
+
+/// Segments of a JPEG up to (not including) its first SOS: `(marker, whole segment bytes)`.
+fn segments_before_scan(jpeg: &[u8]) -> Vec<(u8, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut p = 2;
+    while jpeg[p + 1] != 0xDA {
+        let len = usize::from(u16::from_be_bytes([jpeg[p + 2], jpeg[p + 3]]));
+        out.push((jpeg[p + 1], jpeg[p..p + 2 + len].to_vec()));
+        p += 2 + len;
+    }
+    out
+}
+
+/// A progressive 7000×7000 gray JPEG whose DC scan is repeated `scans` times: small on the
+/// wire, one pass over the whole coefficient buffer per scan for libjpeg.
+pub fn progressive_scan_bomb(scans: usize) -> Vec<u8> {
+    let base = marked_jpeg(64, 64, None);
+    let mut out = vec![0xFF, 0xD8];
+    for (marker, mut seg) in segments_before_scan(&base) {
+        if marker == 0xC0 {
+            seg[1] = 0xC2;
+            seg[5..7].copy_from_slice(&7000u16.to_be_bytes());
+            seg[7..9].copy_from_slice(&7000u16.to_be_bytes());
+        }
+        out.extend_from_slice(&seg);
+    }
+    for _ in 0..scans {
+        // SOS: one component (id 1, tables 0/0), Ss=0 Se=0 Ah=0 Al=0, then a few data bytes.
+        out.extend_from_slice(&[0xFF, 0xDA, 0, 8, 1, 1, 0x00, 0, 0, 0]);
+        out.extend_from_slice(&[0x00; 16]);
+    }
+    out.extend_from_slice(&[0xFF, 0xD9]);
+    out
+}
+
+#[test]
+fn a_jpeg_with_thousands_of_scans_is_refused_before_decoding() {
+    let bomb = progressive_scan_bomb(3000);
+    let err = decode_image(&bomb, &DecodeLimits::default()).unwrap_err();
+    assert_eq!(err.code(), "corrupt_image", "{err}");
+    assert!(err.to_string().contains("scans"), "{err}");
+}
+
+#[test]
+fn a_jpeg_cut_in_half_with_an_end_marker_is_refused() {
+    let whole = read("matplotlib_grace_hopper.jpg");
+    assert!(decode_image(&whole, &DecodeLimits::default()).is_ok());
+    let mut cut = whole[..whole.len() / 2].to_vec();
+    cut.extend_from_slice(&[0xFF, 0xD9]);
+    let err = decode_image(&cut, &DecodeLimits::default()).unwrap_err();
+    assert_eq!(err.code(), "corrupt_image", "{err}");
+    // And a progressive file that lost its later scans.
+    let mut prog = progressive_scan_bomb(1);
+    prog.truncate(prog.len() - 2);
+    prog.extend_from_slice(&[0xFF, 0xD9]);
+    assert_eq!(decode_image(&prog, &DecodeLimits::default()).unwrap_err().code(), "corrupt_image");
+}
+
+#[test]
+fn every_fixture_photo_walks_whole() {
+    for name in [
+        "matplotlib_grace_hopper.jpg",
+        "skimage_astronaut_eileen_collins.jpg",
+        "dlib_voc_2008_001009.jpg",
+        "dlib_voc_2008_001322.jpg",
+        "dlib_voc_2008_002506.jpg",
+        "dlib_voc_2008_004176.jpg",
+        "dlib_voc_2009_004587.jpg",
+    ] {
+        let info = portrait_service::pipeline::jpeg::walk(&read(name), 32, u64::MAX)
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert!(info.width > 0 && info.scans >= 1, "{name}");
+    }
+}
