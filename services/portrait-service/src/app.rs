@@ -203,13 +203,7 @@ impl Service {
             });
         }
         let router = app.router();
-        let serve =
-            axum::serve(listener, router.into_make_service_with_connect_info::<SocketAddr>())
-                .with_graceful_shutdown({
-                    let stop = stop.clone();
-                    async move { stop.cancelled().await }
-                });
-        let result = serve.await.context("HTTP server");
+        let result = serve_http(listener, router, app.config(), stop.clone()).await;
         stop.cancel();
         tracker.close();
         if tokio::time::timeout(app.config().shutdown_grace, tracker.wait()).await.is_err() {
@@ -223,6 +217,107 @@ impl Service {
         app.store().close().await;
         result
     }
+}
+
+/// Open connections per client IP; a connection holds one place until it closes.
+#[derive(Debug, Clone, Default)]
+struct PerIp(Arc<std::sync::Mutex<std::collections::HashMap<std::net::IpAddr, usize>>>);
+
+struct IpSlot {
+    map: PerIp,
+    ip: std::net::IpAddr,
+}
+
+impl PerIp {
+    fn take(&self, ip: std::net::IpAddr, max: usize) -> Option<IpSlot> {
+        let mut m = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        let n = m.entry(ip).or_insert(0);
+        if *n >= max {
+            return None;
+        }
+        *n += 1;
+        Some(IpSlot { map: self.clone(), ip })
+    }
+}
+
+impl Drop for IpSlot {
+    fn drop(&mut self) {
+        let mut m = self.map.0.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(n) = m.get_mut(&self.ip) {
+            *n -= 1;
+            if *n == 0 {
+                m.remove(&self.ip);
+            }
+        }
+    }
+}
+
+/// The HTTP accept loop: hyper with a header read timeout (which also bounds how long an
+/// idle keep-alive connection waits for its next request), connections per IP capped, and
+/// graceful shutdown. Body reads are bounded by the router (`body_timeout`).
+async fn serve_http(
+    listener: tokio::net::TcpListener,
+    router: axum::Router,
+    cfg: &Config,
+    stop: CancellationToken,
+) -> anyhow::Result<()> {
+    use hyper_util::rt::{TokioExecutor, TokioIo, TokioTimer};
+    use tower::ServiceExt;
+
+    let mut builder = hyper_util::server::conn::auto::Builder::new(TokioExecutor::new());
+    builder
+        .http1()
+        .timer(TokioTimer::new())
+        .header_read_timeout(cfg.header_timeout)
+        .max_buf_size(64 * 1024)
+        .max_headers(200);
+    builder
+        .http2()
+        .timer(TokioTimer::new())
+        .keep_alive_interval(Some(cfg.header_timeout))
+        .keep_alive_timeout(cfg.header_timeout)
+        .max_concurrent_streams(32);
+    let graceful = hyper_util::server::graceful::GracefulShutdown::new();
+    let per_ip = PerIp::default();
+    loop {
+        let (stream, peer) = tokio::select! {
+            r = listener.accept() => match r {
+                Ok(c) => c,
+                Err(e) => {
+                    // Out of file descriptors and the like: back off instead of spinning.
+                    tracing::warn!(error = %e, "accept failed");
+                    tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+                    continue;
+                }
+            },
+            _ = stop.cancelled() => break,
+        };
+        let Some(slot) = per_ip.take(peer.ip(), cfg.max_conns_per_ip) else {
+            tracing::debug!(peer = %peer.ip(), "too many connections from one address");
+            drop(stream);
+            continue;
+        };
+        let _ = stream.set_nodelay(true);
+        let router = router.clone();
+        let svc =
+            hyper::service::service_fn(move |mut req: hyper::Request<hyper::body::Incoming>| {
+                req.extensions_mut().insert(axum::extract::ConnectInfo(peer));
+                router.clone().oneshot(req.map(axum::body::Body::new))
+            });
+        let conn = builder.serve_connection_with_upgrades(TokioIo::new(stream), svc).into_owned();
+        let conn = graceful.watch(conn);
+        tokio::spawn(async move {
+            let _slot = slot;
+            if let Err(e) = conn.await {
+                tracing::debug!(error = %e, "connection ended with an error");
+            }
+        });
+    }
+    drop(listener);
+    if tokio::time::timeout(cfg.shutdown_grace, graceful.shutdown()).await.is_err() {
+        tracing::warn!("HTTP connections still open after the grace period");
+    }
+    Ok(())
 }
 
 async fn shutdown_signal() {

@@ -114,15 +114,12 @@ pub struct ServeArgs {
     /// Seconds an upload may wait for a face-detection slot before it gets 503.
     #[arg(long, env = "PAINTER_FACE_WAIT_SECS", default_value_t = 20.0)]
     pub face_wait_secs: f64,
-    /// Seconds a client has to send a request's headers.
+    /// Seconds a client has to send a request's headers (also the idle keep-alive limit).
     #[arg(long, env = "PAINTER_HEADER_TIMEOUT_SECS", default_value_t = 10.0)]
     pub header_timeout_secs: f64,
     /// Seconds a client has to send a whole request body.
     #[arg(long, env = "PAINTER_BODY_TIMEOUT_SECS", default_value_t = 60.0)]
     pub body_timeout_secs: f64,
-    /// Seconds an idle keep-alive connection is kept.
-    #[arg(long, env = "PAINTER_IDLE_TIMEOUT_SECS", default_value_t = 30.0)]
-    pub idle_timeout_secs: f64,
     /// Open connections per client IP.
     #[arg(long, env = "PAINTER_MAX_CONNS_PER_IP", default_value_t = 64)]
     pub max_conns_per_ip: usize,
@@ -184,7 +181,6 @@ impl ServeArgs {
             face_wait: secs("face-wait-secs", self.face_wait_secs)?,
             header_timeout: secs("header-timeout-secs", self.header_timeout_secs)?,
             body_timeout: secs("body-timeout-secs", self.body_timeout_secs)?,
-            idle_timeout: secs("idle-timeout-secs", self.idle_timeout_secs)?,
             max_conns_per_ip: self.max_conns_per_ip.max(1),
         })
     }

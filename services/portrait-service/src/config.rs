@@ -154,12 +154,11 @@ pub struct Config {
     pub shutdown_grace: Duration,
     /// How long an upload may wait for a face-detection slot before it gets 503.
     pub face_wait: Duration,
-    /// Time a client has to send a request's headers.
+    /// Time a client has to send a request's headers; also how long an idle keep-alive
+    /// connection waits for its next request.
     pub header_timeout: Duration,
     /// Time a client has to send a request's whole body (uploads).
     pub body_timeout: Duration,
-    /// An idle keep-alive connection is closed after this long.
-    pub idle_timeout: Duration,
     /// Open connections one client IP may hold.
     pub max_conns_per_ip: usize,
 }
@@ -218,7 +217,6 @@ impl Default for Config {
             face_wait: Duration::from_secs(20),
             header_timeout: Duration::from_secs(10),
             body_timeout: Duration::from_secs(60),
-            idle_timeout: Duration::from_secs(30),
             max_conns_per_ip: 64,
         }
     }

@@ -225,6 +225,9 @@ pub fn router(state: ApiState) -> Router {
         // The upload reader enforces the configured limit itself (and answers 413 JSON);
         // this only lifts axum's 2 MB default for the multipart extractor.
         .layer(DefaultBodyLimit::max(cfg.max_upload_bytes + 64 * 1024))
+        // A body trickled in byte by byte ends with an error after this long (uploads answer
+        // 408 themselves a little earlier; this bounds every other body too).
+        .layer(tower_http::timeout::RequestBodyTimeoutLayer::new(cfg.body_timeout))
         .layer(middleware::from_fn_with_state(state.clone(), http_metrics))
         .layer(middleware::from_fn(security_headers))
         .layer(TraceLayer::new_for_http().make_span_with(|req: &Request| {

@@ -330,3 +330,111 @@ async fn a_wait_for_a_face_slot_is_bounded() {
     }
     assert!(busy > 0, "12 uploads at once on a few slots with a 1 ms wait: some are refused");
 }
+
+/// A real listener on 127.0.0.1:0 with these settings; returns its address and stop token.
+async fn serve(
+    tweak: impl FnOnce(&mut Config),
+) -> (tempfile::TempDir, SocketAddr, tokio_util::sync::CancellationToken) {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = Config {
+        listen: "127.0.0.1:0".parse().unwrap(),
+        database: format!("sqlite://{}", dir.path().join("net.db").display()),
+        sketch_backend: SketchBackendChoice::Local,
+        ..Config::default()
+    };
+    tweak(&mut cfg);
+    let stages = real_stages(&cfg).unwrap();
+    let svc = portrait_service::Service::build_with(cfg, stages).await.unwrap();
+    let addr = svc.local_addr();
+    let stop = svc.shutdown_token();
+    tokio::spawn(svc.run_until_stopped());
+    (dir, addr, stop)
+}
+
+/// Waits (bounded) until the server closes `s`; true when it did.
+async fn closed_by_server(s: &mut tokio::net::TcpStream, within: Duration) -> bool {
+    use tokio::io::AsyncReadExt;
+    let mut buf = [0u8; 4096];
+    let deadline = tokio::time::Instant::now() + within;
+    loop {
+        match tokio::time::timeout_at(deadline, s.read(&mut buf)).await {
+            Ok(Ok(0)) | Ok(Err(_)) => return true,
+            Ok(Ok(_)) => continue, // a 408/400 answer before the close is fine
+            Err(_) => return false,
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_hundred_slow_connections_are_closed_by_the_timeouts() {
+    use tokio::io::AsyncWriteExt;
+    let (_dir, addr, stop) = serve(|c| {
+        c.header_timeout = Duration::from_secs(1);
+        c.body_timeout = Duration::from_secs(1);
+        c.max_conns_per_ip = 1000;
+    })
+    .await;
+    let mut conns = Vec::new();
+    for i in 0..200 {
+        let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+        if i % 2 == 0 {
+            // Slow headers: never finished.
+            s.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\nX-Slow: ").await.unwrap();
+        } else {
+            // Slow body: 10 of 1000 announced bytes.
+            s.write_all(b"POST /v1/jobs HTTP/1.1\r\nHost: x\r\nContent-Type: image/jpeg\r\nContent-Length: 1000\r\n\r\n0123456789").await.unwrap();
+        }
+        conns.push(s);
+    }
+    // Idle keep-alive: one full request, then silence.
+    let mut idle = tokio::net::TcpStream::connect(addr).await.unwrap();
+    idle.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n").await.unwrap();
+    conns.push(idle);
+    let mut open = 0;
+    for s in &mut conns {
+        if !closed_by_server(s, Duration::from_secs(20)).await {
+            open += 1;
+        }
+    }
+    assert_eq!(open, 0, "{open} of {} connections still open", conns.len());
+    stop.cancel();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn connections_per_client_ip_are_capped() {
+    let (_dir, addr, stop) = serve(|c| {
+        c.header_timeout = Duration::from_secs(120);
+        c.max_conns_per_ip = 3;
+    })
+    .await;
+    let mut held = Vec::new();
+    for _ in 0..3 {
+        held.push(tokio::net::TcpStream::connect(addr).await.unwrap());
+    }
+    // Let the server accept the first three before the fourth arrives.
+    let ok = reqwest_like_get(addr).await;
+    assert!(!ok, "a fourth connection from the same address is refused");
+    drop(held);
+    let mut tries = 0;
+    while !reqwest_like_get(addr).await {
+        tries += 1;
+        assert!(tries < 100, "places are given back when connections close");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    stop.cancel();
+}
+
+/// One `GET /healthz` on a new connection; true when it was answered 200.
+async fn reqwest_like_get(addr: SocketAddr) -> bool {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let Ok(mut s) = tokio::net::TcpStream::connect(addr).await else { return false };
+    if s.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n").await.is_err()
+    {
+        return false;
+    }
+    let mut out = Vec::new();
+    match tokio::time::timeout(Duration::from_secs(10), s.read_to_end(&mut out)).await {
+        Ok(Ok(_)) => out.starts_with(b"HTTP/1.1 200"),
+        _ => false,
+    }
+}
