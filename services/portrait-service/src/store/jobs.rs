@@ -520,6 +520,9 @@ impl Store {
         event(&mut tx, &lease.job_id, "sketched", None, Some(&detail)).await?;
         tx.commit().await?;
         self.bump();
+        if s.delete_inputs {
+            self.incremental_vacuum().await?;
+        }
         Ok(true)
     }
 
@@ -871,6 +874,9 @@ impl Store {
         .bind(cutoff_ms)
         .execute(&self.write)
         .await?;
+        if r.rows_affected() > 0 {
+            self.incremental_vacuum().await?;
+        }
         Ok(r.rows_affected())
     }
 

@@ -19,7 +19,9 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 use sqlx::SqlitePool;
-use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
+use sqlx::sqlite::{
+    SqliteAutoVacuum, SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous,
+};
 
 /// Errors of the store. Conflicts and missing rows are values the API maps to 404/409.
 #[derive(Debug, thiserror::Error)]
@@ -56,7 +58,9 @@ fn connect_options(url: &str) -> Result<SqliteConnectOptions, StoreError> {
     Ok(opts
         .create_if_missing(true)
         .journal_mode(SqliteJournalMode::Wal)
-        .synchronous(SqliteSynchronous::Normal)
+        // FULL: an acknowledged job survives a power cut (NORMAL in WAL mode may lose the
+        // last transactions); the cost is measured in docs/benchmarks.md.
+        .synchronous(SqliteSynchronous::Full)
         .busy_timeout(Duration::from_secs(5))
         .foreign_keys(true))
 }
@@ -73,8 +77,16 @@ impl Store {
             .idle_timeout(None)
             .max_lifetime(None)
             .acquire_timeout(Duration::from_secs(30))
-            .connect_with(opts.clone())
+            // Takes effect only before the first table exists; older files are converted below.
+            .connect_with(opts.clone().auto_vacuum(SqliteAutoVacuum::Incremental))
             .await?;
+        // A database made before auto_vacuum was set keeps mode 0 until a VACUUM rewrites it:
+        // once, here, so deleted photos give their pages back from then on.
+        let mode: i64 = sqlx::query_scalar("PRAGMA auto_vacuum").fetch_one(&write).await?;
+        if mode != 2 {
+            sqlx::query("PRAGMA auto_vacuum = INCREMENTAL").execute(&write).await?;
+            sqlx::query("VACUUM").execute(&write).await?;
+        }
         sqlx::migrate!("../../migrations").run(&write).await?;
         let readers = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2) * 2;
         let read = SqlitePoolOptions::new()
@@ -106,6 +118,12 @@ impl Store {
     /// Whether the database answers (health checks).
     pub async fn ping(&self) -> bool {
         sqlx::query_scalar::<_, i64>("SELECT 1").fetch_one(&self.read).await.is_ok()
+    }
+
+    /// Gives the free pages (deleted photos) back to the file system.
+    pub async fn incremental_vacuum(&self) -> Result<(), StoreError> {
+        sqlx::query("PRAGMA incremental_vacuum").execute(&self.write).await?;
+        Ok(())
     }
 
     /// A read-only pool, for inspecting the database from outside the service's rules.

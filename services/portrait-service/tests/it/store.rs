@@ -258,3 +258,40 @@ async fn jobs_survive_reopening_the_file() {
     assert_eq!(s.sweep_leases(true).await.unwrap().sketching, 1);
     assert_eq!(s.get_job("a").await.unwrap().unwrap().state(), JobState::Queued);
 }
+
+async fn pragma(s: &Store, name: &str) -> i64 {
+    sqlx::query_scalar(&format!("PRAGMA {name}")).fetch_one(s.reader()).await.unwrap()
+}
+
+#[tokio::test]
+async fn deleted_photos_give_their_pages_back_and_writes_are_full_sync() {
+    let (_dir, s) = store().await;
+    assert_eq!(pragma(&s, "auto_vacuum").await, 2, "incremental");
+    let mut job = new_job("big", None);
+    job.photo = vec![7u8; 4 * 1024 * 1024];
+    s.insert_job(job).await.unwrap();
+    let before = pragma(&s, "page_count").await;
+    let j = s.claim(JobState::Queued, JobState::Sketching, "w", 10_000).await.unwrap().unwrap();
+    assert!(s.sketch_done(&lease(&j), &sketch()).await.unwrap());
+    let after = pragma(&s, "page_count").await;
+    assert!(after < before / 2, "{before} pages before, {after} after deleting the photo");
+    assert_eq!(pragma(&s, "freelist_count").await, 0);
+}
+
+#[tokio::test]
+async fn a_database_made_without_auto_vacuum_is_converted_on_open() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("old.db");
+    {
+        use sqlx::ConnectOptions;
+        let mut c = sqlx::sqlite::SqliteConnectOptions::new()
+            .filename(&path)
+            .create_if_missing(true)
+            .connect()
+            .await
+            .unwrap();
+        sqlx::query("CREATE TABLE leftover (x BLOB)").execute(&mut c).await.unwrap();
+    }
+    let s = Store::open(&format!("sqlite://{}", path.display())).await.unwrap();
+    assert_eq!(pragma(&s, "auto_vacuum").await, 2);
+}
