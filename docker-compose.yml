@@ -14,6 +14,12 @@ services:
               "--robot", "http://agent-1:50051", "--robot", "http://agent-2:50051"]
     environment:
       GEMINI_API_KEY: ${GEMINI_API_KEY:-}
+      # Off loopback the service refuses to start without an admin key (fleet endpoints).
+      PAINTER_ADMIN_KEY: ${PAINTER_ADMIN_KEY:?set PAINTER_ADMIN_KEY (e.g. openssl rand -hex 32)}
+      # Optional client keys (comma-separated); unset: uploads open, listing admin-only.
+      PAINTER_API_KEYS: ${PAINTER_API_KEYS:-}
+      # The agents' token, sent to every --robot.
+      PAINTER_ROBOT_TOKEN: ${AGENT_TOKEN:?set AGENT_TOKEN (e.g. openssl rand -hex 32)}
       RUST_LOG: info
     ports: ["8080:8080"]
     volumes: ["painter-data:/var/lib/painter"]

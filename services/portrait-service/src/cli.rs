@@ -18,7 +18,7 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Run the HTTP job service, its workers and the robot dispatcher.
-    Serve(ServeArgs),
+    Serve(Box<ServeArgs>),
     /// The whole pipeline offline for one photo: writes face.png, sketch.png, plan.svg,
     /// plan.json and timings.json to --out.
     Plan(crate::offline::PlanArgs),
@@ -203,7 +203,7 @@ pub fn main() -> anyhow::Result<()> {
         .build()
         .context("starting the async runtime")?;
     match cli.command {
-        Command::Serve(args) => runtime.block_on(serve(args)),
+        Command::Serve(args) => runtime.block_on(serve(*args)),
         Command::Plan(args) => {
             if let Err(e) = runtime.block_on(crate::offline::plan_command(args)) {
                 // One clear line for a person at a terminal, not a backtrace.
@@ -243,6 +243,7 @@ mod tests {
     fn serve_without_flags_is_the_default_config() {
         let cli = Cli::try_parse_from(["portrait-service", "serve"]).unwrap();
         let Command::Serve(args) = cli.command else { panic!("not serve") };
+        let args = *args;
         let from_flags = args.into_config().unwrap();
         assert_eq!(from_flags, Config::default());
     }

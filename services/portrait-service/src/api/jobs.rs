@@ -267,7 +267,7 @@ pub async fn list(
         None | Some("") => 20,
         Some(l)
             if l.strip_prefix('-').unwrap_or(l).bytes().all(|b| b.is_ascii_digit())
-                && l.trim_start_matches('-').len() > 0 =>
+                && !l.trim_start_matches('-').is_empty() =>
         {
             // Digits beyond i64 are out of range like any other large number.
             l.parse::<i64>().unwrap_or(i64::MAX)

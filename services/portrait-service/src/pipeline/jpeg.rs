@@ -233,7 +233,7 @@ pub fn walk(b: &[u8], max_scans: usize, max_pixels: u64) -> Result<JpegInfo, Jpe
         }
         let seg = &b[p + 2..p + len];
         match marker {
-            0xC0 | 0xC1 | 0xC2 => {
+            0xC0..=0xC2 => {
                 if !comps.is_empty() {
                     return Err(JpegError::Invalid("two frame headers"));
                 }

@@ -29,7 +29,7 @@ impl Store {
         token: Option<&str>,
         source: &str,
     ) -> Result<RobotRow, StoreError> {
-        Ok(sqlx::query_as(
+        sqlx::query_as(
             "INSERT INTO robots (id, address, token, source, created_at) VALUES (?, ?, ?, ?, ?) \
              ON CONFLICT (address) DO UPDATE SET token = excluded.token, source = excluded.source \
              RETURNING id, address, token, source, created_at",
@@ -44,7 +44,7 @@ impl Store {
         .map_err(|e| match &e {
             sqlx::Error::Database(d) if d.is_unique_violation() => StoreError::Conflict,
             _ => StoreError::Db(e),
-        })?)
+        })
     }
 
     pub async fn delete_robot(&self, id: &str) -> Result<bool, StoreError> {
