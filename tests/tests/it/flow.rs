@@ -68,10 +68,13 @@ async fn upload_to_done_with_drawing_over_two_robots_and_a_token() {
 async fn refusals_over_http_and_idempotent_retry() {
     let dir = tempfile::tempdir().unwrap();
     let opts = ServiceOpts {
-        args: vec!["--max-upload-bytes".into(), "200000".into()],
+        args: ["--max-upload-bytes", "200000", "--admin-key", "root"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect(),
         ..Default::default()
     };
-    let svc = Service::start(dir.path(), &dir.path().join("p.db"), &opts).await.unwrap();
+    let mut svc = Service::start(dir.path(), &dir.path().join("p.db"), &opts).await.unwrap();
     let (s, _, v) = svc.upload(&blank_png(), None).await.unwrap();
     assert_eq!(s, 422, "{v}");
     assert_eq!(v["error"]["code"], "no_face");
@@ -85,6 +88,9 @@ async fn refusals_over_http_and_idempotent_retry() {
     let (s2, _, j2) = svc.upload(FACE_JPG, Some("retry-me")).await.unwrap();
     assert_eq!((s1, s2), (202, 200));
     assert_eq!(j1["id"], j2["id"]);
+    // With client keys off, listing is the admin's.
+    assert_eq!(svc.get_json("/v1/jobs").await.unwrap().0, 403);
+    svc.key = Some("root".into());
     let (_, list) = svc.get_json("/v1/jobs").await.unwrap();
     assert_eq!(list["jobs"].as_array().unwrap().len(), 1, "{list}");
     // No robot: the job waits in `ready` with a queue position.

@@ -461,3 +461,30 @@ fn every_fixture_photo_walks_whole() {
         assert!(info.width > 0 && info.scans >= 1, "{name}");
     }
 }
+
+/// Prints what refusing a hostile JPEG costs (numbers for docs/benchmarks.md; no assertion on
+/// time): `cargo test -p portrait-service --test it hostile_jpeg_cost -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn hostile_jpeg_cost() {
+    use opencv::core::Vector;
+    // ~15 MB: 3000 scans of 5 KB each.
+    let mut bomb = progressive_scan_bomb(0);
+    bomb.truncate(bomb.len() - 2);
+    for _ in 0..3000 {
+        bomb.extend_from_slice(&[0xFF, 0xDA, 0, 8, 1, 1, 0x00, 0, 0, 0]);
+        bomb.extend_from_slice(&[0x00; 5000]);
+    }
+    bomb.extend_from_slice(&[0xFF, 0xD9]);
+    let t = std::time::Instant::now();
+    let err = decode_image(&bomb, &DecodeLimits::default()).unwrap_err();
+    println!("refused {} bytes in {:?}: {err}", bomb.len(), t.elapsed());
+    // What the decoder alone costs on 100 of those scans (the old path handed all to it).
+    let small = progressive_scan_bomb(100);
+    let t = std::time::Instant::now();
+    let _ = opencv::imgcodecs::imdecode(
+        &Vector::<u8>::from_slice(&small),
+        opencv::imgcodecs::IMREAD_REDUCED_GRAYSCALE_8,
+    );
+    println!("libjpeg on 100 scans of 7000×7000: {:?}", t.elapsed());
+}

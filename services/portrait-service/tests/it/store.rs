@@ -295,3 +295,46 @@ async fn a_database_made_without_auto_vacuum_is_converted_on_open() {
     let s = Store::open(&format!("sqlite://{}", path.display())).await.unwrap();
     assert_eq!(pragma(&s, "auto_vacuum").await, 2);
 }
+
+/// Prints the cost of an upload's commit (a 3 MB photo, a face crop, the job row and its event)
+/// with `synchronous=NORMAL` and `FULL`, side by side (numbers for docs/benchmarks.md):
+/// `cargo test -p portrait-service --test it sync_cost -- --ignored --nocapture`.
+#[tokio::test]
+#[ignore]
+async fn sync_cost() {
+    use sqlx::sqlite::{
+        SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous,
+    };
+    for (name, mode) in [("NORMAL", SqliteSynchronous::Normal), ("FULL", SqliteSynchronous::Full)] {
+        let dir = tempfile::tempdir().unwrap();
+        let opts = SqliteConnectOptions::new()
+            .filename(dir.path().join("s.db"))
+            .create_if_missing(true)
+            .journal_mode(SqliteJournalMode::Wal)
+            .synchronous(mode);
+        let pool = SqlitePoolOptions::new().max_connections(1).connect_with(opts).await.unwrap();
+        sqlx::migrate!("../../migrations").run(&pool).await.unwrap();
+        let photo = vec![5u8; 3 * 1024 * 1024];
+        let n = 40;
+        let t = std::time::Instant::now();
+        for i in 0..n {
+            let mut tx = pool.begin().await.unwrap();
+            sqlx::query("INSERT INTO jobs (id, state, created_at, updated_at, client) VALUES (?, 'queued', 0, 0, 'c')")
+                .bind(format!("j{i}")).execute(&mut *tx).await.unwrap();
+            for (kind, data) in [("photo", &photo[..]), ("face", &photo[..50_000])] {
+                sqlx::query("INSERT INTO artifacts (job_id, kind, content_type, data, created_at) VALUES (?, ?, 'x', ?, 0)")
+                    .bind(format!("j{i}")).bind(kind).bind(data).execute(&mut *tx).await.unwrap();
+            }
+            sqlx::query("INSERT INTO events (job_id, at, kind) VALUES (?, 0, 'created')")
+                .bind(format!("j{i}"))
+                .execute(&mut *tx)
+                .await
+                .unwrap();
+            tx.commit().await.unwrap();
+        }
+        println!(
+            "synchronous={name}: {:.2} ms per upload commit",
+            t.elapsed().as_secs_f64() * 1000.0 / f64::from(n)
+        );
+    }
+}
