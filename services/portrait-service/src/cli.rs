@@ -7,7 +7,7 @@ use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 
 use crate::config::{
-    Config, FaceDetectorChoice, RobotSpec, SketchBackendChoice, sweep_interval_for,
+    Config, FaceDetectorChoice, Network, RobotSpec, SketchBackendChoice, sweep_interval_for,
 };
 
 #[derive(Debug, Parser)]
@@ -20,7 +20,7 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Run the HTTP job service, its workers and the robot dispatcher.
-    Serve(ServeArgs),
+    Serve(Box<ServeArgs>),
     /// The whole pipeline offline for one photo: writes face.png, sketch.png, plan.svg,
     /// plan.json and timings.json to --out.
     Plan(crate::offline::PlanArgs),
@@ -43,9 +43,18 @@ pub struct ServeArgs {
     /// Client API key (Bearer). Repeatable; none means uploads are open.
     #[arg(long = "api-key", env = "PAINTER_API_KEYS", value_delimiter = ',')]
     pub api_keys: Vec<String>,
-    /// Admin key required by the fleet endpoints (/v1/robots).
+    /// Admin key required by the fleet endpoints (/v1/robots) and to list every job. Without
+    /// it a non-loopback --listen is refused (see --insecure-open-fleet).
     #[arg(long, env = "PAINTER_ADMIN_KEY")]
     pub admin_key: Option<String>,
+    /// Start on a non-loopback address without an admin key: anyone can change the fleet.
+    /// A warning is logged every minute.
+    #[arg(long, env = "PAINTER_INSECURE_OPEN_FLEET")]
+    pub insecure_open_fleet: bool,
+    /// A network robots registered over the API may be on, CIDR (`10.0.0.0/24`), besides
+    /// loopback. Repeatable.
+    #[arg(long = "robot-network", env = "PAINTER_ROBOT_NETWORKS", value_delimiter = ',')]
+    pub robot_networks: Vec<String>,
     /// Largest accepted upload, in bytes.
     #[arg(long, env = "PAINTER_MAX_UPLOAD_BYTES", default_value_t = 15 * 1024 * 1024)]
     pub max_upload_bytes: usize,
@@ -95,6 +104,9 @@ pub struct ServeArgs {
     /// Waiting jobs beyond which uploads are refused with 503.
     #[arg(long, env = "PAINTER_MAX_BACKLOG", default_value_t = 1000)]
     pub max_backlog: i64,
+    /// Uploads read and checked at once (each up to --max-upload-bytes); more get 503.
+    #[arg(long, env = "PAINTER_MAX_UPLOADS_IN_FLIGHT", default_value_t = 32)]
+    pub max_uploads_in_flight: usize,
     /// Width of the canvas plans are fitted to, in mm (default: A4 portrait, 210).
     #[arg(long, env = "PAINTER_CANVAS_WIDTH_MM", requires = "canvas_height_mm")]
     pub canvas_width_mm: Option<f64>,
@@ -104,6 +116,18 @@ pub struct ServeArgs {
     /// Seconds shutdown waits for in-flight work before handing leases back.
     #[arg(long, env = "PAINTER_SHUTDOWN_GRACE", default_value_t = 10.0)]
     pub shutdown_grace: f64,
+    /// Seconds an upload may wait for a face-detection slot before it gets 503.
+    #[arg(long, env = "PAINTER_FACE_WAIT_SECS", default_value_t = 20.0)]
+    pub face_wait_secs: f64,
+    /// Seconds a client has to send a request's headers (also the idle keep-alive limit).
+    #[arg(long, env = "PAINTER_HEADER_TIMEOUT_SECS", default_value_t = 10.0)]
+    pub header_timeout_secs: f64,
+    /// Seconds a client has to send a whole request body.
+    #[arg(long, env = "PAINTER_BODY_TIMEOUT_SECS", default_value_t = 60.0)]
+    pub body_timeout_secs: f64,
+    /// Open connections per client IP.
+    #[arg(long, env = "PAINTER_MAX_CONNS_PER_IP", default_value_t = 64)]
+    pub max_conns_per_ip: usize,
 }
 
 fn secs(name: &str, v: f64) -> anyhow::Result<Duration> {
@@ -126,6 +150,11 @@ impl ServeArgs {
             anyhow::bail!("--lease-secs must be at least 0.3");
         }
         let defaults = Config::default();
+        let mut robot_networks = Network::loopback();
+        for n in self.robot_networks.iter().filter(|n| !n.trim().is_empty()) {
+            robot_networks
+                .push(Network::parse(n).map_err(|e| anyhow::anyhow!("--robot-network {e}"))?);
+        }
         let lease = secs("lease-secs", self.lease_secs)?;
         Ok(Config {
             listen: self.listen,
@@ -133,6 +162,8 @@ impl ServeArgs {
             robots,
             api_keys: self.api_keys.into_iter().filter(|k| !k.is_empty()).collect(),
             admin_key: self.admin_key.filter(|k| !k.is_empty()),
+            insecure_open_fleet: self.insecure_open_fleet,
+            robot_networks,
             max_upload_bytes: self.max_upload_bytes,
             upload_rate_per_min: self.upload_rate,
             upload_burst: self.upload_burst,
@@ -150,8 +181,13 @@ impl ServeArgs {
             max_draw_attempts: self.max_draw_attempts,
             photo_retention: Duration::from_secs(self.photo_retention_secs),
             max_backlog: self.max_backlog,
+            max_uploads_in_flight: self.max_uploads_in_flight.max(1),
             canvas_mm: self.canvas_width_mm.zip(self.canvas_height_mm),
             shutdown_grace: secs("shutdown-grace", self.shutdown_grace)?,
+            face_wait: secs("face-wait-secs", self.face_wait_secs)?,
+            header_timeout: secs("header-timeout-secs", self.header_timeout_secs)?,
+            body_timeout: secs("body-timeout-secs", self.body_timeout_secs)?,
+            max_conns_per_ip: self.max_conns_per_ip.max(1),
         })
     }
 }
@@ -173,7 +209,7 @@ pub fn main() -> anyhow::Result<()> {
         .build()
         .context("starting the async runtime")?;
     match cli.command {
-        Command::Serve(args) => runtime.block_on(serve(args)),
+        Command::Serve(args) => runtime.block_on(serve(*args)),
         Command::Plan(args) => {
             if let Err(e) = runtime.block_on(crate::offline::plan_command(args)) {
                 // One clear line for a person at a terminal, not a backtrace.
@@ -213,6 +249,7 @@ mod tests {
     fn serve_without_flags_is_the_default_config() {
         let cli = Cli::try_parse_from(["portrait-service", "serve"]).unwrap();
         let Command::Serve(args) = cli.command else { panic!("not serve") };
+        let args = *args;
         let from_flags = args.into_config().unwrap();
         assert_eq!(from_flags, Config::default());
     }

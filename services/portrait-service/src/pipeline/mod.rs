@@ -9,6 +9,7 @@ pub mod decode;
 pub mod dnn;
 pub mod face;
 pub mod landmarks;
+pub mod jpeg;
 pub mod order;
 pub mod segment;
 pub mod sketch;

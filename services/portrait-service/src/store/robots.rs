@@ -29,7 +29,7 @@ impl Store {
         token: Option<&str>,
         source: &str,
     ) -> Result<RobotRow, StoreError> {
-        Ok(sqlx::query_as(
+        sqlx::query_as(
             "INSERT INTO robots (id, address, token, source, created_at) VALUES (?, ?, ?, ?, ?) \
              ON CONFLICT (address) DO UPDATE SET token = excluded.token, source = excluded.source \
              RETURNING id, address, token, source, created_at",
@@ -40,7 +40,11 @@ impl Store {
         .bind(source)
         .bind(now_ms())
         .fetch_one(&self.write)
-        .await?)
+        .await
+        .map_err(|e| match &e {
+            sqlx::Error::Database(d) if d.is_unique_violation() => StoreError::Conflict,
+            _ => StoreError::Db(e),
+        })
     }
 
     pub async fn delete_robot(&self, id: &str) -> Result<bool, StoreError> {

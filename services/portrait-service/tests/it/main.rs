@@ -6,6 +6,7 @@ mod dispatch;
 mod face;
 mod gemini;
 mod models;
+mod hardening;
 mod order;
 /// Ignored unless asked for (`--ignored`): exports the LKH comparison instance.
 mod order_lkh;

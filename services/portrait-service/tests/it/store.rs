@@ -14,6 +14,7 @@ fn new_job(id: &str, key: Option<&str>) -> NewJob {
         id: id.into(),
         client: "c1".into(),
         idempotency_key: key.map(Into::into),
+        upload_sha256: "0".into(),
         face_ms: 3.0,
         photo: vec![1, 2, 3],
         photo_content_type: "image/jpeg".into(),
@@ -256,4 +257,84 @@ async fn jobs_survive_reopening_the_file() {
     let s = Store::open(&url).await.unwrap();
     assert_eq!(s.sweep_leases(true).await.unwrap().sketching, 1);
     assert_eq!(s.get_job("a").await.unwrap().unwrap().state(), JobState::Queued);
+}
+
+async fn pragma(s: &Store, name: &str) -> i64 {
+    sqlx::query_scalar(&format!("PRAGMA {name}")).fetch_one(s.reader()).await.unwrap()
+}
+
+#[tokio::test]
+async fn deleted_photos_give_their_pages_back_and_writes_are_full_sync() {
+    let (_dir, s) = store().await;
+    assert_eq!(pragma(&s, "auto_vacuum").await, 2, "incremental");
+    let mut job = new_job("big", None);
+    job.photo = vec![7u8; 4 * 1024 * 1024];
+    s.insert_job(job).await.unwrap();
+    let before = pragma(&s, "page_count").await;
+    let j = s.claim(JobState::Queued, JobState::Sketching, "w", 10_000).await.unwrap().unwrap();
+    assert!(s.sketch_done(&lease(&j), &sketch()).await.unwrap());
+    let after = pragma(&s, "page_count").await;
+    assert!(after < before / 2, "{before} pages before, {after} after deleting the photo");
+    assert_eq!(pragma(&s, "freelist_count").await, 0);
+}
+
+#[tokio::test]
+async fn a_database_made_without_auto_vacuum_is_converted_on_open() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("old.db");
+    {
+        use sqlx::ConnectOptions;
+        let mut c = sqlx::sqlite::SqliteConnectOptions::new()
+            .filename(&path)
+            .create_if_missing(true)
+            .connect()
+            .await
+            .unwrap();
+        sqlx::query("CREATE TABLE leftover (x BLOB)").execute(&mut c).await.unwrap();
+    }
+    let s = Store::open(&format!("sqlite://{}", path.display())).await.unwrap();
+    assert_eq!(pragma(&s, "auto_vacuum").await, 2);
+}
+
+/// Prints the cost of an upload's commit (a 3 MB photo, a face crop, the job row and its event)
+/// with `synchronous=NORMAL` and `FULL`, side by side (numbers for docs/benchmarks.md):
+/// `cargo test -p portrait-service --test it sync_cost -- --ignored --nocapture`.
+#[tokio::test]
+#[ignore]
+async fn sync_cost() {
+    use sqlx::sqlite::{
+        SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous,
+    };
+    for (name, mode) in [("NORMAL", SqliteSynchronous::Normal), ("FULL", SqliteSynchronous::Full)] {
+        let dir = tempfile::tempdir().unwrap();
+        let opts = SqliteConnectOptions::new()
+            .filename(dir.path().join("s.db"))
+            .create_if_missing(true)
+            .journal_mode(SqliteJournalMode::Wal)
+            .synchronous(mode);
+        let pool = SqlitePoolOptions::new().max_connections(1).connect_with(opts).await.unwrap();
+        sqlx::migrate!("../../migrations").run(&pool).await.unwrap();
+        let photo = vec![5u8; 3 * 1024 * 1024];
+        let n = 40;
+        let t = std::time::Instant::now();
+        for i in 0..n {
+            let mut tx = pool.begin().await.unwrap();
+            sqlx::query("INSERT INTO jobs (id, state, created_at, updated_at, client) VALUES (?, 'queued', 0, 0, 'c')")
+                .bind(format!("j{i}")).execute(&mut *tx).await.unwrap();
+            for (kind, data) in [("photo", &photo[..]), ("face", &photo[..50_000])] {
+                sqlx::query("INSERT INTO artifacts (job_id, kind, content_type, data, created_at) VALUES (?, ?, 'x', ?, 0)")
+                    .bind(format!("j{i}")).bind(kind).bind(data).execute(&mut *tx).await.unwrap();
+            }
+            sqlx::query("INSERT INTO events (job_id, at, kind) VALUES (?, 0, 'created')")
+                .bind(format!("j{i}"))
+                .execute(&mut *tx)
+                .await
+                .unwrap();
+            tx.commit().await.unwrap();
+        }
+        println!(
+            "synchronous={name}: {:.2} ms per upload commit",
+            t.elapsed().as_secs_f64() * 1000.0 / f64::from(n)
+        );
+    }
 }
