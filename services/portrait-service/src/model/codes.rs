@@ -223,7 +223,9 @@ impl ErrorCode {
             Unauthorized => 401,
             Forbidden => 403,
             NotFound => 404,
-            JobFinal | JobNotFinal | InputsGone | RobotBusy | RobotExists | IdempotencyConflict => 409,
+            JobFinal | JobNotFinal | InputsGone | RobotBusy | RobotExists | IdempotencyConflict => {
+                409
+            }
             RobotStillFaulted | RobotUnreachable => 502,
             HeadersTooLarge => 431,
             RequestTimeout => 408,

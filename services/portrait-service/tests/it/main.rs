@@ -5,8 +5,8 @@ mod api;
 mod dispatch;
 mod face;
 mod gemini;
-mod models;
 mod hardening;
+mod models;
 mod order;
 /// Ignored unless asked for (`--ignored`): exports the LKH comparison instance.
 mod order_lkh;
