@@ -56,9 +56,11 @@ fn job_id_of(path: &Value) -> String {
 async fn upload_follow_reload_reopen_elsewhere_and_download() {
     let _lock = browser_lock().await;
     let dir = tempfile::tempdir().unwrap();
-    let svc = Service::start(dir.path(), &dir.path().join("p.db"), &ServiceOpts::default())
-        .await
-        .unwrap();
+    // The operator part at the end needs the admin key: listing jobs is the admin's.
+    let opts =
+        ServiceOpts { args: vec!["--admin-key".into(), "root".into()], ..Default::default() };
+    let mut svc = Service::start(dir.path(), &dir.path().join("p.db"), &opts).await.unwrap();
+    svc.key = Some("root".into());
     let desk = Browser::start(dir.path(), "desk", &BrowserOpts::desktop()).await.unwrap();
     desk.goto(&svc.url("/")).await.unwrap();
     agree_and_choose(&desk, &svc, &fixture("matplotlib_grace_hopper.jpg")).await;
@@ -184,7 +186,7 @@ async fn upload_follow_reload_reopen_elsewhere_and_download() {
         .find(fantoccini::Locator::Css("#admin-key"))
         .await
         .unwrap()
-        .send_keys("no-key-configured")
+        .send_keys("root")
         .await
         .unwrap();
     desk.click("#login-form button").await.unwrap();
@@ -372,13 +374,22 @@ async fn refusals_each_show_their_own_message_on_a_phone() {
     let dir = tempfile::tempdir().unwrap();
     // Four uploads in a burst, then the limiter; one waiting job fills the queue.
     let opts = ServiceOpts {
-        args: ["--upload-rate", "1", "--upload-burst", "4", "--max-backlog", "1"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect(),
+        args: [
+            "--upload-rate",
+            "1",
+            "--upload-burst",
+            "4",
+            "--max-backlog",
+            "1",
+            "--admin-key",
+            "root",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect(),
         ..Default::default()
     };
-    let svc = Service::start(dir.path(), &dir.path().join("p.db"), &opts).await.unwrap();
+    let mut svc = Service::start(dir.path(), &dir.path().join("p.db"), &opts).await.unwrap();
     let blank = dir.path().join("wall.png");
     std::fs::write(&blank, blank_png()).unwrap();
     let b = Browser::start(dir.path(), "phone", &BrowserOpts::phone()).await.unwrap();
@@ -430,6 +441,7 @@ async fn refusals_each_show_their_own_message_on_a_phone() {
     b.click("#cancel").await.unwrap();
     b.wait_state("canceled", T).await.unwrap();
     assert!(b.text("#status").await.unwrap().contains("not sent"));
+    svc.key = Some("root".into());
     let (_, list) = svc.get_json("/v1/jobs").await.unwrap();
     assert_eq!(list["jobs"].as_array().unwrap().len(), 1, "only the one accepted job: {list}");
     let sw = b.js("return document.documentElement.scrollWidth").await.unwrap();
