@@ -505,7 +505,7 @@ fn hostile_jpeg_cost() {
     bomb.extend_from_slice(&[0xFF, 0xD9]);
     let t = std::time::Instant::now();
     let err = decode_image(&bomb, &DecodeLimits::default()).unwrap_err();
-    println!("refused {} bytes in {:?}: {err}", bomb.len(), t.elapsed());
+    eprintln!("refused {} bytes in {:?}: {err}", bomb.len(), t.elapsed());
     // What the decoder alone costs on 100 of those scans (the old path handed all to it).
     let small = progressive_scan_bomb(100);
     let t = std::time::Instant::now();
@@ -513,5 +513,5 @@ fn hostile_jpeg_cost() {
         &Vector::<u8>::from_slice(&small),
         opencv::imgcodecs::IMREAD_REDUCED_GRAYSCALE_8,
     );
-    println!("libjpeg on 100 scans of 7000×7000: {:?}", t.elapsed());
+    eprintln!("libjpeg on 100 scans of 7000×7000: {:?}", t.elapsed());
 }

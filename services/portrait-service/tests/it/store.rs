@@ -332,7 +332,7 @@ async fn sync_cost() {
                 .unwrap();
             tx.commit().await.unwrap();
         }
-        println!(
+        eprintln!(
             "synchronous={name}: {:.2} ms per upload commit",
             t.elapsed().as_secs_f64() * 1000.0 / f64::from(n)
         );
