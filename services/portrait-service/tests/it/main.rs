@@ -12,6 +12,7 @@ mod order;
 mod order_lkh;
 mod plan;
 mod portrait;
+mod props;
 mod sketch;
 mod store;
 mod strokes;
