@@ -11,6 +11,7 @@ PACKAGES=(
   protobuf-compiler    # protoc for tonic-prost-build
   sqlite3              # operators' shell into the job database
   python3              # tools/check-layers.py (make lint)
+  systemd              # systemd-analyze for deploy/verify-systemd.sh (make test)
 )
 # Load tools for `make bench-http`; not needed to build or test.
 if [[ "${WITH_BENCH_TOOLS:-0}" == 1 ]]; then PACKAGES+=(wrk hyperfine); fi
