@@ -3,14 +3,12 @@
 
 use axum::body::Body;
 use http::{Request, StatusCode, header};
-use http_body_util::BodyExt;
 use portrait_service::App;
 use portrait_service::config::{Config, SketchBackendChoice};
 use portrait_service::stages::real_stages;
 use portrait_service::store::Store;
 use portrait_service::workers::{plan_once, sketch_once};
 use serde_json::Value;
-use tower::ServiceExt;
 
 const FACE: &[u8] = include_bytes!("../../../../tests/fixtures/matplotlib_grace_hopper.jpg");
 
@@ -42,18 +40,11 @@ fn blank_png(w: u32, h: u32) -> Vec<u8> {
 
 impl T {
     async fn send(&self, req: Request<Body>) -> (StatusCode, http::HeaderMap, Vec<u8>) {
-        let resp = self.state.router().oneshot(req).await.unwrap();
-        let status = resp.status();
-        let headers = resp.headers().clone();
-        let body = resp.into_body().collect().await.unwrap().to_bytes().to_vec();
-        (status, headers, body)
+        crate::support::send(&self.state, req).await
     }
 
     async fn json(&self, req: Request<Body>) -> (StatusCode, http::HeaderMap, Value) {
-        let (s, h, b) = self.send(req).await;
-        let v = serde_json::from_slice(&b)
-            .unwrap_or_else(|_| panic!("not JSON: {}", String::from_utf8_lossy(&b)));
-        (s, h, v)
+        crate::support::send_json(&self.state, req).await
     }
 
     async fn upload(

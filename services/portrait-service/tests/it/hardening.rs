@@ -7,7 +7,6 @@ use std::time::Duration;
 use axum::body::Body;
 use axum::extract::ConnectInfo;
 use http::{Request, StatusCode, header};
-use http_body_util::BodyExt;
 use portrait_service::App;
 use portrait_service::config::{Config, SketchBackendChoice};
 use portrait_service::stages::real_stages;
@@ -47,18 +46,11 @@ fn req(method: &str, path: &str, key: Option<&str>) -> http::request::Builder {
 
 impl T {
     async fn send(&self, req: Request<Body>) -> (StatusCode, http::HeaderMap, Vec<u8>) {
-        let resp = self.app.router().oneshot(req).await.unwrap();
-        let status = resp.status();
-        let headers = resp.headers().clone();
-        let body = resp.into_body().collect().await.unwrap().to_bytes().to_vec();
-        (status, headers, body)
+        crate::support::send(&self.app, req).await
     }
 
     async fn json(&self, req: Request<Body>) -> (StatusCode, http::HeaderMap, Value) {
-        let (s, h, b) = self.send(req).await;
-        let v = serde_json::from_slice(&b)
-            .unwrap_or_else(|_| panic!("{s}: not JSON: {}", String::from_utf8_lossy(&b)));
-        (s, h, v)
+        crate::support::send_json(&self.app, req).await
     }
 
     async fn upload(
