@@ -8,7 +8,10 @@
 
 use std::{
     fmt,
-    sync::{Mutex, OnceLock},
+    sync::{
+        Mutex, OnceLock,
+        atomic::{AtomicU64, Ordering},
+    },
     time::Instant,
 };
 
@@ -79,6 +82,8 @@ pub const SEGMENTER: ModelSpec = ModelSpec {
 pub struct Model {
     spec: ModelSpec,
     pool: Mutex<Vec<Net>>,
+    /// Forward passes run so far (what one photo costs is the difference around it).
+    runs: AtomicU64,
 }
 
 impl fmt::Debug for Model {
@@ -91,11 +96,16 @@ impl Model {
     /// Parses the embedded ONNX once (the first net of the pool).
     pub fn load(spec: ModelSpec) -> Result<Self, DnnError> {
         let first = parse(&spec)?;
-        Ok(Self { spec, pool: Mutex::new(vec![first]) })
+        Ok(Self { spec, pool: Mutex::new(vec![first]), runs: AtomicU64::new(0) })
     }
 
     pub fn spec(&self) -> &ModelSpec {
         &self.spec
+    }
+
+    /// Forward passes run by this model since it was loaded.
+    pub fn runs(&self) -> u64 {
+        self.runs.load(Ordering::Relaxed)
     }
 
     /// Runs the model on an RGB image of exactly its input size; returns each output flattened
@@ -134,6 +144,7 @@ impl Model {
             Some(n) => n,
             None => parse(spec)?,
         };
+        self.runs.fetch_add(1, Ordering::Relaxed);
         let out = forward(&mut net, &blob, spec.outputs).map_err(run_err);
         self.pool.lock().unwrap_or_else(|p| p.into_inner()).push(net);
         out

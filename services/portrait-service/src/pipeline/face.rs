@@ -552,10 +552,13 @@ impl LearnedFaceDetector {
         min_presence: f32,
     ) -> Result<Vec<Detection>, FaceError> {
         let mut out = Vec::with_capacity(dets.len());
-        for (i, d) in dets.into_iter().enumerate() {
-            // The largest few decide which face is drawn; they are checked with the mesh.
-            // Smaller ones are only counted.
-            if i < 3 {
+        let mut checked = 0;
+        for d in dets {
+            // Only the face that will be drawn needs the mesh's word: the largest ones are
+            // checked in turn (at most three) until one is confirmed; the faces after it are
+            // smaller and only counted.
+            if out.is_empty() && checked < 3 {
+                checked += 1;
                 let m =
                     mesh::mesh(&self.models.mesh, &image.gray, &mesh::window_from_detection(&d))?;
                 if m.presence < min_presence {

@@ -617,34 +617,52 @@ fn iris(gray: &Field, poly: &[P], eye_w: f64, s: f64) -> Option<Vec<Polyline>> {
         y0 = y0.min(p[1]);
         y1 = y1.max(p[1]);
     }
-    let disc_mean = |c: P| {
-        let mut v = Vec::new();
-        let n = (r.ceil() as i32).max(1);
-        for dy in -n..=n {
-            for dx in -n..=n {
-                let q = [c[0] + f64::from(dx), c[1] + f64::from(dy)];
-                if f64::from(dx * dx + dy * dy) <= r * r && inside(poly, q) {
-                    v.push(gray.at(q));
-                }
+    // Every candidate centre lies on one lattice (integer steps from the first), so the
+    // samples of all discs are points of that lattice: look each up (and test it against the
+    // lids) once instead of once per disc that covers it.
+    let n = (r.ceil() as i32).max(1);
+    let (ox, oy) = (x0 + r * 0.6, y0);
+    let nx = ((x1 - r * 0.6 - ox).floor().max(-1.0) as i32) + 1;
+    let ny = ((y1 - oy).floor().max(-1.0) as i32) + 1;
+    if nx <= 0 || ny <= 0 {
+        return None;
+    }
+    let (lw, lh) = ((nx + 2 * n) as usize, (ny + 2 * n) as usize);
+    let mut val = vec![0f32; lw * lh];
+    let mut ins = vec![false; lw * lh];
+    for j in 0..lh {
+        for i in 0..lw {
+            let q = [ox + f64::from(i as i32 - n), oy + f64::from(j as i32 - n)];
+            ins[j * lw + i] = inside(poly, q);
+            if ins[j * lw + i] {
+                val[j * lw + i] = gray.at(q);
             }
         }
-        (mean(&v), v.len())
-    };
+    }
+    let disc: Vec<usize> = (-n..=n)
+        .flat_map(|dy| (-n..=n).map(move |dx| (dx, dy)))
+        .filter(|&(dx, dy)| f64::from(dx * dx + dy * dy) <= r * r)
+        .map(|(dx, dy)| ((dy + n) as usize) * lw + (dx + n) as usize)
+        .collect();
     let mut best: Option<(f32, P)> = None;
-    let mut y = y0;
-    while y <= y1 {
-        let mut x = x0 + r * 0.6;
-        while x <= x1 - r * 0.6 {
-            let p = [x, y];
-            if inside(poly, p) {
-                let (m, n) = disc_mean(p);
-                if n > 3 && best.is_none_or(|(b, _)| m < b) {
-                    best = Some((m, p));
+    for cy in 0..ny as usize {
+        for cx in 0..nx as usize {
+            let base = cy * lw + cx;
+            if !ins[base + n as usize * lw + n as usize] {
+                continue;
+            }
+            let (mut sum, mut count) = (0f32, 0usize);
+            for &o in &disc {
+                if ins[base + o] {
+                    sum += val[base + o];
+                    count += 1;
                 }
             }
-            x += 1.0;
+            let m = sum / count.max(1) as f32;
+            if count > 3 && best.is_none_or(|(b, _)| m < b) {
+                best = Some((m, [ox + cx as f64, oy + cy as f64]));
+            }
         }
-        y += 1.0;
     }
     let (dark, c) = best?;
     // The iris must be darker than the white of the eye around it, or there is nothing to draw.
