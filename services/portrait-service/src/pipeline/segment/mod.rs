@@ -30,8 +30,8 @@ pub fn person_mask(model: &Model, gray: &GrayImage) -> Result<GrayImage, DnnErro
         });
     }
     // Upsampled as probabilities (one OpenCV pass), quantised once at the end.
-    let small = Mat::new_rows_cols_with_data(side as i32, side as i32, &prob[..n_in])
-        .map_err(cv_err)?;
+    let small =
+        Mat::new_rows_cols_with_data(side as i32, side as i32, &prob[..n_in]).map_err(cv_err)?;
     let n = w.max(h).round() as i32;
     let mut square = Mat::default();
     imgproc::resize(&small, &mut square, Size::new(n, n), 0.0, 0.0, imgproc::INTER_LINEAR)
