@@ -462,8 +462,12 @@ impl FaceDetector for HaarFaceDetector {
             let upper = 0.9 * self.cfg.min_face_fraction * short;
             if upper > floor {
                 let small = self.search(image, floor, upper)?;
-                if let Some(b) = small.boxes.first() {
-                    return Err(FaceError::FaceTooSmall { face_px: b.width.max(b.height), min_px });
+                // Only a face that really is below the bound earns "move closer"; a hit at or
+                // above it here is one the main search refused, so the photo has no usable face.
+                if let Some(face_px) =
+                    small.boxes.iter().map(|b| b.width.max(b.height)).find(|&px| px < min_px)
+                {
+                    return Err(FaceError::FaceTooSmall { face_px, min_px });
                 }
             }
             return Err(FaceError::NoFace);
@@ -586,8 +590,10 @@ impl FaceDetector for LearnedFaceDetector {
             let small =
                 search_tiles(&self.models.detector, &image.gray, 0.3, self.search.min_score)?;
             let small = self.confirmed(image, merge(small, self.search.nms_iou))?;
-            if let Some(b) = small.first() {
-                return Err(FaceError::FaceTooSmall { face_px: to_orig(b), min_px });
+            // As for Haar: a tile hit at or above the bound is not a face the main pass missed
+            // for its size, and telling the visitor "191 px, we need 135" would be nonsense.
+            if let Some(face_px) = small.iter().map(to_orig).find(|&px| px < min_px) {
+                return Err(FaceError::FaceTooSmall { face_px, min_px });
             }
             return Err(FaceError::NoFace);
         };

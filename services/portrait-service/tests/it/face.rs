@@ -164,6 +164,40 @@ fn crowd_of_small_faces_is_too_small() {
 }
 
 #[test]
+fn dogs_are_never_a_portrait_for_the_learned_detector() {
+    // Its small-face tiles may still see a dog's face below the bound ("move closer"), which is
+    // harmless; what must not happen is a sketch of a dog.
+    let det = LearnedFaceDetector::new(FaceConfig::default()).expect("models");
+    let err = detect_face(&read("dlib_dogs_negative.jpg"), &DecodeLimits::default(), &det)
+        .expect_err("two dogs are not a person");
+    assert!(matches!(err, FaceError::NoFace | FaceError::FaceTooSmall { .. }), "{err:?}");
+}
+
+#[test]
+fn a_too_small_refusal_always_names_a_size_below_the_bound() {
+    // The advice "move closer" is only honest when the face found really is under the bound.
+    let photos = [
+        "dlib_dogs_negative.jpg",
+        "dlib_voc_2008_004176.jpg",
+        "dlib_voc_2008_001009.jpg",
+        "dlib_voc_2008_001322.jpg",
+        "dlib_voc_2008_002506.jpg",
+        "dlib_voc_2009_004587.jpg",
+        "matplotlib_grace_hopper.jpg",
+        "skimage_astronaut_eileen_collins.jpg",
+    ];
+    for (name, det) in detectors() {
+        for photo in photos {
+            if let Err(FaceError::FaceTooSmall { face_px, min_px }) =
+                detect_face(&read(photo), &DecodeLimits::default(), det.as_ref())
+            {
+                assert!(face_px < min_px, "{name} on {photo}: {face_px} px vs {min_px} px");
+            }
+        }
+    }
+}
+
+#[test]
 fn noise_and_blank_images_have_no_face() {
     for (name, det) in detectors() {
         let mut state = 0x2545F4914F6CDD1Du64;
