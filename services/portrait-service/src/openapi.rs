@@ -1,16 +1,95 @@
 //! The OpenAPI 3.0 description of every endpoint, served at `/openapi.json`.
 //!
 //! Hand-written: the API is small and its job JSON is a contract, so the document is kept
-//! next to the routes and a test checks that every route appears here.
+//! next to the routes. The error answers are generated from [`ErrorCode`]: each operation
+//! names the codes it can return, they are grouped by the status each code carries, and each
+//! error response's schema allows exactly those codes, so a schema fuzzer catches a handler
+//! answering a code (or status) the document does not promise. Tests check that every route
+//! and every code of the API appears here.
 
-use serde_json::{Value, json};
+use serde_json::{Map, Value, json};
 
-fn err(desc: &str) -> Value {
-    json!({ "description": desc, "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Error" } } } })
+use crate::model::ErrorCode::{self, *};
+
+/// What any request can get, whatever the route: the header check runs before routing.
+const ANY: &[ErrorCode] = &[HeadersTooLarge];
+/// The client endpoints' auth and rate-limit layer, and the database behind them.
+const CLIENT: &[ErrorCode] = &[Unauthorized, RateLimited, Internal];
+/// The fleet endpoints' auth layer.
+const ADMIN: &[ErrorCode] = &[Unauthorized, Forbidden];
+/// An `{id}` path segment that is not UTF-8 once percent-decoded.
+const PATH_ID: &[ErrorCode] = &[BadRequest];
+
+fn reason(status: u16) -> &'static str {
+    match status {
+        400 => "Bad request",
+        401 => "Missing or invalid API key",
+        403 => "Not allowed for this key",
+        404 => "Not found",
+        405 => "Method not allowed on this path",
+        408 => "The request body did not arrive in time",
+        409 => "Conflicts with the current state",
+        413 => "Body too large",
+        415 => "Unsupported media type",
+        422 => "Not a usable photo",
+        429 => "Rate limited; see Retry-After",
+        431 => "Request headers too large",
+        500 => "Internal error",
+        502 => "The robot agent refused or did not answer",
+        503 => "No capacity now, or shutting down; see Retry-After",
+        _ => "Error",
+    }
+}
+
+/// The error responses for `groups` of codes, one per status, each restricted to its codes.
+fn errors(groups: &[&[ErrorCode]]) -> Map<String, Value> {
+    let mut by_status: std::collections::BTreeMap<u16, Vec<&'static str>> = Default::default();
+    for code in ANY.iter().chain(groups.iter().flat_map(|g| g.iter())) {
+        let codes = by_status.entry(code.http_status()).or_default();
+        if !codes.contains(&code.as_str()) {
+            codes.push(code.as_str());
+        }
+    }
+    by_status
+        .into_iter()
+        .map(|(status, codes)| {
+            let list = codes.iter().map(|c| format!("`{c}`")).collect::<Vec<_>>().join(", ");
+            let mut resp = json!({
+                "description": format!("{} ({list})", reason(status)),
+                "content": { "application/json": { "schema": { "allOf": [
+                    { "$ref": "#/components/schemas/Error" },
+                    { "properties": { "error": { "properties": { "code": { "enum": codes } } } } }
+                ] } } }
+            });
+            if matches!(status, 429 | 503) {
+                resp["headers"] = json!({ "Retry-After": {
+                    "description": "Seconds to wait", "schema": { "type": "integer" } } });
+            }
+            (status.to_string(), resp)
+        })
+        .collect()
+}
+
+/// An operation's `responses`: the successes in `ok`, then the errors of `groups`.
+fn responses(ok: Value, groups: &[&[ErrorCode]]) -> Value {
+    let mut map = match ok {
+        Value::Object(m) => m,
+        _ => Map::new(),
+    };
+    map.extend(errors(groups));
+    Value::Object(map)
+}
+
+fn json_ok(desc: &str, schema: Value) -> Value {
+    json!({ "description": desc, "content": { "application/json": { "schema": schema } } })
 }
 
 fn job_ok(desc: &str) -> Value {
-    json!({ "description": desc, "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Job" } } } })
+    json_ok(desc, json!({ "$ref": "#/components/schemas/Job" }))
+}
+
+fn robot_ok(desc: &str) -> Value {
+    json_ok(desc, json!({ "$ref": "#/components/schemas/Robot" }))
 }
 
 fn id_param() -> Value {
@@ -20,13 +99,21 @@ fn id_param() -> Value {
 fn artifact(summary: &str, mime: &str) -> Value {
     json!({ "get": {
         "summary": summary, "tags": ["jobs"], "parameters": [id_param()],
-        "responses": {
-            "200": { "description": "The artifact", "content": { mime: { "schema": { "type": "string", "format": "binary" } } } },
-            "401": err("Missing or invalid API key"),
-            "404": err("No such job, or the artifact does not exist (yet)"),
-            "429": err("Rate limited")
-        }
+        "responses": responses(
+            json!({ "200": { "description": "The artifact",
+                "content": { mime: { "schema": { "type": "string", "format": "binary" } } } } }),
+            &[CLIENT, PATH_ID, &[NotFound]],
+        )
     }})
+}
+
+/// A page or file of the web client (always open).
+fn static_file(summary: &str, mime: &str) -> Value {
+    json!({ "get": { "summary": summary, "tags": ["service"], "security": [{}],
+        "responses": responses(
+            json!({ "200": { "description": summary, "content": { mime: { "schema": { "type": "string" } } } } }),
+            &[],
+        ) } })
 }
 
 /// The document.
@@ -46,12 +133,45 @@ pub fn document() -> Value {
         "info": {
             "title": "GeminiPainter portrait-service",
             "version": env!("CARGO_PKG_VERSION"),
-            "description": "Upload a selfie, follow the job while a robot arm draws the portrait, fetch the sketch, plan and drawing."
+            "description": "Upload a selfie, follow the job while a robot arm draws the portrait, fetch the sketch, plan and drawing. Every error is JSON `{\"error\": {\"code\", \"message\"}}`; each response lists the codes it can carry."
         },
         "servers": [{ "url": "/" }],
         "security": [{}, { "bearer": [] }],
         "tags": [{ "name": "jobs" }, { "name": "robots" }, { "name": "service" }],
-        "paths": {
+        "paths": paths(&state_enum),
+        "components": components(&state_enum),
+    })
+}
+
+fn paths(state_enum: &Value) -> Value {
+    let mut paths = job_paths(state_enum);
+    for more in [fleet_paths(), service_paths()] {
+        if let (Value::Object(p), Value::Object(m)) = (&mut paths, more) {
+            p.extend(m);
+        }
+    }
+    paths
+}
+
+fn job_paths(state_enum: &Value) -> Value {
+    let upload_codes: &[ErrorCode] = &[
+        BadIdempotencyKey,
+        BadMultipart,
+        MissingImage,
+        EmptyUpload,
+        UploadInterrupted,
+        RequestTimeout,
+        IdempotencyConflict,
+        ImageTooLarge,
+        NotAnImage,
+        UnsupportedImage,
+        CorruptImage,
+        NoFace,
+        FaceTooSmall,
+        NoCapacity,
+        ShuttingDown,
+    ];
+    json!({
             "/v1/jobs": {
                 "post": {
                     "summary": "Upload a photo; creates a queued job",
@@ -59,8 +179,8 @@ pub fn document() -> Value {
                     "description": "Send the photo as multipart field `image`, or as the raw request body. The face is detected at once: a photo without a usable face is refused with 422.",
                     "parameters": [{
                         "name": "Idempotency-Key", "in": "header", "required": false,
-                        "description": "Retrying with the same key returns the same job (200) instead of creating another.",
-                        "schema": { "type": "string", "maxLength": 200 }
+                        "description": "Retrying with the same key and photo returns the same job (200) instead of creating another; another photo under the key is 409 idempotency_conflict.",
+                        "schema": { "type": "string", "minLength": 1, "maxLength": 200 }
                     }],
                     "requestBody": { "required": true, "content": {
                         "multipart/form-data": { "schema": { "type": "object", "required": ["image"], "properties": { "image": { "type": "string", "format": "binary" } } } },
@@ -69,193 +189,197 @@ pub fn document() -> Value {
                         "image/webp": { "schema": { "type": "string", "format": "binary" } },
                         "application/octet-stream": { "schema": { "type": "string", "format": "binary" } }
                     }},
-                    "responses": {
+                    "responses": responses(json!({
                         "202": { "description": "Job created", "headers": { "Location": { "schema": { "type": "string" } } },
                                  "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Job" } } } },
-                        "200": job_ok("Same Idempotency-Key as an earlier upload: that job"),
-                        "400": err("Malformed upload (no image field, empty body, bad Idempotency-Key)"),
-                        "401": err("Missing or invalid API key"),
-                        "413": err("Photo larger than the limit (code image_too_large)"),
-                        "415": err("Not an image (code not_an_image)"),
-                        "422": err("No usable face (codes no_face, face_too_small, corrupt_image, …)"),
-                        "429": err("Rate limited; see Retry-After"),
-                        "503": err("Too many jobs waiting, or shutting down")
-                    }
+                        "200": job_ok("Same Idempotency-Key and photo as an earlier upload: that job")
+                    }), &[CLIENT, upload_codes])
                 },
                 "get": {
-                    "summary": "List jobs, newest first",
+                    "summary": "List jobs, newest first (your own; the admin sees all; with keys off, admin only)",
                     "tags": ["jobs"],
                     "parameters": [
                         { "name": "state", "in": "query", "schema": { "type": "string", "enum": state_enum } },
                         { "name": "limit", "in": "query", "schema": { "type": "integer", "minimum": 1, "maximum": 100, "default": 20 } },
                         { "name": "cursor", "in": "query", "description": "next_cursor of the previous page", "schema": { "type": "string" } }
                     ],
-                    "responses": {
-                        "200": { "description": "A page of jobs", "content": { "application/json": { "schema": {
+                    "responses": responses(json!({
+                        "200": json_ok("A page of jobs", json!({
                             "type": "object", "required": ["jobs", "next_cursor"],
                             "properties": {
                                 "jobs": { "type": "array", "items": { "$ref": "#/components/schemas/Job" } },
                                 "next_cursor": { "type": "string", "nullable": true }
                             }
-                        } } } },
-                        "400": err("Bad state, limit or cursor"),
-                        "401": err("Missing or invalid API key"),
-                        "429": err("Rate limited")
-                    }
+                        }))
+                    }), &[CLIENT, &[Forbidden, BadRequest, BadState, BadLimit, BadCursor]])
                 }
             },
             "/v1/jobs/{id}": {
                 "get": {
                     "summary": "A job: state, timings, queue position, robot, progress, ETA, error, links",
                     "tags": ["jobs"], "parameters": [id_param()],
-                    "responses": { "200": job_ok("The job"), "401": err("Missing or invalid API key"), "404": err("No such job"), "429": err("Rate limited") }
+                    "responses": responses(json!({ "200": job_ok("The job") }), &[CLIENT, PATH_ID, &[NotFound]])
                 }
             },
             "/v1/jobs/{id}/cancel": {
                 "post": {
                     "summary": "Cancel a job in any non-final state (stops its robot when drawing)",
                     "tags": ["jobs"], "parameters": [id_param()],
-                    "responses": {
-                        "200": job_ok("Canceled"),
-                        "401": err("Missing or invalid API key"),
-                        "404": err("No such job"),
-                        "409": err("Already final (code job_final)"),
-                        "429": err("Rate limited")
-                    }
+                    "responses": responses(json!({ "200": job_ok("Canceled") }), &[CLIENT, PATH_ID, &[NotFound, JobFinal]])
                 }
             },
             "/v1/jobs/{id}/events": {
                 "get": {
                     "summary": "A job's history (created, sketched, dispatched, requeued, …)",
                     "tags": ["jobs"], "parameters": [id_param()],
-                    "responses": {
-                        "200": { "description": "Events, oldest first", "content": { "application/json": { "schema": {
-                            "type": "object", "properties": { "events": { "type": "array", "items": { "$ref": "#/components/schemas/Event" } } }
-                        } } } },
-                        "401": err("Missing or invalid API key"),
-                        "404": err("No such job")
-                    }
+                    "responses": responses(json!({
+                        "200": json_ok("Events, oldest first", json!({
+                            "type": "object", "required": ["events"],
+                            "properties": { "events": { "type": "array", "items": { "$ref": "#/components/schemas/Event" } } }
+                        }))
+                    }), &[CLIENT, PATH_ID, &[NotFound]])
                 }
             },
             "/v1/jobs/{id}/sketch.png": artifact("The line sketch", "image/png"),
             "/v1/jobs/{id}/plan.svg": artifact("The ordered strokes on the canvas", "image/svg+xml"),
             "/v1/jobs/{id}/plan.json": artifact("The canvas plan (plan.json contract)", "application/json"),
-            "/v1/jobs/{id}/drawing.png": artifact("What the robot drew (from its agent)", "image/png"),
+            "/v1/jobs/{id}/drawing.png": artifact("What the robot drew (from its agent)", "image/png")
+    })
+}
+
+fn fleet_paths() -> Value {
+    json!({
             "/v1/robots": {
                 "get": {
-                    "summary": "The fleet: state, current job, health, canvas",
+                    "summary": "The fleet: state, current job, health, canvas (admin)",
                     "tags": ["robots"],
-                    "responses": {
-                        "200": { "description": "Robots", "content": { "application/json": { "schema": {
-                            "type": "object", "properties": { "robots": { "type": "array", "items": { "$ref": "#/components/schemas/Robot" } } }
-                        } } } },
-                        "401": err("Missing or invalid key"), "403": err("Not the admin key")
-                    }
+                    "responses": responses(json!({
+                        "200": json_ok("Robots", json!({
+                            "type": "object", "required": ["robots"],
+                            "properties": { "robots": { "type": "array", "items": { "$ref": "#/components/schemas/Robot" } } }
+                        }))
+                    }), &[ADMIN])
                 },
                 "post": {
-                    "summary": "Register a robot agent",
+                    "summary": "Register a robot agent (admin)",
                     "tags": ["robots"],
                     "requestBody": { "required": true, "content": { "application/json": { "schema": {
-                        "type": "object", "required": ["address"],
+                        "type": "object", "required": ["address"], "additionalProperties": false,
                         "properties": {
-                            "address": { "type": "string", "example": "127.0.0.1:50051" },
+                            "address": { "type": "string", "example": "127.0.0.1:50051",
+                                "description": "host:port or an http/https URL without user:password; every resolved address on loopback or a --robot-network" },
                             "token": { "type": "string", "description": "Bearer token the agent expects" },
-                            "id": { "type": "string", "description": "Robot id (default: the agent's own id)" }
+                            "id": { "type": "string", "pattern": "^[A-Za-z0-9_-]{1,64}$", "description": "Robot id (default: the agent's own id)" }
                         }
                     } } } },
-                    "responses": {
-                        "201": { "description": "Registered", "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Robot" } } } },
-                        "200": { "description": "Already registered (token updated)", "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Robot" } } } },
-                        "400": err("Bad address or body"),
-                        "401": err("Missing or invalid key"), "403": err("Not the admin key")
-                    }
+                    "responses": responses(json!({
+                        "201": robot_ok("Registered"),
+                        "200": robot_ok("Already registered at this address (token updated)")
+                    }), &[ADMIN, &[BadRequest, BadAddress, BadRobotId, RobotExists, Internal]])
                 }
             },
             "/v1/robots/{id}": {
                 "get": {
-                    "summary": "One robot", "tags": ["robots"], "parameters": [id_param()],
-                    "responses": {
-                        "200": { "description": "The robot", "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Robot" } } } },
-                        "401": err("Missing or invalid key"), "403": err("Not the admin key"), "404": err("No such robot")
-                    }
+                    "summary": "One robot (admin)", "tags": ["robots"], "parameters": [id_param()],
+                    "responses": responses(json!({ "200": robot_ok("The robot") }), &[ADMIN, PATH_ID, &[NotFound, Internal]])
                 },
                 "delete": {
-                    "summary": "Unregister a robot", "tags": ["robots"], "parameters": [id_param()],
-                    "responses": {
-                        "204": { "description": "Removed" },
-                        "401": err("Missing or invalid key"), "403": err("Not the admin key"),
-                        "404": err("No such robot"), "409": err("The robot is drawing a job (code robot_busy)")
-                    }
+                    "summary": "Unregister a robot (admin)", "tags": ["robots"], "parameters": [id_param()],
+                    "responses": responses(json!({ "204": { "description": "Removed" } }),
+                        &[ADMIN, PATH_ID, &[NotFound, RobotBusy, Internal]])
                 }
             },
             "/v1/robots/{id}/reset": {
                 "post": {
-                    "summary": "Acknowledge a robot's fault and re-engage its arm (the agent's Reset)", "tags": ["robots"], "parameters": [id_param()],
-                    "responses": {
-                        "200": { "description": "Reset; the robot as checked right after", "content": { "application/json": { "schema": {
-                            "type": "object", "properties": { "robot": { "$ref": "#/components/schemas/Robot" },
-                                "previous_fault": { "type": "string", "nullable": true } } } } } },
-                        "401": err("Missing or invalid key"), "403": err("Not the admin key"), "404": err("No such robot"),
-                        "409": err("The robot is drawing (code robot_busy)"),
-                        "502": err("The arm still cannot be engaged (robot_still_faulted) or the agent did not answer (robot_unreachable)")
-                    }
+                    "summary": "Acknowledge a robot's fault and re-engage its arm (the agent's Reset; admin)", "tags": ["robots"], "parameters": [id_param()],
+                    "responses": responses(json!({
+                        "200": json_ok("Reset; the robot as checked right after", json!({
+                            "type": "object", "required": ["robot", "previous_fault"],
+                            "properties": { "robot": { "$ref": "#/components/schemas/Robot" },
+                                "previous_fault": { "type": "string", "nullable": true } } }))
+                    }), &[ADMIN, PATH_ID, &[NotFound, RobotBusy, RobotStillFaulted, RobotUnreachable]])
                 }
             },
             "/v1/queue": {
                 "get": {
                     "summary": "Every job not yet final, oldest first, with its place in line (admin)", "tags": ["robots"],
-                    "responses": {
-                        "200": { "description": "The queue", "content": { "application/json": { "schema": {
-                            "type": "object", "properties": { "jobs": { "type": "array", "items": { "$ref": "#/components/schemas/Job" } } } } } } },
-                        "401": err("Missing or invalid key"), "403": err("Not the admin key")
-                    }
+                    "responses": responses(json!({
+                        "200": json_ok("The queue", json!({
+                            "type": "object", "required": ["jobs"],
+                            "properties": { "jobs": { "type": "array", "items": { "$ref": "#/components/schemas/Job" } } } }))
+                    }), &[ADMIN, &[Internal]])
                 }
             },
             "/v1/stats": {
                 "get": {
                     "summary": "Portraits done, median time to portrait and per stage, drawings per robot, since a moment (admin)", "tags": ["robots"],
                     "parameters": [{ "name": "since", "in": "query", "description": "RFC 3339; default midnight UTC today", "schema": { "type": "string", "format": "date-time" } }],
-                    "responses": {
-                        "200": { "description": "The numbers", "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Stats" } } } },
-                        "400": err("since is not RFC 3339"),
-                        "401": err("Missing or invalid key"), "403": err("Not the admin key")
-                    }
+                    "responses": responses(json!({
+                        "200": json_ok("The numbers", json!({ "$ref": "#/components/schemas/Stats" }))
+                    }), &[ADMIN, &[BadRequest, Internal]])
                 }
             },
             "/v1/jobs/{id}/retry": {
                 "post": {
                     "summary": "Send a failed or canceled job round again, from its plan, sketch or face crop (admin)", "tags": ["jobs"], "parameters": [id_param()],
-                    "responses": {
-                        "200": job_ok("Back in the queue"),
-                        "401": err("Missing or invalid key"), "403": err("Not the admin key"), "404": err("No such job"),
-                        "409": err("Not failed or canceled (job_not_final), or nothing left to start from (inputs_gone)")
-                    }
+                    "responses": responses(json!({ "200": job_ok("Back in the queue") }),
+                        &[ADMIN, PATH_ID, &[NotFound, JobNotFinal, InputsGone, Internal]])
                 }
-            },
+            }
+    })
+}
+
+fn service_paths() -> Value {
+    json!({
             "/healthz": { "get": { "summary": "Liveness and database check", "tags": ["service"], "security": [{}],
-                "responses": { "200": { "description": "Healthy", "content": { "application/json": { "schema": { "type": "object" } } } },
-                               "503": { "description": "Database unavailable", "content": { "application/json": { "schema": { "type": "object" } } } } } } },
+                "responses": responses(json!({
+                    "200": json_ok("Healthy", json!({ "$ref": "#/components/schemas/Health" })),
+                    "503": json_ok("Database unavailable", json!({ "$ref": "#/components/schemas/Health" }))
+                }), &[]) } },
             "/metrics": { "get": { "summary": "Prometheus metrics (OpenMetrics text)", "tags": ["service"], "security": [{}],
-                "responses": { "200": { "description": "Metrics", "content": { "application/openmetrics-text": { "schema": { "type": "string" } } } } } } },
+                "responses": responses(json!({
+                    "200": { "description": "Metrics", "content": { "application/openmetrics-text": { "schema": { "type": "string" } } } }
+                }), &[&[Internal]]) } },
             "/openapi.json": { "get": { "summary": "This document", "tags": ["service"], "security": [{}],
-                "responses": { "200": { "description": "OpenAPI 3 document", "content": { "application/json": { "schema": { "type": "object" } } } } } } },
+                "responses": responses(json!({ "200": json_ok("OpenAPI 3 document", json!({ "type": "object" })) }), &[]) } },
             "/v1/config": { "get": { "summary": "Public settings the web client shows before an upload (consent wording)", "tags": ["service"], "security": [{}],
-                "responses": { "200": { "description": "Settings", "content": { "application/json": { "schema": { "$ref": "#/components/schemas/PublicConfig" } } } } } } },
-            "/": { "get": { "summary": "The web client", "tags": ["service"], "security": [{}],
-                "responses": { "200": { "description": "HTML page", "content": { "text/html": { "schema": { "type": "string" } } } } } } },
+                "responses": responses(json!({ "200": json_ok("Settings", json!({ "$ref": "#/components/schemas/PublicConfig" })) }), &[]) } },
+            "/": static_file("The web client (HTML)", "text/html"),
             "/jobs/{id}": { "get": { "summary": "The web client following one job (a link a visitor can reopen)", "tags": ["service"], "security": [{}],
                 "parameters": [id_param()],
-                "responses": { "200": { "description": "HTML page", "content": { "text/html": { "schema": { "type": "string" } } } } } } },
-            "/operator": { "get": { "summary": "The operator page (it asks for the admin key and calls the admin endpoints)", "tags": ["service"], "security": [{}],
-                "responses": { "200": { "description": "HTML page", "content": { "text/html": { "schema": { "type": "string" } } } } } } }
-        },
-        "components": {
+                "responses": responses(json!({
+                    "200": { "description": "HTML page", "content": { "text/html": { "schema": { "type": "string" } } } }
+                }), &[]) } },
+            "/operator": static_file("The operator page (it asks for the admin key and calls the admin endpoints)", "text/html"),
+            "/app.js": static_file("The web client's script", "text/javascript"),
+            "/operator.js": static_file("The operator page's script", "text/javascript"),
+            "/app.css": static_file("The pages' style sheet", "text/css"),
+            "/favicon.svg": static_file("The icon", "image/svg+xml"),
+            "/favicon.ico": static_file("The icon (SVG, for browsers that ask for this name)", "image/svg+xml")
+    })
+}
+
+fn components(state_enum: &Value) -> Value {
+    let all_codes: Vec<&str> = ErrorCode::ALL.iter().map(|c| c.as_str()).collect();
+    json!({
             "securitySchemes": { "bearer": { "type": "http", "scheme": "bearer", "description": "Client API key, or the admin key for /v1/robots" } },
             "schemas": {
                 "Error": {
                     "type": "object", "required": ["error"],
                     "properties": { "error": { "type": "object", "required": ["code", "message"],
-                        "properties": { "code": { "type": "string" }, "message": { "type": "string" } } } }
+                        "properties": { "code": { "$ref": "#/components/schemas/ErrorCode" }, "message": { "type": "string" } } } }
+                },
+                "ErrorCode": { "type": "string", "enum": all_codes,
+                    "description": "Every code the service uses, in API errors and in a failed or canceled job's `error.code`" },
+                "Health": {
+                    "type": "object", "required": ["status", "database", "robots", "accepting_jobs"],
+                    "properties": {
+                        "status": { "type": "string", "enum": ["ok", "degraded"] },
+                        "database": { "type": "string", "enum": ["ok", "unavailable"] },
+                        "robots": { "type": "object", "required": ["total", "healthy"], "properties": {
+                            "total": { "type": "integer" }, "healthy": { "type": "integer" } } },
+                        "accepting_jobs": { "type": "boolean" }
+                    }
                 },
                 "Job": {
                     "type": "object",
@@ -277,7 +401,8 @@ pub fn document() -> Value {
                         "attempts": { "type": "integer", "description": "Drawings started" },
                         "sketch_backend": { "type": "string", "nullable": true },
                         "fallback_reason": { "type": "string", "nullable": true, "description": "Why the local generator replaced Gemini" },
-                        "error": { "type": "object", "nullable": true, "properties": { "code": { "type": "string" }, "message": { "type": "string" } } },
+                        "error": { "type": "object", "nullable": true, "required": ["code", "message"], "properties": {
+                            "code": { "$ref": "#/components/schemas/ErrorCode" }, "message": { "type": "string" } } },
                         "links": { "type": "object", "required": ["self"], "properties": {
                             "self": { "type": "string" }, "cancel": { "type": "string" }, "sketch": { "type": "string" },
                             "plan": { "type": "string" }, "plan_json": { "type": "string" }, "drawing": { "type": "string" } } }
@@ -327,6 +452,104 @@ pub fn document() -> Value {
                     }
                 }
             }
-        }
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every `(path, method, status, code)` the document's operations promise.
+    fn promised(doc: &Value) -> Vec<(String, String, u16, String)> {
+        let mut out = Vec::new();
+        for (path, ops) in doc["paths"].as_object().unwrap() {
+            for (method, op) in ops.as_object().unwrap() {
+                for (status, resp) in op["responses"].as_object().unwrap() {
+                    let schema = &resp["content"]["application/json"]["schema"];
+                    let Some(parts) = schema["allOf"].as_array() else { continue };
+                    for code in parts[1]["properties"]["error"]["properties"]["code"]["enum"]
+                        .as_array()
+                        .unwrap()
+                    {
+                        out.push((
+                            path.clone(),
+                            method.clone(),
+                            status.parse().unwrap(),
+                            code.as_str().unwrap().to_string(),
+                        ));
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn every_error_code_is_in_the_document() {
+        let doc = document();
+        let listed: Vec<&str> = doc["components"]["schemas"]["ErrorCode"]["enum"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_str().unwrap())
+            .collect();
+        for code in ErrorCode::ALL {
+            assert!(listed.contains(&code.as_str()), "{code} missing from the ErrorCode schema");
+        }
+        assert_eq!(listed.len(), ErrorCode::ALL.len());
+    }
+
+    /// A code the API answers with (a status other than 500, or `internal` itself) is
+    /// promised by at least one operation, under the status it carries; the codes only failed
+    /// jobs carry are in the `ErrorCode` schema (above) and nowhere else.
+    #[test]
+    fn every_api_code_is_promised_by_an_operation_under_its_status() {
+        let doc = document();
+        let promised = promised(&doc);
+        for code in ErrorCode::ALL {
+            let api = code.http_status() != 500 || *code == ErrorCode::Internal;
+            let ops: Vec<_> = promised.iter().filter(|p| p.3 == code.as_str()).collect();
+            if api {
+                assert!(!ops.is_empty(), "no operation answers {code}");
+            } else {
+                assert!(ops.is_empty(), "{code} is a job's code, not an API answer: {ops:?}");
+            }
+            for (path, method, status, _) in ops {
+                assert_eq!(*status, code.http_status(), "{method} {path} lists {code}");
+            }
+        }
+        // Every operation can be refused for its headers, before routing.
+        let ops = doc["paths"].as_object().unwrap().values().flat_map(|o| o.as_object().unwrap());
+        for (method, op) in ops {
+            assert!(op["responses"]["431"].is_object(), "{method} without 431");
+        }
+    }
+
+    /// Each `.route(path, get(..).post(..))` of the router is documented, read from the
+    /// router's source so a new route cannot be forgotten here.
+    #[test]
+    fn every_route_of_the_router_is_documented() {
+        let doc = document();
+        let src = include_str!("api/mod.rs");
+        let mut seen = 0;
+        for chunk in src.split(".route(\"").skip(1) {
+            let path = &chunk[..chunk.find('"').unwrap()];
+            let call = &chunk[..chunk.find("))").map_or(chunk.len(), |i| i + 2)];
+            for method in ["get", "post", "delete", "put", "patch"] {
+                let used = call.match_indices(&format!("{method}(")).any(|(i, _)| {
+                    i == 0
+                        || !call.as_bytes()[i - 1].is_ascii_alphanumeric()
+                            && call.as_bytes()[i - 1] != b'_'
+                });
+                if used {
+                    seen += 1;
+                    assert!(
+                        doc["paths"][path][method].is_object(),
+                        "{method} {path} not documented"
+                    );
+                }
+            }
+        }
+        assert!(seen >= 20, "only {seen} routes found in the router's source");
+    }
 }

@@ -1,10 +1,25 @@
 //! Every error code the service emits, in one place (**contract**: API error bodies and a
 //! job's `error.code`), with the HTTP status an API error of that code carries.
 
-/// A stable machine-readable error code.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ErrorCode {
+/// Declares the enum and [`ErrorCode::ALL`] from one list, so `ALL` (and everything built
+/// from it: the OpenAPI document, its test) cannot miss a variant.
+macro_rules! error_codes {
+    ($($(#[$meta:meta])* $variant:ident,)*) => {
+        /// A stable machine-readable error code.
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+        #[serde(rename_all = "snake_case")]
+        pub enum ErrorCode {
+            $($(#[$meta])* $variant,)*
+        }
+
+        impl ErrorCode {
+            /// Every code, in declaration order.
+            pub const ALL: &[ErrorCode] = &[$(ErrorCode::$variant,)*];
+        }
+    };
+}
+
+error_codes! {
     // Request refused by the API (4xx)
     BadRequest,
     BadAddress,
@@ -80,72 +95,6 @@ pub enum ErrorCode {
 }
 
 impl ErrorCode {
-    pub const ALL: &[ErrorCode] = &[
-        ErrorCode::BadRequest,
-        ErrorCode::BadAddress,
-        ErrorCode::BadCursor,
-        ErrorCode::BadIdempotencyKey,
-        ErrorCode::BadLimit,
-        ErrorCode::BadMultipart,
-        ErrorCode::BadRobotId,
-        ErrorCode::BadState,
-        ErrorCode::EmptyUpload,
-        ErrorCode::MissingImage,
-        ErrorCode::UploadInterrupted,
-        ErrorCode::Unauthorized,
-        ErrorCode::Forbidden,
-        ErrorCode::NotFound,
-        ErrorCode::JobFinal,
-        ErrorCode::JobNotFinal,
-        ErrorCode::InputsGone,
-        ErrorCode::RobotBusy,
-        ErrorCode::RobotStillFaulted,
-        ErrorCode::RobotUnreachable,
-        ErrorCode::RobotExists,
-        ErrorCode::IdempotencyConflict,
-        ErrorCode::HeadersTooLarge,
-        ErrorCode::RequestTimeout,
-        ErrorCode::RateLimited,
-        ErrorCode::NoCapacity,
-        ErrorCode::ShuttingDown,
-        ErrorCode::ImageTooLarge,
-        ErrorCode::NotAnImage,
-        ErrorCode::UnsupportedImage,
-        ErrorCode::CorruptImage,
-        ErrorCode::NoFace,
-        ErrorCode::FaceTooSmall,
-        ErrorCode::FaceDetectorUnavailable,
-        ErrorCode::FaceDetectionFailed,
-        ErrorCode::Internal,
-        ErrorCode::Canceled,
-        ErrorCode::InputMissing,
-        ErrorCode::EmptySketch,
-        ErrorCode::InvalidCanvas,
-        ErrorCode::StrokesFailed,
-        ErrorCode::SketchConfig,
-        ErrorCode::LocalFailed,
-        ErrorCode::GeminiNoImage,
-        ErrorCode::GeminiImageSafety,
-        ErrorCode::GeminiBlocked,
-        ErrorCode::GeminiTextOnly,
-        ErrorCode::GeminiFinish,
-        ErrorCode::GeminiAuth,
-        ErrorCode::GeminiQuota,
-        ErrorCode::GeminiHttp,
-        ErrorCode::GeminiTransport,
-        ErrorCode::GeminiTimeout,
-        ErrorCode::GeminiBadResponse,
-        ErrorCode::PlanRejected,
-        ErrorCode::PlanOutOfReach,
-        ErrorCode::RobotAuth,
-        ErrorCode::RobotLost,
-        ErrorCode::RobotRemoved,
-        ErrorCode::RobotStalled,
-        ErrorCode::DrawingAborted,
-        ErrorCode::RobotFailed,
-        ErrorCode::Interrupted,
-    ];
-
     pub fn as_str(self) -> &'static str {
         match self {
             ErrorCode::BadRequest => "bad_request",
@@ -214,7 +163,8 @@ impl ErrorCode {
         }
     }
 
-    /// The HTTP status of an API error with this code (500 for codes only jobs carry).
+    /// The HTTP status of an API error with this code: 500 for codes only failed jobs carry
+    /// and for our own failures (the API answers those as `internal`).
     pub fn http_status(self) -> u16 {
         use ErrorCode::*;
         match self {
@@ -233,7 +183,7 @@ impl ErrorCode {
             NotAnImage | UnsupportedImage => 415,
             CorruptImage | NoFace | FaceTooSmall => 422,
             RateLimited => 429,
-            NoCapacity | ShuttingDown | FaceDetectorUnavailable => 503,
+            NoCapacity | ShuttingDown => 503,
             _ => 500,
         }
     }
