@@ -4,7 +4,7 @@ CARGO ?= cargo
 LISTEN ?= 127.0.0.1:8080
 AGENT_LISTEN ?= 127.0.0.1:50051
 
-.PHONY: deps browser-deps build run test screenshots verify-systemd container-smoke bench bench-http fmt lint check-layers clean
+.PHONY: deps browser-deps build run test schemathesis screenshots verify-systemd container-smoke bench bench-http fmt lint check-layers clean
 
 deps:
 	@./deploy/install-deps.sh
@@ -23,6 +23,13 @@ test: deps browser-deps
 	$(CARGO) build --workspace --bins
 	$(CARGO) test --workspace --no-fail-fast
 	@./deploy/verify-systemd.sh
+	@./deploy/schemathesis.sh
+
+# Schemathesis against /openapi.json of the debug binaries (a venv from PyPI, pinned; part
+# of `make test`). SCHEMATHESIS_EXAMPLES=N per operation and pass.
+schemathesis: deps
+	$(CARGO) build --workspace --bins
+	@./deploy/schemathesis.sh
 
 # The container image, built without a registry (debootstrap base + podman import) and run
 # with two simulated agents through one portrait (deploy/container-smoke.sh).

@@ -97,11 +97,16 @@ fn id_param() -> Value {
 }
 
 fn artifact(summary: &str, mime: &str) -> Value {
+    let schema = if mime == "application/json" {
+        json!({ "type": "object" })
+    } else {
+        json!({ "type": "string", "format": "binary" })
+    };
     json!({ "get": {
         "summary": summary, "tags": ["jobs"], "parameters": [id_param()],
         "responses": responses(
             json!({ "200": { "description": "The artifact",
-                "content": { mime: { "schema": { "type": "string", "format": "binary" } } } } }),
+                "content": { mime: { "schema": schema } } } }),
             &[CLIENT, PATH_ID, &[NotFound]],
         )
     }})
@@ -268,7 +273,7 @@ fn fleet_paths() -> Value {
                         "properties": {
                             "address": { "type": "string", "example": "127.0.0.1:50051",
                                 "description": "host:port or an http/https URL without user:password; every resolved address on loopback or a --robot-network" },
-                            "token": { "type": "string", "description": "Bearer token the agent expects" },
+                            "token": { "type": "string", "pattern": "^[!-~]{0,1024}$", "description": "Bearer token the agent expects (visible ASCII)" },
                             "id": { "type": "string", "pattern": "^[A-Za-z0-9_-]{1,64}$", "description": "Robot id (default: the agent's own id)" }
                         }
                     } } } },

@@ -113,9 +113,16 @@ pub async fn reset_robot(
             .into_response())
         }
         Err(e) => {
-            let code = match e.status().map(|s| s.code()) {
-                Some(tonic::Code::FailedPrecondition) => ErrorCode::RobotBusy,
-                Some(tonic::Code::Unavailable) => ErrorCode::RobotStillFaulted,
+            // The agent answers UNAVAILABLE when its arm cannot be engaged; tonic says the
+            // same of a connection that failed, but with the transport error as its source.
+            let code = match e.status() {
+                Some(s) if s.code() == tonic::Code::FailedPrecondition => ErrorCode::RobotBusy,
+                Some(s)
+                    if s.code() == tonic::Code::Unavailable
+                        && std::error::Error::source(s).is_none() =>
+                {
+                    ErrorCode::RobotStillFaulted
+                }
                 _ => ErrorCode::RobotUnreachable,
             };
             Err(ApiError::new(code, format!("Robot {id} was not reset: {e}")))

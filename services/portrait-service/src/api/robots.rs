@@ -29,6 +29,9 @@ pub async fn get(
     Ok(axum::Json(serde_json::to_value(v).map_err(ApiError::internal)?))
 }
 
+/// Longest agent token accepted.
+const MAX_TOKEN_BYTES: usize = 1024;
+
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct AddRobot {
@@ -46,6 +49,15 @@ pub async fn add(State(robots): State<Robots>, body: Bytes) -> Result<Response, 
     })?;
     let address =
         normalize_address(&req.address).map_err(|m| ApiError::new(ErrorCode::BadAddress, m))?;
+    // The token becomes an HTTP/2 header value of every call to the agent.
+    if let Some(t) = &req.token
+        && (t.len() > MAX_TOKEN_BYTES || !t.bytes().all(|b| b.is_ascii_graphic()))
+    {
+        return Err(ApiError::new(
+            ErrorCode::BadRequest,
+            format!("token must be at most {MAX_TOKEN_BYTES} visible ASCII characters."),
+        ));
+    }
     if let Some(id) = &req.id
         && !crate::model::valid_robot_id(id)
     {
