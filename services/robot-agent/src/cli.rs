@@ -14,7 +14,7 @@ use crate::drivers::motorcortex::McConfig;
 use crate::drivers::motorcortex::probe::{ProbeReport, probe};
 use crate::motion::{InvalidSetting, MotionConfig, RobotModel};
 use crate::offline::PlanJob;
-use crate::server::{PlanLimits, ServeConfig, SimOptions};
+use crate::server::{ConnLimits, PlanLimits, ServeConfig, SimOptions};
 
 /// Flag names follow the [`MotionConfig`] fields; this names the flag of a refused setting.
 fn flag_message(e: &InvalidSetting) -> String {
@@ -189,6 +189,17 @@ pub struct ServeArgs {
     /// Arm watchdog: no feedback for this long while moving stops the job (ms).
     #[arg(long, env = "AGENT_WATCHDOG_MS", default_value_t = 150)]
     pub watchdog_ms: u64,
+    /// Most TCP connections held at once; one more is closed as soon as it is accepted.
+    #[arg(long, env = "AGENT_MAX_CONNECTIONS", default_value_t = ConnLimits::default().max_total as u32,
+          value_parser = clap::value_parser!(u32).range(1..))]
+    pub max_connections: u32,
+    /// Most TCP connections from one peer address.
+    #[arg(long, env = "AGENT_MAX_CONNECTIONS_PER_IP", default_value_t = ConnLimits::default().max_per_ip as u32,
+          value_parser = clap::value_parser!(u32).range(1..))]
+    pub max_connections_per_ip: u32,
+    /// A new connection that has not sent its HTTP/2 preface after this long is closed (s).
+    #[arg(long, env = "AGENT_HANDSHAKE_TIMEOUT_SECS", default_value_t = ConnLimits::default().handshake.as_secs_f64(), value_parser = positive)]
+    pub handshake_timeout_secs: f64,
 }
 
 /// Bounds of one Draw; defaults are [`PlanLimits`]'s.
@@ -263,6 +274,11 @@ impl ServeArgs {
             limits: self.limits.to_limits()?,
             keep_drawings: self.keep_drawings,
             watchdog: Duration::from_millis(self.watchdog_ms.max(1)),
+            conns: ConnLimits {
+                max_total: self.max_connections as usize,
+                max_per_ip: self.max_connections_per_ip as usize,
+                handshake: Duration::from_secs_f64(self.handshake_timeout_secs),
+            },
             ..ServeConfig::new(motion)
         })
     }

@@ -12,7 +12,6 @@ use tokio::net::TcpListener;
 use tokio::sync::oneshot;
 use tonic::server::NamedService;
 use tonic::service::InterceptorLayer;
-use tonic::transport::server::TcpIncoming;
 use tonic_health::ServingStatus;
 use tracing::{info, warn};
 
@@ -31,6 +30,7 @@ pub struct App {
     addr: SocketAddr,
     /// Serving a network without a token (explicitly allowed); warned about every minute.
     open: bool,
+    conns: super::ConnLimits,
 }
 
 /// Largest request accepted (bytes): tonic's default, stated so it cannot change unnoticed. The
@@ -116,7 +116,13 @@ impl App {
             cfg.px_per_mm,
         );
         agent.limits = cfg.limits;
-        Ok(App { agent: Arc::new(agent), auth, addr, open: insecure })
+        // A cap of 0 would refuse every caller, the service included.
+        let conns = super::ConnLimits {
+            max_total: cfg.conns.max_total.max(1),
+            max_per_ip: cfg.conns.max_per_ip.max(1),
+            ..cfg.conns
+        };
+        Ok(App { agent: Arc::new(agent), auth, addr, open: insecure, conns })
     }
 
     pub fn robot_id(&self) -> &str {
@@ -178,7 +184,7 @@ impl App {
             auth = self.auth.enabled(),
             "robot agent serving"
         );
-        let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
+        let incoming = super::conns::incoming(listener, self.conns);
         let served = tonic::transport::Server::builder()
             // Detects a client whose host vanished without closing the connection.
             .http2_keepalive_interval(Some(Duration::from_secs(2)))

@@ -4,6 +4,7 @@
 
 use std::time::Duration;
 
+use super::conns::ConnLimits;
 use crate::drivers::DriverKind;
 use crate::drivers::motorcortex::McConfig;
 use crate::motion::MotionConfig;
@@ -31,6 +32,8 @@ pub struct ServeConfig {
     pub watchdog: Duration,
     /// Resolution of the rendered drawing.
     pub px_per_mm: f64,
+    /// TCP connections held at once, in all and per peer, and the preface deadline.
+    pub conns: ConnLimits,
 }
 
 /// Bounds of one Draw, checked before any planning work (counts) or before any sampling
@@ -115,6 +118,7 @@ impl ServeConfig {
             keep_drawings: 16,
             watchdog: Duration::from_millis(150),
             px_per_mm: 4.0,
+            conns: ConnLimits::default(),
         }
     }
 }

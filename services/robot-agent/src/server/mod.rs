@@ -9,12 +9,15 @@
 //!   job ids, free text);
 //! - `status`: every refusal and its `Status` code, in one place;
 //! - `service`: the tonic service;
+//! - `conns`: how many TCP connections the agent holds (in all, per peer) and how long a new
+//!   one may stay silent;
 //! - `bootstrap`: building the agent from its configuration and serving it.
 
 mod agent;
 mod arm;
 mod bootstrap;
 mod config;
+mod conns;
 mod service;
 mod status;
 mod validation;
@@ -22,6 +25,7 @@ mod validation;
 pub use agent::PlanningStats;
 pub use bootstrap::{App, RunningAgent, serve, spawn};
 pub use config::{PlanLimits, ServeConfig, SimOptions};
+pub use conns::ConnLimits;
 pub use service::AgentService;
 
 use crate::drivers::{DriverError, DriverKind};

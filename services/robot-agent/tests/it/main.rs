@@ -6,6 +6,7 @@ mod support;
 
 mod agent_binary;
 mod calibration;
+mod conns;
 mod grpc;
 mod hostile;
 mod kinematics;
