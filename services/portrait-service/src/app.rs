@@ -36,7 +36,7 @@ impl App {
     /// Both states over an opened store, sharing the store, fleet, metrics and wake-ups.
     pub fn new(config: Config, store: Store, stages: Stages) -> App {
         let config = Arc::new(config);
-        let fleet = Fleet::new(config.rpc_timeout);
+        let fleet = Fleet::new(config.rpc_timeout).with_networks(config.robot_networks.clone());
         let metrics = Arc::new(Metrics::new());
         let wake = Wakers::default();
         let draws = Draws::default();
@@ -59,7 +59,6 @@ impl App {
             fleet: fleet.clone(),
             rpc_timeout: config.rpc_timeout,
             wake_dispatch: wake.dispatch.clone(),
-            networks: config.robot_networks.clone(),
         };
         let api = ApiState {
             limits: Limits::from_config(&config),

@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use tokio::sync::Notify;
 
-use crate::config::{Network, RobotSpec};
+use crate::config::RobotSpec;
 use crate::fleet::{Agent, AgentClient, AgentError, Fleet};
 use crate::store::{Store, StoreError};
 
@@ -35,16 +35,6 @@ pub struct Robots {
     pub rpc_timeout: Duration,
     /// Woken when a robot becomes usable, so the dispatcher looks at once.
     pub wake_dispatch: Arc<Notify>,
-    /// Where robots registered over the API may be (every resolved address must be inside).
-    pub networks: Vec<Network>,
-}
-
-/// `http(s)://host:port` → (host, port), brackets of an IPv6 host removed.
-fn host_port(address: &str) -> Option<(&str, u16)> {
-    let rest = address.split_once("://").map(|(_, r)| r).unwrap_or(address);
-    let (host, port) = rest.rsplit_once(':')?;
-    let host = host.strip_prefix('[').and_then(|h| h.strip_suffix(']')).unwrap_or(host);
-    Some((host, port.parse().ok()?))
 }
 
 fn slug(address: &str) -> String {
@@ -94,26 +84,12 @@ impl Robots {
     /// Every address `address` resolves to must lie in the allowed networks: a registration
     /// must not make the service probe the venue's network (or anything else) for a caller.
     pub async fn check_allowed(&self, address: &str) -> Result<(), RegisterError> {
-        let (host, port) =
-            host_port(address).ok_or_else(|| RegisterError::NotAllowed("no host:port".into()))?;
-        let lookup = tokio::time::timeout(self.rpc_timeout, tokio::net::lookup_host((host, port)));
-        let addrs: Vec<_> = match lookup.await {
-            Ok(Ok(a)) => a.collect(),
-            Ok(Err(e)) => return Err(RegisterError::NotAllowed(format!("{host}: {e}"))),
-            Err(_) => return Err(RegisterError::NotAllowed(format!("{host}: lookup timed out"))),
-        };
-        if addrs.is_empty() {
-            return Err(RegisterError::NotAllowed(format!("{host} resolves to nothing")));
-        }
-        for a in addrs {
-            if !self.networks.iter().any(|n| n.contains(a.ip())) {
-                return Err(RegisterError::NotAllowed(format!(
-                    "{host} is {} (outside --robot-network)",
-                    a.ip()
-                )));
-            }
-        }
-        Ok(())
+        self.fleet
+            .dialer("api")
+            .addresses(address)
+            .await
+            .map(|_| ())
+            .map_err(|e| RegisterError::NotAllowed(e.to_string()))
     }
 
     pub async fn register(
@@ -132,7 +108,12 @@ impl Robots {
             (Some(k), _) => k,
             (None, Some(i)) => i.to_string(),
             (None, None) => {
-                let probe = AgentClient::new(address, token, self.rpc_timeout)?;
+                let probe = AgentClient::with_dialer(
+                    address,
+                    token,
+                    self.rpc_timeout,
+                    self.fleet.dialer(source),
+                )?;
                 let taken = self.store.robots().await?;
                 match probe.info().await {
                     Ok(info)

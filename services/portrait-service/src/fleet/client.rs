@@ -1,5 +1,6 @@
 //! gRPC client of one robot agent: lazy channel, bearer token, bounded calls.
 
+use std::sync::Arc;
 use std::time::Duration;
 
 use futures::StreamExt;
@@ -14,6 +15,7 @@ use tonic::service::Interceptor;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::{Channel, Endpoint};
 
+use super::dial::{Dialer, SystemResolver};
 use super::{AgentState, CanvasView, InfoSummary};
 
 #[derive(Debug, thiserror::Error)]
@@ -85,15 +87,32 @@ pub struct AgentClient {
 }
 
 impl AgentClient {
+    /// A client reaching `address` anywhere, names resolved by the system.
     pub fn new(address: &str, token: Option<&str>, timeout: Duration) -> Result<Self, AgentError> {
+        let dialer = Dialer::new(Arc::new(SystemResolver), None, timeout);
+        Self::with_dialer(address, token, timeout, dialer)
+    }
+
+    /// A client whose every new connection goes through `dialer` (resolved and, for API
+    /// robots, checked against the allowed networks at that moment).
+    pub fn with_dialer(
+        address: &str,
+        token: Option<&str>,
+        timeout: Duration,
+        dialer: Dialer,
+    ) -> Result<Self, AgentError> {
         let endpoint = Endpoint::from_shared(address.to_string())
             .map_err(|_| AgentError::Address(address.to_string()))?
             .connect_timeout(timeout)
             // Keepalives turn a cut network into a stream error instead of a silent hang.
             .http2_keep_alive_interval(Duration::from_secs(2))
             .keep_alive_timeout(Duration::from_secs(3))
-            .keep_alive_while_idle(true)
-            .tcp_nodelay(true);
+            .keep_alive_while_idle(true);
+        let target = address.to_string();
+        let connector = tower::service_fn(move |_: http::Uri| {
+            let (dialer, target) = (dialer.clone(), target.clone());
+            async move { dialer.connect(&target).await }
+        });
         let bearer = match token {
             Some(t) => Some(
                 MetadataValue::try_from(format!("Bearer {t}"))
@@ -101,7 +120,8 @@ impl AgentClient {
             ),
             None => None,
         };
-        let grpc = RobotAgentClient::with_interceptor(endpoint.connect_lazy(), Bearer(bearer));
+        let channel = endpoint.connect_with_connector_lazy(connector);
+        let grpc = RobotAgentClient::with_interceptor(channel, Bearer(bearer));
         Ok(AgentClient { grpc, timeout, has_token: token.is_some() })
     }
 

@@ -5,9 +5,11 @@
 //! agent reported itself idle, and this service has not handed it a job since.
 
 mod client;
+mod dial;
 mod health;
 
 pub use client::{Agent, AgentClient, AgentError, DrawStream};
+pub use dial::{DialError, Dialer, Resolve, SystemResolver, host_port};
 pub use health::{check_all, check_one, health_loop};
 
 use std::collections::HashMap;
@@ -156,10 +158,19 @@ pub struct Candidate {
 }
 
 /// The registry of robots; cheap to clone.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct Fleet {
     robots: Arc<RwLock<HashMap<String, Robot>>>,
     rpc_timeout: std::time::Duration,
+    resolver: Arc<dyn Resolve>,
+    /// Where robots registered over the API may be, checked at every connection.
+    networks: Arc<Vec<crate::config::Network>>,
+}
+
+impl Default for Fleet {
+    fn default() -> Self {
+        Fleet::new(std::time::Duration::from_secs(3))
+    }
 }
 
 /// What an Info call told us.
@@ -176,8 +187,34 @@ pub struct InfoSummary {
 }
 
 impl Fleet {
+    /// No robots yet; API robots allowed on loopback only, names resolved by the system.
     pub fn new(rpc_timeout: std::time::Duration) -> Self {
-        Fleet { robots: Arc::default(), rpc_timeout }
+        Fleet {
+            robots: Arc::default(),
+            rpc_timeout,
+            resolver: Arc::new(SystemResolver),
+            networks: Arc::new(crate::config::Network::loopback()),
+        }
+    }
+
+    /// Robots registered over the API must resolve inside `networks` (`--robot-network`).
+    pub fn with_networks(mut self, networks: Vec<crate::config::Network>) -> Self {
+        self.networks = Arc::new(networks);
+        self
+    }
+
+    /// Resolves robot host names with `resolver` (tests answer differently per call).
+    pub fn with_resolver(mut self, resolver: Arc<dyn Resolve>) -> Self {
+        self.resolver = resolver;
+        self
+    }
+
+    /// How clients of robots from `source` connect: an `api` robot only ever reaches
+    /// addresses inside the networks, re-checked at every connection; a `flag` robot was
+    /// named by the operator and may be anywhere.
+    pub fn dialer(&self, source: &str) -> Dialer {
+        let allowed = (source != "flag").then(|| self.networks.clone());
+        Dialer::new(self.resolver.clone(), allowed, self.rpc_timeout)
     }
 
     fn write(&self) -> std::sync::RwLockWriteGuard<'_, HashMap<String, Robot>> {
@@ -197,7 +234,8 @@ impl Fleet {
         token: Option<&str>,
         source: &str,
     ) -> Result<(), AgentError> {
-        let client = AgentClient::new(address, token, self.rpc_timeout)?;
+        let client =
+            AgentClient::with_dialer(address, token, self.rpc_timeout, self.dialer(source))?;
         self.add_agent(id, address, Arc::new(client), source);
         Ok(())
     }

@@ -324,7 +324,7 @@ async fn a_wait_for_a_face_slot_is_bounded() {
 }
 
 /// A real listener on 127.0.0.1:0 with these settings; returns its address and stop token.
-async fn serve(
+pub(crate) async fn serve(
     tweak: impl FnOnce(&mut Config),
 ) -> (tempfile::TempDir, SocketAddr, tokio_util::sync::CancellationToken) {
     let dir = tempfile::tempdir().unwrap();

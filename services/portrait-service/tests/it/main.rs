@@ -6,6 +6,7 @@ mod dispatch;
 mod face;
 mod gemini;
 mod hardening;
+mod hostile;
 mod models;
 mod order;
 /// Ignored unless asked for (`--ignored`): exports the LKH comparison instance.
