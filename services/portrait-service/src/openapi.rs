@@ -138,7 +138,7 @@ pub fn document() -> Value {
         "info": {
             "title": "GeminiPainter portrait-service",
             "version": env!("CARGO_PKG_VERSION"),
-            "description": "Upload a selfie, follow the job while a robot arm draws the portrait, fetch the sketch, plan and drawing. Every error is JSON `{\"error\": {\"code\", \"message\"}}`; each response lists the codes it can carry."
+            "description": "Upload a selfie, follow the job while a robot arm draws the portrait, fetch the sketch, plan and drawing. Every error is JSON `{\"error\": {\"code\", \"message\"}}`; each response lists the codes it can carry. A method a path does not have is 405 `method_not_allowed` with `Allow`."
         },
         "servers": [{ "url": "/" }],
         "security": [{}, { "bearer": [] }],
@@ -280,7 +280,7 @@ fn fleet_paths() -> Value {
                     "responses": responses(json!({
                         "201": robot_ok("Registered"),
                         "200": robot_ok("Already registered at this address (token updated)")
-                    }), &[ADMIN, &[BadRequest, BadAddress, BadRobotId, RobotExists, Internal]])
+                    }), &[ADMIN, &[BadRequest, BadAddress, BadRobotId, RobotExists, BodyTooLarge, RequestTimeout, Internal]])
                 }
             },
             "/v1/robots/{id}": {
@@ -512,7 +512,9 @@ mod tests {
         let doc = document();
         let promised = promised(&doc);
         for code in ErrorCode::ALL {
-            let api = code.http_status() != 500 || *code == ErrorCode::Internal;
+            // `method_not_allowed` answers the methods no operation has (said in `info`).
+            let api = (code.http_status() != 500 || *code == ErrorCode::Internal)
+                && *code != ErrorCode::MethodNotAllowed;
             let ops: Vec<_> = promised.iter().filter(|p| p.3 == code.as_str()).collect();
             if api {
                 assert!(!ops.is_empty(), "no operation answers {code}");

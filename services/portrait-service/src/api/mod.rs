@@ -170,6 +170,36 @@ impl From<JsonRejection> for ApiError {
     }
 }
 
+/// A small request body, whole, within `limit`: JSON errors for too large (413), too slow
+/// (408, the body timeout) and cut off (400), where axum's extractors answer plain text.
+pub async fn read_json_body(
+    body: axum::body::Body,
+    limit: usize,
+) -> Result<bytes::Bytes, ApiError> {
+    match axum::body::to_bytes(body, limit).await {
+        Ok(b) => Ok(b),
+        Err(e) => {
+            let mut cur: Option<&(dyn std::error::Error + 'static)> = Some(&e);
+            while let Some(err) = cur {
+                if err.is::<http_body_util::LengthLimitError>() {
+                    return Err(ApiError::new(
+                        ErrorCode::BodyTooLarge,
+                        format!("The request body is over {limit} bytes."),
+                    ));
+                }
+                if err.is::<tower_http::timeout::TimeoutError>() {
+                    return Err(ApiError::new(
+                        ErrorCode::RequestTimeout,
+                        "The request body took too long to arrive.",
+                    ));
+                }
+                cur = err.source();
+            }
+            Err(ApiError::new(ErrorCode::BadRequest, "The request body did not arrive completely."))
+        }
+    }
+}
+
 /// `Query` whose rejection is an [`ApiError`] (JSON), not axum's plain text.
 #[derive(Debug, axum::extract::FromRequestParts)]
 #[from_request(via(axum::extract::Query), rejection(ApiError))]
@@ -236,6 +266,9 @@ pub fn router(state: ApiState) -> Router {
         .merge(client_routes)
         .merge(fleet_routes)
         .fallback(|| async { ApiError::not_found("No such endpoint.") })
+        .method_not_allowed_fallback(|| async {
+            ApiError::new(ErrorCode::MethodNotAllowed, "This endpoint does not take that method.")
+        })
         // The upload reader enforces the configured limit itself (and answers 413 JSON);
         // this only lifts axum's 2 MB default for the multipart extractor.
         .layer(DefaultBodyLimit::max(cfg.max_upload_bytes + 64 * 1024))

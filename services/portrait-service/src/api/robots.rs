@@ -1,6 +1,6 @@
 //! `/v1/robots`: the fleet (admin key when one is configured).
 
-use axum::body::Bytes;
+use axum::body::Body;
 use axum::extract::State;
 use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
@@ -40,7 +40,11 @@ struct AddRobot {
     id: Option<String>,
 }
 
-pub async fn add(State(robots): State<Robots>, body: Bytes) -> Result<Response, ApiError> {
+/// Largest `POST /v1/robots` body: a registration is a few hundred bytes.
+pub const MAX_JSON_BODY: usize = 64 * 1024;
+
+pub async fn add(State(robots): State<Robots>, body: Body) -> Result<Response, ApiError> {
+    let body = super::read_json_body(body, MAX_JSON_BODY).await?;
     let req: AddRobot = serde_json::from_slice(&body).map_err(|e| {
         ApiError::new(
             ErrorCode::BadRequest,

@@ -49,6 +49,10 @@ error_codes! {
     IdempotencyConflict,
     HeadersTooLarge,
     RequestTimeout,
+    /// A request body over the endpoint's limit (uploads have `image_too_large`).
+    BodyTooLarge,
+    /// A route that exists, asked with a method it does not have.
+    MethodNotAllowed,
     RateLimited,
     // The service cannot take the job now (503)
     NoCapacity,
@@ -121,6 +125,8 @@ impl ErrorCode {
             ErrorCode::IdempotencyConflict => "idempotency_conflict",
             ErrorCode::HeadersTooLarge => "headers_too_large",
             ErrorCode::RequestTimeout => "request_timeout",
+            ErrorCode::BodyTooLarge => "body_too_large",
+            ErrorCode::MethodNotAllowed => "method_not_allowed",
             ErrorCode::RateLimited => "rate_limited",
             ErrorCode::NoCapacity => "no_capacity",
             ErrorCode::ShuttingDown => "shutting_down",
@@ -179,7 +185,8 @@ impl ErrorCode {
             RobotStillFaulted | RobotUnreachable => 502,
             HeadersTooLarge => 431,
             RequestTimeout => 408,
-            ImageTooLarge => 413,
+            ImageTooLarge | BodyTooLarge => 413,
+            MethodNotAllowed => 405,
             NotAnImage | UnsupportedImage => 415,
             CorruptImage | NoFace | FaceTooSmall => 422,
             RateLimited => 429,
