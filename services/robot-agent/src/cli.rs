@@ -73,6 +73,10 @@ pub struct MotionArgs {
     /// How far a blend may pass from the sketch's corner (mm).
     #[arg(long, env = "AGENT_BLEND_TOLERANCE_MM", default_value_t = MotionConfig::default().blend_tolerance_mm)]
     pub blend_tolerance_mm: f64,
+    /// Least pen clearance above the board of a hop between near strokes (mm); the hop grows
+    /// with the travel up to the lift height. A value at or above the lift always lifts fully.
+    #[arg(long, env = "AGENT_HOP_MM", default_value_t = MotionConfig::default().hop_mm)]
+    pub hop_mm: f64,
 }
 
 impl MotionArgs {
@@ -89,6 +93,7 @@ impl MotionArgs {
             limit_scale: self.limit_scale,
             blend_mm: self.blend_mm,
             blend_tolerance_mm: self.blend_tolerance_mm,
+            hop_mm: self.hop_mm,
         };
         cfg.validate().map_err(|e| flag_message(&e))?;
         Ok(cfg)

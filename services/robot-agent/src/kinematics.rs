@@ -248,6 +248,28 @@ impl UrArm {
         branch: u8,
         q_ref: &Joints,
     ) -> Result<IkSolution, IkFailure> {
+        self.ik_branch_inner(target, branch, q_ref, true)
+    }
+
+    /// [`Self::ik_branch`] without the FK check of the answer: for estimates that only need
+    /// joint displacements (a numerical failure there misestimates, it moves nothing).
+    pub fn ik_branch_unverified(
+        &self,
+        target: &Pose,
+        branch: u8,
+        q_ref: &Joints,
+    ) -> Result<IkSolution, IkFailure> {
+        self.ik_branch_inner(target, branch, q_ref, false)
+    }
+
+    #[inline]
+    fn ik_branch_inner(
+        &self,
+        target: &Pose,
+        branch: u8,
+        q_ref: &Joints,
+        verify: bool,
+    ) -> Result<IkSolution, IkFailure> {
         let d = &self.dh;
         let r = &target.rot;
         let p = &target.pos;
@@ -278,7 +300,8 @@ impl UrArm {
         // T14 = T01⁻¹ · T06 · T56⁻¹ · T45⁻¹ leaves the planar J2-J3-J4 chain.
         let t01 = self.link_sc(0, s1, c1);
         let t45 = self.link_sc(4, s5, c5);
-        let t56 = self.link(5, th6);
+        let (s6, c6) = th6.sin_cos();
+        let t56 = self.link_sc(5, s6, c6);
         let t14 = t01.inverse().mul(target).mul(&t56.inverse()).mul(&t45.inverse());
         let (px, py) = (t14.pos.x, t14.pos.y);
         let c3 = (px * px + py * py - d.a2 * d.a2 - d.a3 * d.a3) / (2.0 * d.a2 * d.a3);
@@ -299,10 +322,23 @@ impl UrArm {
                 .wrap_joint(i, raw, q_ref[i])
                 .ok_or(IkFailure::JointLimit { joint: i, value: raw })?;
         }
-        let check = self.fk_dh(&q);
-        let err = (check.pos - p).norm() + (check.rot - r).abs().max() * 0.1;
-        if err.is_nan() || err > FK_CHECK_M {
-            return Err(IkFailure::FkMismatch { error_m: err });
+        if verify {
+            // FK of the wrapped answer; θ1, θ3, θ5 and θ6 differ from the IK's by whole turns,
+            // so their sines and cosines are reused and only θ2 and θ4 are evaluated.
+            let th_q = self.theta(&q);
+            let (s2, c2) = th_q[1].sin_cos();
+            let (s4, c4) = th_q[3].sin_cos();
+            let check = self
+                .link_sc(0, s1, c1)
+                .mul(&self.link_sc(1, s2, c2))
+                .mul(&self.link_sc(2, s3, c3))
+                .mul(&self.link_sc(3, s4, c4))
+                .mul(&t45)
+                .mul(&t56);
+            let err = (check.pos - p).norm() + (check.rot - r).abs().max() * 0.1;
+            if err.is_nan() || err > FK_CHECK_M {
+                return Err(IkFailure::FkMismatch { error_m: err });
+            }
         }
         Ok(IkSolution { q, branch, sin5: s5.abs(), sin3: s3.abs(), shoulder_m: rxy - d.d4.abs() })
     }
@@ -324,6 +360,10 @@ impl UrArm {
         let lo = self.limits.position_min[joint];
         let hi = self.limits.position_max[joint];
         let base = reference + wrap_pi(raw - reference);
+        // `base` is the equivalent nearest the reference; the others only when it is out.
+        if base >= lo && base <= hi {
+            return Some(base);
+        }
         [base, base - TAU, base + TAU, base - 2.0 * TAU, base + 2.0 * TAU]
             .into_iter()
             .filter(|v| *v >= lo && *v <= hi)

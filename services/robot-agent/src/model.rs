@@ -62,8 +62,15 @@ pub struct Trajectory {
     /// the end of lifting off it.
     pub stroke_spans: Vec<(usize, usize)>,
     pub duration_s: f64,
-    /// Pen-down length / draw speed + pen-up length / travel speed + lifts / approach speed.
+    /// Pen-down length / draw speed + pen-up length / travel speed + lifts / approach speed,
+    /// of the drawing as planned (hops between near strokes included).
     pub lower_bound_s: f64,
+    /// The same bound with every move between strokes lifting fully (what it was before the
+    /// planner hopped between near strokes).
+    pub lower_bound_full_lift_s: f64,
+    /// A lower bound that also respects the pen's best acceleration on the board: per stroke
+    /// and per hop the least time of a pen so limited, under the same speed caps.
+    pub accel_bound_s: f64,
     /// The raw drawing stopping at every polyline vertex (no blending, no simplification),
     /// timed by the same parameterisation under the same joint, tool and approach limits.
     pub stop_and_go_s: f64,

@@ -198,6 +198,8 @@ mod tests {
             stroke_spans: vec![],
             duration_s: n as f64 * 0.004,
             lower_bound_s: 0.0,
+            lower_bound_full_lift_s: 0.0,
+            accel_bound_s: 0.0,
             stop_and_go_s: 0.0,
             deviation_max_mm: 0.0,
             deviation_rms_mm: 0.0,

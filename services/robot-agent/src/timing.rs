@@ -162,6 +162,12 @@ fn u_bounds(rows: &[(f64, f64, f64)], tang: f64) -> (f64, f64) {
 
 /// Times a piece from rest to rest. `kappa` is the path curvature (1/m), `speed_cap` the speed
 /// limit at each grid point (m/s, further capped by `lim.speed`).
+///
+/// The maximum velocity curve takes, at each grid point, the largest ṡ² at which some s̈ keeps
+/// every joint-acceleration row of both neighbouring intervals (TOPP-RA's per-point bound),
+/// not only the ṡ² at which s̈ = 0 does: on a curved joint path the latter is several times
+/// lower. The passes are then checked against every row on the grid; where one is broken the
+/// curve falls back locally to the s̈ = 0 bound (always feasible) and the passes run again.
 pub fn time_piece(
     s: &[f64],
     kappa: &[f64],
@@ -181,15 +187,19 @@ pub fn time_piece(
     let a_tan = lim.tool_accel * std::f64::consts::FRAC_1_SQRT_2;
     let a_cen = a_tan;
     // Maximum velocity curve: speed caps, joint velocity, centripetal, and the joint
-    // accelerations with s̈ = 0 (which keeps a feasible s̈ available at every grid point).
+    // accelerations (`at_rest`: with s̈ = 0, which keeps a feasible s̈ at every grid point).
     let mut xmax = vec![0.0; n];
+    let mut at_rest = vec![0.0; n];
     let mut bind = vec![None; n];
+    let mut rows = [(0.0, 0.0, 0.0); 5 * JOINTS];
     for k in 0..n {
         let cap = speed_cap[k].min(lim.speed);
         let mut x = cap * cap;
         if kappa[k] > 0.0 {
             x = x.min(a_cen / kappa[k]);
         }
+        let mut xa_min = f64::INFINITY;
+        let mut xa_joint = None;
         for j in 0..JOINTS {
             let mj = sp.m[k][j].abs();
             if mj > 0.0 {
@@ -199,8 +209,7 @@ pub fn time_piece(
                     bind[k] = Some(j);
                 }
             }
-            // Every row of both neighbouring intervals, so that s̈ = 0 at constant x is feasible
-            // on them (the backward pass then rarely has to search).
+            // Every row of both neighbouring intervals.
             let mut dd = sp.dd_start[k][j].abs().max(sp.dd_end[k][j].abs());
             if k > 0 {
                 dd = dd.max(sp.dd_start[k - 1][j].abs());
@@ -223,19 +232,132 @@ pub fn time_piece(
             }
             if dd > 0.0 {
                 let xa = lim.acceleration[j] / dd;
-                if xa < x {
-                    x = xa;
-                    bind[k] = Some(j);
+                if xa < xa_min {
+                    xa_min = xa;
+                    xa_joint = Some(j);
                 }
             }
         }
-        xmax[k] = x;
+        at_rest[k] = x.min(xa_min);
+        xmax[k] = if xa_min >= x {
+            x
+        } else {
+            if xa_joint.is_some() {
+                bind[k] = xa_joint;
+            }
+            controllable(sp, lim, a_tan, k, n, xa_min, x, &mut rows)
+        };
     }
     xmax[0] = 0.0;
     xmax[n - 1] = 0.0;
+    let mut settled = false;
+    for _ in 0..2 {
+        passes(s, sp, lim, a_tan, &xmax, &at_rest, &mut out.x);
+        let broken = broken_intervals(s, sp, &out.x, lim, a_tan);
+        if broken.is_empty() {
+            settled = true;
+            break;
+        }
+        for k in broken {
+            xmax[k] = xmax[k].min(at_rest[k]);
+            xmax[k + 1] = xmax[k + 1].min(at_rest[k + 1]);
+        }
+    }
+    if !settled {
+        // The s̈ = 0 curve everywhere: what the passes always keep.
+        xmax.copy_from_slice(&at_rest);
+        xmax[0] = 0.0;
+        xmax[n - 1] = 0.0;
+        passes(s, sp, lim, a_tan, &xmax, &at_rest, &mut out.x);
+    }
+    let x = &out.x;
+    out.t[0] = 0.0;
+    for k in 0..n - 1 {
+        let h = s[k + 1] - s[k];
+        let v = x[k].sqrt() + x[k + 1].sqrt();
+        if v <= 1e-9 {
+            let gi = if x[k] <= x[k + 1] { k } else { k + 1 };
+            return Err(Stuck { grid_index: gi, joint: bind[gi] });
+        }
+        out.t[k + 1] = out.t[k] + 2.0 * h / v;
+    }
+    Ok(())
+}
+
+/// The largest ṡ² in `[lo, hi]` at grid point k at which one s̈ keeps every joint-acceleration
+/// row of both neighbouring intervals (evaluated at that ṡ²) and the tangential limit;
+/// `lo` (the s̈ = 0 bound) is known to be feasible. Bisection on the (convex) feasible set.
+#[allow(clippy::too_many_arguments)]
+fn controllable(
+    sp: &SplineData,
+    lim: &TimingLimits,
+    a_tan: f64,
+    k: usize,
+    n: usize,
+    lo: f64,
+    hi: f64,
+    rows: &mut [(f64, f64, f64); 5 * JOINTS],
+) -> f64 {
+    // (coefficient of s̈, coefficient of ṡ²) of each row at point k.
+    let mut coef = [(0.0, 0.0); 5 * JOINTS];
+    let mut nr = 0;
+    for j in 0..JOINTS {
+        if k + 1 < n {
+            coef[nr] = (sp.m[k][j], sp.dd_start[k][j]);
+            coef[nr + 1] = (sp.m_mid[k][j], sp.dd_mid[k][j]);
+            nr += 2;
+        }
+        if k > 0 {
+            coef[nr] = (sp.m[k][j], sp.dd_end[k][j]);
+            coef[nr + 1] = (sp.m_mid[k - 1][j], sp.dd_mid[k - 1][j]);
+            nr += 2;
+        }
+    }
+    let feasible = |x: f64, rows: &mut [(f64, f64, f64); 5 * JOINTS]| {
+        for (r, &(a, d)) in coef[..nr].iter().enumerate() {
+            let j = joint_of_row(r, k, n);
+            rows[r] = (a, d * x, lim.acceleration[j]);
+        }
+        let (l, h) = u_bounds(&rows[..nr], a_tan);
+        l <= h
+    };
+    if feasible(hi, rows) {
+        return hi;
+    }
+    // A few steps suffice: the curve only has to be near the true bound, the passes keep it.
+    let (mut good, mut bad) = (lo, hi);
+    for _ in 0..6 {
+        let mid = 0.5 * (good + bad);
+        if feasible(mid, rows) {
+            good = mid;
+        } else {
+            bad = mid;
+        }
+    }
+    good
+}
+
+/// The joint of row r in [`controllable`]'s layout (two or four rows per joint).
+#[inline]
+fn joint_of_row(r: usize, k: usize, n: usize) -> usize {
+    let per = 2 * usize::from(k + 1 < n) + 2 * usize::from(k > 0);
+    r / per
+}
+
+/// The backward and forward passes under the maximum velocity curve `xmax` (`at_rest` is the
+/// s̈ = 0 curve, tried first when an interval cannot be entered).
+fn passes(
+    s: &[f64],
+    sp: &SplineData,
+    lim: &TimingLimits,
+    a_tan: f64,
+    xmax: &[f64],
+    at_rest: &[f64],
+    x: &mut [f64],
+) {
+    let n = s.len();
     let mut rows = [(0.0, 0.0, 0.0); 3 * JOINTS];
     // Backward: the largest x_k from which x_{k+1} can still be reached decelerating.
-    let x = &mut out.x;
     x[n - 1] = 0.0;
     // The largest x_k reachable backwards from x1, or None when no s̈ connects any x_k ≥ 0 to
     // x1 (x1 is too fast to be entered at all).
@@ -261,9 +383,9 @@ pub fn time_piece(
             Some(v) => v,
             None => {
                 // Lower x_{k+1} (bisection) until it can be entered; x = 0 always can, and so
-                // can x_k's own limit with s̈ = 0 (see `xmax`), which is tried first.
-                let at_rest = x1.min(xmax[k]);
-                let mut good = if back(k, at_rest, &mut rows).is_some() { at_rest } else { 0.0 };
+                // can the s̈ = 0 bound of the point, which is tried first.
+                let rest = x1.min(at_rest[k]);
+                let mut good = if back(k, rest, &mut rows).is_some() { rest } else { 0.0 };
                 let mut bad = x1;
                 for _ in 0..12 {
                     let mid = 0.5 * (good + bad);
@@ -300,17 +422,35 @@ pub fn time_piece(
         let fwd = (x0 + 2.0 * h * hi.max(0.0)).max(0.0);
         x[k + 1] = x[k + 1].min(fwd);
     }
-    out.t[0] = 0.0;
-    for k in 0..n - 1 {
+}
+
+/// Intervals on which the profile breaks a joint-acceleration row (at either end or the
+/// middle) or the tangential limit, beyond rounding.
+fn broken_intervals(
+    s: &[f64],
+    sp: &SplineData,
+    x: &[f64],
+    lim: &TimingLimits,
+    a_tan: f64,
+) -> Vec<usize> {
+    let mut out = Vec::new();
+    const SLACK: f64 = 1.0 + 1e-9;
+    for k in 0..s.len().saturating_sub(1) {
         let h = s[k + 1] - s[k];
-        let v = x[k].sqrt() + x[k + 1].sqrt();
-        if v <= 1e-9 {
-            let gi = if x[k] <= x[k + 1] { k } else { k + 1 };
-            return Err(Stuck { grid_index: gi, joint: bind[gi] });
+        let u = (x[k + 1] - x[k]) / (2.0 * h);
+        let xm = 0.5 * (x[k] + x[k + 1]);
+        let mut ok = u.abs() <= a_tan * SLACK;
+        for j in 0..JOINTS {
+            let a0 = sp.m[k][j] * u + sp.dd_start[k][j] * x[k];
+            let a1 = sp.m[k + 1][j] * u + sp.dd_end[k + 1][j] * x[k + 1];
+            let am = sp.m_mid[k][j] * u + sp.dd_mid[k][j] * xm;
+            ok &= a0.abs().max(a1.abs()).max(am.abs()) <= lim.acceleration[j] * SLACK;
         }
-        out.t[k + 1] = out.t[k] + 2.0 * h / v;
+        if !ok {
+            out.push(k);
+        }
     }
-    Ok(())
+    out
 }
 
 #[cfg(test)]
@@ -378,6 +518,55 @@ mod tests {
     }
 
     #[test]
+    fn the_controllable_bound_keeps_the_rows_and_rises_above_the_at_rest_bound() {
+        // One joint curving hard, another moving linearly: s̈ = 0 is not needed to keep the
+        // first within its limit when the path speed may change.
+        let n = 50;
+        let s: Vec<f64> = (0..n).map(|k| k as f64 * 0.002).collect();
+        let q: Vec<Joints> =
+            s.iter().map(|&v| [v * 0.2, (v * 60.0).sin() * 0.01 + v, 0.0, 0.0, 0.0, 0.0]).collect();
+        let mut sp = SplineData::default();
+        spline(&s, &q, &mut sp);
+        let lim = TimingLimits {
+            velocity: [10.0; 6],
+            acceleration: [1.0; 6],
+            speed: 1.0,
+            tool_accel: 100.0,
+        };
+        let mut rows = [(0.0, 0.0, 0.0); 5 * JOINTS];
+        let mut above = 0;
+        for k in 1..n - 1 {
+            // The s̈ = 0 bound over the rows `controllable` looks at.
+            let mut dd: f64 = 0.0;
+            for j in 0..JOINTS {
+                dd = dd.max(sp.dd_start[k][j].abs()).max(sp.dd_end[k][j].abs());
+                dd = dd.max(sp.dd_mid[k][j].abs()).max(sp.dd_mid[k - 1][j].abs());
+            }
+            let rest = (1.0 / dd).min(1.0);
+            let x = controllable(&sp, &lim, 100.0, k, n, rest, 1.0, &mut rows);
+            assert!(x >= rest, "{x} < {rest}");
+            // Some s̈ keeps every row at the answer.
+            let u_ok = (-2000..=2000).any(|i| {
+                let u = i as f64 * 0.05;
+                (0..JOINTS).all(|j| {
+                    let rows = [
+                        (sp.m[k][j], sp.dd_start[k][j]),
+                        (sp.m[k][j], sp.dd_end[k][j]),
+                        (sp.m_mid[k][j], sp.dd_mid[k][j]),
+                        (sp.m_mid[k - 1][j], sp.dd_mid[k - 1][j]),
+                    ];
+                    rows.iter().all(|&(a, d)| (a * u + d * x).abs() <= 1.0 + 0.05 * a.abs())
+                })
+            });
+            assert!(u_ok, "no s̈ keeps the rows at x = {x} (k = {k})");
+            if x > 1.2 * rest {
+                above += 1;
+            }
+        }
+        assert!(above > 0, "the bound never rose above s̈ = 0's");
+    }
+
+    #[test]
     fn curved_joint_path_keeps_accelerations_on_the_grid() {
         // A joint path with strong, uneven curvature on a non-uniform grid.
         let mut s = vec![0.0];
@@ -407,6 +596,10 @@ mod tests {
         time_piece(&s, &kappa, &sp, &lim, &vec![0.25; s.len()], &mut pr).unwrap();
         let r = worst_accel_ratio(&s, &sp, &pr.x, &lim);
         assert!(r <= 1.0 + 1e-9, "grid acceleration ratio {r}");
+        assert!(
+            broken_intervals(&s, &sp, &pr.x, &lim, 2.0 * std::f64::consts::FRAC_1_SQRT_2)
+                .is_empty()
+        );
         assert!(r > 0.5, "the limit should be active somewhere ({r})");
         assert!(pr.t.last().unwrap() > &0.0);
     }

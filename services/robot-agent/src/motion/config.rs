@@ -74,6 +74,10 @@ pub struct MotionConfig {
     pub blend_mm: f64,
     /// How far a blend may pass from the sketch's corner (mm).
     pub blend_tolerance_mm: f64,
+    /// Least pen clearance above the board (mm) of a hop between two near strokes; the hop
+    /// grows with the distance travelled up to the full lift. At or above the lift every
+    /// move between strokes lifts fully.
+    pub hop_mm: f64,
 }
 
 impl Default for MotionConfig {
@@ -89,6 +93,7 @@ impl Default for MotionConfig {
             limit_scale: 0.3,
             blend_mm: 2.0,
             blend_tolerance_mm: 0.25,
+            hop_mm: 4.0,
         }
     }
 }
@@ -130,6 +135,9 @@ impl MotionConfig {
                 "blend_tolerance_mm",
                 format!("must be > 0, got {}", self.blend_tolerance_mm),
             );
+        }
+        if !(self.hop_mm.is_finite() && self.hop_mm > 0.0 && self.hop_mm <= 100.0) {
+            return bad("hop_mm", format!("must be in (0, 100], got {}", self.hop_mm));
         }
         if self.tool_offset_mm > 500.0 {
             return bad(
@@ -206,6 +214,7 @@ mod tests {
             (MotionConfig { blend_mm: -1.0, ..Default::default() }, "blend_mm"),
             (MotionConfig { blend_tolerance_mm: 0.0, ..Default::default() }, "blend_tolerance_mm"),
             (MotionConfig { tool_speed_mm_s: 251.0, ..Default::default() }, "tool_speed_mm_s"),
+            (MotionConfig { hop_mm: 0.0, ..Default::default() }, "hop_mm"),
         ];
         for (cfg, setting) in cases {
             let e = cfg.validate().unwrap_err();

@@ -18,6 +18,8 @@ pub(super) struct Settings {
     pub lift_mm: f64,
     pub press_mm: f64,
     pub blend_mm: f64,
+    /// Least clearance of a hop between near strokes (mm), at most `lift_mm`.
+    pub hop_mm: f64,
 }
 
 impl MotionPlanner {
@@ -55,7 +57,8 @@ impl MotionPlanner {
                 ),
             });
         }
-        Ok(Settings { draw, travel, lift_mm, press_mm, blend_mm: self.blend_mm })
+        let hop_mm = self.hop_mm.min(lift_mm);
+        Ok(Settings { draw, travel, lift_mm, press_mm, blend_mm: self.blend_mm, hop_mm })
     }
 
     pub(super) fn validate_input(

@@ -16,6 +16,7 @@
 //! `Singularity { kind: BranchSwitch }`. A trajectory starts and ends at rest above the plan's
 //! `home_mm` (its first row is that pose).
 
+mod bound;
 mod budget;
 mod config;
 mod error;
@@ -66,6 +67,9 @@ pub struct MotionPlanner {
     approach_speed: f64,
     blend_mm: f64,
     blend_tol_mm: f64,
+    hop_mm: f64,
+    /// The pen's best acceleration on the board (for the acceleration-aware bound).
+    pen_accel: bound::PenAccel,
 }
 
 impl MotionPlanner {
@@ -116,6 +120,8 @@ impl MotionPlanner {
             approach_speed: args.approach_speed_mm_s.min(args.tool_speed_mm_s) * 1e-3,
             blend_mm: args.blend_mm,
             blend_tol_mm: args.blend_tolerance_mm,
+            hop_mm: args.hop_mm,
+            pen_accel: bound::PenAccel { plane: 0.0, normal: 0.0 },
         };
         let o =
             orientation::choose(&planner.arm, &planner.board, &planner.limits, planner.thresholds)?;
@@ -132,8 +138,11 @@ impl MotionPlanner {
                 planner.home_joints_at([w / 2.0, h / 2.0])?
             }
         };
+        planner.pen_accel = planner.pen_accel();
         tracing::info!(
             model = planner.model_name(),
+            pen_accel_plane = planner.pen_accel.plane,
+            pen_accel_normal = planner.pen_accel.normal,
             calibrated,
             source = %planner.source,
             branch = planner.branch,
@@ -235,5 +244,11 @@ impl MotionPlanner {
     #[inline]
     fn solve(&self, tip: &Vector3<f64>, q_ref: &Joints) -> Result<IkSolution, IkFailure> {
         self.arm.ik_branch(&self.dh_target(tip), self.branch, q_ref)
+    }
+
+    /// [`Self::solve`] without the FK check, for the stop-and-go estimate.
+    #[inline]
+    fn solve_estimate(&self, tip: &Vector3<f64>, q_ref: &Joints) -> Result<IkSolution, IkFailure> {
+        self.arm.ik_branch_unverified(&self.dh_target(tip), self.branch, q_ref)
     }
 }

@@ -32,6 +32,8 @@ fn planned_event(t: &Trajectory) -> pb::DrawEvent {
             ik_ms: t.ik_ms,
             deviation_max_mm: t.deviation_max_mm,
             deviation_rms_mm: t.deviation_rms_mm,
+            lower_bound_full_lift_s: t.lower_bound_full_lift_s,
+            accel_bound_s: t.accel_bound_s,
         })),
     }
 }

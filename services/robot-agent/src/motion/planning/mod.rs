@@ -17,6 +17,7 @@ use std::time::Instant;
 
 use nalgebra::Vector3;
 
+use super::bound;
 use super::budget::PlanBudget;
 use super::error::violation_error;
 use super::input::Settings;
@@ -51,6 +52,10 @@ const BLEND_BUDGET_MM: f64 = 0.03;
 /// press depth: the arc then starts below the board surface, so the pen lands on the stroke's
 /// first point and only then turns along it (and leaves from its last point).
 const TOUCH_BLEND_SHARE: f64 = 0.8;
+/// A hop between strokes clears the board by the configured least hop plus this share of the
+/// distance travelled (mm per mm), up to the full lift: near strokes are a few millimetres
+/// apart, and a lift of 25 mm and back costs more time than the stroke itself.
+const HOP_PER_TRAVEL: f64 = 0.25;
 /// Samples between two cancellation checks (a few ms of work).
 const CANCEL_EVERY_SAMPLES: usize = 1 << 14;
 
@@ -96,6 +101,8 @@ impl Polyline {
 #[derive(Debug, Default)]
 struct Estimates {
     lower_bound: f64,
+    lower_bound_full_lift: f64,
+    accel_bound: f64,
     stop_and_go: f64,
     pen_down_m: f64,
     pen_up_m: f64,
@@ -221,7 +228,7 @@ impl MotionPlanner {
         let mut raw = Polyline::default();
         path.to(home_up, Seg { phase: Phase::Home, stroke: 0, point: 0 });
         raw.to(home_up, Seg { phase: Phase::Home, stroke: 0, point: 0 });
-        let mut last: Option<(u32, u32, Vector3<f64>)> = None;
+        let mut last: Option<(u32, u32, [f64; 2])> = None;
         for (si, stroke) in strokes.iter().enumerate() {
             budget.check_cancelled()?;
             let st = si as u32;
@@ -246,9 +253,30 @@ impl MotionPlanner {
             toolpath::simplify(&b.relaxed, SIMPLIFY_MM * 1e-3, &mut b.keep);
             // Errors name the plan point at or before a relaxed point's anchor.
             let plan_point = |k: usize, b: &Buffers| b.idx[b.origins[k]] as u32;
-            let first_up = self.board.point(stroke[0], -lift);
+            // From home the pen comes at the lift height; between strokes it hops, higher the
+            // further it travels.
+            let clearance = match last {
+                Some((_, _, end_mm)) => hop_clearance(settings, dist_mm(end_mm, stroke[0])),
+                None => lift,
+            };
+            let from_mm = last.map_or(home_mm, |l| l.2);
+            let hop_m = (self.board.point(stroke[0], 0.0) - self.board.point(from_mm, 0.0)).norm();
+            est.accel_bound += if last.is_some() {
+                self.hop_bound(hop_m, clearance, press, settings)
+            } else {
+                self.rest_move_bound(hop_m, lift, press, settings)
+            };
+            let trace_m: f64 = b.pts.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
+            est.accel_bound += bound::line_time(
+                trace_m,
+                self.approach_speed.min(settings.draw),
+                settings.draw,
+                self.pen_accel.plane,
+            );
+            let first_up = self.board.point(stroke[0], -clearance);
             for line in [&mut path, &mut raw] {
-                if let Some((ps, pp, up)) = last {
+                if let Some((ps, pp, end_mm)) = last {
+                    let up = self.board.point(end_mm, -clearance);
                     line.to(up, Seg { phase: Phase::Lift, stroke: ps, point: pp });
                 }
                 line.to(first_up, Seg { phase: Phase::Travel, stroke: st, point: 0 });
@@ -263,26 +291,39 @@ impl MotionPlanner {
                 raw.to(b.pts[k], seg);
             }
             let last_idx = stroke.len() - 1;
-            last = Some((st, last_idx as u32, self.board.point(stroke[last_idx], -lift)));
+            last = Some((st, last_idx as u32, stroke[last_idx]));
         }
-        let (ps, pp, up) = last.expect("validated: at least one stroke");
+        let (ps, pp, end_mm) = last.expect("validated: at least one stroke");
+        let up = self.board.point(end_mm, -lift);
+        let back_m = (self.board.point(home_mm, 0.0) - self.board.point(end_mm, 0.0)).norm();
+        est.accel_bound += self.rest_move_bound(back_m, lift, press, settings);
         for line in [&mut path, &mut raw] {
             line.to(up, Seg { phase: Phase::Lift, stroke: ps, point: pp });
             line.to(home_up, Seg { phase: Phase::Return, stroke: ps, point: pp });
         }
-        // The lower bound is of the raw drawing, whatever the planner makes of it.
+        // The lower bound is of the raw drawing, whatever the planner makes of it; the
+        // full-lift one has every lift and lower as long as the lift height.
+        let vertical = |len: f64| {
+            let near = (APPROACH_ZONE_MM * 1e-3).min(len);
+            near / self.approach_speed + (len - near) / settings.travel
+        };
+        let full = (lift + press) * 1e-3;
         for (w, seg) in raw.points.windows(2).zip(&raw.segs) {
             let len = (w[1] - w[0]).norm();
             match seg.phase {
-                Phase::Trace => est.lower_bound += len / settings.draw,
+                Phase::Trace => {
+                    est.lower_bound += len / settings.draw;
+                    est.lower_bound_full_lift += len / settings.draw;
+                }
                 Phase::Lift | Phase::Lower => {
                     est.pen_up_m += len;
-                    let near = (APPROACH_ZONE_MM * 1e-3).min(len);
-                    est.lower_bound += near / self.approach_speed + (len - near) / settings.travel;
+                    est.lower_bound += vertical(len);
+                    est.lower_bound_full_lift += vertical(full);
                 }
                 _ => {
                     est.pen_up_m += len;
                     est.lower_bound += len / settings.travel;
+                    est.lower_bound_full_lift += len / settings.travel;
                 }
             }
         }
@@ -418,6 +459,8 @@ impl MotionPlanner {
             stroke_spans,
             duration_s: (n_samples - 1) as f64 * self.dt,
             lower_bound_s: est.lower_bound,
+            lower_bound_full_lift_s: est.lower_bound_full_lift,
+            accel_bound_s: est.accel_bound,
             stop_and_go_s: est.stop_and_go,
             board: self.board_frame(),
             planning_ms: 0.0,
@@ -450,6 +493,44 @@ impl MotionPlanner {
         }
         (worst, if n > 0 { (sum2 / n as f64).sqrt() } else { 0.0 })
     }
+}
+
+impl MotionPlanner {
+    /// Least time of a hop `d` (m) across the board clearing it by `clearance_mm`: up and down
+    /// along the normal from the press depth, at rest along it at both ends and at the
+    /// approach speed near the board, while crossing `d` no faster than the approach speed at
+    /// lift-off and touch-down (and throughout when the hop stays in the approach zone).
+    fn hop_bound(&self, d: f64, clearance_mm: f64, press_mm: f64, st: &Settings) -> f64 {
+        let a = &self.pen_accel;
+        let h = (press_mm + clearance_mm) * 1e-3;
+        let zone = (press_mm + clearance_mm.min(APPROACH_ZONE_MM)) * 1e-3;
+        let v_air = if clearance_mm <= APPROACH_ZONE_MM { self.approach_speed } else { st.travel };
+        bound::hop_time(h, zone, self.approach_speed, a.normal).max(bound::line_time(
+            d,
+            self.approach_speed,
+            v_air,
+            a.plane,
+        ))
+    }
+
+    /// Least time of the move between home and a stroke: `d` (m) at the lift height from or
+    /// to rest, and the lift or lower of the lift height plus the press depth.
+    fn rest_move_bound(&self, d: f64, lift_mm: f64, press_mm: f64, st: &Settings) -> f64 {
+        let a = &self.pen_accel;
+        let h = (press_mm + lift_mm) * 1e-3;
+        let zone = (press_mm + lift_mm.min(APPROACH_ZONE_MM)) * 1e-3;
+        let vertical = (2.0 * (h / a.normal).sqrt()).max(zone / self.approach_speed);
+        vertical.max(bound::line_time(d, 0.0, st.travel, a.plane))
+    }
+}
+
+/// Pen clearance (mm) of the hop between two strokes `travel_mm` apart.
+fn hop_clearance(st: &Settings, travel_mm: f64) -> f64 {
+    st.hop_mm.max(travel_mm * HOP_PER_TRAVEL).min(st.lift_mm)
+}
+
+fn dist_mm(a: [f64; 2], b: [f64; 2]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
 }
 
 /// Non-uniform three-point tangents of a path (one-sided at the ends).
@@ -503,6 +584,42 @@ mod tests {
         assert!(t.duration_s >= t.lower_bound_s && t.stop_and_go_s > t.lower_bound_s);
         let expected = ((t.joints.len() - 1) as f64 * t.dt_s - t.duration_s).abs();
         assert!(expected < 1e-9);
+    }
+
+    /// Highest pen clearance above the board (mm) between the end of stroke k and the start
+    /// of stroke k + 1.
+    fn clearance_between(p: &MotionPlanner, t: &Trajectory, k: usize) -> f64 {
+        let (from, to) = (t.stroke_spans[k].1, t.stroke_spans[k + 1].0);
+        (from..to.max(from))
+            .map(|i| -p.board().locate(&Vector3::from(t.tcp[i])).1)
+            .fold(f64::NEG_INFINITY, f64::max)
+    }
+
+    #[test]
+    fn near_strokes_are_joined_by_a_low_hop_and_far_ones_by_the_full_lift() {
+        let p = MotionPlanner::new(&MotionConfig::default()).unwrap();
+        let strokes = vec![
+            vec![[50.0, 50.0], [70.0, 50.0]],
+            vec![[75.0, 50.0], [95.0, 55.0]],
+            vec![[180.0, 250.0], [190.0, 260.0]],
+        ];
+        let t = p.plan(&strokes, [0.0, 0.0], &PenOverrides::default()).unwrap();
+        let near = clearance_between(&p, &t, 0);
+        let far = clearance_between(&p, &t, 1);
+        let hop = MotionConfig::default().hop_mm;
+        assert!(near > hop - 0.5 && near <= hop + 1e-6, "near hop {near} mm");
+        assert!((far - p.board().lift_mm).abs() < 0.5, "far hop {far} mm");
+        // Every bound is below the trajectory, the acceleration-aware one the closest.
+        assert!(t.lower_bound_s < t.lower_bound_full_lift_s);
+        assert!(t.lower_bound_s <= t.accel_bound_s && t.accel_bound_s <= t.duration_s);
+        // A hop as high as the lift is the full lift everywhere.
+        let full = MotionPlanner::new(&MotionConfig { hop_mm: 25.0, ..MotionConfig::default() })
+            .unwrap()
+            .plan(&strokes, [0.0, 0.0], &PenOverrides::default())
+            .unwrap();
+        assert!((clearance_between(&p, &full, 0) - p.board().lift_mm).abs() < 0.5);
+        assert!((full.lower_bound_s - full.lower_bound_full_lift_s).abs() < 1e-9);
+        assert!(t.duration_s < full.duration_s, "{} vs {}", t.duration_s, full.duration_s);
     }
 
     #[test]

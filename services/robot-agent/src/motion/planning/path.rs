@@ -50,7 +50,12 @@ impl MotionPlanner {
                 (Phase::Lower, Phase::Trace) | (Phase::Trace, Phase::Lift) => {
                     TOUCH_BLEND_SHARE * st.press_mm
                 }
-                _ => AIR_BLEND_MM.min(st.lift_mm).min(st.lift_mm / (phi / 4.0).tan()),
+                // In the air the arc stays above the board: no larger than the corner's
+                // height above it (a hop's corner is lower than a full lift's).
+                _ => {
+                    let h = (-(pts[i] - self.board.origin).dot(&self.board.normal) * 1e3).max(0.0);
+                    AIR_BLEND_MM.min(h).min(h / (phi / 4.0).tan())
+                }
             };
             out[i] = r.min(la / 2.0).min(lb / 2.0).max(0.0);
         }
@@ -158,7 +163,9 @@ impl MotionPlanner {
     ) -> Result<f64, MotionError> {
         let t_ik = Instant::now();
         let zone = -APPROACH_ZONE_MM * 1e-3;
-        let Ok(first) = self.solve(&raw.points[0], &self.home_q) else { return Ok(f64::NAN) };
+        let Ok(first) = self.solve_estimate(&raw.points[0], &self.home_q) else {
+            return Ok(f64::NAN);
+        };
         let mut q_prev = first.q;
         let mut total = 0.0;
         let (mut s, mut q, mut kappa, mut cap) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
@@ -170,6 +177,20 @@ impl MotionPlanner {
             let (a, z) = (raw.points[i], raw.points[i + 1]);
             let len = (z - a).norm();
             let n = ((len / ds_of(seg)).ceil() as usize).max(2);
+            if n == 2 && seg.phase == Phase::Trace {
+                // Most of a traced stroke: two grid intervals at one speed cap, on which the
+                // timing pass has a closed form (below), so only the far end needs IK.
+                let t = Instant::now();
+                let Ok(sol) = self.solve_estimate(&z, &q_prev) else { return Ok(f64::NAN) };
+                ik_s += t.elapsed().as_secs_f64();
+                let Some(dt) = short_segment_time(len, &q_prev, &sol.q, st.draw, &self.timing)
+                else {
+                    return Ok(f64::NAN);
+                };
+                q_prev = sol.q;
+                total += dt;
+                continue;
+            }
             s.clear();
             q.clear();
             cap.clear();
@@ -181,7 +202,7 @@ impl MotionPlanner {
                 let f = k as f64 / n as f64;
                 let p = a + (z - a) * f;
                 if k > 0 {
-                    match self.solve(&p, &q_prev) {
+                    match self.solve_estimate(&p, &q_prev) {
                         Ok(sol) => q_prev = sol.q,
                         Err(_) => return Ok(f64::NAN),
                     }
@@ -287,4 +308,31 @@ impl MotionPlanner {
         b.pieces.push(Piece { start, end: b.s.len() });
         Ok(())
     }
+}
+
+/// What [`timing::time_piece`] gives a straight segment of `len` (m) on a grid of two equal
+/// intervals with the joints moving linearly from `q0` to `q1` and speed cap `cap` at rest at
+/// both ends: the middle point's ṡ² is the smallest of the speed cap's, the joint velocity
+/// limits' and what the tangential and joint acceleration limits reach over one interval
+/// (the joint path has no curvature, so no other row binds), and the time is 4h / √x.
+fn short_segment_time(
+    len: f64,
+    q0: &Joints,
+    q1: &Joints,
+    cap: f64,
+    lim: &timing::TimingLimits,
+) -> Option<f64> {
+    let h = 0.5 * len;
+    let v = cap.min(lim.speed);
+    let mut x = v * v;
+    let mut a = lim.tool_accel * std::f64::consts::FRAC_1_SQRT_2;
+    for j in 0..q0.len() {
+        let m = ((q1[j] - q0[j]) / len).abs();
+        if m > 0.0 {
+            x = x.min((lim.velocity[j] / m).powi(2));
+            a = a.min(lim.acceleration[j] / m);
+        }
+    }
+    x = x.min(2.0 * h * a);
+    (x > 0.0).then(|| 4.0 * h / x.sqrt())
 }
