@@ -251,7 +251,8 @@ pub fn time_piece(
     xmax[0] = 0.0;
     xmax[n - 1] = 0.0;
     let mut settled = false;
-    for _ in 0..2 {
+    // Each round settles the intervals the last one broke; three are enough on portraits.
+    for _ in 0..3 {
         passes(s, sp, lim, a_tan, &xmax, &at_rest, &mut out.x);
         let broken = broken_intervals(s, sp, &out.x, lim, a_tan);
         if broken.is_empty() {
@@ -324,9 +325,8 @@ fn controllable(
     if feasible(hi, rows) {
         return hi;
     }
-    // A few steps suffice: the curve only has to be near the true bound, the passes keep it.
     let (mut good, mut bad) = (lo, hi);
-    for _ in 0..6 {
+    for _ in 0..10 {
         let mid = 0.5 * (good + bad);
         if feasible(mid, rows) {
             good = mid;
