@@ -1,5 +1,5 @@
 //! Planning one drawing: canvas mm → board points → one polyline for the whole drawing (travel
-//! at lift height, lower, trace, lift, …) → strokes simplified within the fidelity budget →
+//! at lift height from home, lower, trace, lift, a hop to the next stroke, …) → strokes simplified within the fidelity budget →
 //! corner blends everywhere a stop is not needed (in the air, at touch-down and lift-off, and
 //! within tolerance on the strokes) → IK on the planner's branch with singularity guards → time
 //! parameterisation of each stop-to-stop run → samples at the controller rate → final safety
