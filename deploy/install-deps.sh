@@ -12,6 +12,7 @@ PACKAGES=(
   sqlite3              # operators' shell into the job database
   python3              # tools/check-layers.py (make lint)
   systemd              # systemd-analyze for deploy/verify-systemd.sh (make test)
+  postgresql           # the PostgreSQL tests start a throwaway server (crates/pg-harness)
 )
 # Load tools for `make bench-http`; not needed to build or test.
 if [[ "${WITH_BENCH_TOOLS:-0}" == 1 ]]; then PACKAGES+=(wrk hyperfine); fi
