@@ -134,11 +134,13 @@ impl Service {
     /// [`Service::build`] with given stages (tests plug their own).
     pub async fn build_with(config: Config, stages: Stages) -> anyhow::Result<Service> {
         config.check_secure().map_err(anyhow::Error::msg)?;
-        let store = Store::open(&config.database)
-            .await
-            .with_context(|| format!("opening the job database {}", config.database))?;
-        // One service per database: every lease in the file belongs to a dead process.
-        let swept = store.sweep_leases(true).await.context("recovering leases")?;
+        let store = Store::open(&config.database).await.with_context(|| {
+            format!("opening the job database {}", crate::store::redacted_url(&config.database))
+        })?;
+        // SQLite: one service per database, so every lease in the file belongs to a dead
+        // process. A shared database: other instances hold live leases; only expired ones
+        // are a dead process's (the recovery loop keeps sweeping those).
+        let swept = store.sweep_leases(!store.is_shared()).await.context("recovering leases")?;
         if swept != Default::default() {
             tracing::warn!(?swept, "recovered jobs held by a previous process");
         }

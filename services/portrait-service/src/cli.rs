@@ -31,7 +31,8 @@ pub struct ServeArgs {
     /// Address to listen on (port 0 picks a free port; the chosen one is printed).
     #[arg(long, env = "PAINTER_LISTEN", default_value = "127.0.0.1:8080")]
     pub listen: SocketAddr,
-    /// SQLite database (created if missing).
+    /// The job database: `sqlite://path` (created if missing; one instance per file) or
+    /// `postgres://user:pass@host/db` (must exist; any number of instances may share it).
     #[arg(long, env = "PAINTER_DATABASE", default_value = "sqlite://painter.db")]
     pub database: String,
     /// A robot agent, `http://host:port` or `host:port`, optionally `URL#token`. Repeatable.

@@ -1,7 +1,5 @@
 //! Registered robots (agents) so fleet changes made over the API survive restarts.
 
-use super::{Store, StoreError, now_ms};
-
 #[derive(Debug, Clone, PartialEq, Eq, sqlx::FromRow)]
 pub struct RobotRow {
     pub id: String,
@@ -11,45 +9,11 @@ pub struct RobotRow {
     pub created_at: i64,
 }
 
-impl Store {
-    pub async fn robots(&self) -> Result<Vec<RobotRow>, StoreError> {
-        Ok(sqlx::query_as(
-            "SELECT id, address, token, source, created_at FROM robots ORDER BY created_at, id",
-        )
-        .fetch_all(&self.write)
-        .await?)
-    }
-
-    /// Inserts or updates the robot at `address` (the address is the identity of an agent);
-    /// returns the stored row (its id stays the first one given).
-    pub async fn upsert_robot(
-        &self,
-        id: &str,
-        address: &str,
-        token: Option<&str>,
-        source: &str,
-    ) -> Result<RobotRow, StoreError> {
-        sqlx::query_as(
-            "INSERT INTO robots (id, address, token, source, created_at) VALUES (?, ?, ?, ?, ?) \
-             ON CONFLICT (address) DO UPDATE SET token = excluded.token, source = excluded.source \
-             RETURNING id, address, token, source, created_at",
-        )
-        .bind(id)
-        .bind(address)
-        .bind(token)
-        .bind(source)
-        .bind(now_ms())
-        .fetch_one(&self.write)
-        .await
-        .map_err(|e| match &e {
-            sqlx::Error::Database(d) if d.is_unique_violation() => StoreError::Conflict,
-            _ => StoreError::Db(e),
-        })
-    }
-
-    pub async fn delete_robot(&self, id: &str) -> Result<bool, StoreError> {
-        let r =
-            sqlx::query("DELETE FROM robots WHERE id = ?").bind(id).execute(&self.write).await?;
-        Ok(r.rows_affected() == 1)
-    }
+/// Who drives a robot ([`super::Store::hold_robot`]).
+#[derive(Debug, Clone, PartialEq, Eq, sqlx::FromRow)]
+pub struct RobotLease {
+    pub robot_id: String,
+    /// The instance holding a lease that has not expired.
+    pub owner: Option<String>,
+    pub fence: i64,
 }

@@ -109,7 +109,7 @@ async fn upload_sketch_plan_ready_with_artifacts() {
     // Privacy: the photo and the face crop are gone once the sketch exists.
     let kinds: Vec<String> = sqlx::query_scalar("SELECT kind FROM artifacts WHERE job_id = ?")
         .bind(&id)
-        .fetch_all(t.state.store().reader())
+        .fetch_all(t.state.store().sqlite_reader().unwrap())
         .await
         .unwrap();
     assert!(!kinds.iter().any(|k| k == "photo" || k == "face"), "{kinds:?}");

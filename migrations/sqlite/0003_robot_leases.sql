@@ -1,0 +1,10 @@
+-- Who drives each robot. One instance holds a robot's lease at a time: it alone checks the
+-- robot's health and sends it drawings, each Draw carrying `fence`, which grows every time
+-- the robot changes hands, so the agent refuses a Draw from an instance that lost the lease.
+-- On SQLite one instance holds them all; the table keeps the schema one for both backends.
+CREATE TABLE robot_leases (
+    robot_id    TEXT    PRIMARY KEY,
+    owner       TEXT,
+    lease_until INTEGER,
+    fence       INTEGER NOT NULL DEFAULT 0
+);
