@@ -323,7 +323,8 @@ pub fn document() -> Value {
                         "agent_robot_id": { "type": "string", "nullable": true }, "calibrated": { "type": "boolean", "nullable": true },
                         "fault": { "type": "string", "nullable": true }, "last_seen_at": { "type": "string", "nullable": true },
                         "last_error": { "type": "string", "nullable": true }, "consecutive_failures": { "type": "integer" },
-                        "source": { "type": "string", "enum": ["flag", "api"] }, "has_token": { "type": "boolean" }
+                        "source": { "type": "string", "enum": ["flag", "api"] }, "has_token": { "type": "boolean" },
+                        "driven_here": { "type": "boolean", "description": "Only when instances share the fleet (PostgreSQL): whether this instance holds the robot's lease." }
                     }
                 }
             }

@@ -57,14 +57,17 @@ impl Robots {
     /// Registers the robots of the database (added over the API) and of `--robot` flags.
     pub async fn register_configured(&self, flagged: &[RobotSpec]) -> Result<(), RegisterError> {
         let addresses: Vec<&str> = flagged.iter().map(|r| r.address.as_str()).collect();
+        // Instances sharing a database share the fleet: another instance's `--robot` flags
+        // are robots of this one too, and not this run's to forget.
+        let shared = self.store.is_shared();
         for row in self.store.robots().await? {
-            if row.source == "flag" && !addresses.contains(&row.address.as_str()) {
+            if row.source == "flag" && !shared && !addresses.contains(&row.address.as_str()) {
                 // A flag robot of an earlier run that this run was not given.
                 self.store.delete_robot(&row.id).await?;
                 continue;
             }
-            if row.source == "api" {
-                self.fleet.add(&row.id, &row.address, row.token.as_deref(), "api").map_err(
+            if row.source == "api" || shared {
+                self.fleet.add(&row.id, &row.address, row.token.as_deref(), &row.source).map_err(
                     |e| RegisterError::Flagged {
                         address: row.address.clone(),
                         source: Box::new(e.into()),

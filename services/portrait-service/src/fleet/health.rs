@@ -6,9 +6,10 @@ use tokio_util::sync::CancellationToken;
 
 use super::Fleet;
 
-/// Checks every robot once; returns how many answered.
+/// Checks every robot this instance drives once (another instance checks the rest); returns
+/// how many answered.
 pub async fn check_all(fleet: &Fleet) -> usize {
-    let checks = fleet.ids().into_iter().filter_map(|id| {
+    let checks = fleet.held_ids().into_iter().filter_map(|id| {
         let client = fleet.client(&id)?;
         Some(async move { (id, client.info().await) })
     });

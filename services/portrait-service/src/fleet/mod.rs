@@ -1,8 +1,10 @@
 //! The robot fleet: registered agents, their health and availability, and gRPC clients.
 //!
 //! The fleet is the in-memory view the dispatcher decides on; the store only remembers which
-//! agents are registered. A robot is *available* when its last health check answered, the
-//! agent reported itself idle, and this service has not handed it a job since.
+//! agents are registered (and, on a shared database, which instance drives each). A robot is
+//! *available* when its last health check answered, the agent reported itself idle, this
+//! service has not handed it a job since and, when instances share the fleet
+//! ([`Fleet::use_leases`]), this instance holds the robot's lease.
 
 mod client;
 mod health;
@@ -62,6 +64,10 @@ pub struct RobotView {
     pub consecutive_failures: u32,
     pub source: String,
     pub has_token: bool,
+    /// Instances share the fleet: whether this one drives the robot (the others neither check
+    /// nor use it, so their view of it is as old as their last lease). Absent on one instance.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub driven_here: Option<bool>,
 }
 
 #[derive(Debug, Clone, Copy, Serialize, PartialEq)]
@@ -76,6 +82,17 @@ pub enum AgentState {
     Idle,
     Busy,
     Fault,
+}
+
+/// Who may drive a robot, as this instance knows it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Hold {
+    /// One instance: no leases, Draws carry no fencing token.
+    Unmanaged,
+    /// Shared fleet, lease not (yet) taken by this instance.
+    NotHeld,
+    /// Shared fleet, this instance holds the lease with this fencing token.
+    Held(u64),
 }
 
 #[derive(Debug)]
@@ -100,6 +117,7 @@ struct Robot {
     last_error: Option<String>,
     failures: u32,
     last_dispatch_ms: i64,
+    hold: Hold,
 }
 
 impl Robot {
@@ -135,11 +153,25 @@ impl Robot {
             consecutive_failures: self.failures,
             source: self.source.clone(),
             has_token: self.client.has_token(),
+            driven_here: match self.hold {
+                Hold::Unmanaged => None,
+                Hold::NotHeld => Some(false),
+                Hold::Held(_) => Some(true),
+            },
+        }
+    }
+
+    /// The fencing token its Draws carry (0: no leases).
+    fn fence(&self) -> u64 {
+        match self.hold {
+            Hold::Held(t) => t,
+            _ => 0,
         }
     }
 
     fn available(&self) -> bool {
-        self.checked
+        self.hold != Hold::NotHeld
+            && self.checked
             && self.healthy
             && self.agent_state == AgentState::Idle
             && self.local_job.is_none()
@@ -153,6 +185,8 @@ pub struct Candidate {
     pub id: String,
     pub canvas: CanvasView,
     pub last_dispatch_ms: i64,
+    /// The fencing token of this instance's lease of the robot (0: no leases).
+    pub fence: u64,
 }
 
 /// The registry of robots; cheap to clone.
@@ -160,6 +194,8 @@ pub struct Candidate {
 pub struct Fleet {
     robots: Arc<RwLock<HashMap<String, Robot>>>,
     rpc_timeout: std::time::Duration,
+    /// Instances share the fleet: a robot is driven only under a lease.
+    leased: Arc<std::sync::atomic::AtomicBool>,
 }
 
 /// What an Info call told us.
@@ -177,7 +213,51 @@ pub struct InfoSummary {
 
 impl Fleet {
     pub fn new(rpc_timeout: std::time::Duration) -> Self {
-        Fleet { robots: Arc::default(), rpc_timeout }
+        Fleet { robots: Arc::default(), rpc_timeout, leased: Arc::default() }
+    }
+
+    /// From now on a robot is checked and driven only while this instance holds its lease
+    /// ([`Fleet::set_hold`]); every robot starts as not held.
+    pub fn use_leases(&self) {
+        self.leased.store(true, std::sync::atomic::Ordering::Release);
+        for r in self.write().values_mut() {
+            if r.hold == Hold::Unmanaged {
+                r.hold = Hold::NotHeld;
+            }
+        }
+    }
+
+    pub fn uses_leases(&self) -> bool {
+        self.leased.load(std::sync::atomic::Ordering::Acquire)
+    }
+
+    /// Records this instance's lease of robot `id`: `Some(fencing token)` when held, `None`
+    /// when another instance drives it (then this one forgets what it saw of the robot, so a
+    /// lease taken later starts from a fresh health check).
+    pub fn set_hold(&self, id: &str, fence: Option<u64>) {
+        if let Some(r) = self.write().get_mut(id) {
+            match fence {
+                Some(t) => r.hold = Hold::Held(t),
+                None => {
+                    if r.hold != Hold::NotHeld {
+                        r.checked = false;
+                        r.healthy = false;
+                        r.agent_state = AgentState::Unknown;
+                    }
+                    r.hold = Hold::NotHeld;
+                }
+            }
+        }
+    }
+
+    /// Whether this instance may check and drive robot `id` (always, without leases).
+    pub fn is_held(&self, id: &str) -> bool {
+        self.read().get(id).is_some_and(|r| r.hold != Hold::NotHeld)
+    }
+
+    /// The robots this instance drives (all of them without leases).
+    pub fn held_ids(&self) -> Vec<String> {
+        self.read().values().filter(|r| r.hold != Hold::NotHeld).map(|r| r.id.clone()).collect()
     }
 
     fn write(&self) -> std::sync::RwLockWriteGuard<'_, HashMap<String, Robot>> {
@@ -226,10 +306,12 @@ impl Fleet {
             last_error: None,
             failures: 0,
             last_dispatch_ms: 0,
+            hold: if self.uses_leases() { Hold::NotHeld } else { Hold::Unmanaged },
         };
         if let Some(p) = prev {
             robot.local_job = p.local_job;
             robot.last_dispatch_ms = p.last_dispatch_ms;
+            robot.hold = p.hold;
         }
         map.insert(id.to_string(), robot);
     }
@@ -274,6 +356,7 @@ impl Fleet {
                     id: r.id.clone(),
                     canvas: r.canvas?,
                     last_dispatch_ms: r.last_dispatch_ms,
+                    fence: r.fence(),
                 })
             })
             .collect()

@@ -55,10 +55,11 @@ pub async fn dispatch_once(state: &WorkerState, tracker: &TaskTracker) -> anyhow
                 state.draws.insert(&claimed.id, token.clone());
                 let st = state.clone();
                 let robot_id = robot.id.clone();
+                let fence = robot.fence;
                 let span = tracing::info_span!("job", job_id = %claimed.id, stage = "drawing", robot = %robot_id);
                 tracker.spawn(
                     async move {
-                        draw(&st, claimed, lease.clone(), &robot_id, token).await;
+                        draw(&st, claimed, lease.clone(), &robot_id, fence, token).await;
                         st.draws.remove(&lease.job_id);
                         st.fleet.release(&robot_id, &lease.job_id);
                         // Look at the robot now rather than at the next health check, so
@@ -163,13 +164,14 @@ async fn draw(
     job: JobRow,
     lease: Lease,
     robot_id: &str,
+    fence: u64,
     stop: CancellationToken,
 ) {
     let started = Instant::now();
     // The lease is renewed for as long as the drawing runs, including while the agent plans
     // it; losing it (a cancel, or a sweep after a stall) stops the arm.
     let end = tokio::select! {
-        end = follow(state, &job, &lease, robot_id, &stop) => end,
+        end = follow(state, &job, &lease, robot_id, fence, &stop) => end,
         _ = super::keep_lease(state, &lease) => {
             if let Some(c) = state.fleet.client(robot_id)
                 && let Err(e) = c.abort(&job.id, "job canceled").await
@@ -273,6 +275,17 @@ fn classify(e: &AgentError) -> End {
             attempt: Attempt::Free,
             robot: Robot::Fine,
         },
+        // The agent accepted a newer lease holder's token: this instance lost the robot.
+        Some(Code::Aborted)
+            if e.status().is_some_and(|s| s.message().contains("fencing token")) =>
+        {
+            End::Retry {
+                code: ErrorCode::RobotBusy,
+                reason: format!("Another service instance drives this robot now: {e}"),
+                attempt: Attempt::Free,
+                robot: Robot::Fine,
+            }
+        }
         Some(Code::Unauthenticated | Code::PermissionDenied) => End::Retry {
             code: ErrorCode::RobotAuth,
             reason: format!("The robot refused our token: {e}"),
@@ -293,6 +306,7 @@ async fn follow(
     job: &JobRow,
     lease: &Lease,
     robot_id: &str,
+    fence: u64,
     stop: &CancellationToken,
 ) -> End {
     let Some(client) = state.fleet.client(robot_id) else {
@@ -333,7 +347,12 @@ async fn follow(
         }
     };
     let expected = plan.strokes.len() as i64;
-    let req = DrawRequest { job_id: job.id.clone(), plan: Some((&plan).into()), pen: None };
+    let req = DrawRequest {
+        job_id: job.id.clone(),
+        plan: Some((&plan).into()),
+        pen: None,
+        fence_token: fence,
+    };
     // The agent plans the whole drawing before answering: allow it the stall budget.
     let mut stream = tokio::select! {
         r = client.draw(req, state.config.draw_stall_timeout) => match r {

@@ -5,11 +5,13 @@
 //! returns what it did, so tests drive one step at a time.
 
 mod dispatch;
+mod leases;
 mod plan;
 mod recover;
 mod sketch;
 
 pub use dispatch::dispatch_once;
+pub use leases::lease_round;
 pub use recover::{reconcile_orphans, sweep_once};
 
 use std::sync::Arc;
@@ -67,18 +69,28 @@ pub fn spawn_all(state: &WorkerState, tracker: &TaskTracker) {
     tracker.spawn(stage_loop(state.clone(), tracker.clone(), Stage::Plan));
     tracker.spawn(dispatch::dispatch_loop(state.clone(), tracker.clone()));
     tracker.spawn(recover::recover_loop(state.clone()));
-    tracker.spawn(crate::fleet::health_loop(
-        state.fleet.clone(),
-        state.config.health_interval,
-        state.shutdown.clone(),
-        state.wake.dispatch.clone(),
-    ));
+    if state.store.is_shared() {
+        // Other instances drive the same fleet: robots are checked and driven under leases.
+        state.fleet.use_leases();
+        tracker.spawn(leases::lease_loop(state.clone()));
+    } else {
+        tracker.spawn(crate::fleet::health_loop(
+            state.fleet.clone(),
+            state.config.health_interval,
+            state.shutdown.clone(),
+            state.wake.dispatch.clone(),
+        ));
+    }
 }
 
 /// Hands back every lease this process still holds (shutdown): stages go back to the queue,
 /// drawings are reconciled by the next start.
 pub async fn release_own_leases(state: &WorkerState) -> anyhow::Result<u64> {
-    Ok(state.store.release_leases_of(&format!("{}/", state.instance)).await?)
+    let jobs = state.store.release_leases_of(&format!("{}/", state.instance)).await?;
+    if state.fleet.uses_leases() {
+        leases::release_robots(state).await?;
+    }
+    Ok(jobs)
 }
 
 /// The two queue stages that run the same way: claim a job under a lease, work on it while

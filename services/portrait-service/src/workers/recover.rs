@@ -7,6 +7,11 @@
 //! job goes back to `ready` for a fresh sheet, or fails after the attempt limit. The robot is
 //! only handed new work after a later health check sees it idle, so a job is never drawn on
 //! two arms at once.
+//!
+//! When instances share the database, the robot may still be drawing for an instance that
+//! died: a surviving instance *adopts* the drawing instead of aborting it. It holds the job's
+//! lease while the agent draws on, then keeps the finished drawing, so the sheet is not
+//! started again. An orphan whose robot another live instance drives is left to that one.
 
 use std::time::Duration;
 
@@ -72,6 +77,9 @@ async fn reconcile(state: &WorkerState, job: &JobRow, lease: &Lease) -> anyhow::
         Ok(info)
             if info.current_job.as_deref() == Some(&job.id) && info.state == AgentState::Busy =>
         {
+            if state.store.is_shared() {
+                return adopt(state, job, lease, &robot_id, client.as_ref()).await;
+            }
             tracing::warn!(robot = %robot_id, "robot still drawing an orphaned job; aborting it");
             if let Err(e) =
                 client.abort(&job.id, "service restarted; the job goes back to the queue").await
@@ -101,33 +109,7 @@ async fn reconcile(state: &WorkerState, job: &JobRow, lease: &Lease) -> anyhow::
         }
         Ok(_) => {
             // Not drawing it (any more): it may have finished while we were away.
-            match client.get_drawing(&job.id).await {
-                Ok(d)
-                    if d.complete
-                        && !d.png.is_empty()
-                        && crate::fleet::check_drawing_png(&d.png).is_ok() =>
-                {
-                    let total = job.strokes_total;
-                    if state.store.draw_done(lease, total, Some(&d.png), &robot_id).await? {
-                        tracing::info!(robot = %robot_id, "orphaned drawing had finished; job done");
-                    }
-                }
-                _ => {
-                    state
-                        .store
-                        .requeue_drawing(
-                            lease,
-                            &DrawRetry {
-                                robot_id: &robot_id,
-                                code: ErrorCode::Interrupted,
-                                reason: "the drawing was interrupted by a service restart",
-                                max_attempts: max,
-                                attempt: Attempt::Counts,
-                            },
-                        )
-                        .await?;
-                }
-            }
+            finish_orphan(state, job, lease, &robot_id, client.as_ref()).await?;
         }
         Err(e) => {
             state.fleet.record_failure(&robot_id, &e.to_string());
@@ -150,6 +132,98 @@ async fn reconcile(state: &WorkerState, job: &JobRow, lease: &Lease) -> anyhow::
         }
     }
     state.wake.dispatch.notify_one();
+    Ok(())
+}
+
+/// Keeps the drawing of the orphan the robot is still working on: waits (holding the job's
+/// lease) until the agent is no longer drawing it, then records how it ended.
+async fn adopt(
+    state: &WorkerState,
+    job: &JobRow,
+    lease: &Lease,
+    robot_id: &str,
+    client: &dyn crate::fleet::Agent,
+) -> anyhow::Result<()> {
+    tracing::warn!(robot = %robot_id, "robot still drawing an orphaned job; adopting it");
+    state
+        .store
+        .add_event(&job.id, "adopted", Some(robot_id), Some(&format!("by {}", state.instance)))
+        .await?;
+    // As long as the drawing can take, plus the stall budget: an agent that stays busy on the
+    // job beyond that is stopped as a stalled drawing would be.
+    let expected = job.estimated_draw_s.filter(|s| s.is_finite() && *s > 0.0).unwrap_or(600.0);
+    let bound = Duration::from_secs_f64(expected.min(24.0 * 3600.0) * 2.0)
+        + state.config.draw_stall_timeout;
+    let started = std::time::Instant::now();
+    let watch = async {
+        loop {
+            match client.info().await {
+                Ok(i)
+                    if i.state == AgentState::Busy && i.current_job.as_deref() == Some(&job.id) => {
+                }
+                _ => return true,
+            }
+            if started.elapsed() > bound {
+                return false;
+            }
+            tokio::time::sleep(Duration::from_millis(300)).await;
+        }
+    };
+    let ended = tokio::select! {
+        ended = watch => Some(ended),
+        _ = super::keep_lease(state, lease) => None,
+    };
+    match ended {
+        None => {
+            tracing::info!("adopted drawing's lease lost (canceled); leaving it");
+            return Ok(());
+        }
+        Some(false) => {
+            let _ = client.abort(&job.id, "no end of the adopted drawing in sight").await;
+        }
+        Some(true) => {}
+    }
+    finish_orphan(state, job, lease, robot_id, client).await?;
+    state.wake.dispatch.notify_one();
+    Ok(())
+}
+
+/// An orphan its robot is not drawing (any more): done when the agent has its finished
+/// drawing, else back to the queue.
+async fn finish_orphan(
+    state: &WorkerState,
+    job: &JobRow,
+    lease: &Lease,
+    robot_id: &str,
+    client: &dyn crate::fleet::Agent,
+) -> anyhow::Result<()> {
+    match client.get_drawing(&job.id).await {
+        Ok(d)
+            if d.complete
+                && !d.png.is_empty()
+                && crate::fleet::check_drawing_png(&d.png).is_ok() =>
+        {
+            let total = job.strokes_total;
+            if state.store.draw_done(lease, total, Some(&d.png), robot_id).await? {
+                tracing::info!(robot = %robot_id, "orphaned drawing had finished; job done");
+            }
+        }
+        _ => {
+            state
+                .store
+                .requeue_drawing(
+                    lease,
+                    &DrawRetry {
+                        robot_id,
+                        code: ErrorCode::Interrupted,
+                        reason: "the drawing was interrupted by a service restart",
+                        max_attempts: state.config.max_draw_attempts,
+                        attempt: Attempt::Counts,
+                    },
+                )
+                .await?;
+        }
+    }
     Ok(())
 }
 

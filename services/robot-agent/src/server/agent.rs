@@ -125,6 +125,8 @@ pub(super) struct Agent {
     pub px_per_mm: f64,
     pub limits: PlanLimits,
     pub planning: PlanningCounters,
+    /// The highest fencing token a Draw was accepted with (0: none yet).
+    fence: std::sync::atomic::AtomicU64,
 }
 
 /// The arm, held by one job. Dropping it returns the driver first and then ends the job, so
@@ -176,7 +178,24 @@ impl Agent {
             px_per_mm,
             limits: PlanLimits::default(),
             planning: PlanningCounters::default(),
+            fence: std::sync::atomic::AtomicU64::new(0),
         }
+    }
+
+    /// Accepts a Draw's fencing token, called while the Draw holds the arm (so two Draws
+    /// cannot race here): a token below the highest accepted is refused; 0 (a sender without
+    /// leases) is always accepted and changes nothing.
+    pub fn accept_fence(&self, token: u64) -> Result<(), AgentError> {
+        use std::sync::atomic::Ordering;
+        if token == 0 {
+            return Ok(());
+        }
+        let highest = self.fence.load(Ordering::Acquire);
+        if token < highest {
+            return Err(AgentError::StaleFence { token, highest });
+        }
+        self.fence.store(token, Ordering::Release);
+        Ok(())
     }
 
     /// What a Draw is checked against before it claims the arm.

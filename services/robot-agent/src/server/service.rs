@@ -87,11 +87,17 @@ impl RobotAgent for AgentService {
             validate_request(&req, &agent.plan_bounds()).inspect_err(
                 |e| info!(job_id = %clean_text(&req.job_id, 64), error = %e, "draw refused"),
             )?;
+        let fence = req.fence_token;
         drop(req);
         let span = info_span!("draw", job_id = %job_id);
-        let claim = agent.claim(&job_id, false).map_err(Status::from).inspect_err(|s| {
-            span.in_scope(|| info!(code = ?s.code(), message = s.message(), "draw refused"))
-        })?;
+        // The fence is checked while the arm is held: dropping the claim on refusal frees it.
+        let claim = agent
+            .claim(&job_id, false)
+            .and_then(|c| agent.accept_fence(fence).map(|()| c))
+            .map_err(Status::from)
+            .inspect_err(|s| {
+                span.in_scope(|| info!(code = ?s.code(), message = s.message(), "draw refused"))
+            })?;
         // Tonic drops this future when the caller goes away (deadline, reset stream): the guard
         // then cancels the planner. The planner thread owns the claim, so the arm stays taken
         // until the planner has really stopped.

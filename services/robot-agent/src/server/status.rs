@@ -38,6 +38,13 @@ pub(super) enum AgentError {
     NoDrawing { job: String, keep: usize },
     #[error("the arm could not be engaged: {0}")]
     EngageFailed(DriverError),
+    /// The Draw's fencing token is older than one already accepted: its sender lost the
+    /// robot's lease to another service instance.
+    #[error(
+        "stale fencing token {token}: this robot has accepted token {highest} from a newer \
+         lease holder"
+    )]
+    StaleFence { token: u64, highest: u64 },
     /// A blocking task of the service itself died.
     #[error("{what} task failed: {error}")]
     TaskFailed { what: &'static str, error: String },
@@ -49,7 +56,9 @@ impl From<AgentError> for Status {
         match e {
             AgentError::BadRequest(_) => Status::invalid_argument(msg),
             AgentError::CanvasTooBig(_) | AgentError::TooLong(_) => Status::out_of_range(msg),
-            AgentError::StoppedWhilePlanning(_) => Status::aborted(msg),
+            AgentError::StoppedWhilePlanning(_) | AgentError::StaleFence { .. } => {
+                Status::aborted(msg)
+            }
             AgentError::Busy { .. } | AgentError::Faulted(_) | AgentError::StillDrawing(_) => {
                 Status::failed_precondition(msg)
             }
@@ -120,6 +129,9 @@ mod tests {
         let s: Status = AgentError::Faulted("driver_timeout: silent".into()).into();
         assert_eq!(s.code(), tonic::Code::FailedPrecondition);
         assert!(s.message().contains("call Reset"), "{}", s.message());
+        let s: Status = AgentError::StaleFence { token: 3, highest: 5 }.into();
+        assert_eq!(s.code(), tonic::Code::Aborted);
+        assert!(s.message().contains("stale fencing token 3"), "{}", s.message());
         let s: Status = AgentError::NoDrawing { job: "x".into(), keep: 16 }.into();
         assert_eq!(s.code(), tonic::Code::NotFound);
     }

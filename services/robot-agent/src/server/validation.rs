@@ -397,6 +397,7 @@ mod tests {
                 home_y_mm: 0.0,
             }),
             pen: None,
+            fence_token: 0,
         }
     }
 
@@ -490,38 +491,39 @@ mod properties {
     }
 
     prop_compose! {
-        fn request()(
-            job_id in job_id(),
-            has_plan in prop::bool::weighted(0.95),
-            w in prop_oneof![8 => 0.0..260.0f64, 1 => Just(-1.0), 1 => Just(f64::NAN)],
-            h in prop_oneof![8 => 0.0..320.0f64, 1 => Just(f64::INFINITY)],
-            strokes in prop::collection::vec(prop_oneof![
-                // Mostly x,y pairs; sometimes any number of coordinates.
-                6 => prop::collection::vec((coord(), coord()), 0..11)
-                    .prop_map(|v| v.into_iter().flat_map(|(x, y)| [x, y]).collect::<Vec<_>>()),
-                1 => prop::collection::vec(coord(), 0..22),
-            ], 0..8),
-            home in (coord(), coord()),
-            pen in (pen_value(), pen_value(), pen_value(), pen_value()),
-        ) -> pb::DrawRequest {
-            pb::DrawRequest {
-                job_id,
-                plan: has_plan.then(|| pb::CanvasPlan {
-                    width_mm: w,
-                    height_mm: h,
-                    strokes: strokes.into_iter().map(|xy_mm| pb::Stroke { xy_mm }).collect(),
-                    home_x_mm: home.0,
-                    home_y_mm: home.1,
-                }),
-                pen: Some(pb::PenSettings {
-                    draw_speed_mm_s: pen.0,
-                    travel_speed_mm_s: pen.1,
-                    lift_mm: pen.2,
-                    press_mm: pen.3,
-                }),
-            }
-        }
-    }
+           fn request()(
+               job_id in job_id(),
+               has_plan in prop::bool::weighted(0.95),
+               w in prop_oneof![8 => 0.0..260.0f64, 1 => Just(-1.0), 1 => Just(f64::NAN)],
+               h in prop_oneof![8 => 0.0..320.0f64, 1 => Just(f64::INFINITY)],
+               strokes in prop::collection::vec(prop_oneof![
+                   // Mostly x,y pairs; sometimes any number of coordinates.
+                   6 => prop::collection::vec((coord(), coord()), 0..11)
+                       .prop_map(|v| v.into_iter().flat_map(|(x, y)| [x, y]).collect::<Vec<_>>()),
+                   1 => prop::collection::vec(coord(), 0..22),
+               ], 0..8),
+               home in (coord(), coord()),
+               pen in (pen_value(), pen_value(), pen_value(), pen_value()),
+           ) -> pb::DrawRequest {
+               pb::DrawRequest {
+                   job_id,
+                   plan: has_plan.then(|| pb::CanvasPlan {
+                       width_mm: w,
+                       height_mm: h,
+                       strokes: strokes.into_iter().map(|xy_mm| pb::Stroke { xy_mm }).collect(),
+                       home_x_mm: home.0,
+                       home_y_mm: home.1,
+                   }),
+                   pen: Some(pb::PenSettings {
+                       draw_speed_mm_s: pen.0,
+                       travel_speed_mm_s: pen.1,
+                       lift_mm: pen.2,
+                       press_mm: pen.3,
+                   }),
+    fence_token: 0,
+               }
+           }
+       }
 
     /// The code the rules give a request, in the order they are checked (None: accepted).
     fn expected(req: &pb::DrawRequest) -> Option<Code> {
@@ -606,43 +608,44 @@ mod properties {
     }
 
     proptest! {
-        // Each case plans a drawing: few cases.
-        #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+           // Each case plans a drawing: few cases.
+           #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
 
-        #[test]
-        fn the_duration_bound_never_exceeds_the_planned_duration(
-            strokes in prop::collection::vec(
-                prop::collection::vec((20.0..190.0f64, 20.0..270.0f64), 1..6), 1..5),
-            draw in prop_oneof![Just(0.0), 20.0..250.0f64],
-        ) {
-            let planner = MotionPlanner::new(&MotionConfig::default()).unwrap();
-            let b = PlanBounds {
-                canvas_mm: planner.canvas_mm(),
-                speed_cap_mm_s: planner.limits().tool_speed_mm_s,
-                lift_mm: planner.board().lift_mm,
-                dt_s: planner.dt_s(),
-                limits: PlanLimits::default(),
-            };
-            let req = pb::DrawRequest {
-                job_id: "prop".into(),
-                plan: Some(pb::CanvasPlan {
-                    width_mm: 210.0,
-                    height_mm: 297.0,
-                    strokes: strokes
-                        .iter()
-                        .map(|s| pb::Stroke { xy_mm: s.iter().flat_map(|p| [p.0, p.1]).collect() })
-                        .collect(),
-                    home_x_mm: 105.0,
-                    home_y_mm: 150.0,
-                }),
-                pen: Some(pb::PenSettings { draw_speed_mm_s: draw, ..Default::default() }),
-            };
-            let input = validate_request(&req, &b).unwrap();
-            if let Ok(t) = planner.plan(&input.strokes, input.home_mm, &input.pen) {
-                prop_assert!(input.min_duration_s <= t.duration_s + 1e-6,
-                    "bound {} > planned {}", input.min_duration_s, t.duration_s);
-                prop_assert!(input.min_duration_s > 0.0);
-            }
-        }
-    }
+           #[test]
+           fn the_duration_bound_never_exceeds_the_planned_duration(
+               strokes in prop::collection::vec(
+                   prop::collection::vec((20.0..190.0f64, 20.0..270.0f64), 1..6), 1..5),
+               draw in prop_oneof![Just(0.0), 20.0..250.0f64],
+           ) {
+               let planner = MotionPlanner::new(&MotionConfig::default()).unwrap();
+               let b = PlanBounds {
+                   canvas_mm: planner.canvas_mm(),
+                   speed_cap_mm_s: planner.limits().tool_speed_mm_s,
+                   lift_mm: planner.board().lift_mm,
+                   dt_s: planner.dt_s(),
+                   limits: PlanLimits::default(),
+               };
+               let req = pb::DrawRequest {
+                   job_id: "prop".into(),
+                   plan: Some(pb::CanvasPlan {
+                       width_mm: 210.0,
+                       height_mm: 297.0,
+                       strokes: strokes
+                           .iter()
+                           .map(|s| pb::Stroke { xy_mm: s.iter().flat_map(|p| [p.0, p.1]).collect() })
+                           .collect(),
+                       home_x_mm: 105.0,
+                       home_y_mm: 150.0,
+                   }),
+                   pen: Some(pb::PenSettings { draw_speed_mm_s: draw, ..Default::default() }),
+    fence_token: 0,
+               };
+               let input = validate_request(&req, &b).unwrap();
+               if let Ok(t) = planner.plan(&input.strokes, input.home_mm, &input.pen) {
+                   prop_assert!(input.min_duration_s <= t.duration_s + 1e-6,
+                       "bound {} > planned {}", input.min_duration_s, t.duration_s);
+                   prop_assert!(input.min_duration_s > 0.0);
+               }
+           }
+       }
 }

@@ -232,6 +232,32 @@ async fn a_second_draw_while_busy_is_refused() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_draw_with_a_stale_fencing_token_is_refused() {
+    let (agent, mut c) = start(config(50.0)).await;
+    let fenced = |id: &str, token: u64| pb::DrawRequest {
+        fence_token: token,
+        ..draw_request(id, &small_strokes())
+    };
+    let events = collect(c.draw(fenced("lease-5", 5)).await.unwrap().into_inner()).await;
+    assert_eq!(event_name(events.last().unwrap()), "done");
+    // An instance that lost the robot's lease still has token 4: refused, arm left free.
+    let e = c.draw(fenced("lease-4", 4)).await.unwrap_err();
+    assert_eq!(e.code(), Code::Aborted, "{e:?}");
+    assert!(e.message().contains("stale fencing token 4"), "{}", e.message());
+    assert!(e.message().contains("token 5"), "{}", e.message());
+    let info = c.info(pb::InfoRequest {}).await.unwrap().into_inner();
+    assert!(info.current_job_id.is_empty(), "the refused draw holds nothing: {info:?}");
+    // The same holder again, a newer one, and a sender without leases (0) are accepted.
+    for (id, token) in [("lease-5b", 5), ("lease-6", 6), ("legacy", 0)] {
+        let events = collect(c.draw(fenced(id, token)).await.unwrap().into_inner()).await;
+        assert_eq!(event_name(events.last().unwrap()), "done", "{id}");
+    }
+    let e = c.draw(fenced("lease-5c", 5)).await.unwrap_err();
+    assert_eq!(e.code(), Code::Aborted, "token 6 was accepted since: {e:?}");
+    agent.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn racing_draws_admit_exactly_one() {
     let (agent, c) = start(config(20.0)).await;
     let mut tasks = Vec::new();

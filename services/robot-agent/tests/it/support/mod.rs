@@ -61,7 +61,7 @@ pub fn plan(strokes: &[Vec<[f64; 2]>]) -> pb::CanvasPlan {
 }
 
 pub fn draw_request(job_id: &str, strokes: &[Vec<[f64; 2]>]) -> pb::DrawRequest {
-    pb::DrawRequest { job_id: job_id.into(), plan: Some(plan(strokes)), pen: None }
+    pb::DrawRequest { job_id: job_id.into(), plan: Some(plan(strokes)), pen: None, fence_token: 0 }
 }
 
 /// A small drawing: a square, a diagonal and a horizontal line, well apart.

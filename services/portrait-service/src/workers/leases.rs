@@ -1,0 +1,99 @@
+//! The shared fleet (instances on one PostgreSQL database): robot leases, the registry, and
+//! health checks spread over the instances.
+//!
+//! Each round every instance picks up robots registered (or removed) through another one,
+//! then takes or renews the lease of every robot nobody else holds. The holder alone checks a
+//! robot's health and sends it drawings, with the lease's fencing token in each Draw; a robot
+//! whose holder died is taken over once its lease expires, with a higher token, so the agent
+//! refuses any Draw the old holder might still send.
+
+use std::time::Duration;
+
+use super::WorkerState;
+
+/// The robot lease length: the job lease (`--lease-secs`), so a dead instance's robots and
+/// jobs come back at the same time.
+fn lease_ms(state: &WorkerState) -> i64 {
+    state.lease_ms()
+}
+
+/// How often leases are renewed and held robots checked: the health interval, or a third of
+/// the lease when that is shorter, so a live holder never lets its lease run out.
+pub(super) fn round_every(state: &WorkerState) -> Duration {
+    state.config.health_interval.min(state.config.lease / 3).max(Duration::from_millis(50))
+}
+
+/// One round: registry, leases, health of the held robots. Returns the robots held.
+pub async fn lease_round(state: &WorkerState) -> anyhow::Result<usize> {
+    let rows = state.store.robots().await?;
+    for row in &rows {
+        if !state.fleet.contains(&row.id)
+            && let Err(e) =
+                state.fleet.add(&row.id, &row.address, row.token.as_deref(), &row.source)
+        {
+            tracing::warn!(robot = %row.id, error = %e, "cannot add a robot registered elsewhere");
+        }
+    }
+    for id in state.fleet.ids() {
+        if !rows.iter().any(|r| r.id == id) {
+            // Removed through another instance: stop driving it and let the lease go.
+            state.fleet.remove(&id);
+            let _ = state.store.release_robot(&id, &state.instance).await;
+        }
+    }
+    let mut held = 0;
+    for id in state.fleet.ids() {
+        let was = state.fleet.is_held(&id);
+        match state.store.hold_robot(&id, &state.instance, lease_ms(state)).await {
+            Ok(Some(fence)) => {
+                held += 1;
+                if !was {
+                    tracing::info!(robot = %id, fence, "robot lease taken; this instance drives it");
+                }
+                state.fleet.set_hold(&id, Some(fence.max(1) as u64));
+            }
+            Ok(None) => {
+                if was {
+                    tracing::warn!(robot = %id, "robot lease held by another instance now");
+                }
+                state.fleet.set_hold(&id, None);
+            }
+            Err(e) => {
+                // Unknown: the lease may run out while the database is away, so stop using
+                // the robot until a renewal succeeds.
+                tracing::warn!(robot = %id, error = %e, "robot lease renewal failed");
+                state.fleet.set_hold(&id, None);
+            }
+        }
+    }
+    if crate::fleet::check_all(&state.fleet).await > 0 {
+        state.wake.dispatch.notify_one();
+    }
+    Ok(held)
+}
+
+pub(super) async fn lease_loop(state: WorkerState) {
+    let mut tick = tokio::time::interval(round_every(&state));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        tokio::select! {
+            _ = state.shutdown.cancelled() => return,
+            _ = tick.tick() => {}
+        }
+        if let Err(e) = lease_round(&state).await {
+            tracing::error!(error = %e, "robot lease round failed");
+        }
+    }
+}
+
+/// Lets go of every robot lease this instance holds (stopping), so another instance takes
+/// the robots over at its next round instead of after the lease runs out.
+pub async fn release_robots(state: &WorkerState) -> anyhow::Result<u64> {
+    let mut n = 0;
+    for id in state.fleet.ids() {
+        if state.store.release_robot(&id, &state.instance).await? {
+            n += 1;
+        }
+    }
+    Ok(n)
+}
