@@ -238,12 +238,24 @@ pub struct ServiceOpts {
 
 impl Service {
     pub async fn start(log_dir: &Path, db: &Path, opts: &ServiceOpts) -> anyhow::Result<Service> {
+        let url = format!("sqlite://{}", db.display());
+        Self::start_on(log_dir, "portrait-service", &url, opts).await
+    }
+
+    /// A service named `name` (its log is `name.log`) on the database at `database` (any URL
+    /// `--database` takes: several instances may share one PostgreSQL database).
+    pub async fn start_on(
+        log_dir: &Path,
+        name: &str,
+        database: &str,
+        opts: &ServiceOpts,
+    ) -> anyhow::Result<Service> {
         let mut args = vec![
             "serve".to_string(),
             "--listen".into(),
             "127.0.0.1:0".into(),
             "--database".into(),
-            format!("sqlite://{}", db.display()),
+            database.to_string(),
         ];
         // Test defaults: fast health checks and short leases; a test's own flag wins.
         for (flag, value) in [
@@ -267,15 +279,9 @@ impl Service {
         if !envs.iter().any(|(k, _)| k == "GEMINI_API_KEY") {
             envs.push(("GEMINI_API_KEY".into(), String::new()));
         }
-        let (proc, base) = Proc::start(
-            "portrait-service",
-            &bin("portrait-service"),
-            &args,
-            &envs,
-            log_dir,
-            "listening on ",
-        )
-        .await?;
+        let (proc, base) =
+            Proc::start(name, &bin("portrait-service"), &args, &envs, log_dir, "listening on ")
+                .await?;
         Ok(Service { proc, base, http: reqwest::Client::new(), key: None })
     }
 

@@ -1,0 +1,226 @@
+//! Several service instances on one PostgreSQL database driving one shared fleet: jobs
+//! uploaded through any instance, one instance killed with SIGKILL mid-run and restarted.
+//! Nothing is lost, no job is drawn to the end twice, and no robot ever has two drawings open
+//! at once, whoever drives it (the agents' own logs and the shared event history prove it).
+
+use std::collections::HashMap;
+use std::time::{Duration, Instant};
+
+use painter_system_tests::*;
+
+const T: Duration = Duration::from_secs(300);
+const JOBS: usize = 50;
+
+/// `job_id`s of the drawings an agent finished, from its log (ANSI colours stripped).
+fn finished_drawings(log: &str) -> Vec<String> {
+    let mut plain = String::with_capacity(log.len());
+    let mut chars = log.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            // ESC [ … letter
+            for d in chars.by_ref() {
+                if d.is_ascii_alphabetic() {
+                    break;
+                }
+            }
+        } else {
+            plain.push(c);
+        }
+    }
+    plain
+        .lines()
+        .filter(|l| l.contains("drawing done"))
+        .filter_map(|l| {
+            let rest = &l[l.find("job_id=")? + "job_id=".len()..];
+            let id: String = rest
+                .chars()
+                .take_while(|c| c.is_ascii_alphanumeric() || *c == '-' || *c == '_')
+                .collect();
+            (!id.is_empty()).then_some(id)
+        })
+        .collect()
+}
+
+/// Robots this instance says it drives.
+async fn driven_here(svc: &Service) -> usize {
+    match svc.get_json("/v1/robots").await {
+        Ok((200, v)) => v["robots"]
+            .as_array()
+            .map(|a| a.iter().filter(|r| r["driven_here"] == true).count())
+            .unwrap_or(0),
+        _ => 0,
+    }
+}
+
+/// Jobs done among `ids`, asked of `svc`.
+async fn done_count(svc: &Service, ids: &[String]) -> usize {
+    let mut n = 0;
+    for id in ids {
+        if let Ok(j) = svc.job(id).await
+            && j["state"] == "done"
+        {
+            n += 1;
+        }
+    }
+    n
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn three_instances_share_one_fleet_through_a_kill9_and_a_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let pg = pg_harness::PgServer::start().expect("this test needs a local PostgreSQL server");
+    let db = pg.create_database("fleet").await.unwrap();
+    let mut agents = Vec::new();
+    for name in ["arm-a", "arm-b", "arm-c"] {
+        agents.push(Agent::start(dir.path(), name, 40.0, None).await.unwrap());
+    }
+    let opts = ServiceOpts {
+        robots: agents.iter().map(Agent::robot_flag).collect(),
+        ..Default::default()
+    };
+    let mut svcs = Vec::new();
+    for i in 0..3 {
+        svcs.push(Some(
+            Service::start_on(dir.path(), &format!("svc-{i}"), &db, &opts).await.unwrap(),
+        ));
+    }
+    let svc = |i: usize, svcs: &[Option<Service>]| -> usize {
+        // The first live instance at or after `i`.
+        (0..3).map(|k| (i + k) % 3).find(|k| svcs[*k].is_some()).unwrap()
+    };
+    // Every robot is driven by exactly one instance once the first lease round has run.
+    let start = Instant::now();
+    loop {
+        let mut held = 0;
+        for s in svcs.iter().flatten() {
+            held += driven_here(s).await;
+        }
+        if held == 3 {
+            break;
+        }
+        assert!(held <= 3, "a robot driven by two instances ({held} leases for 3 robots)");
+        assert!(start.elapsed() < T, "robots not leased after {T:?}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+
+    let mut ids = Vec::new();
+    for i in 0..JOBS {
+        let s = svcs[i % 3].as_ref().unwrap();
+        ids.push(s.submit(if i % 2 == 0 { FACE_JPG } else { FACE2_JPG }).await.unwrap());
+    }
+    // Any instance answers for any job: all three see the same queue.
+    for s in svcs.iter().flatten() {
+        let j = s.job(&ids[JOBS - 1]).await.unwrap();
+        assert_eq!(j["id"], ids[JOBS - 1].as_str(), "{j}");
+    }
+
+    // Kill the instance that drives the most robots once some drawings are done.
+    let start = Instant::now();
+    while done_count(svcs[0].as_ref().unwrap(), &ids).await < 5 {
+        assert!(start.elapsed() < T, "fewer than 5 jobs done after {T:?}");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    let mut victim = 0;
+    let mut most = 0;
+    for (i, s) in svcs.iter().enumerate() {
+        let n = driven_here(s.as_ref().unwrap()).await;
+        if n > most {
+            (victim, most) = (i, n);
+        }
+    }
+    let mut killed = svcs[victim].take().unwrap();
+    killed.proc.kill9().await;
+    let killed_at = Instant::now();
+    // The survivors take the dead instance's robots over once its leases expire.
+    loop {
+        let mut held = 0;
+        for s in svcs.iter().flatten() {
+            held += driven_here(s).await;
+        }
+        if held == 3 {
+            break;
+        }
+        assert!(killed_at.elapsed() < T, "robots of the killed instance not taken over");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    eprintln!(
+        "takeover: the survivors drive all robots {:.2} s after the kill (lease 3 s)",
+        killed_at.elapsed().as_secs_f64()
+    );
+
+    // Restart it (a new process on the same database) while the rest is still drawing.
+    let watcher = svc(victim + 1, &svcs);
+    let start = Instant::now();
+    while done_count(svcs[watcher].as_ref().unwrap(), &ids).await < 20 {
+        assert!(start.elapsed() < T, "fewer than 20 jobs done after {T:?}");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    svcs[victim] = Some(
+        Service::start_on(dir.path(), &format!("svc-{victim}-restarted"), &db, &opts)
+            .await
+            .unwrap(),
+    );
+
+    // Every job ends done, whichever instance is asked.
+    let mut events = HashMap::new();
+    for (i, id) in ids.iter().enumerate() {
+        let s = svcs[i % 3].as_ref().unwrap();
+        let j = s.wait_final(id, T).await.unwrap();
+        assert_eq!(j["state"], "done", "{j}");
+        let (status, drawing) = s.get_bytes(&format!("/v1/jobs/{id}/drawing.png")).await.unwrap();
+        assert_eq!(status, 200, "drawing of {id} through {i}");
+        assert!(drawing.starts_with(b"\x89PNG"));
+        events.insert(id.clone(), s.events(id).await.unwrap());
+    }
+
+    // No plan drawn to the end twice: each job finished exactly once, on one agent.
+    let mut finished: HashMap<String, Vec<String>> = HashMap::new();
+    for a in &agents {
+        let log = std::fs::read_to_string(&a.proc.log).unwrap();
+        for job in finished_drawings(&log) {
+            finished.entry(job).or_default().push(a.id.clone());
+        }
+    }
+    for id in &ids {
+        assert_eq!(
+            finished.get(id).map(Vec::len),
+            Some(1),
+            "{id} finished on {:?}",
+            finished.get(id)
+        );
+    }
+    assert_eq!(finished.len(), JOBS, "drawings of jobs nobody uploaded: {finished:?}");
+
+    // No robot driven by two instances at once: per robot, the drawings (dispatch to its end,
+    // in the shared history) never overlap, and no job is dispatched while its last attempt
+    // is open.
+    let pool = sqlx::PgPool::connect(&db).await.unwrap();
+    let rows: Vec<(String, i64, String, Option<String>)> = sqlx::query_as(
+        "SELECT job_id, at, kind, robot_id FROM events \
+         WHERE kind IN ('dispatched', 'drawn', 'requeued', 'failed') ORDER BY id",
+    )
+    .fetch_all(&pool)
+    .await
+    .unwrap();
+    let mut open: HashMap<String, (String, i64)> = HashMap::new();
+    let mut spans: HashMap<String, Vec<(i64, i64, String)>> = HashMap::new();
+    for (job, at, kind, robot) in rows {
+        if kind == "dispatched" {
+            let before = open.insert(job.clone(), (robot.unwrap_or_default(), at));
+            assert!(before.is_none(), "{job} dispatched twice concurrently: {:?}", events[&job]);
+        } else if let Some((r, from)) = open.remove(&job) {
+            spans.entry(r).or_default().push((from, at, job));
+        }
+    }
+    assert!(open.is_empty(), "drawings never closed: {open:?}");
+    for (robot, mut s) in spans {
+        s.sort();
+        for w in s.windows(2) {
+            assert!(w[1].0 >= w[0].1, "{robot} drew {} and {} at once: {w:?}", w[0].2, w[1].2);
+        }
+    }
+    for a in &agents {
+        assert!(a.info().await.unwrap().current_job_id.is_empty());
+    }
+    drop(killed);
+}
