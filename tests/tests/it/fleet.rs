@@ -195,8 +195,8 @@ async fn three_instances_share_one_fleet_through_a_kill9_and_a_restart() {
     // in the shared history) never overlap, and no job is dispatched while its last attempt
     // is open.
     let pool = sqlx::PgPool::connect(&db).await.unwrap();
-    let rows: Vec<(String, i64, String, Option<String>)> = sqlx::query_as(
-        "SELECT job_id, at, kind, robot_id FROM events \
+    let rows: Vec<(String, i64, String, Option<String>, Option<String>)> = sqlx::query_as(
+        "SELECT job_id, at, kind, robot_id, detail FROM events \
          WHERE kind IN ('dispatched', 'drawn', 'requeued', 'failed') ORDER BY id",
     )
     .fetch_all(&pool)
@@ -204,12 +204,18 @@ async fn three_instances_share_one_fleet_through_a_kill9_and_a_restart() {
     .unwrap();
     let mut open: HashMap<String, (String, i64)> = HashMap::new();
     let mut spans: HashMap<String, Vec<(i64, i64, String)>> = HashMap::new();
-    for (job, at, kind, robot) in rows {
+    for (job, at, kind, robot, detail) in rows {
         if kind == "dispatched" {
             let before = open.insert(job.clone(), (robot.unwrap_or_default(), at));
             assert!(before.is_none(), "{job} dispatched twice concurrently: {:?}", events[&job]);
         } else if let Some((r, from)) = open.remove(&job) {
-            spans.entry(r).or_default().push((from, at, job));
+            // A drawing of the killed instance stays open in the history until its lease
+            // expires and a survivor requeues it, though the agent stopped it when the stream
+            // vanished (the agent then is idle and may take the next job): only drawings
+            // that ended under their own driver are intervals of the robot's time.
+            if kind == "drawn" || detail.as_deref().is_none_or(|d| !d.contains("restart")) {
+                spans.entry(r).or_default().push((from, at, job));
+            }
         }
     }
     assert!(open.is_empty(), "drawings never closed: {open:?}");
