@@ -15,6 +15,8 @@ use super::StoreError;
 pub(super) type Db = sqlx::Postgres;
 pub(super) const PG: bool = true;
 
+// The same SQL compiled once per backend, on purpose: `sql/` names only `super::Db`.
+#[allow(clippy::duplicate_mod)]
 #[path = "sql/mod.rs"]
 mod sql;
 pub(super) use sql::Backend;

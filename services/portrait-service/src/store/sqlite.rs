@@ -16,6 +16,8 @@ use super::StoreError;
 pub(super) type Db = sqlx::Sqlite;
 pub(super) const PG: bool = false;
 
+// The same SQL compiled once per backend, on purpose: `sql/` names only `super::Db`.
+#[allow(clippy::duplicate_mod)]
 #[path = "sql/mod.rs"]
 mod sql;
 pub(super) use sql::Backend;
