@@ -242,3 +242,56 @@ fn twelve_megapixel_photo_maps_the_face_back() {
     let d = decode_image(&jpeg(&big), &DecodeLimits::default()).unwrap();
     assert!(d.gray.width() <= 1000);
 }
+
+/// The named lines of the learned portrait of a fixture.
+fn lines_named(file: &str, name: &str) -> (Vec<Vec<[f64; 2]>>, Vec<[f64; 2]>, f64) {
+    let p = learned_portrait(&face(file).crop, &LocalSketchConfig::default())
+        .unwrap()
+        .unwrap_or_else(|| panic!("{file}: no portrait"));
+    let jaw = c::JAW.iter().map(|&i| p.mesh.xy(i)).collect();
+    let es = p.mesh.eye_span();
+    (p.lines.into_iter().filter(|(n, _)| *n == name).map(|(_, l)| l).collect(), jaw, es)
+}
+
+#[test]
+fn beard_is_drawn_on_the_bearded_face_only() {
+    let (beard, jaw, es) = lines_named("dlib_voc_2008_002506.jpg", "beard");
+    assert!(!beard.is_empty(), "goatee and stubble: no beard line");
+    // Its lines run over the lower face: below the nose and inside the jaw's bounding box.
+    let (x0, x1) = jaw.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p[0]), b.max(p[0])));
+    let chin_y = jaw.iter().map(|p| p[1]).fold(f64::MIN, f64::max);
+    for l in &beard {
+        for p in l {
+            assert!(p[0] > x0 - 0.2 * es && p[0] < x1 + 0.2 * es, "beard point {p:?} off the face");
+            assert!(p[1] < chin_y + 0.2 * es, "beard point {p:?} below the chin");
+        }
+    }
+    // Clean-shaven faces, a moustache without a beard, and women's faces get none.
+    for file in [
+        "dlib_voc_2008_001322.jpg",
+        "dlib_voc_2008_001009.jpg",
+        "dlib_voc_2009_004587.jpg",
+        "matplotlib_grace_hopper.jpg",
+        "skimage_astronaut_eileen_collins.jpg",
+    ] {
+        let (beard, _, _) = lines_named(file, "beard");
+        assert!(beard.is_empty(), "{file}: {} beard lines on a clean chin", beard.len());
+    }
+}
+
+#[test]
+fn ears_are_drawn_where_they_show_beside_the_face() {
+    // The person's right ear (the image's left) stands out beside a short haircut.
+    let (ears, jaw, es) = lines_named("dlib_voc_2009_004587.jpg", "ear");
+    let jaw_left = jaw.iter().map(|p| p[0]).fold(f64::MAX, f64::min);
+    let right: Vec<_> =
+        ears.iter().filter(|l| l.iter().all(|p| p[0] < jaw_left + 0.1 * es)).collect();
+    assert!(!right.is_empty(), "no ear beside the face's left edge: {ears:?}");
+    for l in right {
+        let len: f64 = l.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1])).sum();
+        assert!(len > 0.3 * es && len < 2.0 * es, "ear stroke {len:.0} px (eye span {es:.0})");
+    }
+    // Long black hair over both ears: nothing there.
+    let (ears, _, _) = lines_named("dlib_voc_2008_001009.jpg", "ear");
+    assert!(ears.is_empty(), "ear drawn over hair: {ears:?}");
+}

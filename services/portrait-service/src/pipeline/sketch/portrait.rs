@@ -437,6 +437,25 @@ pub fn draw(
         lines.push(("lips", smooth(&b, 1)));
     }
 
+    // Beard: the chin and the jaw on both sides much grainier than the cheek skin above (a
+    // relative test, so skin tone, exposure and sharpness cancel); its upper edge across each
+    // cheek from the sideburn to the mouth corner is drawn where the photo has it.
+    let bearded = beard_present(&f, face, &mesh, es, s);
+    if bearded {
+        for side in [&BEARD_RIGHT, &BEARD_LEFT] {
+            let edge = pts(side);
+            let (b, sup) = snap(&spline(&edge, step), &f.edge, snap_r * 1.6);
+            let sup: Vec<f32> =
+                b.iter().zip(sup).map(|(p, v)| if in_mask(*p) { v } else { 0.0 }).collect();
+            if let Some(r) = supported_runs(&b, &sup, cfg.min_support, 0.3 * es)
+                .into_iter()
+                .max_by(|a, b| length(a).total_cmp(&length(b)))
+            {
+                lines.push(("beard", smooth(&r, 2)));
+            }
+        }
+    }
+
     // Moustache: the skin between nose and lip much darker than the cheeks; its upper edge,
     // from one mouth corner under the nose to the other, is drawn where the photo has it.
     {
@@ -459,7 +478,7 @@ pub fn draw(
         let upper_lip = mean(&lip_top.iter().map(|p| disc(*p, r * 0.7)).collect::<Vec<_>>());
         // Under the nose there is always some shadow (on the sheet's clean-shaven faces the
         // skin there is 20–45 % darker than the cheeks); a moustache is more than half.
-        if cheeks - upper_lip > 0.5 * cheeks {
+        if cheeks - upper_lip > if bearded { 0.3 } else { 0.5 } * cheeks {
             let out = |corner: usize, other: usize| {
                 let (a, b) = (pt(corner), pt(other));
                 lerp(a, [a[0] + (a[0] - b[0]) * 0.12, a[1] + (a[1] - b[1]) * 0.12 + 0.05 * es], 1.0)
@@ -489,35 +508,12 @@ pub fn draw(
         }
     }
 
-    // Ears: beside the temple, outside the face outline, inside the person, where the photo
-    // has an edge that curves like one.
-    let jaw_poly = pts(c::JAW);
-    for (tragion, temple, out_sign) in
-        [(det.keypoints[4], pt(c::RIGHT_TEMPLE), -1.0), (det.keypoints[5], pt(c::LEFT_TEMPLE), 1.0)]
-    {
-        let roll = mesh.roll();
-        let (sn, cs) = roll.sin_cos();
-        // Face-aligned axes: x out of the face on this side, y down the face.
-        let ax = [cs * out_sign, sn * out_sign];
-        let ay = [-sn, cs];
-        let base = lerp(temple, tragion, 0.5);
-        let off =
-            |a: f64, b: f64| [base[0] + ax[0] * a + ay[0] * b, base[1] + ax[1] * a + ay[1] * b];
-        let ear = vec![
-            off(0.0, -0.32 * es),
-            off(0.16 * es, -0.30 * es),
-            off(0.24 * es, -0.12 * es),
-            off(0.20 * es, 0.10 * es),
-            off(0.10 * es, 0.28 * es),
-            off(0.0, 0.34 * es),
-        ];
-        let outside_face = ear[2..4].iter().all(|p| !inside(&jaw_poly, *p));
-        let in_person = ear.iter().all(|p| in_mask(*p));
-        if !(outside_face && in_person) {
-            continue;
-        }
-        let (e, sup) = snap(&spline(&ear, step), &f.edge, snap_r * 1.2);
-        if mean(&sup) >= cfg.min_support * 3.0 {
+    // Ears: where the person mask bulges out beside the face outline between eye and mouth
+    // height by about an ear's width, and falls back to the outline below (long hair over the
+    // ears bulges out all the way down, so it draws nothing), a C inside the bulge.
+    for side in [-1.0, 1.0] {
+        if let Some(e) = ear(&mesh, &region, &in_mask, &f.gray, side, es, s) {
+            let (e, _) = snap(&spline(&e, step), &f.edge, snap_r * 0.6);
             lines.push(("ear", smooth(&e, 2)));
         }
     }
@@ -554,6 +550,140 @@ pub fn draw(
     Ok(Portrait { detection: det, mesh, mask, lines, detail })
 }
 
+/// The beard's upper edge on each side: from below the ear across the cheek to beside the
+/// mouth corner (mesh indices).
+const BEARD_RIGHT: [usize; 5] = [93, 147, 207, 212, 57];
+const BEARD_LEFT: [usize; 5] = [323, 376, 427, 432, 287];
+
+/// Grain of the photo in small discs around `centres`: the mean gap between each pixel and the
+/// smoothed image.
+fn grain(f: &Fields, raw: &GrayImage, centres: &[P], r: f64) -> f32 {
+    let (mut e, mut n) = (0f32, 0usize);
+    let (w, h) = (raw.width() as i64, raw.height() as i64);
+    let k = r.ceil() as i32;
+    for c in centres {
+        for dy in -k..=k {
+            for dx in -k..=k {
+                if f64::from(dx * dx + dy * dy) <= r * r {
+                    let q = [c[0] + f64::from(dx), c[1] + f64::from(dy)];
+                    let (x, y) = (q[0].round() as i64, q[1].round() as i64);
+                    if x < 0 || y < 0 || x >= w || y >= h {
+                        continue;
+                    }
+                    // Fine grain (stubble, hair) is what the smoothed image does not keep.
+                    let smooth = f.gray.at(q);
+                    e += (f32::from(raw.get_pixel(x as u32, y as u32)[0]) - smooth).abs();
+                    n += 1;
+                }
+            }
+        }
+    }
+    e / n.max(1) as f32
+}
+
+/// Whether the lower face carries a beard or stubble: the chin under the lower lip is much
+/// grainier than the cheeks, and the jaw on each side grainier than the cheek above it on the
+/// same side (a darkness test fails here: a smile or light from above shades a clean jaw as
+/// much as stubble does).
+fn beard_present(f: &Fields, raw: &GrayImage, mesh: &FaceMesh, es: f64, s: f64) -> bool {
+    let pt = |i: usize| mesh.xy(i);
+    let r = (0.06 * es).max(2.0 * s);
+    // Cheek skin well inside the face, between the nose wing and the outline.
+    let cheek_r = grain(f, raw, &[pt(50), lerp(pt(205), pt(50), 0.5)], r);
+    let cheek_l = grain(f, raw, &[pt(280), lerp(pt(425), pt(280), 0.5)], r);
+    // Jaw below the mouth corner, inside the outline, and the chin below the lower lip.
+    let jaw_r = grain(f, raw, &[lerp(pt(57), pt(136), 0.5), lerp(pt(204), pt(150), 0.5)], r);
+    let jaw_l = grain(f, raw, &[lerp(pt(287), pt(365), 0.5), lerp(pt(424), pt(379), 0.5)], r);
+    let chin = grain(f, raw, &[lerp(pt(17), pt(152), 0.45), lerp(pt(17), pt(152), 0.7)], r);
+    let cheek = (cheek_r + cheek_l) / 2.0;
+    // Grain relative to the same face's cheek grain, so sharpness, noise and exposure cancel;
+    // on the sheet's clean faces the chin is at most 1.7 times as grainy as the cheeks, with a
+    // goatee and stubble about 3 times.
+    let rougher = |a: f32, b: f32| a / b.max(0.5);
+    let t = [rougher(jaw_r, cheek_r), rougher(jaw_l, cheek_l), rougher(chin, cheek)];
+    tracing::debug!(?t, "beard test");
+    t[2] > 2.1 && t[0].min(t[1]) > 1.3
+}
+
+/// How far the face outline reaches on one side (`side` -1: the person's right, +1: left)
+/// at face height `v`, in face-aligned coordinates.
+fn outline_u(jaw: &[(f64, f64)], side: f64, v: f64) -> Option<f64> {
+    jaw.windows(2).filter(|w| w[0].0 * side > 0.0 && w[1].0 * side > 0.0).find_map(|w| {
+        let ((u0, v0), (u1, v1)) = (w[0], w[1]);
+        ((v0 - v) * (v1 - v) <= 0.0 && (v1 - v0).abs() > 1e-9)
+            .then(|| u0 + (v - v0) / (v1 - v0) * (u1 - u0))
+    })
+}
+
+/// The ear stroke on one side, or `None` when the mask shows no ear there.
+fn ear(
+    mesh: &FaceMesh,
+    region: &PersonRegion,
+    in_mask: &dyn Fn(P) -> bool,
+    gray: &Field,
+    side: f64,
+    es: f64,
+    s: f64,
+) -> Option<Polyline> {
+    let cheek = gray.at(mesh.xy(if side < 0.0 { 50 } else { 280 }));
+    let jaw: Vec<(f64, f64)> = c::JAW.iter().map(|&i| region.to_face(mesh.xy(i))).collect();
+    let v_eye = region.to_face(lerp(mesh.xy(159), mesh.xy(386), 0.5)).1;
+    let v_mouth = region.to_face(mesh.xy(13)).1;
+    let v_chin = region.to_face(mesh.xy(c::CHIN)).1;
+    let far = 0.8 * es;
+    // Mask beyond the outline at height v: (outline u, extent px).
+    let extent = |v: f64| -> Option<(f64, f64)> {
+        let u0 = outline_u(&jaw, side, v)?;
+        let mut t = 0.0;
+        while t < far {
+            if !in_mask(region.face_to_image(u0 + side * t, v)) {
+                break;
+            }
+            t += 1.0;
+        }
+        Some((u0, t))
+    };
+    let rows = |a: f64, b: f64| -> Vec<(f64, f64, f64)> {
+        let n = ((b - a) / s.max(0.5)).ceil().max(2.0) as usize;
+        (0..=n)
+            .filter_map(|k| {
+                let v = a + (b - a) * k as f64 / n as f64;
+                extent(v).map(|(u, e)| (v, u, e))
+            })
+            .collect()
+    };
+    let median = |r: &[(f64, f64, f64)]| {
+        let mut e: Vec<f64> = r.iter().map(|x| x.2).collect();
+        e.sort_by(f64::total_cmp);
+        e.get(e.len() / 2).copied().unwrap_or(0.0)
+    };
+    let band = rows(v_eye, v_mouth);
+    let below = rows(v_mouth + 0.3 * (v_chin - v_mouth), v_mouth + 0.7 * (v_chin - v_mouth));
+    if band.len() < 5 || below.is_empty() {
+        return None;
+    }
+    let (mb, ml) = (median(&band), median(&below));
+    let at_far = band.iter().filter(|x| x.2 >= far - 1.0).count();
+    tracing::debug!(side, mb, ml, at_far, "ear test");
+    // Below the ear the jaw's own shading may still be in the mask; long hair is wider.
+    if mb < 0.12 * es || mb > 0.5 * es || at_far * 5 > band.len() || ml > 0.9 * mb {
+        return None;
+    }
+    // The C: in from the top of the bulge, out to 60 % of its width, back in at its foot.
+    let in_ear: Vec<&(f64, f64, f64)> = band.iter().filter(|x| x.2 >= 0.5 * mb).collect();
+    let (first, last) = (in_ear.first()?, in_ear.last()?);
+    let mut pts = vec![region.face_to_image(first.1 + side * 0.15 * first.2, first.0)];
+    for x in in_ear.iter().step_by(3) {
+        pts.push(region.face_to_image(x.1 + side * 0.6 * x.2, x.0));
+    }
+    pts.push(region.face_to_image(last.1 + side * 0.15 * last.2, last.0));
+    // An ear is skin, if in shadow (on the sheet 0.6 of the cheek); hair over it (the usual
+    // bulge there) is much darker (0.15–0.4).
+    let tone = mean(&pts.iter().map(|p| gray.at(*p)).collect::<Vec<_>>());
+    tracing::debug!(side, tone, cheek, "ear tone");
+    (tone >= 0.5 * cheek).then_some(pts)
+}
+
 /// The region this face's person can occupy, so a neighbour in a group photo (who is in the
 /// segmenter's mask too) is not drawn: in face-aligned coordinates, the head and hair within a
 /// face width of the face's centre line and not far above the forehead, widening below the
@@ -580,6 +710,11 @@ impl PersonRegion {
     fn to_face(&self, p: P) -> (f64, f64) {
         let (dx, dy) = (p[0] - self.centre[0], p[1] - self.centre[1]);
         (self.cos * dx + self.sin * dy, -self.sin * dx + self.cos * dy)
+    }
+
+    /// Back from face-aligned coordinates to crop pixels.
+    fn face_to_image(&self, u: f64, v: f64) -> P {
+        [self.centre[0] + self.cos * u - self.sin * v, self.centre[1] + self.sin * u + self.cos * v]
     }
 
     /// Inside the region by at least `margin` px.
