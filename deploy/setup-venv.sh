@@ -18,20 +18,9 @@ if [[ -f "$stamp" && "$(cat "$stamp")" == "$want" ]] && "$venv/bin/python" -c 'i
   exit 0
 fi
 
-python="${PYTHON:-python3}"
-command -v "$python" >/dev/null || { echo "setup-venv: $python not found" >&2; exit 1; }
-if ! "$python" -m venv "$venv" 2>/dev/null; then
-  # Debian splits venv support into its own package.
-  if command -v apt-get >/dev/null && [[ $(id -u) -eq 0 ]]; then
-    apt-get update -qq && apt-get install -y -qq --no-install-recommends python3-venv >/dev/null
-    "$python" -m venv "$venv"
-  else
-    echo "setup-venv: cannot create a venv with $python (install python3-venv)" >&2
-    exit 1
-  fi
-fi
-"$venv/bin/python" -m pip install -q --upgrade pip >/dev/null 2>&1 || true
-"$venv/bin/python" -m pip install -q "${packages[@]}"
+# shellcheck source=deploy/venv-lib.sh
+source "$here/venv-lib.sh"
+new_venv setup-venv "$venv" "${packages[@]}"
 "$venv/bin/python" -c 'import motorcortex, pynng, robot_control'
 printf '%s' "$want" > "$stamp"
 echo "setup-venv: vendor client ready in $venv" >&2
