@@ -44,6 +44,7 @@ fn request(id: String) -> pb::DrawRequest {
             home_y_mm: 150.0,
         }),
         pen: None,
+        first_stroke: 0,
     }
 }
 

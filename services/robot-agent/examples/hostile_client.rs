@@ -21,6 +21,7 @@ fn request(job_id: &str, strokes: Vec<pb::Stroke>) -> pb::DrawRequest {
             home_y_mm: 150.0,
         }),
         pen: None,
+        first_stroke: 0,
     }
 }
 

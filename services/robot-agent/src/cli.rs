@@ -14,7 +14,7 @@ use crate::drivers::motorcortex::McConfig;
 use crate::drivers::motorcortex::probe::{ProbeReport, probe};
 use crate::motion::{InvalidSetting, MotionConfig, RobotModel};
 use crate::offline::PlanJob;
-use crate::server::{PlanLimits, ServeConfig, SimOptions};
+use crate::server::{PauseSettings, PlanLimits, ServeConfig, SimOptions};
 
 /// Flag names follow the [`MotionConfig`] fields; this names the flag of a refused setting.
 fn flag_message(e: &InvalidSetting) -> String {
@@ -170,6 +170,16 @@ pub struct ServeArgs {
     /// seconds of simulated motion.
     #[arg(long, env = "AGENT_SIM_JOINT_FAULT_AFTER_S", value_parser = positive)]
     pub sim_joint_fault_after_s: Option<f64>,
+    /// Failure injection (tests): the simulated arm's joint 1 is pushed 0.05 rad once it has
+    /// had no set-point for this many seconds (a paused arm someone moved).
+    #[arg(long, env = "AGENT_SIM_NUDGE_AFTER_IDLE_S", value_parser = positive)]
+    pub sim_nudge_after_idle_s: Option<f64>,
+    /// A paused drawing that holds longer than this ends as aborted, pen up (s).
+    #[arg(long, env = "AGENT_MAX_PAUSE_S", default_value_t = 900.0, value_parser = positive)]
+    pub max_pause_s: f64,
+    /// Resume refuses when any joint is further than this from where the arm held (rad).
+    #[arg(long, env = "AGENT_RESUME_TOLERANCE_RAD", default_value_t = 0.01, value_parser = positive)]
+    pub resume_tolerance_rad: f64,
     /// Bearer token required on every call (`authorization: Bearer <token>`). Required when
     /// listening on a non-loopback address; prefer the environment to the command line, where
     /// other users can read it.
@@ -257,6 +267,11 @@ impl ServeArgs {
                 fail_after_s: self.sim_fail_after_s,
                 fail_after_cycles: None,
                 joint_fault_after_s: self.sim_joint_fault_after_s,
+                nudge_after_idle_s: self.sim_nudge_after_idle_s,
+            },
+            pause: PauseSettings {
+                max_pause: Duration::from_secs_f64(self.max_pause_s.min(1e9)),
+                resume_tolerance_rad: self.resume_tolerance_rad,
             },
             token: self.token.clone(),
             insecure_no_token: self.insecure_no_token,

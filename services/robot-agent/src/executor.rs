@@ -50,11 +50,13 @@ impl ArmModel for MotionPlanner {
     }
 }
 
-/// A stop request shared between the gRPC side and the executor thread.
+/// A stop request shared between the gRPC side and the executor thread. A stop ends the
+/// drawing; a pause stops the arm the same way but keeps the drawing to be resumed.
 #[derive(Debug, Default)]
 pub struct StopSignal {
     requested: AtomicBool,
     reason: Mutex<Option<String>>,
+    pause: AtomicBool,
 }
 
 impl StopSignal {
@@ -75,6 +77,21 @@ impl StopSignal {
 
     pub fn reason(&self) -> Option<String> {
         self.reason.lock().unwrap_or_else(|e| e.into_inner()).clone()
+    }
+
+    /// Asks the executor to come to a controlled stop and return [`Outcome::Paused`]. A stop
+    /// requested as well wins.
+    pub fn request_pause(&self) {
+        self.pause.store(true, Ordering::Release);
+    }
+
+    pub fn pause_requested(&self) -> bool {
+        self.pause.load(Ordering::Acquire)
+    }
+
+    /// Clears a pause request (the pause is over, or it was served).
+    pub fn clear_pause(&self) {
+        self.pause.store(false, Ordering::Release);
     }
 }
 
@@ -97,6 +114,9 @@ pub enum Outcome {
     Aborted {
         reason: String,
     },
+    /// Stopped on a pause request: the pen is up and the arm at rest; `strokes_done` strokes
+    /// are finished, so the drawing continues with stroke `strokes_done`.
+    Paused,
     /// `fault`: the driver is dead or faulted, the agent must not draw until reset.
     Failed {
         code: String,
@@ -143,6 +163,7 @@ const STOP_ACCEL_FRACTION: f64 = 0.9;
 /// Why streaming had to stop early.
 enum Interrupt {
     Stop(String),
+    Pause,
     Driver(DriverError),
 }
 
@@ -181,6 +202,9 @@ impl Run<'_> {
         if interruptible {
             if let Some(reason) = self.stop.reason() {
                 return Err(Interrupt::Stop(reason));
+            }
+            if self.stop.pause_requested() {
+                return Err(Interrupt::Pause);
             }
             if self.sink.closed() {
                 return Err(Interrupt::Stop("the client's Draw stream went away".into()));
@@ -409,7 +433,25 @@ pub fn execute(
                     run.driver.stop();
                     driver_failure(e)
                 }
-                Err(Interrupt::Stop(_)) => Outcome::Aborted { reason },
+                Err(Interrupt::Stop(_) | Interrupt::Pause) => Outcome::Aborted { reason },
+            }
+        }
+        Err(Interrupt::Pause) => {
+            tracing::info!(strokes_done = run.next_finish, "controlled stop for a pause");
+            // Progress made during the ramp is not reported: the interrupted stroke is drawn
+            // again in full on resume.
+            run.traj_seq_end = run.seq;
+            match controlled_stop(&mut run, stopped_on, &limits) {
+                Ok(()) => match run.stop.reason() {
+                    Some(reason) => Outcome::Aborted { reason },
+                    None => Outcome::Paused,
+                },
+                Err(Interrupt::Driver(e)) => {
+                    run.driver.stop();
+                    driver_failure(e)
+                }
+                Err(Interrupt::Stop(reason)) => Outcome::Aborted { reason },
+                Err(Interrupt::Pause) => Outcome::Paused,
             }
         }
     };
@@ -840,6 +882,50 @@ mod tests {
         // Decelerated along the stroke: past the stop point, well before the stroke's end.
         assert!(c.canvas_mm[0] > 30.5 && c.canvas_mm[0] < 55.0, "{c:?}");
         assert!((c.canvas_mm[1] - 10.0).abs() < 0.1, "lift is along the normal: {c:?}");
+    }
+
+    #[test]
+    fn a_pause_stops_like_an_abort_but_reports_paused_with_the_finished_strokes() {
+        let mut d = sim(SimConfig::default());
+        let stop = StopSignal::default();
+        let sink = Sink::default();
+        // Pause part-way through stroke 1 (y = 50 mm, x from 60 down to 10 mm).
+        let ex = execute(
+            &mut d,
+            &ToyArm,
+            &toy_traj(),
+            &stop,
+            &sink,
+            &mut |_, b| {
+                if (b[1] - 50.0).abs() < 0.5 && b[0] < 40.0 {
+                    stop.request_pause();
+                }
+            },
+            ExecSettings { lift_clearance_mm: 5.0, ..ExecSettings::default() },
+        );
+        assert_eq!(ex.outcome, Outcome::Paused);
+        assert_eq!(ex.strokes_done, 1, "stroke 0 finished, stroke 1 interrupted");
+        let c = ToyArm.contact(&d.last_actual().unwrap());
+        assert!(c.depth_mm < -4.9, "pen lifted: {c:?}");
+        assert!((c.canvas_mm[1] - 50.0).abs() < 0.1 && c.canvas_mm[0] > 10.5, "{c:?}");
+        // An abort during the pause's own stop ramp wins over the pause.
+        let mut d = sim(SimConfig::default());
+        let stop = StopSignal::default();
+        let ex = execute(
+            &mut d,
+            &ToyArm,
+            &toy_traj(),
+            &stop,
+            &Sink::default(),
+            &mut |_, b| {
+                if b[0] > 30.0 {
+                    stop.request_pause();
+                    stop.request("aborted while pausing");
+                }
+            },
+            ExecSettings { lift_clearance_mm: 5.0, ..ExecSettings::default() },
+        );
+        assert_eq!(ex.outcome, Outcome::Aborted { reason: "aborted while pausing".into() });
     }
 
     #[test]

@@ -49,6 +49,6 @@ pub use render::{InkCanvas, render_trajectory};
 pub use cli::main;
 pub use offline::{OfflineError, PlanJob, TrajectoryJson, plan_command};
 pub use server::{
-    AgentService, App, BuildError, PlanLimits, PlanningStats, RunningAgent, ServeConfig,
-    ServeError, SimOptions, serve, spawn,
+    AgentService, App, BuildError, PauseSettings, PlanLimits, PlanningStats, RunningAgent,
+    ServeConfig, ServeError, SimOptions, serve, spawn,
 };

@@ -41,6 +41,11 @@ pub struct SimConfig {
     pub joint_fault_after_s: Option<f64>,
     /// 0-based joint that the injected drive fault names.
     pub fault_joint: usize,
+    /// Failure injection: once the controller has had no set-point for this long (wall
+    /// seconds), joint 1 is moved by `nudge_rad`, as if someone pushed the arm while it held
+    /// (once per engagement).
+    pub nudge_after_idle_s: Option<f64>,
+    pub nudge_rad: f64,
 }
 
 impl Default for SimConfig {
@@ -56,6 +61,8 @@ impl Default for SimConfig {
             fail_after_cycles: None,
             joint_fault_after_s: None,
             fault_joint: 2,
+            nudge_after_idle_s: None,
+            nudge_rad: 0.05,
         }
     }
 }
@@ -149,7 +156,10 @@ fn controller(shared: &Shared, cfg: &SimConfig, dt: f64, q0: Joints) {
     let mut cycles: u64 = 0;
     let mut anchor_wall = Instant::now();
     let mut anchor_sim = 0.0_f64;
+    let mut nudge = cfg.nudge_after_idle_s.filter(|s| s.is_finite() && *s >= 0.0);
+    let mut idle_from = Instant::now();
     loop {
+        let mut nudged_to = None;
         let (seq, sp) = {
             let mut st = shared.lock();
             loop {
@@ -161,9 +171,32 @@ fn controller(shared: &Shared, cfg: &SimConfig, dt: f64, q0: Joints) {
                 {
                     break x;
                 }
-                st = shared.to_controller.wait(st).unwrap_or_else(|e| e.into_inner());
+                let Some(after) = nudge else {
+                    st = shared.to_controller.wait(st).unwrap_or_else(|e| e.into_inner());
+                    continue;
+                };
+                let due = idle_from + Duration::from_secs_f64(after);
+                let now = Instant::now();
+                if now < due {
+                    st = shared
+                        .to_controller
+                        .wait_timeout(st, due - now)
+                        .unwrap_or_else(|e| e.into_inner())
+                        .0;
+                    continue;
+                }
+                nudge = None;
+                st.actual[0] += cfg.nudge_rad;
+                nudged_to = Some(st.actual);
+                tracing::warn!(rad = cfg.nudge_rad, "sim controller: injected nudge of joint 1");
             }
         };
+        if let Some(q) = nudged_to {
+            // The arm was moved, not commanded: the controller holds it where it now is.
+            actual = q;
+            prev_sp = q;
+            prev_v = [0.0; JOINTS];
+        }
         shared.to_host.notify_all();
 
         let faulted = shared.lock().fault.is_some();
@@ -263,6 +296,7 @@ fn controller(shared: &Shared, cfg: &SimConfig, dt: f64, q0: Joints) {
         }
         drop(st);
         shared.to_host.notify_all();
+        idle_from = Instant::now();
     }
 }
 

@@ -15,12 +15,13 @@ use tracing::{Span, info, warn};
 
 use super::arm::{Arm, ArmClaim};
 use super::config::PlanLimits;
+use super::pause::{self, HoldEnd, PauseControl, PauseSettings};
 use super::status::AgentError;
 use super::validation::PlanBounds;
 use crate::drivers::{DriverError, DriverKind};
 use crate::executor::{self, ExecSettings, Execution, Outcome, Progress, ProgressSink, StopSignal};
 use crate::model::{Joints, Trajectory};
-use crate::motion::MotionPlanner;
+use crate::motion::{MotionPlanner, PenOverrides, PlanBudget};
 use crate::render::InkCanvas;
 
 /// The job holding the arm, as other calls see it.
@@ -28,8 +29,20 @@ use crate::render::InkCanvas;
 pub(super) struct ActiveJob {
     pub id: String,
     pub stop: StopSignal,
+    pub pause: PauseControl,
     /// Becomes true once the arm is free again.
     pub done: watch::Sender<bool>,
+}
+
+/// What a drawing needs beyond its first trajectory to be resumed part-way.
+#[derive(Debug, Clone)]
+pub(super) struct DrawJob {
+    /// Every stroke of the plan, in the plan's numbering.
+    pub strokes: Vec<Vec<[f64; 2]>>,
+    pub home_mm: [f64; 2],
+    pub pen: PenOverrides,
+    /// The stroke the first trajectory starts with.
+    pub first_stroke: u32,
 }
 
 #[derive(Debug, Clone)]
@@ -125,6 +138,7 @@ pub(super) struct Agent {
     pub px_per_mm: f64,
     pub limits: PlanLimits,
     pub planning: PlanningCounters,
+    pub pause: PauseSettings,
 }
 
 /// The arm, held by one job. Dropping it returns the driver first and then ends the job, so
@@ -176,6 +190,7 @@ impl Agent {
             px_per_mm,
             limits: PlanLimits::default(),
             planning: PlanningCounters::default(),
+            pause: PauseSettings::default(),
         }
     }
 
@@ -211,6 +226,7 @@ impl Agent {
         let job = Arc::new(ActiveJob {
             id: job_id.to_string(),
             stop: StopSignal::default(),
+            pause: PauseControl::default(),
             done: watch::channel(false).0,
         });
         inner.job = Some(job.clone());
@@ -255,10 +271,26 @@ impl Agent {
     }
 }
 
-struct ChannelSink<'a>(&'a EventTx);
+/// Progress of one trajectory in the plan's stroke numbering: the trajectory starts with
+/// stroke `offset` of `total`.
+struct ChannelSink<'a> {
+    tx: &'a EventTx,
+    offset: u32,
+    total: u32,
+}
 
 impl ProgressSink for ChannelSink<'_> {
     fn send(&self, p: Progress) {
+        let p = match p {
+            Progress::StrokeStarted { index, elapsed_s, .. } => {
+                Progress::StrokeStarted { index: index + self.offset, total: self.total, elapsed_s }
+            }
+            Progress::StrokeFinished { index, elapsed_s, .. } => Progress::StrokeFinished {
+                index: index + self.offset,
+                total: self.total,
+                elapsed_s,
+            },
+        };
         let event = match p {
             Progress::StrokeStarted { index, total, elapsed_s } => {
                 pb::draw_event::Event::StrokeStarted(pb::StrokeStarted { index, total, elapsed_s })
@@ -271,11 +303,15 @@ impl ProgressSink for ChannelSink<'_> {
                 })
             }
         };
-        let _ = self.0.send(Ok(pb::DrawEvent { event: Some(event) }));
+        let _ = self.tx.send(Ok(pb::DrawEvent { event: Some(event) }));
     }
     fn closed(&self) -> bool {
-        self.0.is_closed()
+        self.tx.is_closed()
     }
+}
+
+fn send_event(tx: &EventTx, event: pb::draw_event::Event) {
+    let _ = tx.send(Ok(pb::DrawEvent { event: Some(event) }));
 }
 
 impl Claim {
@@ -292,48 +328,95 @@ impl Claim {
         self.arm.driver().engage(cycle_s, deadline)
     }
 
-    /// Hands the arm to an executor thread that draws `traj` and ends the stream. If the
-    /// thread cannot start, the claim is dropped with it and the arm is free again.
-    pub fn start(self, traj: Trajectory, settings: ExecSettings, tx: EventTx, span: Span) {
+    /// Hands the arm to an executor thread that draws `traj` (and, after pauses, the rest of
+    /// `job`) and ends the stream. If the thread cannot start, the claim is dropped with it and
+    /// the arm is free again.
+    pub fn start(
+        self,
+        traj: Trajectory,
+        job: DrawJob,
+        settings: ExecSettings,
+        tx: EventTx,
+        span: Span,
+    ) {
         self.agent().lock().cycle_s = Some(traj.dt_s);
         let name = format!("draw-{}", self.ticket.job.id);
         let spawned = std::thread::Builder::new()
             .name(name)
-            .spawn(move || span.in_scope(|| self.run(&traj, settings, &tx)));
+            .spawn(move || span.in_scope(|| self.run(traj, &job, settings, &tx)));
         if let Err(e) = spawned {
             warn!(error = %e, "could not start the executor thread");
         }
     }
 
-    fn run(mut self, traj: &Trajectory, settings: ExecSettings, tx: &EventTx) {
+    fn run(mut self, traj: Trajectory, plan: &DrawJob, settings: ExecSettings, tx: &EventTx) {
         let t0 = Instant::now();
         let agent = self.ticket.agent.clone();
         let job = self.ticket.job.clone();
         let [w, h] = agent.planner.canvas_mm();
         let mut canvas = InkCanvas::new(w, h, agent.px_per_mm);
-        let sink = ChannelSink(tx);
-        let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            executor::execute(
-                self.arm.driver(),
-                &*agent.planner,
-                traj,
-                &job.stop,
-                &sink,
-                &mut |a, b| canvas.ink_segment(a, b),
-                settings,
-            )
-        }));
-        let exec = run.unwrap_or_else(|_| Execution {
-            outcome: Outcome::Failed {
-                code: "internal".into(),
-                message: "the executor panicked; the arm state is unknown".into(),
-                fault: true,
-            },
-            strokes_done: 0,
-            motion_s: 0.0,
+        let total = plan.strokes.len() as u32;
+        let mut traj = traj;
+        let mut offset = plan.first_stroke;
+        let mut motion_s = 0.0;
+        let mut setpoints = 0;
+        // One trajectory per stretch between pauses; the ink canvas spans them all.
+        let (outcome, strokes_done) = loop {
+            let sink = ChannelSink { tx, offset, total };
+            let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                executor::execute(
+                    self.arm.driver(),
+                    &*agent.planner,
+                    &traj,
+                    &job.stop,
+                    &sink,
+                    &mut |a, b| canvas.ink_segment(a, b),
+                    settings,
+                )
+            }));
+            let exec = run.unwrap_or_else(|_| Execution {
+                outcome: Outcome::Failed {
+                    code: "internal".into(),
+                    message: "the executor panicked; the arm state is unknown".into(),
+                    fault: true,
+                },
+                strokes_done: 0,
+                motion_s: 0.0,
+                wall_s: t0.elapsed().as_secs_f64(),
+                setpoints: 0,
+            });
+            motion_s += exec.motion_s;
+            setpoints += exec.setpoints;
+            let done = offset + exec.strokes_done;
+            if exec.outcome != Outcome::Paused {
+                break (exec.outcome, done);
+            }
+            job.stop.clear_pause();
+            match self.hold(plan, done, motion_s, tx) {
+                Ok((next, ack)) => {
+                    info!(stroke = ack.stroke, paused_s = ack.paused_s, "drawing resumed");
+                    send_event(
+                        tx,
+                        pb::draw_event::Event::Resumed(pb::Resumed {
+                            stroke_index: ack.stroke,
+                            paused_s: ack.paused_s,
+                        }),
+                    );
+                    traj = next;
+                    offset = done;
+                }
+                Err(outcome) => break (outcome, done),
+            }
+        };
+        job.pause.hold.send_replace(pause::Hold::Running);
+        job.pause.refuse_pending("the drawing has ended");
+        let exec = Execution {
+            outcome,
+            strokes_done,
+            motion_s,
             wall_s: t0.elapsed().as_secs_f64(),
-            setpoints: 0,
-        });
+            setpoints,
+        };
         let png = canvas.to_png();
         let complete = exec.outcome == Outcome::Done;
         {
@@ -358,6 +441,13 @@ impl Claim {
                 info!(strokes_done, %reason, "drawing aborted");
                 pb::draw_event::Event::Aborted(pb::Aborted { reason: reason.clone(), strokes_done })
             }
+            Outcome::Paused => {
+                // Not reached: a pause either resumes or ends as one of the others.
+                pb::draw_event::Event::Aborted(pb::Aborted {
+                    reason: "paused".into(),
+                    strokes_done,
+                })
+            }
             Outcome::Failed { code, message, fault } => {
                 warn!(strokes_done, %code, %message, "drawing failed");
                 if *fault {
@@ -373,6 +463,122 @@ impl Claim {
         // The arm is free before the client hears the end, so a follow-up call sees IDLE.
         drop(self);
         let _ = tx.send(Ok(pb::DrawEvent { event: Some(event) }));
+    }
+
+    /// The arm holds after a pause with `done` strokes finished: reports Paused, then waits
+    /// for a Resume (answered with the trajectory of the rest, planned from where the arm
+    /// holds) or for the end of the drawing.
+    fn hold(
+        &mut self,
+        plan: &DrawJob,
+        done: u32,
+        motion_s: f64,
+        tx: &EventTx,
+    ) -> Result<(Trajectory, pause::ResumeAck), Outcome> {
+        let agent = self.ticket.agent.clone();
+        let job = self.ticket.job.clone();
+        let driver = self.arm.driver();
+        let Some(pose) = driver.last_actual() else {
+            return Err(Outcome::Failed {
+                code: "driver_no_pose".into(),
+                message: "the controller reports no joint positions after the pause".into(),
+                fault: true,
+            });
+        };
+        let settings = agent.pause;
+        info!(stroke = done, "paused: the pen is up and the arm holds");
+        send_event(
+            tx,
+            pb::draw_event::Event::Paused(pb::Paused {
+                stroke_index: done,
+                strokes_done: done,
+                reason: "paused by the client".into(),
+                max_pause_s: settings.max_pause.as_secs_f64(),
+                elapsed_s: motion_s,
+            }),
+        );
+        let planner = &agent.planner;
+        let mut prepare = || -> Result<Trajectory, AgentError> {
+            let rest = &plan.strokes[done as usize..];
+            let here = planner.contact(&pose);
+            if rest.is_empty() {
+                // Every stroke is on the sheet: only the way home is left.
+                let home = planner.home_joints_at(plan.home_mm)?;
+                return Ok(rest_at(home, planner));
+            }
+            let cancelled = || job.stop.is_requested();
+            let budget = PlanBudget {
+                max_duration_s: agent.limits.max_duration_s,
+                max_samples: agent.limits.max_samples,
+                cancelled: &cancelled,
+            };
+            let run = agent.planning.start();
+            let t = planner.plan_from(
+                rest,
+                here.canvas_mm,
+                here.depth_mm,
+                plan.home_mm,
+                &plan.pen,
+                &budget,
+            );
+            run.finish(match &t {
+                Ok(_) => PlanEnd::Completed,
+                Err(crate::motion::MotionError::Cancelled) => PlanEnd::Cancelled,
+                Err(_) => PlanEnd::Refused,
+            });
+            t.map_err(AgentError::from)
+        };
+        let end = pause::hold(
+            driver,
+            &job.pause,
+            done,
+            pose,
+            settings,
+            &|| job.stop.reason(),
+            &|| tx.is_closed(),
+            &mut prepare,
+        );
+        match end {
+            HoldEnd::Resume(t, ack) => Ok((t, ack)),
+            HoldEnd::Aborted(reason) => {
+                info!(%reason, "paused drawing ends");
+                Err(Outcome::Aborted { reason })
+            }
+            HoldEnd::Failed(e) => {
+                self.arm.driver().stop();
+                warn!(error = %e, "the controller failed while the drawing was paused");
+                Err(Outcome::Failed {
+                    code: e.code().to_string(),
+                    message: e.to_string(),
+                    fault: true,
+                })
+            }
+        }
+    }
+}
+
+/// A trajectory that only brings the arm to rest at `q` (the executor's approach does the
+/// move): what a resume draws when no stroke is left.
+fn rest_at(q: Joints, planner: &MotionPlanner) -> Trajectory {
+    Trajectory {
+        model: planner.model_name().to_string(),
+        dt_s: planner.dt_s(),
+        joints: vec![q],
+        tcp: vec![planner.fk_tip(&q)],
+        pen_down: vec![false],
+        stroke_spans: Vec::new(),
+        duration_s: 0.0,
+        lower_bound_s: 0.0,
+        stop_and_go_s: 0.0,
+        board: planner.board_frame(),
+        planning_ms: 0.0,
+        ik_ms: 0.0,
+        pen_down_s: 0.0,
+        pen_down_mm: 0.0,
+        pen_up_mm: 0.0,
+        branch: planner.branch(),
+        deviation_max_mm: 0.0,
+        deviation_rms_mm: 0.0,
     }
 }
 

@@ -85,6 +85,7 @@ impl App {
             fail_after_s: cfg.sim.fail_after_s,
             fail_after_cycles: cfg.sim.fail_after_cycles,
             joint_fault_after_s: cfg.sim.joint_fault_after_s,
+            nudge_after_idle_s: cfg.sim.nudge_after_idle_s,
             ..SimConfig::default()
         };
         let driver =
@@ -116,6 +117,7 @@ impl App {
             cfg.px_per_mm,
         );
         agent.limits = cfg.limits;
+        agent.pause = cfg.pause;
         Ok(App { agent: Arc::new(agent), auth, addr, open: insecure })
     }
 

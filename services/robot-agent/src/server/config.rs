@@ -4,6 +4,7 @@
 
 use std::time::Duration;
 
+use super::pause::PauseSettings;
 use crate::drivers::DriverKind;
 use crate::drivers::motorcortex::McConfig;
 use crate::motion::MotionConfig;
@@ -31,6 +32,8 @@ pub struct ServeConfig {
     pub watchdog: Duration,
     /// Resolution of the rendered drawing.
     pub px_per_mm: f64,
+    /// How long a paused drawing may hold and how far the arm may be from where it held.
+    pub pause: PauseSettings,
 }
 
 /// Bounds of one Draw, checked before any planning work (counts) or before any sampling
@@ -87,6 +90,8 @@ pub struct SimOptions {
     pub fail_after_s: Option<f64>,
     pub fail_after_cycles: Option<u64>,
     pub joint_fault_after_s: Option<f64>,
+    /// Joint 1 is pushed 0.05 rad once the arm has had no set-point for this long (s).
+    pub nudge_after_idle_s: Option<f64>,
 }
 
 impl Default for SimOptions {
@@ -96,6 +101,7 @@ impl Default for SimOptions {
             fail_after_s: None,
             fail_after_cycles: None,
             joint_fault_after_s: None,
+            nudge_after_idle_s: None,
         }
     }
 }
@@ -115,6 +121,7 @@ impl ServeConfig {
             keep_drawings: 16,
             watchdog: Duration::from_millis(150),
             px_per_mm: 4.0,
+            pause: PauseSettings::default(),
         }
     }
 }

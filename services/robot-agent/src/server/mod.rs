@@ -5,6 +5,7 @@
 //! - `config`: what a served agent is configured with;
 //! - `arm`: ownership of the driver (a claim holds it, dropping the claim gives it back);
 //! - `agent`: jobs, faults and finished drawings around the arm, and the executor thread;
+//! - `pause`: a drawing paused with the pen up, held, and resumed after a pose check;
 //! - `validation`: bounds and structure of every client input (plan sizes, duration estimate,
 //!   job ids, free text);
 //! - `status`: every refusal and its `Status` code, in one place;
@@ -15,6 +16,7 @@ mod agent;
 mod arm;
 mod bootstrap;
 mod config;
+mod pause;
 mod service;
 mod status;
 mod validation;
@@ -22,6 +24,7 @@ mod validation;
 pub use agent::PlanningStats;
 pub use bootstrap::{App, RunningAgent, serve, spawn};
 pub use config::{PlanLimits, ServeConfig, SimOptions};
+pub use pause::PauseSettings;
 pub use service::AgentService;
 
 use crate::drivers::{DriverError, DriverKind};

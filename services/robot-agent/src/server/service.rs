@@ -12,7 +12,8 @@ use tokio_util::sync::CancellationToken;
 use tonic::{Request, Response, Status};
 use tracing::{Instrument as _, info, info_span, warn};
 
-use super::agent::{Agent, PlanEnd};
+use super::agent::{Agent, DrawJob, PlanEnd};
+use super::pause::Hold;
 use super::status::AgentError;
 use super::validation::{DrawInput, MAX_TEXT_CHARS, clean_text, validate_job_id, validate_request};
 use crate::model::Trajectory;
@@ -20,10 +21,11 @@ use crate::motion::{MotionError, PlanBudget};
 
 const VERSION: &str = env!("CARGO_PKG_VERSION");
 
-fn planned_event(t: &Trajectory) -> pb::DrawEvent {
+fn planned_event(t: &Trajectory, first_stroke: u32, total: u32) -> pb::DrawEvent {
     pb::DrawEvent {
         event: Some(pb::draw_event::Event::Planned(pb::Planned {
-            strokes_total: t.stroke_spans.len() as u32,
+            first_stroke,
+            strokes_total: total,
             estimated_duration_s: t.duration_s,
             lower_bound_s: t.lower_bound_s,
             stop_and_go_s: t.stop_and_go_s,
@@ -40,6 +42,29 @@ fn planned_event(t: &Trajectory) -> pb::DrawEvent {
 #[derive(Clone)]
 pub struct AgentService {
     pub(super) agent: Arc<Agent>,
+}
+
+impl AgentService {
+    /// The job drawing here, which must be `job_id` (required: a pause is never "whatever is
+    /// drawing").
+    fn drawing_job(&self, job_id: &str) -> Result<Arc<super::agent::ActiveJob>, AgentError> {
+        let wanted = job_id.trim();
+        validate_job_id(wanted)?;
+        let job = self.agent.lock().job.clone();
+        match job {
+            Some(j) if j.id == wanted => Ok(j),
+            Some(j) if j.id.is_empty() => {
+                Err(AgentError::NotDrawing(format!("job {wanted} is not drawing on this agent")))
+            }
+            Some(j) => Err(AgentError::NotDrawing(format!(
+                "job {wanted} is not drawing on this agent (job {} is)",
+                j.id
+            ))),
+            None => Err(AgentError::NotDrawing(format!(
+                "job {wanted} is not drawing on this agent (nothing is)"
+            ))),
+        }
+    }
 }
 
 #[tonic::async_trait]
@@ -83,7 +108,7 @@ impl RobotAgent for AgentService {
     ) -> Result<Response<Self::DrawStream>, Status> {
         let req = req.into_inner();
         let agent = &self.agent;
-        let DrawInput { job_id, strokes, home_mm: home, pen, min_duration_s } =
+        let DrawInput { job_id, strokes, home_mm: home, pen, min_duration_s, first_stroke } =
             validate_request(&req, &agent.plan_bounds()).inspect_err(
                 |e| info!(job_id = %clean_text(&req.job_id, 64), error = %e, "draw refused"),
             )?;
@@ -98,7 +123,7 @@ impl RobotAgent for AgentService {
         let cancel = CancellationToken::new();
         let caller_gone = cancel.clone().drop_guard();
         let n_strokes = strokes.len();
-        let (claim, planned) = tokio::task::spawn_blocking({
+        let (claim, planned, strokes) = tokio::task::spawn_blocking({
             let span = span.clone();
             let agent = agent.clone();
             move || {
@@ -111,7 +136,12 @@ impl RobotAgent for AgentService {
                         cancelled: &cancelled,
                     };
                     let run = agent.planning.start();
-                    let planned = agent.planner.plan_within(&strokes, home, &pen, &budget);
+                    let planned = agent.planner.plan_within(
+                        &strokes[first_stroke as usize..],
+                        home,
+                        &pen,
+                        &budget,
+                    );
                     match &planned {
                         Ok(_) => run.finish(PlanEnd::Completed),
                         Err(MotionError::Cancelled) => {
@@ -122,7 +152,7 @@ impl RobotAgent for AgentService {
                         }
                         Err(_) => run.finish(PlanEnd::Refused),
                     }
-                    (claim, planned)
+                    (claim, planned, strokes)
                 })
             }
         })
@@ -147,6 +177,7 @@ impl RobotAgent for AgentService {
         span.in_scope(|| {
             info!(
                 strokes = n_strokes,
+                first_stroke,
                 samples = traj.joints.len(),
                 duration_s = traj.duration_s,
                 min_duration_s,
@@ -157,12 +188,13 @@ impl RobotAgent for AgentService {
             )
         });
         let (tx, rx) = mpsc::unbounded_channel();
-        let _ = tx.send(Ok(planned_event(&traj)));
+        let _ = tx.send(Ok(planned_event(&traj, first_stroke, n_strokes as u32)));
         let mut settings = agent.settings;
         if let Some(lift) = pen.lift_mm {
             settings.lift_clearance_mm = lift;
         }
-        claim.start(traj, settings, tx, span);
+        let job = DrawJob { strokes, home_mm: home, pen, first_stroke };
+        claim.start(traj, job, settings, tx, span);
         Ok(Response::new(UnboundedReceiverStream::new(rx)))
     }
 
@@ -190,6 +222,89 @@ impl RobotAgent for AgentService {
             warn!(job_id = %job.id, "abort: the arm did not come to rest within 10 s");
         }
         Ok(Response::new(pb::AbortResponse { aborted: true }))
+    }
+
+    async fn pause(
+        &self,
+        req: Request<pb::PauseRequest>,
+    ) -> Result<Response<pb::PauseResponse>, Status> {
+        let req = req.into_inner();
+        let job = self.drawing_job(&req.job_id)?;
+        let reason = clean_text(&req.reason, MAX_TEXT_CHARS);
+        let mut hold = job.pause.hold.subscribe();
+        // Copied out: a watch borrow held while sending on the same channel would deadlock.
+        let now = *hold.borrow_and_update();
+        match now {
+            Hold::Paused { stroke, .. } => {
+                return Ok(Response::new(pb::PauseResponse {
+                    stroke_index: stroke,
+                    already_paused: true,
+                }));
+            }
+            Hold::Running => {
+                info!(job_id = %job.id, %reason, "pause requested");
+                job.pause.hold.send_if_modified(|h| {
+                    let running = *h == Hold::Running;
+                    if running {
+                        *h = Hold::Pausing;
+                    }
+                    running
+                });
+                job.stop.request_pause();
+            }
+            Hold::Pausing => {}
+        }
+        // Answer once the arm holds with the pen up (or the drawing ended meanwhile).
+        let mut done = job.done.subscribe();
+        let wait = async {
+            loop {
+                let now = *hold.borrow_and_update();
+                if let Hold::Paused { stroke, .. } = now {
+                    return Ok(stroke);
+                }
+                if *done.borrow_and_update() {
+                    return Err(AgentError::EndedBeforePause(format!("job {} finished", job.id)));
+                }
+                tokio::select! {
+                    r = hold.changed() => if r.is_err() { return Err(AgentError::EndedBeforePause(format!("job {} finished", job.id))) },
+                    _ = done.changed() => {}
+                }
+            }
+        };
+        const PAUSE_WAIT_S: u64 = 10;
+        let stroke = tokio::time::timeout(Duration::from_secs(PAUSE_WAIT_S), wait)
+            .await
+            .map_err(|_| AgentError::PauseTimeout(PAUSE_WAIT_S))??;
+        Ok(Response::new(pb::PauseResponse { stroke_index: stroke, already_paused: false }))
+    }
+
+    async fn resume(
+        &self,
+        req: Request<pb::ResumeRequest>,
+    ) -> Result<Response<pb::ResumeResponse>, Status> {
+        let req = req.into_inner();
+        let job = self.drawing_job(&req.job_id)?;
+        if !matches!(job.pause.hold(), Hold::Paused { .. }) {
+            let what = if job.pause.hold() == Hold::Pausing {
+                "is still coming to rest for a pause"
+            } else {
+                "is not paused"
+            };
+            return Err(AgentError::NotPaused(format!("job {} {what}", job.id)).into());
+        }
+        let (reply, answer) = tokio::sync::oneshot::channel();
+        job.pause.submit_resume(reply)?;
+        info!(job_id = %job.id, "resume requested");
+        // The holding thread checks the pose and plans the rest before it answers.
+        const RESUME_WAIT_S: u64 = 120;
+        let ack = tokio::time::timeout(Duration::from_secs(RESUME_WAIT_S), answer)
+            .await
+            .map_err(|_| AgentError::TaskFailed {
+                what: "resume",
+                error: format!("no answer from the drawing within {RESUME_WAIT_S} s"),
+            })?
+            .map_err(|_| AgentError::NotPaused(format!("job {} has ended", job.id)))??;
+        Ok(Response::new(pb::ResumeResponse { stroke_index: ack.stroke, paused_s: ack.paused_s }))
     }
 
     async fn get_drawing(

@@ -36,6 +36,20 @@ pub(super) enum AgentError {
     StillDrawing(String),
     #[error("no drawing for job {job:?} on this agent (it keeps the last {keep})")]
     NoDrawing { job: String, keep: usize },
+    /// Pause or Resume of a job that is not the one drawing here.
+    #[error("{0}")]
+    NotDrawing(String),
+    /// Resume of a drawing that is not paused (or a second Resume at once).
+    #[error("{0}")]
+    NotPaused(String),
+    /// The start-pose check of a Resume failed; the drawing stays paused.
+    #[error("cannot resume: {0}")]
+    MovedWhilePaused(String),
+    /// The drawing ended before the pause took hold.
+    #[error("the drawing ended before it could pause: {0}")]
+    EndedBeforePause(String),
+    #[error("the arm did not come to rest within {0} s")]
+    PauseTimeout(u64),
     #[error("the arm could not be engaged: {0}")]
     EngageFailed(DriverError),
     /// A blocking task of the service itself died.
@@ -50,9 +64,14 @@ impl From<AgentError> for Status {
             AgentError::BadRequest(_) => Status::invalid_argument(msg),
             AgentError::CanvasTooBig(_) | AgentError::TooLong(_) => Status::out_of_range(msg),
             AgentError::StoppedWhilePlanning(_) => Status::aborted(msg),
-            AgentError::Busy { .. } | AgentError::Faulted(_) | AgentError::StillDrawing(_) => {
-                Status::failed_precondition(msg)
-            }
+            AgentError::Busy { .. }
+            | AgentError::Faulted(_)
+            | AgentError::StillDrawing(_)
+            | AgentError::NotDrawing(_)
+            | AgentError::NotPaused(_)
+            | AgentError::MovedWhilePaused(_)
+            | AgentError::EndedBeforePause(_) => Status::failed_precondition(msg),
+            AgentError::PauseTimeout(_) => Status::deadline_exceeded(msg),
             AgentError::ShuttingDown | AgentError::EngageFailed(_) => Status::unavailable(msg),
             AgentError::Plan(p) => match p {
                 MotionError::Calibration(_)

@@ -36,6 +36,8 @@ pub(super) struct DrawInput {
     pub pen: PenOverrides,
     /// Lower bound of the drawing's duration (s).
     pub min_duration_s: f64,
+    /// The stroke to start with (a restart part-way); `< strokes.len()`.
+    pub first_stroke: u32,
 }
 
 /// A job id: 1–128 characters of `A-Z a-z 0-9 . _ : ~ -`, so it is safe in logs, metrics and
@@ -175,6 +177,14 @@ pub(super) fn validate_request(
             )));
         }
     }
+    if req.first_stroke as usize >= plan.strokes.len() && req.first_stroke > 0 {
+        return Err(AgentError::BadRequest(format!(
+            "first_stroke is {}, but the plan has {} strokes (0-based: at most {})",
+            req.first_stroke,
+            plan.strokes.len(),
+            plan.strokes.len().saturating_sub(1)
+        )));
+    }
     let home = [plan.home_x_mm, plan.home_y_mm];
     if home.iter().any(|v| !v.is_finite()) {
         return Err(AgentError::BadRequest(String::from("home position is not finite")));
@@ -222,6 +232,7 @@ pub(super) fn validate_request(
         home_mm: home,
         pen,
         min_duration_s,
+        first_stroke: req.first_stroke,
     })
 }
 
@@ -397,7 +408,19 @@ mod tests {
                 home_y_mm: 0.0,
             }),
             pen: None,
+            first_stroke: 0,
         }
+    }
+
+    #[test]
+    fn first_stroke_must_be_in_the_plan() {
+        let mut r = req(vec![vec![1.0, 2.0, 3.0, 4.0], vec![5.0, 6.0]]);
+        r.first_stroke = 1;
+        assert_eq!(validate_request(&r, [200.0, 200.0]).unwrap().first_stroke, 1);
+        r.first_stroke = 2;
+        let e = validate_request(&r, [200.0, 200.0]).unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument);
+        assert!(e.message().contains("first_stroke is 2") && e.message().contains("2 strokes"));
     }
 
     #[test]
@@ -519,6 +542,7 @@ mod properties {
                     lift_mm: pen.2,
                     press_mm: pen.3,
                 }),
+                first_stroke: 0,
             }
         }
     }
@@ -636,6 +660,7 @@ mod properties {
                     home_y_mm: 150.0,
                 }),
                 pen: Some(pb::PenSettings { draw_speed_mm_s: draw, ..Default::default() }),
+                first_stroke: 0,
             };
             let input = validate_request(&req, &b).unwrap();
             if let Ok(t) = planner.plan(&input.strokes, input.home_mm, &input.pen) {

@@ -12,4 +12,5 @@ mod kinematics;
 mod motion;
 mod motorcortex;
 mod offline;
+mod pause;
 mod sim_abort;

@@ -166,12 +166,47 @@ impl MotionPlanner {
         pen: &PenOverrides,
         budget: &PlanBudget<'_>,
     ) -> Result<Trajectory, MotionError> {
+        self.plan_inner(strokes, None, home_mm, pen, budget)
+    }
+
+    /// [`Self::plan_within`] starting at rest from a pen tip position other than above home:
+    /// canvas `start_mm` at `start_depth_mm` (negative: above the board), where a paused arm
+    /// holds. Ends above home like every plan.
+    pub fn plan_from(
+        &self,
+        strokes: &[Vec<[f64; 2]>],
+        start_mm: [f64; 2],
+        start_depth_mm: f64,
+        home_mm: [f64; 2],
+        pen: &PenOverrides,
+        budget: &PlanBudget<'_>,
+    ) -> Result<Trajectory, MotionError> {
+        if !(start_mm.iter().all(|v| v.is_finite()) && start_depth_mm.is_finite()) {
+            return Err(MotionError::InvalidPlan {
+                stroke: None,
+                point: None,
+                reason: "the start position is not finite".into(),
+            });
+        }
+        let start = self.board.point(start_mm, start_depth_mm);
+        self.plan_inner(strokes, Some(start), home_mm, pen, budget)
+    }
+
+    fn plan_inner(
+        &self,
+        strokes: &[Vec<[f64; 2]>],
+        start: Option<Vector3<f64>>,
+        home_mm: [f64; 2],
+        pen: &PenOverrides,
+        budget: &PlanBudget<'_>,
+    ) -> Result<Trajectory, MotionError> {
         let t0 = Instant::now();
         let settings = self.settings(pen)?;
         self.validate_input(strokes, home_mm)?;
         let mut b = Buffers::default();
         let mut est = Estimates::default();
-        let (path, raw) = self.polylines(strokes, home_mm, &settings, &mut b, &mut est, budget)?;
+        let (path, raw) =
+            self.polylines(strokes, start, home_mm, &settings, &mut b, &mut est, budget)?;
         let marks = self.build_path(&path, strokes.len(), &settings, &mut b, &mut est, budget)?;
         let timeline = self.time_pieces(&mut b, budget)?;
         budget.check_timed(timeline.duration_s, self.dt)?;
@@ -204,10 +239,12 @@ impl MotionPlanner {
 
     /// The drawing as polylines: the path that is drawn (strokes simplified within the
     /// fidelity budget) and the raw one the stop-and-go baseline stops at every vertex of.
-    /// Both run home → (travel, lower, trace, lift) per stroke → home. Also the lower bound.
+    /// Both run home (or `start`) → (travel, lower, trace, lift) per stroke → home. Also the
+    /// lower bound.
     fn polylines(
         &self,
         strokes: &[Vec<[f64; 2]>],
+        start: Option<Vector3<f64>>,
         home_mm: [f64; 2],
         settings: &Settings,
         b: &mut Buffers,
@@ -219,8 +256,9 @@ impl MotionPlanner {
         let home_up = self.board.point(home_mm, -lift);
         let mut path = Polyline::default();
         let mut raw = Polyline::default();
-        path.to(home_up, Seg { phase: Phase::Home, stroke: 0, point: 0 });
-        raw.to(home_up, Seg { phase: Phase::Home, stroke: 0, point: 0 });
+        let first = start.unwrap_or(home_up);
+        path.to(first, Seg { phase: Phase::Home, stroke: 0, point: 0 });
+        raw.to(first, Seg { phase: Phase::Home, stroke: 0, point: 0 });
         let mut last: Option<(u32, u32, Vector3<f64>)> = None;
         for (si, stroke) in strokes.iter().enumerate() {
             budget.check_cancelled()?;

@@ -61,7 +61,60 @@ pub fn plan(strokes: &[Vec<[f64; 2]>]) -> pb::CanvasPlan {
 }
 
 pub fn draw_request(job_id: &str, strokes: &[Vec<[f64; 2]>]) -> pb::DrawRequest {
-    pb::DrawRequest { job_id: job_id.into(), plan: Some(plan(strokes)), pen: None }
+    pb::DrawRequest { job_id: job_id.into(), plan: Some(plan(strokes)), pen: None, first_stroke: 0 }
+}
+
+/// A Draw whose events arrive on a channel while the test calls other RPCs.
+pub struct LiveDraw {
+    pub events: tokio::sync::mpsc::UnboundedReceiver<pb::DrawEvent>,
+    pub seen: Vec<pb::DrawEvent>,
+}
+
+impl LiveDraw {
+    pub async fn start(c: &mut Client, req: pb::DrawRequest) -> LiveDraw {
+        let mut stream = c.draw(req).await.expect("draw accepted").into_inner();
+        let (tx, events) = tokio::sync::mpsc::unbounded_channel();
+        tokio::spawn(async move {
+            while let Some(ev) = stream.next().await {
+                if tx.send(ev.expect("stream error")).is_err() {
+                    return;
+                }
+            }
+        });
+        LiveDraw { events, seen: Vec::new() }
+    }
+
+    /// Waits (bounded) for the next event that `pred` accepts; every event is kept in `seen`.
+    pub async fn until(&mut self, pred: impl Fn(&pb::DrawEvent) -> bool) -> pb::DrawEvent {
+        let wait = async {
+            while let Some(ev) = self.events.recv().await {
+                self.seen.push(ev.clone());
+                if pred(&ev) {
+                    return ev;
+                }
+            }
+            panic!(
+                "the stream ended first: {:?}",
+                self.seen.iter().map(event_name).collect::<Vec<_>>()
+            )
+        };
+        tokio::time::timeout(Duration::from_secs(180), wait).await.expect("event within 180 s")
+    }
+
+    /// Reads to the end of the stream and returns every event seen.
+    pub async fn finish(mut self) -> Vec<pb::DrawEvent> {
+        let read = async {
+            while let Some(ev) = self.events.recv().await {
+                self.seen.push(ev);
+            }
+        };
+        tokio::time::timeout(Duration::from_secs(180), read).await.expect("stream ended");
+        self.seen
+    }
+}
+
+pub fn is(name: &'static str) -> impl Fn(&pb::DrawEvent) -> bool {
+    move |e| event_name(e) == name
 }
 
 /// A small drawing: a square, a diagonal and a horizontal line, well apart.
@@ -89,6 +142,8 @@ pub fn event_name(e: &pb::DrawEvent) -> &'static str {
         Some(Event::Done(_)) => "done",
         Some(Event::Aborted(_)) => "aborted",
         Some(Event::Failed(_)) => "failed",
+        Some(Event::Paused(_)) => "paused",
+        Some(Event::Resumed(_)) => "resumed",
         None => "none",
     }
 }
