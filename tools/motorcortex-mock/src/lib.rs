@@ -355,6 +355,19 @@ impl MockHandle {
         self.shared.sim.lock().expect("sim lock").tree.i32(params::STATE)
     }
 
+    /// Moves joint `j` (0-based) by `rad` as if someone pushed the arm: the actual joints and
+    /// the position the controller holds both change.
+    pub fn nudge(&self, j: usize, rad: f64) {
+        let mut sim = self.shared.sim.lock().expect("sim lock");
+        for path in [params::JOINTS_ACTUAL, params::HOST_JOINT_POSITION] {
+            let mut v = sim.tree.f64s(path);
+            if let Some(x) = v.get_mut(j) {
+                *x += rad;
+            }
+            sim.tree.put_f64s(path, &v);
+        }
+    }
+
     pub fn frames_sent(&self) -> u64 {
         self.shared.frames_sent.load(Ordering::Relaxed)
     }

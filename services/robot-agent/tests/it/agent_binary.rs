@@ -235,3 +235,24 @@ fn plan_writes_the_trajectory_and_drawing() {
             .unwrap();
     assert!(t["joints"].as_array().unwrap().len() > 10);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_binary_pauses_resumes_and_refuses_a_resume_after_the_arm_moved() {
+    let agent = serve(&["--sim-speed", "4", "--max-pause-s", "60"]);
+    let mut c = client(&agent.url, None).await;
+    crate::pause::pause_resume_done(&mut c, "bin-pause", &many_lines(4, 120.0)).await;
+    drop(agent);
+    // The arm is pushed while it holds: Resume is refused with the joint and the distance.
+    let agent = serve(&["--sim-speed", "4", "--sim-nudge-after-idle-s", "0.3"]);
+    let mut c = client(&agent.url, None).await;
+    let mut live = LiveDraw::start(&mut c, draw_request("bin-moved", &many_lines(3, 120.0))).await;
+    live.until(|e| crate::pause::started_index(e) == Some(1)).await;
+    c.pause(crate::pause::pause("bin-moved")).await.expect("pause");
+    live.until(is("paused")).await;
+    tokio::time::sleep(Duration::from_millis(1000)).await;
+    let e = c.resume(crate::pause::resume("bin-moved")).await.unwrap_err();
+    assert_eq!(e.code(), tonic::Code::FailedPrecondition);
+    assert!(e.message().contains("joint 1 is 0.05"), "{}", e.message());
+    c.abort(pb::AbortRequest { job_id: "bin-moved".into(), reason: String::new() }).await.unwrap();
+    assert_eq!(live.finish().await.last().map(event_name), Some("aborted"));
+}

@@ -278,3 +278,54 @@ async fn probe_reports_paths_joints_and_both_poses() {
     assert_eq!(r.problems.len(), 1, "{:?}", r.problems);
     assert!(r.problems[0].contains("noSuchInput"));
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn pause_holds_on_the_mock_a_moved_arm_refuses_resume_and_moved_back_it_finishes() {
+    let dir = tempfile::tempdir().unwrap();
+    let m = mock(MockConfig::default()).await;
+    let agent = spawn(agent_config(mcx(&m.url(), dir.path(), "mock-password"))).await.unwrap();
+    let mut c = client(&agent.url(), None).await;
+    let strokes = many_lines(3, 80.0);
+    let mut live = LiveDraw::start(&mut c, draw_request("mcx-pause", &strokes)).await;
+    live.until(|e| crate::pause::started_index(e) == Some(1)).await;
+    let p = c.pause(crate::pause::pause("mcx-pause")).await.expect("pause").into_inner();
+    live.until(is("paused")).await;
+    let held = m.joints();
+    let sent = setpoints(&m.commands()).len();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert_eq!(setpoints(&m.commands()).len(), sent, "no set-point while holding");
+    assert_eq!(m.state(), 4, "the controller stays ENGAGED while the arm holds");
+
+    m.nudge(1, 0.03);
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let e = c.resume(crate::pause::resume("mcx-pause")).await.unwrap_err();
+    assert_eq!(e.code(), tonic::Code::FailedPrecondition, "{e:?}");
+    assert!(
+        e.message().contains("joint 2 is 0.0") && e.message().contains("tolerance"),
+        "{}",
+        e.message()
+    );
+    m.nudge(1, -0.03);
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let q = m.joints();
+    assert!((0..6).all(|j| (q[j] - held[j]).abs() < 1e-3), "{q:?} vs {held:?}");
+    let r = c.resume(crate::pause::resume("mcx-pause")).await.expect("resume").into_inner();
+    assert_eq!(r.stroke_index, p.stroke_index);
+    let events = live.finish().await;
+    assert_eq!(events.last().map(event_name), Some("done"), "{events:?}");
+    let log = m.commands();
+    assert!(setpoints(&log).iter().all(|c| c.accepted), "every set-point taken");
+    let d = c
+        .get_drawing(pb::GetDrawingRequest { job_id: "mcx-pause".into() })
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(d.complete);
+    let img = Drawing::decode(&d.png, 210.0);
+    for s in &strokes {
+        for p in along(s, 2.0) {
+            assert!(img.inked_near(p, 1.0), "no ink at {p:?}");
+        }
+    }
+    agent.shutdown().await.unwrap();
+}

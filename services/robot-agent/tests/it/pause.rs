@@ -27,15 +27,15 @@ async fn start(cfg: ServeConfig) -> (RunningAgent, Client) {
     (agent, c)
 }
 
-fn pause(job: &str) -> pb::PauseRequest {
+pub(crate) fn pause(job: &str) -> pb::PauseRequest {
     pb::PauseRequest { job_id: job.into(), reason: "the pen ran dry".into() }
 }
 
-fn resume(job: &str) -> pb::ResumeRequest {
+pub(crate) fn resume(job: &str) -> pb::ResumeRequest {
     pb::ResumeRequest { job_id: job.into() }
 }
 
-fn started_index(e: &pb::DrawEvent) -> Option<u32> {
+pub(crate) fn started_index(e: &pb::DrawEvent) -> Option<u32> {
     match &e.event {
         Some(Event::StrokeStarted(s)) => Some(s.index),
         _ => None,
@@ -54,7 +54,7 @@ fn finished_indexes(events: &[pb::DrawEvent]) -> Vec<u32> {
 
 /// Pauses once stroke 1 has started, checks the hold, resumes, and checks the drawing ends
 /// done with every stroke finished once and the interrupted one started again.
-async fn pause_resume_done(c: &mut Client, job: &str, strokes: &[Vec<[f64; 2]>]) {
+pub(crate) async fn pause_resume_done(c: &mut Client, job: &str, strokes: &[Vec<[f64; 2]>]) {
     let n = strokes.len() as u32;
     let mut live = LiveDraw::start(c, draw_request(job, strokes)).await;
     live.until(|e| started_index(e) == Some(1)).await;
