@@ -101,6 +101,10 @@ pub struct ServeArgs {
     /// Seconds to keep the photo and face crop once the sketch exists (0: delete at once).
     #[arg(long, env = "PAINTER_PHOTO_RETENTION_SECS", default_value_t = 0)]
     pub photo_retention_secs: u64,
+    /// Seconds to keep a finished job's sketch, plan and drawing (then deleted; the job stays
+    /// and says so). Unset: kept until the operators clear the database.
+    #[arg(long, env = "PAINTER_ARTIFACT_RETENTION_SECS")]
+    pub artifact_retention_secs: Option<u64>,
     /// Waiting jobs beyond which uploads are refused with 503.
     #[arg(long, env = "PAINTER_MAX_BACKLOG", default_value_t = 1000)]
     pub max_backlog: i64,
@@ -180,6 +184,7 @@ impl ServeArgs {
             draw_stall_timeout: secs("draw-stall-secs", self.draw_stall_secs)?,
             max_draw_attempts: self.max_draw_attempts,
             photo_retention: Duration::from_secs(self.photo_retention_secs),
+            artifact_retention: self.artifact_retention_secs.map(Duration::from_secs),
             max_backlog: self.max_backlog,
             max_uploads_in_flight: self.max_uploads_in_flight.max(1),
             canvas_mm: self.canvas_width_mm.zip(self.canvas_height_mm),

@@ -143,6 +143,9 @@ pub struct Config {
     pub max_draw_attempts: i64,
     /// How long the photo and face crop are kept once the sketch exists (0: deleted at once).
     pub photo_retention: Duration,
+    /// How long the sketch, plan and drawing of a finished job are kept (from its end);
+    /// None: until the operators clear the database.
+    pub artifact_retention: Option<Duration>,
     /// Jobs waiting (queued … ready), uploads in progress included, beyond which uploads
     /// get 503.
     pub max_backlog: i64,
@@ -212,6 +215,7 @@ impl Default for Config {
             draw_stall_timeout: Duration::from_secs(60),
             max_draw_attempts: 3,
             photo_retention: Duration::ZERO,
+            artifact_retention: None,
             max_backlog: 1000,
             max_uploads_in_flight: 32,
             canvas_mm: None,

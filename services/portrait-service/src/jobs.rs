@@ -15,7 +15,29 @@ use crate::fleet::Fleet;
 use crate::metrics::Metrics;
 use crate::model::JobState;
 use crate::stages::{Rejection, Stages};
-use crate::store::{CancelOutcome, Inserted, NewJob, RetryOutcome, Store, StoreError};
+use crate::store::{
+    CancelOutcome, Inserted, JobRow, NewJob, RestartOutcome, RetryOutcome, Store, StoreError,
+};
+
+/// Why an operator's Pause or Resume was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum HoldError {
+    #[error("No such job.")]
+    NotFound,
+    #[error("The job is {0}; only a drawing can be paused or resumed.")]
+    NotDrawing(JobState),
+    #[error("The drawing is not paused.")]
+    NotPaused,
+    #[error("The robot {0} that draws this job is not in the fleet any more.")]
+    NoRobot(String),
+    /// The agent refused (its message says why: not drawing there, the arm was moved, …).
+    #[error("{0}")]
+    Refused(String),
+    #[error("The robot did not answer: {0}")]
+    Unreachable(String),
+    #[error(transparent)]
+    Store(#[from] StoreError),
+}
 
 /// Wake-ups between stages, so a job moves on at once instead of at the next poll.
 #[derive(Debug, Clone, Default)]
@@ -255,6 +277,53 @@ impl Jobs {
         Ok(outcome)
     }
 
+    /// The robot of a drawing job, for a Pause or Resume.
+    async fn drawing_robot(
+        &self,
+        id: &str,
+    ) -> Result<(JobRow, String, Arc<dyn crate::fleet::Agent>), HoldError> {
+        let job = self.store.get_job(id).await?.ok_or(HoldError::NotFound)?;
+        if job.state() != JobState::Drawing {
+            return Err(HoldError::NotDrawing(job.state()));
+        }
+        let robot = job.robot_id.clone().unwrap_or_default();
+        let client = self.fleet.client(&robot).ok_or_else(|| HoldError::NoRobot(robot.clone()))?;
+        Ok((job, robot, client))
+    }
+
+    /// Pauses a drawing (the operator's Pause): answers once the arm holds with the pen up.
+    pub async fn pause(&self, id: &str) -> Result<JobRow, HoldError> {
+        let (_, robot, client) = self.drawing_robot(id).await?;
+        let r = client.pause(id, "paused by the operator").await.map_err(agent_refusal)?;
+        tracing::info!(job_id = %id, robot = %robot, stroke = r.stroke_index, "drawing paused");
+        let detail = format!("at stroke {} by the operator", r.stroke_index);
+        self.store.set_paused(id, Some(i64::from(r.stroke_index)), &detail).await?;
+        self.store.get_job(id).await?.ok_or(HoldError::NotFound)
+    }
+
+    /// Resumes a paused drawing (the operator's Resume) after the agent's start-pose check.
+    pub async fn resume(&self, id: &str) -> Result<JobRow, HoldError> {
+        let (job, robot, client) = self.drawing_robot(id).await?;
+        if job.paused_at.is_none() {
+            return Err(HoldError::NotPaused);
+        }
+        let r = client.resume(id).await.map_err(agent_refusal)?;
+        tracing::info!(job_id = %id, robot = %robot, stroke = r.stroke_index, "drawing resumed");
+        let detail = format!("from stroke {} by the operator", r.stroke_index);
+        self.store.set_paused(id, None, &detail).await?;
+        self.store.get_job(id).await?.ok_or(HoldError::NotFound)
+    }
+
+    /// Sends a failed or canceled drawing back to its robot from stroke `from_stroke`.
+    pub async fn restart(&self, id: &str, from_stroke: i64) -> Result<RestartOutcome, StoreError> {
+        let outcome = self.store.restart(id, from_stroke).await?;
+        if let RestartOutcome::Restarted(job) = &outcome {
+            tracing::info!(job_id = %id, from_stroke, robot = ?job.robot_id, "drawing restarted");
+            self.wake.dispatch.notify_one();
+        }
+        Ok(outcome)
+    }
+
     /// Stops the drawing of a canceled job: the local drawing task if there is one (it aborts
     /// its robot), and the robot directly (the task may be gone after a restart).
     async fn stop_drawing(&self, job_id: &str, robot_id: Option<&str>, reason: &str) {
@@ -267,5 +336,18 @@ impl Jobs {
                 }
             }
         }
+    }
+}
+
+fn agent_refusal(e: crate::fleet::AgentError) -> HoldError {
+    match e.status().map(|s| s.code()) {
+        Some(tonic::Code::FailedPrecondition) => HoldError::Refused(crate::model::clean_text(
+            e.status().map_or("", |s| s.message()),
+            crate::model::MAX_FOREIGN_TEXT,
+        )),
+        _ => HoldError::Unreachable(crate::model::clean_text(
+            &e.to_string(),
+            crate::model::MAX_FOREIGN_TEXT,
+        )),
     }
 }

@@ -336,7 +336,7 @@ async fn artifact(
     k: ArtifactKind,
     what: &str,
 ) -> Result<Response, ApiError> {
-    owned_job(store, client, id).await?;
+    let job = owned_job(store, client, id).await?;
     match store.artifact(id, k).await? {
         Some((ct, data)) => Ok((
             [
@@ -346,6 +346,13 @@ async fn artifact(
             Body::from(data),
         )
             .into_response()),
+        None if job.artifacts_expired_at.is_some() => Err(ApiError::new(
+            ErrorCode::ArtifactsExpired,
+            format!(
+                "The {what} of this job was deleted on {} (this service keeps them for a set time).",
+                rfc3339(job.artifacts_expired_at.unwrap_or_default())
+            ),
+        )),
         None => Err(ApiError::not_found(format!("This job has no {what} (yet)."))),
     }
 }

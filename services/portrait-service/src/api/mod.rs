@@ -219,6 +219,9 @@ pub fn router(state: ApiState) -> Router {
         .route("/v1/queue", get(operator::queue))
         .route("/v1/stats", get(operator::stats))
         .route("/v1/jobs/{id}/retry", post(operator::retry))
+        .route("/v1/jobs/{id}/pause", post(operator::pause))
+        .route("/v1/jobs/{id}/resume", post(operator::resume))
+        .route("/v1/jobs/{id}/restart", post(operator::restart))
         .route_layer(middleware::from_fn_with_state(state.clone(), auth::admin_auth));
     let mut router = Router::new()
         .route("/", get(web::index))

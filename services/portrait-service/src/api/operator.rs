@@ -1,5 +1,6 @@
-//! Admin endpoints behind the operator page: the live queue, retrying a failed job, the day's
-//! numbers, and acknowledging a robot's fault.
+//! Admin endpoints behind the operator page: the live queue, retrying a failed job, pausing,
+//! resuming and restarting a drawing from a stroke, the day's numbers, and acknowledging a
+//! robot's fault.
 
 use axum::extract::State;
 use axum::response::{IntoResponse, Response};
@@ -8,9 +9,9 @@ use serde_json::json;
 
 use super::{ApiError, ApiPath, ApiQuery, job_view};
 use crate::fleet::{Fleet, check_one};
-use crate::jobs::Jobs;
+use crate::jobs::{HoldError, Jobs};
 use crate::model::{ErrorCode, JobState, rfc3339};
-use crate::store::{RetryOutcome, Store};
+use crate::store::{RestartOutcome, RetryOutcome, Store};
 
 /// At most this many jobs are listed in the queue (the page shows the head of it).
 const QUEUE_LIMIT: i64 = 200;
@@ -50,6 +51,86 @@ pub async fn retry(
             "Nothing is left to start this job from (the photo was deleted); the visitor needs to upload again.",
         )),
         RetryOutcome::Retried { job, .. } => {
+            let pos = Some(store.queue_position(job.seq).await?);
+            Ok(axum::Json(job_view(&job, pos)).into_response())
+        }
+    }
+}
+
+fn hold_error(e: HoldError) -> ApiError {
+    let code = match &e {
+        HoldError::NotFound => return ApiError::not_found("No such job."),
+        HoldError::Store(_) => return ApiError::internal(e),
+        HoldError::NotDrawing(_) | HoldError::NoRobot(_) => ErrorCode::JobNotDrawing,
+        HoldError::NotPaused => ErrorCode::JobNotPaused,
+        HoldError::Refused(_) => ErrorCode::ResumeRefused,
+        HoldError::Unreachable(_) => ErrorCode::RobotUnreachable,
+    };
+    ApiError::new(code, e.to_string())
+}
+
+/// `POST /v1/jobs/{id}/pause`: the arm stops in a controlled way, lifts the pen and holds.
+pub async fn pause(
+    State(jobs): State<Jobs>,
+    ApiPath(id): ApiPath<String>,
+) -> Result<Response, ApiError> {
+    let job = jobs.pause(&id).await.map_err(|e| match e {
+        // The agent's refusal of a pause means the drawing is not (any more) on the arm.
+        HoldError::Refused(m) => ApiError::new(ErrorCode::JobNotDrawing, m),
+        e => hold_error(e),
+    })?;
+    Ok(axum::Json(job_view(&job, None)).into_response())
+}
+
+/// `POST /v1/jobs/{id}/resume`: continues with the interrupted stroke after the agent checked
+/// that the arm is where it held.
+pub async fn resume(
+    State(jobs): State<Jobs>,
+    ApiPath(id): ApiPath<String>,
+) -> Result<Response, ApiError> {
+    let job = jobs.resume(&id).await.map_err(hold_error)?;
+    Ok(axum::Json(job_view(&job, None)).into_response())
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RestartBody {
+    from_stroke: i64,
+}
+
+/// `POST /v1/jobs/{id}/restart` with `{"from_stroke": N}`: a failed or canceled drawing
+/// continues on its robot from stroke N (0-based).
+pub async fn restart(
+    State(jobs): State<Jobs>,
+    State(store): State<Store>,
+    ApiPath(id): ApiPath<String>,
+    body: axum::body::Bytes,
+) -> Result<Response, ApiError> {
+    let RestartBody { from_stroke } = serde_json::from_slice(&body).map_err(|e| {
+        ApiError::new(ErrorCode::BadRequest, format!("Expected JSON {{\"from_stroke\": N}}: {e}"))
+    })?;
+    match jobs.restart(&id, from_stroke).await? {
+        RestartOutcome::NotFound => Err(ApiError::not_found("No such job.")),
+        RestartOutcome::NotRestartable(job) => Err(ApiError::new(
+            ErrorCode::JobNotRestartable,
+            format!(
+                "The job is {}; only failed or canceled drawings can restart from a stroke.",
+                job.state()
+            ),
+        )),
+        RestartOutcome::PlanGone(_) => Err(ApiError::new(
+            ErrorCode::InputsGone,
+            "The plan of this job is gone; nothing is left to restart from.",
+        )),
+        RestartOutcome::NoSuchStroke(job) => Err(ApiError::new(
+            ErrorCode::BadStroke,
+            format!(
+                "from_stroke must be 0 to {} (the plan has {} strokes).",
+                (job.strokes_total - 1).max(0),
+                job.strokes_total
+            ),
+        )),
+        RestartOutcome::Restarted(job) => {
             let pos = Some(store.queue_position(job.seq).await?);
             Ok(axum::Json(job_view(&job, pos)).into_response())
         }

@@ -24,6 +24,14 @@ pub struct Progress {
     pub strokes_total: i64,
 }
 
+/// A drawing paused by the operator: the arm holds with the pen up.
+#[derive(Debug, Serialize)]
+pub struct PausedView {
+    pub since: String,
+    /// The stroke the drawing continues with (0-based).
+    pub stroke: i64,
+}
+
 #[derive(Debug, Serialize)]
 pub struct ErrorView {
     pub code: String,
@@ -63,6 +71,12 @@ pub struct JobView {
     pub sketch_backend: Option<String>,
     pub fallback_reason: Option<String>,
     pub error: Option<ErrorView>,
+    /// Set while the drawing is paused; null otherwise.
+    pub paused: Option<PausedView>,
+    /// The stroke this drawing started from (0, or where an operator restarted it).
+    pub first_stroke: i64,
+    /// When the sketch, plan and drawing were deleted by the expiry setting; null while kept.
+    pub artifacts_expired_at: Option<String>,
     pub links: Links,
 }
 
@@ -71,9 +85,12 @@ pub fn job_view(job: &JobRow, queue_position: Option<i64>) -> JobView {
     let state = job.state();
     let base = format!("/v1/jobs/{}", job.id);
     let link = |k: ArtifactKind, file: &str| job.has_artifact(k).then(|| format!("{base}/{file}"));
+    let paused_at = job.paused_at.filter(|_| state == JobState::Drawing);
     let eta_s = match (state, job.estimated_draw_s, job.draw_started_at) {
         (JobState::Drawing, Some(est), Some(start)) => {
-            Some((est - (now_ms() - start) as f64 / 1000.0).max(0.0))
+            // The clock stands still while the arm holds.
+            let now = paused_at.unwrap_or_else(now_ms);
+            Some((est - (now - start) as f64 / 1000.0).max(0.0))
         }
         _ => None,
     };
@@ -103,6 +120,9 @@ pub fn job_view(job: &JobRow, queue_position: Option<i64>) -> JobView {
         sketch_backend: job.sketch_backend.clone(),
         fallback_reason: job.fallback_reason.clone(),
         error,
+        paused: paused_at.map(|at| PausedView { since: rfc3339(at), stroke: job.strokes_done }),
+        first_stroke: job.first_stroke,
+        artifacts_expired_at: job.artifacts_expired_at.map(rfc3339),
         links: Links {
             cancel: (!state.is_final()).then(|| format!("{base}/cancel")),
             sketch: link(ArtifactKind::Sketch, "sketch.png"),

@@ -75,8 +75,8 @@ pub async fn config(State(state): State<ApiState>) -> axum::Json<serde_json::Val
     axum::Json(json!({
         "sketch_backend": if state.gemini.is_some() { "gemini" } else { "local" },
         "photo_retention_s": cfg.photo_retention.as_secs(),
-        // Sketches, plans and drawings are not purged by the service.
-        "artifact_retention_s": null,
+        // null: sketches, plans and drawings are kept until the operators clear them.
+        "artifact_retention_s": cfg.artifact_retention.map(|d| d.as_secs()),
         "max_upload_bytes": cfg.max_upload_bytes,
         "max_draw_attempts": cfg.max_draw_attempts,
         "api_key_required": !cfg.api_keys.is_empty(),

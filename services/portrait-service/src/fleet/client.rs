@@ -7,7 +7,8 @@ use futures::stream::BoxStream;
 use painter_proto::v1::robot_agent_client::RobotAgentClient;
 use painter_proto::v1::{
     AbortRequest, DrawEvent, DrawRequest, GetDrawingRequest, GetDrawingResponse, InfoRequest,
-    InfoResponse, ResetRequest, ResetResponse,
+    InfoResponse, PauseRequest, PauseResponse, ResetRequest, ResetResponse, ResumeRequest,
+    ResumeResponse,
 };
 use tonic::metadata::{AsciiMetadataValue, MetadataValue};
 use tonic::service::Interceptor;
@@ -67,6 +68,14 @@ pub trait Agent: Send + Sync + std::fmt::Debug {
     async fn reset(&self) -> Result<ResetResponse, AgentError> {
         Err(AgentError::Status(tonic::Status::unimplemented("this agent cannot be reset")))
     }
+    /// Pauses the drawing of `job_id` (pen up, the arm holds); answers once it holds.
+    async fn pause(&self, _job_id: &str, _reason: &str) -> Result<PauseResponse, AgentError> {
+        Err(AgentError::Status(tonic::Status::unimplemented("this agent cannot pause")))
+    }
+    /// Resumes the paused drawing of `job_id` after the agent's start-pose check.
+    async fn resume(&self, _job_id: &str) -> Result<ResumeResponse, AgentError> {
+        Err(AgentError::Status(tonic::Status::unimplemented("this agent cannot resume")))
+    }
     /// Starts a drawing; the agent validates and plans it before answering, so the first
     /// answer may take a while (bounded by `first_answer`).
     async fn draw(
@@ -74,6 +83,21 @@ pub trait Agent: Send + Sync + std::fmt::Debug {
         req: DrawRequest,
         first_answer: Duration,
     ) -> Result<DrawStream, AgentError>;
+}
+
+/// Pause answers once the arm holds and Resume once the rest of the drawing is planned: both
+/// take longer than a plain call.
+const HOLD_CALL_TIMEOUT: Duration = Duration::from_secs(30);
+
+async fn bounded_by<T>(
+    timeout: Duration,
+    fut: impl std::future::Future<Output = Result<tonic::Response<T>, tonic::Status>>,
+) -> Result<T, AgentError> {
+    match tokio::time::timeout(timeout, fut).await {
+        Ok(Ok(r)) => Ok(r.into_inner()),
+        Ok(Err(s)) => Err(AgentError::Status(s)),
+        Err(_) => Err(AgentError::Timeout(timeout)),
+    }
 }
 
 /// A cloneable client: clones share one HTTP/2 connection.
@@ -109,11 +133,7 @@ impl AgentClient {
         &self,
         fut: impl std::future::Future<Output = Result<tonic::Response<T>, tonic::Status>>,
     ) -> Result<T, AgentError> {
-        match tokio::time::timeout(self.timeout, fut).await {
-            Ok(Ok(r)) => Ok(r.into_inner()),
-            Ok(Err(s)) => Err(AgentError::Status(s)),
-            Err(_) => Err(AgentError::Timeout(self.timeout)),
-        }
+        bounded_by(self.timeout, fut).await
     }
 
     pub async fn info_raw(&self) -> Result<InfoResponse, AgentError> {
@@ -144,6 +164,7 @@ impl Agent for AgentClient {
             driver: i.driver,
             robot_id: i.robot_id,
             calibrated: i.calibrated,
+            calibration_source: i.calibration_source,
             fault: (!i.fault.is_empty()).then_some(i.fault),
         })
     }
@@ -161,6 +182,18 @@ impl Agent for AgentClient {
     async fn reset(&self) -> Result<ResetResponse, AgentError> {
         let mut g = self.grpc.clone();
         self.bounded(g.reset(ResetRequest {})).await
+    }
+
+    async fn pause(&self, job_id: &str, reason: &str) -> Result<PauseResponse, AgentError> {
+        let mut g = self.grpc.clone();
+        let req = PauseRequest { job_id: job_id.to_string(), reason: reason.to_string() };
+        bounded_by(self.timeout.max(HOLD_CALL_TIMEOUT), g.pause(req)).await
+    }
+
+    async fn resume(&self, job_id: &str) -> Result<ResumeResponse, AgentError> {
+        let mut g = self.grpc.clone();
+        let req = ResumeRequest { job_id: job_id.to_string() };
+        bounded_by(self.timeout.max(HOLD_CALL_TIMEOUT), g.resume(req)).await
     }
 
     async fn get_drawing(&self, job_id: &str) -> Result<GetDrawingResponse, AgentError> {

@@ -56,6 +56,8 @@ pub struct RobotView {
     pub driver: Option<String>,
     pub agent_robot_id: Option<String>,
     pub calibrated: Option<bool>,
+    /// Where the agent's board calibration comes from (a file, or the built-in default).
+    pub calibration_source: Option<String>,
     pub fault: Option<String>,
     pub last_seen_at: Option<String>,
     pub last_error: Option<String>,
@@ -95,6 +97,7 @@ struct Robot {
     driver: Option<String>,
     agent_robot_id: Option<String>,
     calibrated: Option<bool>,
+    calibration_source: Option<String>,
     fault: Option<String>,
     last_seen_ms: Option<i64>,
     last_error: Option<String>,
@@ -129,6 +132,7 @@ impl Robot {
             driver: self.driver.clone(),
             agent_robot_id: self.agent_robot_id.clone(),
             calibrated: self.calibrated,
+            calibration_source: self.calibration_source.clone(),
             fault: self.fault.clone(),
             last_seen_at: self.last_seen_ms.map(rfc3339),
             last_error: self.last_error.clone(),
@@ -172,6 +176,7 @@ pub struct InfoSummary {
     pub driver: String,
     pub robot_id: String,
     pub calibrated: bool,
+    pub calibration_source: String,
     pub fault: Option<String>,
 }
 
@@ -221,6 +226,7 @@ impl Fleet {
             driver: None,
             agent_robot_id: None,
             calibrated: None,
+            calibration_source: None,
             fault: None,
             last_seen_ms: None,
             last_error: None,
@@ -327,6 +333,8 @@ impl Fleet {
         r.driver = Some(clean_text(&info.driver, 100));
         r.agent_robot_id = valid_robot_id(&info.robot_id).then(|| info.robot_id.clone());
         r.calibrated = Some(info.calibrated);
+        r.calibration_source =
+            Some(clean_text(&info.calibration_source, MAX_FOREIGN_TEXT)).filter(|s| !s.is_empty());
         r.fault = info.fault.as_deref().map(|f| clean_text(f, MAX_FOREIGN_TEXT));
         r.last_seen_ms = Some(now_ms());
         r.last_error = None;

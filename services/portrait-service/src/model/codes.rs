@@ -31,6 +31,18 @@ pub enum ErrorCode {
     /// A robot did not answer an operator's call.
     RobotUnreachable,
     RobotExists,
+    /// Pause of a job that is not drawing.
+    JobNotDrawing,
+    /// Resume of a job that is not paused.
+    JobNotPaused,
+    /// The robot refused to resume (the arm was moved while paused, or the rest cannot start).
+    ResumeRefused,
+    /// Restart from a stroke of a job that is not a failed or canceled drawing.
+    JobNotRestartable,
+    /// Restart from a stroke the plan does not have.
+    BadStroke,
+    /// The job's sketch, plan and drawing were deleted by the expiry setting.
+    ArtifactsExpired,
     IdempotencyConflict,
     HeadersTooLarge,
     RequestTimeout,
@@ -102,6 +114,12 @@ impl ErrorCode {
         ErrorCode::RobotStillFaulted,
         ErrorCode::RobotUnreachable,
         ErrorCode::RobotExists,
+        ErrorCode::JobNotDrawing,
+        ErrorCode::JobNotPaused,
+        ErrorCode::ResumeRefused,
+        ErrorCode::JobNotRestartable,
+        ErrorCode::BadStroke,
+        ErrorCode::ArtifactsExpired,
         ErrorCode::IdempotencyConflict,
         ErrorCode::HeadersTooLarge,
         ErrorCode::RequestTimeout,
@@ -169,6 +187,12 @@ impl ErrorCode {
             ErrorCode::RobotStillFaulted => "robot_still_faulted",
             ErrorCode::RobotUnreachable => "robot_unreachable",
             ErrorCode::RobotExists => "robot_exists",
+            ErrorCode::JobNotDrawing => "job_not_drawing",
+            ErrorCode::JobNotPaused => "job_not_paused",
+            ErrorCode::ResumeRefused => "resume_refused",
+            ErrorCode::JobNotRestartable => "job_not_restartable",
+            ErrorCode::BadStroke => "bad_stroke",
+            ErrorCode::ArtifactsExpired => "artifacts_expired",
             ErrorCode::IdempotencyConflict => "idempotency_conflict",
             ErrorCode::HeadersTooLarge => "headers_too_large",
             ErrorCode::RequestTimeout => "request_timeout",
@@ -219,13 +243,14 @@ impl ErrorCode {
         use ErrorCode::*;
         match self {
             BadRequest | BadAddress | BadCursor | BadIdempotencyKey | BadLimit | BadMultipart
-            | BadRobotId | BadState | EmptyUpload | MissingImage | UploadInterrupted => 400,
+            | BadRobotId | BadState | EmptyUpload | MissingImage | UploadInterrupted
+            | BadStroke => 400,
             Unauthorized => 401,
             Forbidden => 403,
             NotFound => 404,
-            JobFinal | JobNotFinal | InputsGone | RobotBusy | RobotExists | IdempotencyConflict => {
-                409
-            }
+            JobFinal | JobNotFinal | InputsGone | RobotBusy | RobotExists | IdempotencyConflict
+            | JobNotDrawing | JobNotPaused | ResumeRefused | JobNotRestartable => 409,
+            ArtifactsExpired => 410,
             RobotStillFaulted | RobotUnreachable => 502,
             HeadersTooLarge => 431,
             RequestTimeout => 408,

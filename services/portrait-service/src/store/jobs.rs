@@ -53,6 +53,15 @@ pub struct JobRow {
     /// SHA-256 (hex) of the upload (absent for jobs from before it was recorded).
     #[sqlx(default)]
     pub upload_sha256: Option<String>,
+    /// The stroke the next drawing starts with (0, or where an operator restarted it).
+    #[sqlx(default)]
+    pub first_stroke: i64,
+    /// Since when the drawing is paused (the arm holds with the pen up); None otherwise.
+    #[sqlx(default)]
+    pub paused_at: Option<i64>,
+    /// When the expiry sweep deleted the sketch, plan and drawing.
+    #[sqlx(default)]
+    pub artifacts_expired_at: Option<i64>,
     /// Comma-separated artifact kinds (absent in `RETURNING` rows).
     #[sqlx(default)]
     pub artifacts: Option<String>,
@@ -72,7 +81,7 @@ const JOB_COLUMNS: &str = "seq, id, state, created_at, updated_at, client, idemp
     lease_owner, lease_until, attempts, robot_id, avoid_robot_id, strokes_done, strokes_total, \
     estimated_draw_s, draw_started_at, plan_width_mm, plan_height_mm, face_ms, sketch_ms, \
     strokes_ms, planning_ms, ik_ms, sketch_backend, fallback_reason, error_code, error_message, \
-    upload_sha256";
+    upload_sha256, first_stroke, paused_at, artifacts_expired_at";
 
 pub(super) fn select_jobs() -> String {
     format!(
@@ -443,8 +452,8 @@ impl Store {
         let now = now_ms();
         let job: Option<JobRow> = sqlx::query_as(&format!(
             "UPDATE jobs SET state = 'drawing', robot_id = ?2, lease_owner = ?3, lease_until = ?4, \
-             updated_at = ?5, attempts = attempts + 1, strokes_done = 0, draw_started_at = NULL, \
-             estimated_draw_s = NULL \
+             updated_at = ?5, attempts = attempts + 1, strokes_done = first_stroke, \
+             draw_started_at = NULL, estimated_draw_s = NULL, paused_at = NULL \
              WHERE id = ?1 AND state = 'ready' AND lease_owner IS NULL RETURNING {JOB_COLUMNS}"
         ))
         .bind(job_id)
@@ -654,7 +663,8 @@ impl Store {
         let mut tx = self.begin().await?;
         let r = sqlx::query(
             "UPDATE jobs SET state = 'done', lease_owner = NULL, lease_until = NULL, \
-             strokes_done = ?, updated_at = ? WHERE id = ? AND lease_owner = ? AND state = 'drawing'",
+             strokes_done = ?, updated_at = ?, paused_at = NULL \
+             WHERE id = ? AND lease_owner = ? AND state = 'drawing'",
         )
         .bind(strokes_done)
         .bind(now_ms())
@@ -706,7 +716,7 @@ impl Store {
             let message = format!("{reason} (gave up after {attempts} drawing attempts)");
             sqlx::query(
                 "UPDATE jobs SET state = 'failed', lease_owner = NULL, lease_until = NULL, attempts = ?, \
-                 error_code = ?, error_message = ?, updated_at = ? WHERE id = ?",
+                 error_code = ?, error_message = ?, updated_at = ?, paused_at = NULL WHERE id = ?",
             )
             .bind(attempts)
             .bind(code)
@@ -728,7 +738,8 @@ impl Store {
             sqlx::query(
                 "UPDATE jobs SET state = 'ready', lease_owner = NULL, lease_until = NULL, attempts = ?, \
                  robot_id = NULL, avoid_robot_id = ?, strokes_done = 0, draw_started_at = NULL, \
-                 estimated_draw_s = NULL, updated_at = ? WHERE id = ?",
+                 estimated_draw_s = NULL, updated_at = ?, first_stroke = 0, paused_at = NULL \
+                 WHERE id = ?",
             )
             .bind(attempts)
             .bind(robot_id)

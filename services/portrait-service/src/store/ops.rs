@@ -20,6 +20,19 @@ pub enum RetryOutcome {
     },
 }
 
+/// Outcome of [`Store::restart`].
+#[derive(Debug)]
+pub enum RestartOutcome {
+    NotFound,
+    /// Only failed or canceled drawings restart part-way.
+    NotRestartable(JobRow),
+    /// The stroke is not in the plan (`strokes_total` strokes).
+    NoSuchStroke(JobRow),
+    /// The plan is gone (expired or never made).
+    PlanGone(JobRow),
+    Restarted(JobRow),
+}
+
 /// Medians and counts over the jobs created since a moment.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct DayStats {
@@ -95,7 +108,8 @@ impl Store {
         sqlx::query(
             "UPDATE jobs SET state = ?, lease_owner = NULL, lease_until = NULL, attempts = 0, \
              robot_id = NULL, avoid_robot_id = NULL, strokes_done = 0, draw_started_at = NULL, \
-             error_code = NULL, error_message = NULL, updated_at = ? WHERE id = ?",
+             error_code = NULL, error_message = NULL, updated_at = ?, first_stroke = 0, \
+             paused_at = NULL WHERE id = ?",
         )
         .bind(to.as_str())
         .bind(now)
@@ -120,6 +134,154 @@ impl Store {
         self.bump();
         let job = self.get_job_writer(id).await?.ok_or(sqlx::Error::RowNotFound)?;
         Ok(RetryOutcome::Retried { from, job })
+    }
+
+    /// Records that the drawing of `id` is paused with `stroke` next (`Some`) or resumed
+    /// (`None`), with an event; only a drawing job, and only a change (the dispatcher and the
+    /// operator's call may both report the same pause). True when something changed.
+    pub async fn set_paused(
+        &self,
+        id: &str,
+        paused: Option<i64>,
+        detail: &str,
+    ) -> Result<bool, StoreError> {
+        let mut tx = self.begin().await?;
+        let now = now_ms();
+        let r = match paused {
+            Some(stroke) => {
+                sqlx::query(
+                    "UPDATE jobs SET paused_at = ?, strokes_done = MAX(strokes_done, ?), \
+                     updated_at = ? WHERE id = ? AND state = 'drawing' AND paused_at IS NULL",
+                )
+                .bind(now)
+                .bind(stroke)
+                .bind(now)
+                .bind(id)
+                .execute(&mut *tx)
+                .await?
+            }
+            None => {
+                sqlx::query(
+                    // The drawing's clock (for the time left) does not count the pause.
+                    "UPDATE jobs SET draw_started_at = draw_started_at + (? - paused_at), \
+                     paused_at = NULL, updated_at = ? \
+                     WHERE id = ? AND state = 'drawing' AND paused_at IS NOT NULL",
+                )
+                .bind(now)
+                .bind(now)
+                .bind(id)
+                .execute(&mut *tx)
+                .await?
+            }
+        };
+        if r.rows_affected() != 1 {
+            tx.rollback().await?;
+            return Ok(false);
+        }
+        let kind = if paused.is_some() { "paused" } else { "resumed" };
+        sqlx::query(
+            "INSERT INTO events (job_id, at, kind, robot_id, detail) \
+             SELECT id, ?, ?, robot_id, ? FROM jobs WHERE id = ?",
+        )
+        .bind(now)
+        .bind(kind)
+        .bind(detail)
+        .bind(id)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        self.bump();
+        Ok(true)
+    }
+
+    /// Sends a failed or canceled drawing back to its robot to continue from stroke
+    /// `from_stroke` (the strokes before it stay on the sheet): `ready`, attempts from zero,
+    /// the partial drawing kept to be completed.
+    pub async fn restart(&self, id: &str, from_stroke: i64) -> Result<RestartOutcome, StoreError> {
+        let Some(job) = self.get_job_writer(id).await? else {
+            return Ok(RestartOutcome::NotFound);
+        };
+        if !matches!(job.state(), JobState::Failed | JobState::Canceled) {
+            return Ok(RestartOutcome::NotRestartable(job));
+        }
+        if !job.has_artifact(ArtifactKind::PlanJson) {
+            return Ok(RestartOutcome::PlanGone(job));
+        }
+        if from_stroke < 0 || from_stroke >= job.strokes_total {
+            return Ok(RestartOutcome::NoSuchStroke(job));
+        }
+        // The update re-checks the state: a concurrent retry or restart wins once.
+        let mut tx = self.begin().await?;
+        let now = now_ms();
+        let r = sqlx::query(
+            "UPDATE jobs SET state = 'ready', lease_owner = NULL, lease_until = NULL, attempts = 0, \
+             avoid_robot_id = NULL, strokes_done = ?, first_stroke = ?, draw_started_at = NULL, \
+             paused_at = NULL, error_code = NULL, error_message = NULL, updated_at = ? \
+             WHERE id = ? AND state IN ('failed', 'canceled')",
+        )
+        .bind(from_stroke)
+        .bind(from_stroke)
+        .bind(now)
+        .bind(id)
+        .execute(&mut *tx)
+        .await?;
+        if r.rows_affected() != 1 {
+            tx.rollback().await?;
+            return Ok(RestartOutcome::NotRestartable(job));
+        }
+        sqlx::query(
+            "INSERT INTO events (job_id, at, kind, robot_id, detail) VALUES (?, ?, 'restarted', ?, ?)",
+        )
+        .bind(id)
+        .bind(now)
+        .bind(job.robot_id.as_deref())
+        .bind(format!("was {}, continues from stroke {from_stroke}", job.state()))
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        self.bump();
+        let job = self.get_job_writer(id).await?.ok_or(sqlx::Error::RowNotFound)?;
+        Ok(RestartOutcome::Restarted(job))
+    }
+
+    /// Deletes every artifact (sketch, plan, drawing, and any photo left) of the final jobs
+    /// last changed before `cutoff_ms`, and marks them expired. The jobs themselves stay.
+    pub async fn expire_artifacts(&self, cutoff_ms: i64) -> Result<u64, StoreError> {
+        let mut tx = self.begin().await?;
+        let ids: Vec<(String,)> = sqlx::query_as(
+            "SELECT id FROM jobs WHERE updated_at < ? AND state IN ('done','failed','canceled') \
+             AND artifacts_expired_at IS NULL LIMIT 1000",
+        )
+        .bind(cutoff_ms)
+        .fetch_all(&mut *tx)
+        .await?;
+        let now = now_ms();
+        for (id,) in &ids {
+            sqlx::query("DELETE FROM artifacts WHERE job_id = ?")
+                .bind(id)
+                .execute(&mut *tx)
+                .await?;
+            // updated_at stays: expiry is not a change a client waits for.
+            sqlx::query("UPDATE jobs SET artifacts_expired_at = ? WHERE id = ?")
+                .bind(now)
+                .bind(id)
+                .execute(&mut *tx)
+                .await?;
+            sqlx::query(
+                "INSERT INTO events (job_id, at, kind, robot_id, detail) \
+                 VALUES (?, ?, 'artifacts_expired', NULL, NULL)",
+            )
+            .bind(id)
+            .bind(now)
+            .execute(&mut *tx)
+            .await?;
+        }
+        tx.commit().await?;
+        if !ids.is_empty() {
+            self.bump();
+            self.incremental_vacuum().await?;
+        }
+        Ok(ids.len() as u64)
     }
 
     /// The numbers of the jobs created at or after `since_ms`.

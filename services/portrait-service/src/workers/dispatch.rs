@@ -39,6 +39,19 @@ pub async fn dispatch_once(state: &WorkerState, tracker: &TaskTracker) -> anyhow
         if candidates.is_empty() {
             continue;
         }
+        // A drawing restarted part-way continues on the sheet it began on.
+        if job.first_stroke > 0
+            && let Some(robot) = job.robot_id.as_deref()
+            && candidates.iter().any(|c| c.id == robot)
+        {
+            candidates.retain(|c| c.id == robot);
+        } else if job.first_stroke > 0
+            && let Some(robot) = job.robot_id.as_deref()
+            && state.fleet.contains(robot)
+        {
+            // Its robot is busy or unhealthy: wait for it rather than draw half a portrait.
+            continue;
+        }
         // A robot that just lost this job is only used when no other one fits.
         let avoid = job.avoid_robot_id.as_deref();
         candidates.sort_by_key(|c| (Some(c.id.as_str()) == avoid, c.last_dispatch_ms));
@@ -184,7 +197,19 @@ async fn draw(
     let max = state.config.max_draw_attempts;
     let (label, result) = match end {
         End::Done { strokes } => {
-            let png = fetch_drawing(state, robot_id, &job.id).await;
+            let mut png = fetch_drawing(state, robot_id, &job.id).await;
+            if job.first_stroke > 0
+                && let Some(new) = &png
+            {
+                // The agent rendered only the strokes since the restart; the sheet has both.
+                match state.store.artifact(&job.id, kind::DRAWING).await {
+                    Ok(Some((_, old))) => png = Some(overlay_drawings(&old, new)),
+                    Ok(None) => {}
+                    Err(e) => {
+                        tracing::warn!(error = %e, "reading the earlier partial drawing failed")
+                    }
+                }
+            }
             let r =
                 state.store.draw_done(&lease, strokes, png.as_deref(), robot_id).await.map(|ok| {
                     if ok {
@@ -231,6 +256,26 @@ async fn draw(
     m.drawings.get_or_create(&OutcomeLabel { outcome: label.into() }).inc();
     if let Err(e) = result {
         tracing::error!(error = %e, "recording the drawing's end failed; the lease sweep will retry");
+    }
+}
+
+/// The darker of two drawings of one sheet, pixel by pixel (`new` when they do not match).
+fn overlay_drawings(old: &[u8], new: &[u8]) -> Vec<u8> {
+    let decode = |b: &[u8]| {
+        crate::fleet::check_drawing_png(b).ok()?;
+        image::load_from_memory_with_format(b, image::ImageFormat::Png).ok().map(|i| i.to_luma8())
+    };
+    let (Some(a), Some(mut b)) = (decode(old), decode(new)) else { return new.to_vec() };
+    if a.dimensions() != b.dimensions() {
+        return new.to_vec();
+    }
+    for (pb, pa) in b.pixels_mut().zip(a.pixels()) {
+        pb[0] = pb[0].min(pa[0]);
+    }
+    let mut out = Vec::new();
+    match b.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png) {
+        Ok(()) => out,
+        Err(_) => new.to_vec(),
     }
 }
 
@@ -333,7 +378,13 @@ async fn follow(
         }
     };
     let expected = plan.strokes.len() as i64;
-    let req = DrawRequest { job_id: job.id.clone(), plan: Some((&plan).into()), pen: None };
+    let first = job.first_stroke.clamp(0, (expected - 1).max(0));
+    let req = DrawRequest {
+        job_id: job.id.clone(),
+        plan: Some((&plan).into()),
+        pen: None,
+        first_stroke: first as u32,
+    };
     // The agent plans the whole drawing before answering: allow it the stall budget.
     let mut stream = tokio::select! {
         r = client.draw(req, state.config.draw_stall_timeout) => match r {
@@ -343,13 +394,15 @@ async fn follow(
         _ = stop.cancelled() => return stopped(state, client.as_ref(), job, stop).await,
     };
     tracing::info!(attempt = job.attempts, "drawing started");
-    let mut done: i64 = 0;
+    let mut done: i64 = first;
     let mut total: Option<i64> = None;
     let mut last_write = Instant::now();
+    // While the arm holds for a pause nothing arrives until the agent's own pause limit.
+    let mut stall = state.config.draw_stall_timeout;
     loop {
         let msg = tokio::select! {
             _ = stop.cancelled() => return stopped(state, client.as_ref(), job, stop).await,
-            m = tokio::time::timeout(state.config.draw_stall_timeout, stream.next()) => m,
+            m = tokio::time::timeout(stall, stream.next()) => m,
         };
         let event = match msg {
             Err(_) => {
@@ -358,10 +411,7 @@ async fn follow(
                 }
                 return End::Retry {
                     code: ErrorCode::RobotStalled,
-                    reason: format!(
-                        "The robot sent nothing for {:?}",
-                        state.config.draw_stall_timeout
-                    ),
+                    reason: format!("The robot sent nothing for {stall:?}"),
                     attempt: Attempt::Counts,
                     robot: Robot::Lost,
                 };
@@ -380,6 +430,7 @@ async fn follow(
         match event.event {
             Some(draw_event::Event::Planned(p)) => {
                 if i64::from(p.strokes_total) != expected
+                    || i64::from(p.first_stroke) != first
                     || !(p.estimated_duration_s.is_finite() && p.estimated_duration_s >= 0.0)
                     || !(p.ik_ms.is_finite() && p.ik_ms >= 0.0)
                 {
@@ -399,7 +450,7 @@ async fn follow(
                 state.metrics.observe_stage("ik", p.ik_ms);
                 if let Err(e) = state
                     .store
-                    .draw_progress(lease, 0, total, Some(p.estimated_duration_s), Some(p.ik_ms))
+                    .draw_progress(lease, first, total, Some(p.estimated_duration_s), Some(p.ik_ms))
                     .await
                 {
                     // Progress is informational: the drawing goes on, the next write retries.
@@ -408,6 +459,35 @@ async fn follow(
                 last_write = Instant::now();
             }
             Some(draw_event::Event::StrokeStarted(_)) => {}
+            Some(draw_event::Event::Paused(p)) => {
+                if i64::from(p.stroke_index) >= expected {
+                    let _ = client.abort(&job.id, "impossible progress").await;
+                    return impossible(format!(
+                        "paused at stroke {} of {expected}",
+                        p.stroke_index
+                    ));
+                }
+                let limit = if p.max_pause_s.is_finite() {
+                    p.max_pause_s.clamp(0.0, 86_400.0)
+                } else {
+                    86_400.0
+                };
+                stall = state.config.draw_stall_timeout + Duration::from_secs_f64(limit);
+                tracing::info!(stroke = p.stroke_index, "drawing paused; the arm holds");
+                done = i64::from(p.stroke_index);
+                let detail = format!("at stroke {}", p.stroke_index);
+                if let Err(e) = state.store.set_paused(&job.id, Some(done), &detail).await {
+                    tracing::warn!(error = %e, "recording the pause failed");
+                }
+            }
+            Some(draw_event::Event::Resumed(r)) => {
+                stall = state.config.draw_stall_timeout;
+                tracing::info!(stroke = r.stroke_index, paused_s = r.paused_s, "drawing resumed");
+                let detail = format!("from stroke {} after {:.0} s", r.stroke_index, r.paused_s);
+                if let Err(e) = state.store.set_paused(&job.id, None, &detail).await {
+                    tracing::warn!(error = %e, "recording the resume failed");
+                }
+            }
             Some(draw_event::Event::StrokeFinished(f)) => {
                 if i64::from(f.index) >= expected || i64::from(f.total) != expected {
                     let _ = client.abort(&job.id, "impossible progress").await;

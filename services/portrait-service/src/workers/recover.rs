@@ -1,4 +1,5 @@
-//! Recovery: sweep expired leases, reconcile drawings nobody follows any more, purge photos.
+//! Recovery: sweep expired leases, reconcile drawings nobody follows any more, purge photos
+//! and expired artifacts.
 //!
 //! A `drawing` job without a lease was being drawn by a process that died (or lost its
 //! lease). Its robot may still be moving, or may have finished. We ask the agent: if it is
@@ -30,6 +31,13 @@ pub async fn sweep_once(state: &WorkerState) -> anyhow::Result<u64> {
     let purged = state.store.purge_inputs(cutoff).await?;
     if purged > 0 {
         tracing::info!(artifacts = purged, "photos and face crops deleted (retention)");
+    }
+    if let Some(keep) = state.config.artifact_retention {
+        let cutoff = now_ms() - keep.as_millis().min(i64::MAX as u128) as i64;
+        let expired = state.store.expire_artifacts(cutoff).await?;
+        if expired > 0 {
+            tracing::info!(jobs = expired, "sketches, plans and drawings deleted (expiry)");
+        }
     }
     Ok(n)
 }

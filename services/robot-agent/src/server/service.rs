@@ -177,7 +177,7 @@ impl RobotAgent for AgentService {
         span.in_scope(|| {
             info!(
                 strokes = n_strokes,
-                first_stroke,
+                from_stroke = first_stroke,
                 samples = traj.joints.len(),
                 duration_s = traj.duration_s,
                 min_duration_s,
