@@ -24,6 +24,7 @@ fn artifact(summary: &str, mime: &str) -> Value {
             "200": { "description": "The artifact", "content": { mime: { "schema": { "type": "string", "format": "binary" } } } },
             "401": err("Missing or invalid API key"),
             "404": err("No such job, or the artifact does not exist (yet)"),
+            "410": err("Deleted by the artifact expiry setting (artifacts_expired)"),
             "429": err("Rate limited")
         }
     }})
@@ -41,7 +42,7 @@ pub fn document() -> Value {
         "failed",
         "canceled"
     ]);
-    json!({
+    let mut doc = json!({
         "openapi": "3.0.3",
         "info": {
             "title": "GeminiPainter portrait-service",
@@ -328,5 +329,75 @@ pub fn document() -> Value {
                 }
             }
         }
+    });
+    if let (Some(paths), Value::Object(more)) = (doc["paths"].as_object_mut(), hold_paths()) {
+        paths.extend(more);
+    }
+    let props = |doc: &mut Value, schema: &str, more: Value| {
+        if let (Some(p), Value::Object(more)) =
+            (doc["components"]["schemas"][schema]["properties"].as_object_mut(), more)
+        {
+            p.extend(more);
+        }
+    };
+    props(
+        &mut doc,
+        "Job",
+        json!({
+            "paused": { "type": "object", "nullable": true, "description": "Set while an operator has paused the drawing",
+                "properties": { "since": { "type": "string", "format": "date-time" }, "stroke": { "type": "integer", "description": "The stroke it continues with (0-based)" } } },
+            "first_stroke": { "type": "integer", "description": "The stroke the drawing started from (0, or an operator's restart)" },
+            "artifacts_expired_at": { "type": "string", "format": "date-time", "nullable": true, "description": "When the sketch, plan and drawing were deleted by the expiry setting" }
+        }),
+    );
+    props(
+        &mut doc,
+        "Robot",
+        json!({
+            "calibration_source": { "type": "string", "nullable": true, "description": "The agent's board calibration (a file, or the built-in default)" }
+        }),
+    );
+    doc
+}
+
+/// The operator's pause, resume and restart of a drawing (one more `json!` would pass the
+/// macro's recursion limit in [`document`]).
+fn hold_paths() -> Value {
+    json!({
+            "/v1/jobs/{id}/pause": {
+                "post": {
+                    "summary": "Pause a drawing: controlled stop, pen up, the arm holds (admin)", "tags": ["jobs"], "parameters": [id_param()],
+                    "responses": {
+                        "200": job_ok("Paused (the job's paused field is set)"),
+                        "401": err("Missing or invalid key"), "403": err("Not the admin key"), "404": err("No such job"),
+                        "409": err("Not drawing (job_not_drawing)"), "502": err("The robot did not answer (robot_unreachable)")
+                    }
+                }
+            },
+            "/v1/jobs/{id}/resume": {
+                "post": {
+                    "summary": "Resume a paused drawing from the interrupted stroke, after the robot's start-pose check (admin)", "tags": ["jobs"], "parameters": [id_param()],
+                    "responses": {
+                        "200": job_ok("Drawing again"),
+                        "401": err("Missing or invalid key"), "403": err("Not the admin key"), "404": err("No such job"),
+                        "409": err("Not drawing (job_not_drawing), not paused (job_not_paused), or refused by the robot, e.g. the arm was moved (resume_refused)"),
+                        "502": err("The robot did not answer (robot_unreachable)")
+                    }
+                }
+            },
+            "/v1/jobs/{id}/restart": {
+                "post": {
+                    "summary": "Continue a failed or canceled drawing on its robot from a stroke (admin)", "tags": ["jobs"], "parameters": [id_param()],
+                    "requestBody": { "required": true, "content": { "application/json": { "schema": {
+                        "type": "object", "required": ["from_stroke"], "additionalProperties": false,
+                        "properties": { "from_stroke": { "type": "integer", "minimum": 0, "description": "0-based stroke of the plan to draw first" } } } } } },
+                    "responses": {
+                        "200": job_ok("Back in the queue for its robot"),
+                        "400": err("Not {\"from_stroke\": N} (bad_request), or no such stroke (bad_stroke)"),
+                        "401": err("Missing or invalid key"), "403": err("Not the admin key"), "404": err("No such job"),
+                        "409": err("Not failed or canceled (job_not_restartable), or the plan is gone (inputs_gone)")
+                    }
+                }
+            }
     })
 }

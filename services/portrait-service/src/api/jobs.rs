@@ -212,7 +212,8 @@ pub async fn get(
     ApiPath(id): ApiPath<String>,
 ) -> Result<Response, ApiError> {
     let generation = store.generation();
-    if let Some((owner, json)) = cache.get(&id, generation) {
+    let final_epoch = store.final_epoch();
+    if let Some((owner, json)) = cache.get(&id, generation, final_epoch) {
         if !client.owns(&owner) {
             return Err(ApiError::not_found("No such job."));
         }
@@ -224,7 +225,8 @@ pub async fn get(
     let body = Bytes::from(body);
     // An ETA counts down with the clock, not with writes: never cache a drawing job.
     if job.state() != JobState::Drawing {
-        cache.put(&id, &job.client, generation, job.state().is_final(), body.clone());
+        let final_epoch = job.state().is_final().then_some(final_epoch);
+        cache.put(&id, &job.client, generation, final_epoch, body.clone());
     }
     Ok(([(header::CONTENT_TYPE, "application/json")], body).into_response())
 }

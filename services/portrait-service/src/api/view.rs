@@ -139,34 +139,57 @@ pub fn job_view(job: &JobRow, queue_position: Option<i64>) -> JobView {
 /// dashboards then cost a map lookup instead of two queries.
 #[derive(Debug, Default)]
 pub struct JobCache {
-    /// id → (generation, owner, JSON): the owner is checked before a cached job is served.
-    map: RwLock<HashMap<String, (u64, String, Bytes)>>,
+    /// id → (generation, or the final epoch for a final job, owner, JSON): the owner is
+    /// checked before a cached job is served.
+    map: RwLock<HashMap<String, (Stamp, String, Bytes)>>,
+}
+
+/// What a cached JSON was rendered at.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Stamp {
+    Generation(u64),
+    /// A final job: fresh until a final job changes (retry, restart, expiry).
+    Final(u64),
 }
 
 impl JobCache {
     const MAX: usize = 20_000;
-    const FINAL: u64 = u64::MAX;
 
-    pub fn get(&self, id: &str, generation: u64) -> Option<(String, Bytes)> {
+    /// `generation` and `final_epoch` are the store's, read before this lookup.
+    pub fn get(&self, id: &str, generation: u64, final_epoch: u64) -> Option<(String, Bytes)> {
         let m = self.map.read().unwrap_or_else(|e| e.into_inner());
         match m.get(id) {
-            Some((g, owner, json)) if *g == Self::FINAL || *g == generation => {
+            Some((stamp, owner, json))
+                if *stamp == Stamp::Final(final_epoch)
+                    || *stamp == Stamp::Generation(generation) =>
+            {
                 Some((owner.clone(), json.clone()))
             }
             _ => None,
         }
     }
 
-    /// Stores `json` rendered from data read at `generation` (read before the query).
-    pub fn put(&self, id: &str, owner: &str, generation: u64, is_final: bool, json: Bytes) {
+    /// Stores `json` rendered from data read at `generation` / `final_epoch` (read before the
+    /// query); `final_epoch` is `Some` for a final job.
+    pub fn put(
+        &self,
+        id: &str,
+        owner: &str,
+        generation: u64,
+        final_epoch: Option<u64>,
+        json: Bytes,
+    ) {
         let mut m = self.map.write().unwrap_or_else(|e| e.into_inner());
         if m.len() >= Self::MAX {
-            m.retain(|_, (g, _, _)| *g == Self::FINAL);
+            m.retain(|_, (s, _, _)| matches!(s, Stamp::Final(_)));
             if m.len() >= Self::MAX {
                 m.clear();
             }
         }
-        let g = if is_final { Self::FINAL } else { generation };
-        m.insert(id.to_string(), (g, owner.to_string(), json));
+        let stamp = match final_epoch {
+            Some(e) => Stamp::Final(e),
+            None => Stamp::Generation(generation),
+        };
+        m.insert(id.to_string(), (stamp, owner.to_string(), json));
     }
 }

@@ -47,6 +47,8 @@ pub struct Store {
     /// Bumped after every write that can change a job's JSON, so readers can cache
     /// rendered jobs and know exactly when the cache went stale.
     generation: Arc<AtomicU64>,
+    /// Bumped when a final job changes after all (retry, restart, artifact expiry).
+    final_epoch: Arc<AtomicU64>,
 }
 
 pub use crate::model::now_ms;
@@ -98,7 +100,12 @@ impl Store {
             .max_lifetime(None)
             .connect_with(opts.read_only(true))
             .await?;
-        Ok(Store { write, read, generation: Arc::new(AtomicU64::new(0)) })
+        Ok(Store {
+            write,
+            read,
+            generation: Arc::new(AtomicU64::new(0)),
+            final_epoch: Arc::new(AtomicU64::new(0)),
+        })
     }
 
     /// Read it *before* a query: a cached result is fresh while the generation is unchanged.
@@ -109,6 +116,18 @@ impl Store {
     /// Called *after* a write commits.
     pub(crate) fn bump(&self) {
         self.generation.fetch_add(1, Ordering::AcqRel);
+    }
+
+    /// Read it *before* a query, like [`Self::generation`]: a cached final job is fresh while
+    /// this is unchanged (final jobs change only by a retry, a restart or expiry).
+    pub fn final_epoch(&self) -> u64 {
+        self.final_epoch.load(Ordering::Acquire)
+    }
+
+    /// Called *after* a write that changed a final job commits.
+    pub(crate) fn bump_final(&self) {
+        self.final_epoch.fetch_add(1, Ordering::AcqRel);
+        self.bump();
     }
 
     /// Closes both pools (checkpointing the WAL on the last connection).

@@ -131,7 +131,7 @@ impl Store {
         .execute(&mut *tx)
         .await?;
         tx.commit().await?;
-        self.bump();
+        self.bump_final();
         let job = self.get_job_writer(id).await?.ok_or(sqlx::Error::RowNotFound)?;
         Ok(RetryOutcome::Retried { from, job })
     }
@@ -239,7 +239,7 @@ impl Store {
         .execute(&mut *tx)
         .await?;
         tx.commit().await?;
-        self.bump();
+        self.bump_final();
         let job = self.get_job_writer(id).await?.ok_or(sqlx::Error::RowNotFound)?;
         Ok(RestartOutcome::Restarted(job))
     }
@@ -278,7 +278,7 @@ impl Store {
         }
         tx.commit().await?;
         if !ids.is_empty() {
-            self.bump();
+            self.bump_final();
             self.incremental_vacuum().await?;
         }
         Ok(ids.len() as u64)

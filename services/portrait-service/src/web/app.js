@@ -427,12 +427,21 @@
   function render(j) {
     job = j;
     markState(j.state);
+    $("job").dataset.paused = j.paused ? "1" : "";
     const p = j.progress || { strokes_done: 0, strokes_total: 0 };
     let kind = "", detail = "";
     if (["queued", "sketching", "planning", "ready"].includes(j.state) && j.queue_position) {
       detail = j.queue_position === 1 ? "You are next." : "You are number " + j.queue_position + " in line.";
     }
-    if (j.state === "drawing") {
+    let title = WORDS[j.state] || j.state;
+    if (j.state === "drawing" && j.paused) {
+      // The operator stopped the arm (the pen ran dry, the paper slipped): it goes on from
+      // the stroke it was drawing.
+      kind = "warn";
+      title = "Paused by the operator";
+      detail = "The robot lifted its pen after " + p.strokes_done + " of " + p.strokes_total +
+        " strokes and waits; it carries on from there in a moment.";
+    } else if (j.state === "drawing") {
       detail = p.strokes_done + " of " + p.strokes_total + " strokes";
       if (j.robot_id) detail += " on " + j.robot_id;
       if (j.eta_s != null) detail += ", about " + duration(Math.ceil(j.eta_s)) + " left";
@@ -444,7 +453,7 @@
       detail = (j.error && j.error.message) || "Something went wrong.";
     }
     if (j.state === "canceled") kind = "warn";
-    setStatus(kind, WORDS[j.state] || j.state, detail);
+    setStatus(kind, title, detail);
 
     const bar = $("bar");
     bar.hidden = !(j.state === "drawing" || (j.state === "done" && p.strokes_total > 0));
@@ -468,6 +477,10 @@
     $("live").hidden = !planLines || !(j.state === "ready" || j.state === "drawing" || stopped);
     if (links.drawing && j.state === "done") showImage("drawing", links.drawing);
     if (j.state === "done") offerDownloads(j);
+    if (j.artifacts_expired_at) {
+      setStatus(kind, title, "The sketch and the drawing of this portrait were deleted on " +
+        new Date(j.artifacts_expired_at).toLocaleDateString() + ", as this service keeps them only for a while.");
+    }
   }
 
   // A job back in `ready` after a drawing started lost its robot: say why from its events.

@@ -135,16 +135,31 @@
   function renderQueue(jobs) {
     const body = $("queue").querySelector("tbody");
     body.replaceChildren(...jobs.map((j) => {
+      const path = "/v1/jobs/" + encodeURIComponent(j.id);
       const cancel = el("button", { type: "button", class: "small danger", text: "Cancel", "aria-label": "Cancel job " + j.id });
-      cancel.addEventListener("click", () => act(cancel, "Cancel", () => api("POST", "/v1/jobs/" + encodeURIComponent(j.id) + "/cancel")));
+      cancel.addEventListener("click", () => act(cancel, "Cancel", () => api("POST", path + "/cancel")));
+      const actions = el("td", {});
+      if (j.state === "drawing") {
+        // Pause answers once the arm holds with the pen up; Resume once the arm is checked
+        // to be where it held and the rest of the drawing is planned.
+        const hold = j.paused
+          ? el("button", { type: "button", class: "small", text: "Resume", "aria-label": "Resume job " + j.id })
+          : el("button", { type: "button", class: "small", text: "Pause", "aria-label": "Pause job " + j.id });
+        hold.addEventListener("click", () => act(hold, j.paused ? "Resume" : "Pause",
+          () => api("POST", path + (j.paused ? "/resume" : "/pause"))));
+        actions.append(hold, " ");
+      }
+      actions.append(cancel);
+      const state = j.paused ? pill("paused") : pill(j.state);
+      const progress = j.state === "drawing" ? " " + j.progress.strokes_done + " / " + j.progress.strokes_total : "";
       return el("tr", { "data-job": j.id },
         el("td", { class: "num", text: j.queue_position == null ? "—" : String(j.queue_position) }),
         el("td", {}, jobLink(j.id)),
-        el("td", {}, pill(j.state), j.state === "drawing" ? " " + j.progress.strokes_done + " / " + j.progress.strokes_total : ""),
+        el("td", {}, state, progress, j.paused ? el("span", { class: "muted", text: " (pen up, next stroke " + (j.paused.stroke + 1) + ")" }) : ""),
         el("td", { text: ago(j.created_at).replace(" ago", "") }),
         el("td", { text: j.robot_id || "—" }),
         el("td", { class: "num", text: String(j.attempts) }),
-        el("td", {}, cancel));
+        actions);
     }));
     $("queue-empty").hidden = jobs.length > 0;
   }
@@ -154,13 +169,32 @@
     body.replaceChildren(...jobs.map((j) => {
       const retry = el("button", { type: "button", class: "small", text: "Retry", "aria-label": "Retry job " + j.id });
       retry.addEventListener("click", () => act(retry, "Retry", () => api("POST", "/v1/jobs/" + encodeURIComponent(j.id) + "/retry")));
+      const actions = el("td", {}, retry);
+      if (j.links.plan_json && j.progress.strokes_total > 0) {
+        // Continue the same sheet on the same robot from a stroke (1-based on screen).
+        const total = j.progress.strokes_total;
+        const from = el("input", {
+          type: "number", min: "1", max: String(total), class: "stroke-input",
+          value: String(Math.min(j.progress.strokes_done + 1, total)),
+          "aria-label": "Stroke to restart job " + j.id + " from (1 to " + total + ")",
+        });
+        const restart = el("button", { type: "button", class: "small", text: "Restart from stroke", "aria-label": "Restart job " + j.id + " from the stroke given" });
+        restart.addEventListener("click", () => act(restart, "Restart", () => {
+          const n = Number(from.value);
+          if (!Number.isInteger(n) || n < 1 || n > total) {
+            return Promise.reject(new Error("the stroke must be 1 to " + total));
+          }
+          return api("POST", "/v1/jobs/" + encodeURIComponent(j.id) + "/restart", { from_stroke: n - 1 });
+        }));
+        actions.append(" ", from, " ", restart);
+      }
       const reason = j.error ? j.error.code + ": " + j.error.message : "—";
       return el("tr", { "data-job": j.id },
         el("td", { text: ago(j.updated_at) }),
         el("td", {}, jobLink(j.id)),
         el("td", { class: "err-text", text: reason }),
         el("td", { text: j.robot_id || "—" }),
-        el("td", {}, retry));
+        actions);
     }));
     $("failures-empty").hidden = jobs.length > 0;
   }
