@@ -80,6 +80,7 @@ impl Agent for FakeAgent {
                 "fake".into()
             },
             calibrated: true,
+            calibration_source: "board.toml".into(),
             fault: None,
         })
     }
