@@ -338,3 +338,67 @@ async fn sync_cost() {
         );
     }
 }
+
+#[tokio::test]
+async fn expiry_deletes_the_artifacts_of_ended_jobs_only_and_keeps_the_job() {
+    let (_d, s) = store().await;
+    make_ready(&s, "old").await;
+    let d = s.claim_for_robot("old", "r1", "d1", 10_000).await.unwrap().unwrap();
+    assert!(s.draw_done(&lease(&d), 7, Some(b"png"), "r1").await.unwrap());
+    make_ready(&s, "waiting").await;
+    let epoch = s.final_epoch();
+    // A cutoff before the job ended keeps everything.
+    assert_eq!(s.expire_artifacts(now_ms() - 60_000).await.unwrap(), 0);
+    assert_eq!(s.expire_artifacts(now_ms() + 1).await.unwrap(), 1);
+    assert!(s.final_epoch() > epoch, "cached final jobs are rendered again");
+    let row = s.get_job("old").await.unwrap().unwrap();
+    assert_eq!(row.state(), JobState::Done);
+    assert!(row.artifacts_expired_at.is_some());
+    for k in [kind::SKETCH, kind::PLAN_SVG, kind::PLAN_JSON, kind::DRAWING] {
+        assert!(!row.has_artifact(k), "{k} kept");
+    }
+    let waiting = s.get_job("waiting").await.unwrap().unwrap();
+    assert!(waiting.artifacts_expired_at.is_none() && waiting.has_artifact(kind::PLAN_JSON));
+    assert!(s.events("old").await.unwrap().iter().any(|e| e.kind == "artifacts_expired"));
+    // Once is enough.
+    assert_eq!(s.expire_artifacts(now_ms() + 1).await.unwrap(), 0);
+}
+
+#[tokio::test]
+async fn pause_marks_are_idempotent_and_a_restart_keeps_the_sheet() {
+    let (_d, s) = store().await;
+    make_ready(&s, "a").await;
+    let d = s.claim_for_robot("a", "r1", "d1", 10_000).await.unwrap().unwrap();
+    assert!(s.set_paused("a", Some(3), "at stroke 3").await.unwrap());
+    assert!(!s.set_paused("a", Some(3), "again").await.unwrap(), "already paused");
+    let row = s.get_job("a").await.unwrap().unwrap();
+    assert!(row.paused_at.is_some());
+    assert_eq!(row.strokes_done, 3);
+    assert!(s.set_paused("a", None, "resumed").await.unwrap());
+    assert!(!s.set_paused("a", None, "again").await.unwrap());
+    assert!(matches!(s.restart("a", 2).await.unwrap(), RestartOutcome::NotRestartable(_)));
+    let out = s
+        .requeue_drawing(
+            &lease(&d),
+            &DrawRetry {
+                robot_id: "r1",
+                code: ErrorCode::RobotFailed,
+                reason: "joint fault",
+                max_attempts: 1,
+                attempt: Attempt::Counts,
+            },
+        )
+        .await
+        .unwrap();
+    assert_eq!(out, Requeue::Failed);
+    assert!(matches!(s.restart("a", 7).await.unwrap(), RestartOutcome::NoSuchStroke(_)));
+    let RestartOutcome::Restarted(row) = s.restart("a", 4).await.unwrap() else { panic!() };
+    assert_eq!((row.state(), row.first_stroke, row.strokes_done), (JobState::Ready, 4, 4));
+    assert_eq!(row.robot_id.as_deref(), Some("r1"), "the robot with the sheet");
+    let d = s.claim_for_robot("a", "r1", "d2", 10_000).await.unwrap().unwrap();
+    assert_eq!((d.first_stroke, d.strokes_done, d.attempts), (4, 4, 1));
+    let kinds: Vec<_> = s.events("a").await.unwrap().into_iter().map(|e| e.kind).collect();
+    for k in ["paused", "resumed", "restarted"] {
+        assert_eq!(kinds.iter().filter(|x| *x == k).count(), 1, "{k}: {kinds:?}");
+    }
+}
