@@ -36,7 +36,7 @@ impl App {
     /// Both states over an opened store, sharing the store, fleet, metrics and wake-ups.
     pub fn new(config: Config, store: Store, stages: Stages) -> App {
         let config = Arc::new(config);
-        let fleet = Fleet::new(config.rpc_timeout);
+        let fleet = Fleet::new(config.rpc_timeout).with_networks(config.robot_networks.clone());
         let metrics = Arc::new(Metrics::new());
         let wake = Wakers::default();
         let draws = Draws::default();
@@ -59,7 +59,6 @@ impl App {
             fleet: fleet.clone(),
             rpc_timeout: config.rpc_timeout,
             wake_dispatch: wake.dispatch.clone(),
-            networks: config.robot_networks.clone(),
         };
         let api = ApiState {
             limits: Limits::from_config(&config),
@@ -134,11 +133,13 @@ impl Service {
     /// [`Service::build`] with given stages (tests plug their own).
     pub async fn build_with(config: Config, stages: Stages) -> anyhow::Result<Service> {
         config.check_secure().map_err(anyhow::Error::msg)?;
-        let store = Store::open(&config.database)
-            .await
-            .with_context(|| format!("opening the job database {}", config.database))?;
-        // One service per database: every lease in the file belongs to a dead process.
-        let swept = store.sweep_leases(true).await.context("recovering leases")?;
+        let store = Store::open(&config.database).await.with_context(|| {
+            format!("opening the job database {}", crate::store::redacted_url(&config.database))
+        })?;
+        // SQLite: one service per database, so every lease in the file belongs to a dead
+        // process. A shared database: other instances hold live leases; only expired ones
+        // are a dead process's (the recovery loop keeps sweeping those).
+        let swept = store.sweep_leases(!store.is_shared()).await.context("recovering leases")?;
         if swept != Default::default() {
             tracing::warn!(?swept, "recovered jobs held by a previous process");
         }

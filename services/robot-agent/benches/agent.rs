@@ -45,6 +45,7 @@ fn request(id: String) -> pb::DrawRequest {
         }),
         pen: None,
         first_stroke: 0,
+        fence_token: 0,
     }
 }
 

@@ -1,6 +1,6 @@
 //! `/v1/robots`: the fleet (admin key when one is configured).
 
-use axum::body::Bytes;
+use axum::body::Body;
 use axum::extract::State;
 use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
@@ -29,6 +29,9 @@ pub async fn get(
     Ok(axum::Json(serde_json::to_value(v).map_err(ApiError::internal)?))
 }
 
+/// Longest agent token accepted.
+const MAX_TOKEN_BYTES: usize = 1024;
+
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct AddRobot {
@@ -37,7 +40,11 @@ struct AddRobot {
     id: Option<String>,
 }
 
-pub async fn add(State(robots): State<Robots>, body: Bytes) -> Result<Response, ApiError> {
+/// Largest `POST /v1/robots` body: a registration is a few hundred bytes.
+pub const MAX_JSON_BODY: usize = 64 * 1024;
+
+pub async fn add(State(robots): State<Robots>, body: Body) -> Result<Response, ApiError> {
+    let body = super::read_json_body(body, MAX_JSON_BODY).await?;
     let req: AddRobot = serde_json::from_slice(&body).map_err(|e| {
         ApiError::new(
             ErrorCode::BadRequest,
@@ -46,6 +53,15 @@ pub async fn add(State(robots): State<Robots>, body: Bytes) -> Result<Response, 
     })?;
     let address =
         normalize_address(&req.address).map_err(|m| ApiError::new(ErrorCode::BadAddress, m))?;
+    // The token becomes an HTTP/2 header value of every call to the agent.
+    if let Some(t) = &req.token
+        && (t.len() > MAX_TOKEN_BYTES || !t.bytes().all(|b| b.is_ascii_graphic()))
+    {
+        return Err(ApiError::new(
+            ErrorCode::BadRequest,
+            format!("token must be at most {MAX_TOKEN_BYTES} visible ASCII characters."),
+        ));
+    }
     if let Some(id) = &req.id
         && !crate::model::valid_robot_id(id)
     {

@@ -139,6 +139,8 @@ pub(super) struct Agent {
     pub limits: PlanLimits,
     pub planning: PlanningCounters,
     pub pause: PauseSettings,
+    /// The highest fencing token a Draw was accepted with (0: none yet).
+    fence: std::sync::atomic::AtomicU64,
 }
 
 /// The arm, held by one job. Dropping it returns the driver first and then ends the job, so
@@ -191,7 +193,24 @@ impl Agent {
             limits: PlanLimits::default(),
             planning: PlanningCounters::default(),
             pause: PauseSettings::default(),
+            fence: std::sync::atomic::AtomicU64::new(0),
         }
+    }
+
+    /// Accepts a Draw's fencing token, called while the Draw holds the arm (so two Draws
+    /// cannot race here): a token below the highest accepted is refused; 0 (a sender without
+    /// leases) is always accepted and changes nothing.
+    pub fn accept_fence(&self, token: u64) -> Result<(), AgentError> {
+        use std::sync::atomic::Ordering;
+        if token == 0 {
+            return Ok(());
+        }
+        let highest = self.fence.load(Ordering::Acquire);
+        if token < highest {
+            return Err(AgentError::StaleFence { token, highest });
+        }
+        self.fence.store(token, Ordering::Release);
+        Ok(())
     }
 
     /// What a Draw is checked against before it claims the arm.
@@ -569,6 +588,8 @@ fn rest_at(q: Joints, planner: &MotionPlanner) -> Trajectory {
         stroke_spans: Vec::new(),
         duration_s: 0.0,
         lower_bound_s: 0.0,
+        lower_bound_full_lift_s: 0.0,
+        accel_bound_s: 0.0,
         stop_and_go_s: 0.0,
         board: planner.board_frame(),
         planning_ms: 0.0,

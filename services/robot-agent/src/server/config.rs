@@ -4,6 +4,7 @@
 
 use std::time::Duration;
 
+use super::conns::ConnLimits;
 use super::pause::PauseSettings;
 use crate::drivers::DriverKind;
 use crate::drivers::motorcortex::McConfig;
@@ -34,6 +35,8 @@ pub struct ServeConfig {
     pub px_per_mm: f64,
     /// How long a paused drawing may hold and how far the arm may be from where it held.
     pub pause: PauseSettings,
+    /// TCP connections held at once, in all and per peer, and the preface deadline.
+    pub conns: ConnLimits,
 }
 
 /// Bounds of one Draw, checked before any planning work (counts) or before any sampling
@@ -122,6 +125,7 @@ impl ServeConfig {
             watchdog: Duration::from_millis(150),
             px_per_mm: 4.0,
             pause: PauseSettings::default(),
+            conns: ConnLimits::default(),
         }
     }
 }

@@ -409,6 +409,7 @@ mod tests {
             }),
             pen: None,
             first_stroke: 0,
+            fence_token: 0,
         }
     }
 
@@ -543,6 +544,7 @@ mod properties {
                     press_mm: pen.3,
                 }),
                 first_stroke: 0,
+                fence_token: 0,
             }
         }
     }
@@ -630,8 +632,8 @@ mod properties {
     }
 
     proptest! {
-        // Each case plans a drawing: few cases.
-        #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+           // Each case plans a drawing: few cases.
+           #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
 
         #[test]
         fn the_duration_bound_never_exceeds_the_planned_duration(
@@ -661,6 +663,7 @@ mod properties {
                 }),
                 pen: Some(pb::PenSettings { draw_speed_mm_s: draw, ..Default::default() }),
                 first_stroke: 0,
+                fence_token: 0,
             };
             let input = validate_request(&req, &b).unwrap();
             if let Ok(t) = planner.plan(&input.strokes, input.home_mm, &input.pen) {

@@ -26,6 +26,7 @@ fn request(job_id: &str, strokes: Vec<pb::Stroke>) -> pb::DrawRequest {
         }),
         pen: None,
         first_stroke: 0,
+        fence_token: 0,
     }
 }
 

@@ -61,7 +61,13 @@ pub fn plan(strokes: &[Vec<[f64; 2]>]) -> pb::CanvasPlan {
 }
 
 pub fn draw_request(job_id: &str, strokes: &[Vec<[f64; 2]>]) -> pb::DrawRequest {
-    pb::DrawRequest { job_id: job_id.into(), plan: Some(plan(strokes)), pen: None, first_stroke: 0 }
+    pb::DrawRequest {
+        job_id: job_id.into(),
+        plan: Some(plan(strokes)),
+        pen: None,
+        first_stroke: 0,
+        fence_token: 0,
+    }
 }
 
 /// A Draw whose events arrive on a channel while the test calls other RPCs.
