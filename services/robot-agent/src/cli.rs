@@ -123,6 +123,8 @@ pub struct Cli {
     pub command: Command,
 }
 
+// Parsed once at start-up and matched at once: the size of the serve flags costs nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Run the gRPC agent (painter.v1.RobotAgent, health, reflection).
