@@ -107,7 +107,7 @@ fn artifact(summary: &str, mime: &str) -> Value {
         "responses": responses(
             json!({ "200": { "description": "The artifact",
                 "content": { mime: { "schema": schema } } } }),
-            &[CLIENT, PATH_ID, &[NotFound]],
+            &[CLIENT, PATH_ID, &[NotFound, ArtifactsExpired]],
         )
     }})
 }
@@ -150,7 +150,7 @@ pub fn document() -> Value {
 
 fn paths(state_enum: &Value) -> Value {
     let mut paths = job_paths(state_enum);
-    for more in [fleet_paths(), service_paths()] {
+    for more in [fleet_paths(), hold_paths(), service_paths()] {
         if let (Value::Object(p), Value::Object(m)) = (&mut paths, more) {
             p.extend(m);
         }
@@ -334,6 +334,36 @@ fn fleet_paths() -> Value {
     })
 }
 
+/// The operator's pause, resume and restart of a drawing.
+fn hold_paths() -> Value {
+    json!({
+            "/v1/jobs/{id}/pause": {
+                "post": {
+                    "summary": "Pause a drawing: controlled stop, pen up, the arm holds (admin)", "tags": ["jobs"], "parameters": [id_param()],
+                    "responses": responses(json!({ "200": job_ok("Paused (the job's paused field is set)") }),
+                        &[ADMIN, PATH_ID, &[NotFound, JobNotDrawing, RobotUnreachable, Internal]])
+                }
+            },
+            "/v1/jobs/{id}/resume": {
+                "post": {
+                    "summary": "Resume a paused drawing from the interrupted stroke, after the robot's start-pose check (admin)", "tags": ["jobs"], "parameters": [id_param()],
+                    "responses": responses(json!({ "200": job_ok("Drawing again") }),
+                        &[ADMIN, PATH_ID, &[NotFound, JobNotDrawing, JobNotPaused, ResumeRefused, RobotUnreachable, Internal]])
+                }
+            },
+            "/v1/jobs/{id}/restart": {
+                "post": {
+                    "summary": "Continue a failed or canceled drawing on its robot from a stroke (admin)", "tags": ["jobs"], "parameters": [id_param()],
+                    "requestBody": { "required": true, "content": { "application/json": { "schema": {
+                        "type": "object", "required": ["from_stroke"], "additionalProperties": false,
+                        "properties": { "from_stroke": { "type": "integer", "minimum": 0, "description": "0-based stroke of the plan to draw first" } } } } } },
+                    "responses": responses(json!({ "200": job_ok("Back in the queue for its robot") }),
+                        &[ADMIN, PATH_ID, &[BadRequest, BadStroke, NotFound, JobNotRestartable, InputsGone, BodyTooLarge, RequestTimeout, Internal]])
+                }
+            }
+    })
+}
+
 fn service_paths() -> Value {
     json!({
             "/healthz": { "get": { "summary": "Liveness and database check", "tags": ["service"], "security": [{}],
@@ -408,6 +438,10 @@ fn components(state_enum: &Value) -> Value {
                         "fallback_reason": { "type": "string", "nullable": true, "description": "Why the local generator replaced Gemini" },
                         "error": { "type": "object", "nullable": true, "required": ["code", "message"], "properties": {
                             "code": { "$ref": "#/components/schemas/ErrorCode" }, "message": { "type": "string" } } },
+                        "paused": { "type": "object", "nullable": true, "description": "Set while an operator has paused the drawing",
+                            "properties": { "since": { "type": "string", "format": "date-time" }, "stroke": { "type": "integer", "description": "The stroke it continues with (0-based)" } } },
+                        "first_stroke": { "type": "integer", "description": "The stroke the drawing started from (0, or an operator's restart)" },
+                        "artifacts_expired_at": { "type": "string", "format": "date-time", "nullable": true, "description": "When the sketch, plan and drawing were deleted by the expiry setting" },
                         "links": { "type": "object", "required": ["self"], "properties": {
                             "self": { "type": "string" }, "cancel": { "type": "string" }, "sketch": { "type": "string" },
                             "plan": { "type": "string" }, "plan_json": { "type": "string" }, "drawing": { "type": "string" } } }
@@ -454,6 +488,7 @@ fn components(state_enum: &Value) -> Value {
                         "fault": { "type": "string", "nullable": true }, "last_seen_at": { "type": "string", "nullable": true },
                         "last_error": { "type": "string", "nullable": true }, "consecutive_failures": { "type": "integer" },
                         "source": { "type": "string", "enum": ["flag", "api"] }, "has_token": { "type": "boolean" },
+                        "calibration_source": { "type": "string", "nullable": true, "description": "The agent's board calibration (a file, or the built-in default)" },
                         "driven_here": { "type": "boolean", "description": "Only when instances share the fleet (PostgreSQL): whether this instance holds the robot's lease." }
                     }
                 }

@@ -24,6 +24,14 @@ pub struct Progress {
     pub strokes_total: i64,
 }
 
+/// A drawing paused by the operator: the arm holds with the pen up.
+#[derive(Debug, Serialize)]
+pub struct PausedView {
+    pub since: String,
+    /// The stroke the drawing continues with (0-based).
+    pub stroke: i64,
+}
+
 #[derive(Debug, Serialize)]
 pub struct ErrorView {
     pub code: String,
@@ -63,6 +71,12 @@ pub struct JobView {
     pub sketch_backend: Option<String>,
     pub fallback_reason: Option<String>,
     pub error: Option<ErrorView>,
+    /// Set while the drawing is paused; null otherwise.
+    pub paused: Option<PausedView>,
+    /// The stroke this drawing started from (0, or where an operator restarted it).
+    pub first_stroke: i64,
+    /// When the sketch, plan and drawing were deleted by the expiry setting; null while kept.
+    pub artifacts_expired_at: Option<String>,
     pub links: Links,
 }
 
@@ -71,9 +85,12 @@ pub fn job_view(job: &JobRow, queue_position: Option<i64>) -> JobView {
     let state = job.state();
     let base = format!("/v1/jobs/{}", job.id);
     let link = |k: ArtifactKind, file: &str| job.has_artifact(k).then(|| format!("{base}/{file}"));
+    let paused_at = job.paused_at.filter(|_| state == JobState::Drawing);
     let eta_s = match (state, job.estimated_draw_s, job.draw_started_at) {
         (JobState::Drawing, Some(est), Some(start)) => {
-            Some((est - (now_ms() - start) as f64 / 1000.0).max(0.0))
+            // The clock stands still while the arm holds.
+            let now = paused_at.unwrap_or_else(now_ms);
+            Some((est - (now - start) as f64 / 1000.0).max(0.0))
         }
         _ => None,
     };
@@ -103,6 +120,9 @@ pub fn job_view(job: &JobRow, queue_position: Option<i64>) -> JobView {
         sketch_backend: job.sketch_backend.clone(),
         fallback_reason: job.fallback_reason.clone(),
         error,
+        paused: paused_at.map(|at| PausedView { since: rfc3339(at), stroke: job.strokes_done }),
+        first_stroke: job.first_stroke,
+        artifacts_expired_at: job.artifacts_expired_at.map(rfc3339),
         links: Links {
             cancel: (!state.is_final()).then(|| format!("{base}/cancel")),
             sketch: link(ArtifactKind::Sketch, "sketch.png"),
@@ -119,34 +139,57 @@ pub fn job_view(job: &JobRow, queue_position: Option<i64>) -> JobView {
 /// dashboards then cost a map lookup instead of two queries.
 #[derive(Debug, Default)]
 pub struct JobCache {
-    /// id → (generation, owner, JSON): the owner is checked before a cached job is served.
-    map: RwLock<HashMap<String, (u64, String, Bytes)>>,
+    /// id → (generation, or the final epoch for a final job, owner, JSON): the owner is
+    /// checked before a cached job is served.
+    map: RwLock<HashMap<String, (Stamp, String, Bytes)>>,
+}
+
+/// What a cached JSON was rendered at.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Stamp {
+    Generation(u64),
+    /// A final job: fresh until a final job changes (retry, restart, expiry).
+    Final(u64),
 }
 
 impl JobCache {
     const MAX: usize = 20_000;
-    const FINAL: u64 = u64::MAX;
 
-    pub fn get(&self, id: &str, generation: u64) -> Option<(String, Bytes)> {
+    /// `generation` and `final_epoch` are the store's, read before this lookup.
+    pub fn get(&self, id: &str, generation: u64, final_epoch: u64) -> Option<(String, Bytes)> {
         let m = self.map.read().unwrap_or_else(|e| e.into_inner());
         match m.get(id) {
-            Some((g, owner, json)) if *g == Self::FINAL || *g == generation => {
+            Some((stamp, owner, json))
+                if *stamp == Stamp::Final(final_epoch)
+                    || *stamp == Stamp::Generation(generation) =>
+            {
                 Some((owner.clone(), json.clone()))
             }
             _ => None,
         }
     }
 
-    /// Stores `json` rendered from data read at `generation` (read before the query).
-    pub fn put(&self, id: &str, owner: &str, generation: u64, is_final: bool, json: Bytes) {
+    /// Stores `json` rendered from data read at `generation` / `final_epoch` (read before the
+    /// query); `final_epoch` is `Some` for a final job.
+    pub fn put(
+        &self,
+        id: &str,
+        owner: &str,
+        generation: u64,
+        final_epoch: Option<u64>,
+        json: Bytes,
+    ) {
         let mut m = self.map.write().unwrap_or_else(|e| e.into_inner());
         if m.len() >= Self::MAX {
-            m.retain(|_, (g, _, _)| *g == Self::FINAL);
+            m.retain(|_, (s, _, _)| matches!(s, Stamp::Final(_)));
             if m.len() >= Self::MAX {
                 m.clear();
             }
         }
-        let g = if is_final { Self::FINAL } else { generation };
-        m.insert(id.to_string(), (g, owner.to_string(), json));
+        let stamp = match final_epoch {
+            Some(e) => Stamp::Final(e),
+            None => Stamp::Generation(generation),
+        };
+        m.insert(id.to_string(), (stamp, owner.to_string(), json));
     }
 }

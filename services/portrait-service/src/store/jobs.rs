@@ -50,6 +50,15 @@ pub struct JobRow {
     /// SHA-256 (hex) of the upload (absent for jobs from before it was recorded).
     #[sqlx(default)]
     pub upload_sha256: Option<String>,
+    /// The stroke the next drawing starts with (0, or where an operator restarted it).
+    #[sqlx(default)]
+    pub first_stroke: i64,
+    /// Since when the drawing is paused (the arm holds with the pen up); None otherwise.
+    #[sqlx(default)]
+    pub paused_at: Option<i64>,
+    /// When the expiry sweep deleted the sketch, plan and drawing.
+    #[sqlx(default)]
+    pub artifacts_expired_at: Option<i64>,
     /// Comma-separated artifact kinds (absent in `RETURNING` rows).
     #[sqlx(default)]
     pub artifacts: Option<String>,
@@ -69,7 +78,7 @@ pub(super) const JOB_COLUMNS: &str = "seq, id, state, created_at, updated_at, cl
     lease_owner, lease_until, attempts, robot_id, avoid_robot_id, strokes_done, strokes_total, \
     estimated_draw_s, draw_started_at, plan_width_mm, plan_height_mm, face_ms, sketch_ms, \
     strokes_ms, planning_ms, ik_ms, sketch_backend, fallback_reason, error_code, error_message, \
-    upload_sha256";
+    upload_sha256, first_stroke, paused_at, artifacts_expired_at";
 
 pub(super) fn select_jobs() -> String {
     format!(

@@ -115,6 +115,16 @@ impl Store {
         }
     }
 
+    /// Read it *before* a query, like [`Self::generation`]: a cached final job is fresh while
+    /// this is unchanged (final jobs change only by a retry, a restart or expiry). On a shared
+    /// database every call is a new epoch.
+    pub fn final_epoch(&self) -> u64 {
+        match &self.db {
+            Db::Sqlite(b) => b.final_epoch(),
+            Db::Postgres(b) => b.final_epoch(),
+        }
+    }
+
     /// Closes the pools (checkpointing SQLite's WAL on the last connection).
     pub async fn close(&self) {
         match &self.db {
@@ -229,6 +239,17 @@ forward! {
     /// still stored: the plan (straight to a robot), the sketch (planning) or the face crop
     /// (sketching). Attempts start from zero.
     pub async fn retry(&self, id: &str) -> Result<RetryOutcome, StoreError>;
+    /// Records that the drawing of `id` is paused with `stroke` next (`Some`) or resumed
+    /// (`None`), with an event; only a drawing job, and only a change (the dispatcher and the
+    /// operator's call may both report the same pause). True when something changed.
+    pub async fn set_paused(&self, id: &str, paused: Option<i64>, detail: &str) -> Result<bool, StoreError>;
+    /// Sends a failed or canceled drawing back to its robot to continue from stroke
+    /// `from_stroke` (the strokes before it stay on the sheet): `ready`, attempts from zero,
+    /// the partial drawing kept to be completed.
+    pub async fn restart(&self, id: &str, from_stroke: i64) -> Result<RestartOutcome, StoreError>;
+    /// Deletes every artifact (sketch, plan, drawing, and any photo left) of the final jobs
+    /// last changed before `cutoff_ms`, and marks them expired. The jobs themselves stay.
+    pub async fn expire_artifacts(&self, cutoff_ms: i64) -> Result<u64, StoreError>;
     /// The numbers of the jobs created at or after `since_ms`.
     pub async fn day_stats(&self, since_ms: i64) -> Result<DayStats, StoreError>;
     /// Jobs waiting (queued … ready) and drawing right now.

@@ -19,6 +19,19 @@ pub enum RetryOutcome {
     },
 }
 
+/// Outcome of [`Store::restart`].
+#[derive(Debug)]
+pub enum RestartOutcome {
+    NotFound,
+    /// Only failed or canceled drawings restart part-way.
+    NotRestartable(JobRow),
+    /// The stroke is not in the plan (`strokes_total` strokes).
+    NoSuchStroke(JobRow),
+    /// The plan is gone (expired or never made).
+    PlanGone(JobRow),
+    Restarted(JobRow),
+}
+
 /// Medians and counts over the jobs created since a moment.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct DayStats {

@@ -121,6 +121,20 @@ impl RobotAgent for InfoOnly {
     ) -> Result<tonic::Response<pb::ResetResponse>, tonic::Status> {
         Err(tonic::Status::unimplemented("info only"))
     }
+
+    async fn pause(
+        &self,
+        _: tonic::Request<pb::PauseRequest>,
+    ) -> Result<tonic::Response<pb::PauseResponse>, tonic::Status> {
+        Err(tonic::Status::unimplemented("info only"))
+    }
+
+    async fn resume(
+        &self,
+        _: tonic::Request<pb::ResumeRequest>,
+    ) -> Result<tonic::Response<pb::ResumeResponse>, tonic::Status> {
+        Err(tonic::Status::unimplemented("info only"))
+    }
 }
 
 /// Serves [`InfoOnly`] on `ip:0`; its address and the count of accepted connections.

@@ -36,6 +36,8 @@ pub(super) struct DrawInput {
     pub pen: PenOverrides,
     /// Lower bound of the drawing's duration (s).
     pub min_duration_s: f64,
+    /// The stroke to start with (a restart part-way); `< strokes.len()`.
+    pub first_stroke: u32,
 }
 
 /// A job id: 1–128 characters of `A-Z a-z 0-9 . _ : ~ -`, so it is safe in logs, metrics and
@@ -175,6 +177,14 @@ pub(super) fn validate_request(
             )));
         }
     }
+    if req.first_stroke as usize >= plan.strokes.len() && req.first_stroke > 0 {
+        return Err(AgentError::BadRequest(format!(
+            "first_stroke is {}, but the plan has {} strokes (0-based: at most {})",
+            req.first_stroke,
+            plan.strokes.len(),
+            plan.strokes.len().saturating_sub(1)
+        )));
+    }
     let home = [plan.home_x_mm, plan.home_y_mm];
     if home.iter().any(|v| !v.is_finite()) {
         return Err(AgentError::BadRequest(String::from("home position is not finite")));
@@ -222,6 +232,7 @@ pub(super) fn validate_request(
         home_mm: home,
         pen,
         min_duration_s,
+        first_stroke: req.first_stroke,
     })
 }
 
@@ -397,8 +408,20 @@ mod tests {
                 home_y_mm: 0.0,
             }),
             pen: None,
+            first_stroke: 0,
             fence_token: 0,
         }
+    }
+
+    #[test]
+    fn first_stroke_must_be_in_the_plan() {
+        let mut r = req(vec![vec![1.0, 2.0, 3.0, 4.0], vec![5.0, 6.0]]);
+        r.first_stroke = 1;
+        assert_eq!(validate_request(&r, [200.0, 200.0]).unwrap().first_stroke, 1);
+        r.first_stroke = 2;
+        let e = validate_request(&r, [200.0, 200.0]).unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument);
+        assert!(e.message().contains("first_stroke is 2") && e.message().contains("2 strokes"));
     }
 
     #[test]
@@ -491,39 +514,40 @@ mod properties {
     }
 
     prop_compose! {
-           fn request()(
-               job_id in job_id(),
-               has_plan in prop::bool::weighted(0.95),
-               w in prop_oneof![8 => 0.0..260.0f64, 1 => Just(-1.0), 1 => Just(f64::NAN)],
-               h in prop_oneof![8 => 0.0..320.0f64, 1 => Just(f64::INFINITY)],
-               strokes in prop::collection::vec(prop_oneof![
-                   // Mostly x,y pairs; sometimes any number of coordinates.
-                   6 => prop::collection::vec((coord(), coord()), 0..11)
-                       .prop_map(|v| v.into_iter().flat_map(|(x, y)| [x, y]).collect::<Vec<_>>()),
-                   1 => prop::collection::vec(coord(), 0..22),
-               ], 0..8),
-               home in (coord(), coord()),
-               pen in (pen_value(), pen_value(), pen_value(), pen_value()),
-           ) -> pb::DrawRequest {
-               pb::DrawRequest {
-                   job_id,
-                   plan: has_plan.then(|| pb::CanvasPlan {
-                       width_mm: w,
-                       height_mm: h,
-                       strokes: strokes.into_iter().map(|xy_mm| pb::Stroke { xy_mm }).collect(),
-                       home_x_mm: home.0,
-                       home_y_mm: home.1,
-                   }),
-                   pen: Some(pb::PenSettings {
-                       draw_speed_mm_s: pen.0,
-                       travel_speed_mm_s: pen.1,
-                       lift_mm: pen.2,
-                       press_mm: pen.3,
-                   }),
-    fence_token: 0,
-               }
-           }
-       }
+        fn request()(
+            job_id in job_id(),
+            has_plan in prop::bool::weighted(0.95),
+            w in prop_oneof![8 => 0.0..260.0f64, 1 => Just(-1.0), 1 => Just(f64::NAN)],
+            h in prop_oneof![8 => 0.0..320.0f64, 1 => Just(f64::INFINITY)],
+            strokes in prop::collection::vec(prop_oneof![
+                // Mostly x,y pairs; sometimes any number of coordinates.
+                6 => prop::collection::vec((coord(), coord()), 0..11)
+                    .prop_map(|v| v.into_iter().flat_map(|(x, y)| [x, y]).collect::<Vec<_>>()),
+                1 => prop::collection::vec(coord(), 0..22),
+            ], 0..8),
+            home in (coord(), coord()),
+            pen in (pen_value(), pen_value(), pen_value(), pen_value()),
+        ) -> pb::DrawRequest {
+            pb::DrawRequest {
+                job_id,
+                plan: has_plan.then(|| pb::CanvasPlan {
+                    width_mm: w,
+                    height_mm: h,
+                    strokes: strokes.into_iter().map(|xy_mm| pb::Stroke { xy_mm }).collect(),
+                    home_x_mm: home.0,
+                    home_y_mm: home.1,
+                }),
+                pen: Some(pb::PenSettings {
+                    draw_speed_mm_s: pen.0,
+                    travel_speed_mm_s: pen.1,
+                    lift_mm: pen.2,
+                    press_mm: pen.3,
+                }),
+                first_stroke: 0,
+                fence_token: 0,
+            }
+        }
+    }
 
     /// The code the rules give a request, in the order they are checked (None: accepted).
     fn expected(req: &pb::DrawRequest) -> Option<Code> {
@@ -611,41 +635,42 @@ mod properties {
            // Each case plans a drawing: few cases.
            #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
 
-           #[test]
-           fn the_duration_bound_never_exceeds_the_planned_duration(
-               strokes in prop::collection::vec(
-                   prop::collection::vec((20.0..190.0f64, 20.0..270.0f64), 1..6), 1..5),
-               draw in prop_oneof![Just(0.0), 20.0..250.0f64],
-           ) {
-               let planner = MotionPlanner::new(&MotionConfig::default()).unwrap();
-               let b = PlanBounds {
-                   canvas_mm: planner.canvas_mm(),
-                   speed_cap_mm_s: planner.limits().tool_speed_mm_s,
-                   lift_mm: planner.board().lift_mm,
-                   dt_s: planner.dt_s(),
-                   limits: PlanLimits::default(),
-               };
-               let req = pb::DrawRequest {
-                   job_id: "prop".into(),
-                   plan: Some(pb::CanvasPlan {
-                       width_mm: 210.0,
-                       height_mm: 297.0,
-                       strokes: strokes
-                           .iter()
-                           .map(|s| pb::Stroke { xy_mm: s.iter().flat_map(|p| [p.0, p.1]).collect() })
-                           .collect(),
-                       home_x_mm: 105.0,
-                       home_y_mm: 150.0,
-                   }),
-                   pen: Some(pb::PenSettings { draw_speed_mm_s: draw, ..Default::default() }),
-    fence_token: 0,
-               };
-               let input = validate_request(&req, &b).unwrap();
-               if let Ok(t) = planner.plan(&input.strokes, input.home_mm, &input.pen) {
-                   prop_assert!(input.min_duration_s <= t.duration_s + 1e-6,
-                       "bound {} > planned {}", input.min_duration_s, t.duration_s);
-                   prop_assert!(input.min_duration_s > 0.0);
-               }
-           }
-       }
+        #[test]
+        fn the_duration_bound_never_exceeds_the_planned_duration(
+            strokes in prop::collection::vec(
+                prop::collection::vec((20.0..190.0f64, 20.0..270.0f64), 1..6), 1..5),
+            draw in prop_oneof![Just(0.0), 20.0..250.0f64],
+        ) {
+            let planner = MotionPlanner::new(&MotionConfig::default()).unwrap();
+            let b = PlanBounds {
+                canvas_mm: planner.canvas_mm(),
+                speed_cap_mm_s: planner.limits().tool_speed_mm_s,
+                lift_mm: planner.board().lift_mm,
+                dt_s: planner.dt_s(),
+                limits: PlanLimits::default(),
+            };
+            let req = pb::DrawRequest {
+                job_id: "prop".into(),
+                plan: Some(pb::CanvasPlan {
+                    width_mm: 210.0,
+                    height_mm: 297.0,
+                    strokes: strokes
+                        .iter()
+                        .map(|s| pb::Stroke { xy_mm: s.iter().flat_map(|p| [p.0, p.1]).collect() })
+                        .collect(),
+                    home_x_mm: 105.0,
+                    home_y_mm: 150.0,
+                }),
+                pen: Some(pb::PenSettings { draw_speed_mm_s: draw, ..Default::default() }),
+                first_stroke: 0,
+                fence_token: 0,
+            };
+            let input = validate_request(&req, &b).unwrap();
+            if let Ok(t) = planner.plan(&input.strokes, input.home_mm, &input.pen) {
+                prop_assert!(input.min_duration_s <= t.duration_s + 1e-6,
+                    "bound {} > planned {}", input.min_duration_s, t.duration_s);
+                prop_assert!(input.min_duration_s > 0.0);
+            }
+        }
+    }
 }

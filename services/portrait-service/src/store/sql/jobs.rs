@@ -265,8 +265,8 @@ impl Backend {
         let now = now_ms();
         let job: Option<JobRow> = sqlx::query_as(q(&format!(
             "UPDATE jobs SET state = 'drawing', robot_id = ?2, lease_owner = ?3, lease_until = ?4, \
-             updated_at = ?5, attempts = attempts + 1, strokes_done = 0, draw_started_at = NULL, \
-             estimated_draw_s = NULL \
+             updated_at = ?5, attempts = attempts + 1, strokes_done = first_stroke, \
+             draw_started_at = NULL, estimated_draw_s = NULL, paused_at = NULL \
              WHERE id = ?1 AND state = 'ready' AND lease_owner IS NULL RETURNING {JOB_COLUMNS}"
         )))
         .bind(job_id)
@@ -476,7 +476,8 @@ impl Backend {
         let mut tx = self.begin().await?;
         let r = sqlx::query(q(
             "UPDATE jobs SET state = 'done', lease_owner = NULL, lease_until = NULL, \
-             strokes_done = ?, updated_at = ? WHERE id = ? AND lease_owner = ? AND state = 'drawing'",
+             strokes_done = ?, updated_at = ?, paused_at = NULL \
+             WHERE id = ? AND lease_owner = ? AND state = 'drawing'",
         ))
         .bind(strokes_done)
         .bind(now_ms())
@@ -528,7 +529,7 @@ impl Backend {
             let message = format!("{reason} (gave up after {attempts} drawing attempts)");
             sqlx::query(q(
                 "UPDATE jobs SET state = 'failed', lease_owner = NULL, lease_until = NULL, attempts = ?, \
-                 error_code = ?, error_message = ?, updated_at = ? WHERE id = ?",
+                 error_code = ?, error_message = ?, updated_at = ?, paused_at = NULL WHERE id = ?",
             ))
             .bind(attempts)
             .bind(code)
@@ -550,7 +551,8 @@ impl Backend {
             sqlx::query(q(
                 "UPDATE jobs SET state = 'ready', lease_owner = NULL, lease_until = NULL, attempts = ?, \
                  robot_id = NULL, avoid_robot_id = ?, strokes_done = 0, draw_started_at = NULL, \
-                 estimated_draw_s = NULL, updated_at = ? WHERE id = ?",
+                 estimated_draw_s = NULL, updated_at = ?, first_stroke = 0, paused_at = NULL \
+                 WHERE id = ?",
             ))
             .bind(attempts)
             .bind(robot_id)

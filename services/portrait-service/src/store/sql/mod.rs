@@ -25,6 +25,8 @@ pub struct Backend {
     pub(in crate::store) read: Pool<Db>,
     /// Bumped after every write of this process that can change a job's JSON.
     generation: Arc<AtomicU64>,
+    /// Bumped when a final job changes after all (retry, restart, artifact expiry).
+    final_epoch: Arc<AtomicU64>,
 }
 
 /// `sql` for this backend, interned: every query text is built from constants, so the set is
@@ -83,7 +85,12 @@ pub(in crate::store) const SKIP_LOCKED: &str = if PG { " FOR UPDATE SKIP LOCKED"
 
 impl Backend {
     pub(in crate::store) fn new(write: Pool<Db>, read: Pool<Db>) -> Backend {
-        Backend { write, read, generation: Arc::new(AtomicU64::new(0)) }
+        Backend {
+            write,
+            read,
+            generation: Arc::new(AtomicU64::new(0)),
+            final_epoch: Arc::new(AtomicU64::new(0)),
+        }
     }
 
     pub(in crate::store) async fn begin(&self) -> Result<Transaction<'static, Db>, sqlx::Error> {
@@ -104,6 +111,21 @@ impl Backend {
 
     pub(in crate::store) fn bump(&self) {
         self.generation.fetch_add(1, Ordering::AcqRel);
+    }
+
+    pub(in crate::store) fn final_epoch(&self) -> u64 {
+        if PG {
+            // Another instance may retry, restart or expire a final job unannounced.
+            self.final_epoch.fetch_add(1, Ordering::AcqRel) + 1
+        } else {
+            self.final_epoch.load(Ordering::Acquire)
+        }
+    }
+
+    /// Called *after* a write that changed a final job commits.
+    pub(in crate::store) fn bump_final(&self) {
+        self.final_epoch.fetch_add(1, Ordering::AcqRel);
+        self.bump();
     }
 
     pub(in crate::store) async fn close(&self) {
