@@ -206,7 +206,7 @@ impl Agent {
     }
 
     pub async fn info(&self) -> anyhow::Result<InfoResponse> {
-        Ok(self.client().await?.info(self.req(InfoRequest {})).await?.into_inner())
+        Ok(self.client().await?.info(self.req(InfoRequest::default())).await?.into_inner())
     }
 
     pub async fn drawing(&self, job_id: &str) -> anyhow::Result<GetDrawingResponse> {

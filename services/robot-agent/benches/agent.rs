@@ -57,7 +57,7 @@ fn grpc(c: &mut Criterion) {
     let mut client = rt.block_on(RobotAgentClient::connect(agent.url())).unwrap();
 
     c.bench_function("agent/info_rpc", |b| {
-        b.iter(|| rt.block_on(client.info(pb::InfoRequest {})).unwrap());
+        b.iter(|| rt.block_on(client.info(pb::InfoRequest::default())).unwrap());
     });
 
     let mut n = 0u64;

@@ -198,6 +198,15 @@ impl Agent {
         Ok(())
     }
 
+    /// A new lease holder announces its token (Info) before it sends any Draw: from then on
+    /// the old holder's Draws are refused, even while the arm is busy with its last drawing.
+    pub fn raise_fence(&self, token: u64) {
+        let old = self.fence.fetch_max(token, std::sync::atomic::Ordering::AcqRel);
+        if token > old && old > 0 {
+            info!(token, previous = old, "fencing token raised by a new lease holder");
+        }
+    }
+
     /// What a Draw is checked against before it claims the arm.
     pub fn plan_bounds(&self) -> PlanBounds {
         PlanBounds {
@@ -274,7 +283,13 @@ impl Agent {
     }
 }
 
-struct ChannelSink<'a>(&'a EventTx);
+/// Progress to the Draw stream. `detached` (a fenced Draw, from a shared fleet): a caller that
+/// goes away does not stop the arm, as the instance taking the robot over adopts the drawing;
+/// the operator's Abort and the planner's duration bound still end it.
+struct ChannelSink<'a> {
+    tx: &'a EventTx,
+    detached: bool,
+}
 
 impl ProgressSink for ChannelSink<'_> {
     fn send(&self, p: Progress) {
@@ -290,10 +305,10 @@ impl ProgressSink for ChannelSink<'_> {
                 })
             }
         };
-        let _ = self.0.send(Ok(pb::DrawEvent { event: Some(event) }));
+        let _ = self.tx.send(Ok(pb::DrawEvent { event: Some(event) }));
     }
     fn closed(&self) -> bool {
-        self.0.is_closed()
+        !self.detached && self.tx.is_closed()
     }
 }
 
@@ -313,24 +328,35 @@ impl Claim {
 
     /// Hands the arm to an executor thread that draws `traj` and ends the stream. If the
     /// thread cannot start, the claim is dropped with it and the arm is free again.
-    pub fn start(self, traj: Trajectory, settings: ExecSettings, tx: EventTx, span: Span) {
+    /// `detached`: the drawing goes on if the caller goes away (see [`ChannelSink`]).
+    pub fn start(
+        self,
+        traj: Trajectory,
+        settings: ExecSettings,
+        tx: EventTx,
+        span: Span,
+        detached: bool,
+    ) {
         self.agent().lock().cycle_s = Some(traj.dt_s);
         let name = format!("draw-{}", self.ticket.job.id);
         let spawned = std::thread::Builder::new()
             .name(name)
-            .spawn(move || span.in_scope(|| self.run(&traj, settings, &tx)));
+            .spawn(move || span.in_scope(|| self.run(&traj, settings, &tx, detached)));
         if let Err(e) = spawned {
             warn!(error = %e, "could not start the executor thread");
         }
     }
 
-    fn run(mut self, traj: &Trajectory, settings: ExecSettings, tx: &EventTx) {
+    fn run(mut self, traj: &Trajectory, settings: ExecSettings, tx: &EventTx, detached: bool) {
         let t0 = Instant::now();
         let agent = self.ticket.agent.clone();
         let job = self.ticket.job.clone();
         let [w, h] = agent.planner.canvas_mm();
         let mut canvas = InkCanvas::new(w, h, agent.px_per_mm);
-        let sink = ChannelSink(tx);
+        let sink = ChannelSink { tx, detached };
+        // With "drawing done/aborted/failed" below, one line per drawing begun and ended: the
+        // record that no plan was drawn twice.
+        info!(strokes = traj.stroke_spans.len(), detached, "drawing started");
         let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
             executor::execute(
                 self.arm.driver(),

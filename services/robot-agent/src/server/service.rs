@@ -46,9 +46,10 @@ pub struct AgentService {
 impl RobotAgent for AgentService {
     async fn info(
         &self,
-        _req: Request<pb::InfoRequest>,
+        req: Request<pb::InfoRequest>,
     ) -> Result<Response<pb::InfoResponse>, Status> {
         let a = &self.agent;
+        a.raise_fence(req.into_inner().fence_token);
         let p = &a.planner;
         let l = p.limits();
         let [w, h] = p.canvas_mm();
@@ -168,7 +169,9 @@ impl RobotAgent for AgentService {
         if let Some(lift) = pen.lift_mm {
             settings.lift_clearance_mm = lift;
         }
-        claim.start(traj, settings, tx, span);
+        // A fenced Draw comes from a shared fleet: once motion starts, the drawing outlives its
+        // caller, so an instance killed mid-drawing leaves it to the one that adopts it.
+        claim.start(traj, settings, tx, span, fence > 0);
         Ok(Response::new(UnboundedReceiverStream::new(rx)))
     }
 

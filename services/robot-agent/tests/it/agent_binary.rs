@@ -68,11 +68,11 @@ async fn the_binary_draws_a_plan_end_to_end_with_a_token() {
     let agent = serve(&["--sim-speed", "50", "--token", "t0ken", "--robot-id", "bin-arm"]);
     let mut anon = client(&agent.url, None).await;
     assert_eq!(
-        anon.info(pb::InfoRequest {}).await.unwrap_err().code(),
+        anon.info(pb::InfoRequest::default()).await.unwrap_err().code(),
         tonic::Code::Unauthenticated
     );
     let mut c = client(&agent.url, Some("t0ken")).await;
-    let info = c.info(pb::InfoRequest {}).await.unwrap().into_inner();
+    let info = c.info(pb::InfoRequest::default()).await.unwrap().into_inner();
     assert_eq!(info.robot_id, "bin-arm");
     assert_eq!(info.driver, "sim");
     let strokes = small_strokes();

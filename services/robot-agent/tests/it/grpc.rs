@@ -77,7 +77,7 @@ async fn draws_a_small_plan_and_renders_ink_where_the_strokes_are() {
         assert!(!img.inked_near(p, 1.5), "ink at {p:?}");
     }
 
-    let info = c.info(pb::InfoRequest {}).await.unwrap().into_inner();
+    let info = c.info(pb::InfoRequest::default()).await.unwrap().into_inner();
     assert_eq!(info.state(), pb::AgentState::Idle);
     assert!(info.current_job_id.is_empty());
     agent.shutdown().await.unwrap();
@@ -145,7 +145,7 @@ async fn an_unreachable_board_or_plan_is_refused_precisely() {
         }
     };
     let mut c = client(&agent.url(), None).await;
-    let info = c.info(pb::InfoRequest {}).await.unwrap().into_inner();
+    let info = c.info(pb::InfoRequest::default()).await.unwrap().into_inner();
     let h = info.canvas_height_mm;
     // Far edge = canvas y 0 (top_left is far).
     let strokes = vec![vec![[20.0, h - 20.0], [60.0, h - 20.0]], vec![[20.0, 2.0], [180.0, 2.0]]];
@@ -173,7 +173,7 @@ async fn abort_mid_drawing_stops_with_a_partial_drawing() {
             break;
         }
     }
-    let info = c.info(pb::InfoRequest {}).await.unwrap().into_inner();
+    let info = c.info(pb::InfoRequest::default()).await.unwrap().into_inner();
     assert_eq!(info.state(), pb::AgentState::Busy);
     assert_eq!(info.current_job_id, "job-a");
     let r = c
@@ -187,7 +187,7 @@ async fn abort_mid_drawing_stops_with_a_partial_drawing() {
     assert_eq!(a.reason, "visitor left");
     assert!(a.strokes_done >= 1 && a.strokes_done < strokes.len() as u32, "{a:?}");
     // Abort answered after the arm came to rest: the agent is already idle.
-    let info = c.info(pb::InfoRequest {}).await.unwrap().into_inner();
+    let info = c.info(pb::InfoRequest::default()).await.unwrap().into_inner();
     assert_eq!(info.state(), pb::AgentState::Idle);
 
     let d =
@@ -245,7 +245,7 @@ async fn a_draw_with_a_stale_fencing_token_is_refused() {
     assert_eq!(e.code(), Code::Aborted, "{e:?}");
     assert!(e.message().contains("stale fencing token 4"), "{}", e.message());
     assert!(e.message().contains("token 5"), "{}", e.message());
-    let info = c.info(pb::InfoRequest {}).await.unwrap().into_inner();
+    let info = c.info(pb::InfoRequest::default()).await.unwrap().into_inner();
     assert!(info.current_job_id.is_empty(), "the refused draw holds nothing: {info:?}");
     // The same holder again, a newer one, and a sender without leases (0) are accepted.
     for (id, token) in [("lease-5b", 5), ("lease-6", 6), ("legacy", 0)] {
@@ -290,7 +290,7 @@ async fn every_call_needs_the_token_when_one_is_configured() {
     let url = agent.url();
     for token in [None, Some("wrong"), Some("s3cret-toke")] {
         let mut c = client(&url, token).await;
-        let e = c.info(pb::InfoRequest {}).await.unwrap_err();
+        let e = c.info(pb::InfoRequest::default()).await.unwrap_err();
         assert_eq!(e.code(), Code::Unauthenticated, "token {token:?}");
         let e = c.draw(draw_request("x", &small_strokes())).await.unwrap_err();
         assert_eq!(e.code(), Code::Unauthenticated);
@@ -316,7 +316,7 @@ async fn every_call_needs_the_token_when_one_is_configured() {
         assert_eq!(code, Code::Unauthenticated);
     }
     let mut c = client(&url, Some("s3cret-token")).await;
-    let info = c.info(pb::InfoRequest {}).await.unwrap().into_inner();
+    let info = c.info(pb::InfoRequest::default()).await.unwrap().into_inner();
     assert_eq!(info.robot_id, "test-arm");
     assert_eq!(health_status(&url, Some("s3cret-token"), "").await, 1);
     agent.shutdown().await.unwrap();
@@ -404,6 +404,66 @@ async fn a_dropped_draw_stream_stops_the_arm() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_fenced_draw_outlives_its_caller_and_keeps_its_drawing() {
+    let (agent, mut c) = start(config(10.0)).await;
+    let strokes = many_lines(4, 120.0);
+    let req = pb::DrawRequest { fence_token: 3, ..draw_request("adoptable", &strokes) };
+    let mut stream = c.draw(req).await.unwrap().into_inner();
+    loop {
+        let ev = stream.next().await.unwrap().unwrap();
+        if matches!(ev.event, Some(Event::StrokeStarted(_))) {
+            break;
+        }
+    }
+    // The instance that sent it dies: the arm draws on, and Info says with which job.
+    drop(stream);
+    let info = c.info(pb::InfoRequest::default()).await.unwrap().into_inner();
+    assert_eq!(info.state(), pb::AgentState::Busy, "{info:?}");
+    assert_eq!(info.current_job_id, "adoptable");
+    let e = c.get_drawing(pb::GetDrawingRequest { job_id: "adoptable".into() }).await.unwrap_err();
+    assert_eq!(e.code(), Code::FailedPrecondition, "still drawing: {e:?}");
+    let info = wait_info(&mut c, |i| i.state() == pb::AgentState::Idle).await;
+    assert!(info.fault.is_empty());
+    let d = c
+        .get_drawing(pb::GetDrawingRequest { job_id: "adoptable".into() })
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(d.complete, "the whole drawing, not a stopped one");
+    let img = Drawing::decode(&d.png, 210.0);
+    for p in along(strokes.last().unwrap(), 5.0) {
+        assert!(img.inked_near(p, 1.5), "last stroke drawn: {p:?}");
+    }
+    agent.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_fenced_draw_left_by_its_caller_still_stops_on_abort() {
+    let (agent, mut c) = start(config(5.0)).await;
+    let req = pb::DrawRequest { fence_token: 2, ..draw_request("left", &many_lines(8, 120.0)) };
+    let mut stream = c.draw(req).await.unwrap().into_inner();
+    loop {
+        let ev = stream.next().await.unwrap().unwrap();
+        if matches!(ev.event, Some(Event::StrokeStarted(_))) {
+            break;
+        }
+    }
+    drop(stream);
+    let r = c
+        .abort(pb::AbortRequest { job_id: "left".into(), reason: "operator".into() })
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(r.aborted);
+    let info = c.info(pb::InfoRequest::default()).await.unwrap().into_inner();
+    assert_eq!(info.state(), pb::AgentState::Idle, "{info:?}");
+    let d =
+        c.get_drawing(pb::GetDrawingRequest { job_id: "left".into() }).await.unwrap().into_inner();
+    assert!(!d.complete);
+    agent.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_silent_arm_fails_the_job_with_driver_timeout_until_reset() {
     let mut cfg = config(20.0);
     cfg.sim.fail_after_s = Some(1.5);
@@ -417,7 +477,7 @@ async fn a_silent_arm_fails_the_job_with_driver_timeout_until_reset() {
     assert_eq!(f.code, "driver_timeout");
     assert!(f.strokes_done < strokes.len() as u32);
     assert!(t0.elapsed() < Duration::from_secs(10));
-    let info = c.info(pb::InfoRequest {}).await.unwrap().into_inner();
+    let info = c.info(pb::InfoRequest::default()).await.unwrap().into_inner();
     assert_eq!(info.state(), pb::AgentState::Fault);
     assert!(info.fault.contains("driver_timeout"), "{}", info.fault);
     // Health follows the fault.
@@ -444,7 +504,7 @@ async fn a_silent_arm_fails_the_job_with_driver_timeout_until_reset() {
     let r = c.reset(pb::ResetRequest {}).await.unwrap().into_inner();
     assert_eq!(r.state(), pb::AgentState::Idle);
     assert!(r.previous_fault.contains("driver_timeout"));
-    let info = c.info(pb::InfoRequest {}).await.unwrap().into_inner();
+    let info = c.info(pb::InfoRequest::default()).await.unwrap().into_inner();
     assert_eq!(info.state(), pb::AgentState::Idle);
     assert!(info.fault.is_empty());
     for _ in 0..50 {
@@ -469,7 +529,7 @@ async fn a_joint_fault_fails_the_job() {
     let Some(Event::Failed(f)) = &events.last().unwrap().event else { panic!("{events:?}") };
     assert_eq!(f.code, "joint_fault");
     assert!(f.message.contains("joint 3"), "{}", f.message);
-    let info = c.info(pb::InfoRequest {}).await.unwrap().into_inner();
+    let info = c.info(pb::InfoRequest::default()).await.unwrap().into_inner();
     assert_eq!(info.state(), pb::AgentState::Fault);
     agent.shutdown().await.unwrap();
 }
@@ -477,7 +537,7 @@ async fn a_joint_fault_fails_the_job() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn info_describes_the_robot() {
     let (agent, mut c) = start(config(50.0)).await;
-    let info = c.info(pb::InfoRequest {}).await.unwrap().into_inner();
+    let info = c.info(pb::InfoRequest::default()).await.unwrap().into_inner();
     assert_eq!(info.robot_id, "test-arm");
     assert_eq!(info.model, "arm95");
     assert_eq!(info.driver, "sim");
@@ -504,7 +564,7 @@ async fn info_describes_the_robot() {
     cfg.robot_id = None;
     let agent = spawn(cfg).await.unwrap();
     let mut c = client(&agent.url(), None).await;
-    let info = c.info(pb::InfoRequest {}).await.unwrap().into_inner();
+    let info = c.info(pb::InfoRequest::default()).await.unwrap().into_inner();
     assert!(info.robot_id.ends_with(&format!("-{}", agent.addr.port())), "{}", info.robot_id);
     agent.shutdown().await.unwrap();
 }
@@ -514,7 +574,7 @@ async fn ur5e_model_draws_too() {
     let mut cfg = config(50.0);
     cfg.motion.robot_model = robot_agent::RobotModel::Ur5e;
     let (agent, mut c) = start(cfg).await;
-    let info = c.info(pb::InfoRequest {}).await.unwrap().into_inner();
+    let info = c.info(pb::InfoRequest::default()).await.unwrap().into_inner();
     assert_eq!(info.model, "ur5e");
     let events =
         collect(c.draw(draw_request("ur", &small_strokes())).await.unwrap().into_inner()).await;

@@ -72,7 +72,7 @@ async fn the_issues_oversized_plans_are_refused_with_their_limit_before_planning
         "{}",
         e.message()
     );
-    let info = c.info(pb::InfoRequest {}).await.unwrap().into_inner();
+    let info = c.info(pb::InfoRequest::default()).await.unwrap().into_inner();
     assert_eq!(info.state(), pb::AgentState::Idle);
     assert_eq!(agent.planning_stats(), idle_stats(), "no planner ever ran");
     agent.shutdown().await.unwrap();
@@ -111,7 +111,7 @@ async fn a_plan_timed_over_the_sample_limit_is_refused_before_it_is_sampled() {
     assert!(e.message().contains(&want), "{}", e.message());
     let stats = agent.planning_stats();
     assert_eq!((stats.refused, stats.completed, stats.running), (1, 0, 0), "{stats:?}");
-    let info = c.info(pb::InfoRequest {}).await.unwrap().into_inner();
+    let info = c.info(pb::InfoRequest::default()).await.unwrap().into_inner();
     assert_eq!(info.state(), pb::AgentState::Idle);
     agent.shutdown().await.unwrap();
 }
@@ -184,7 +184,7 @@ async fn abort_during_planning_stops_the_planner_and_answers_once_the_arm_is_fre
     assert!(aborted.aborted);
     // Abort answers once the planner is gone and the arm free.
     assert_eq!(agent.planning_stats().running, 0);
-    let info = c.info(pb::InfoRequest {}).await.unwrap().into_inner();
+    let info = c.info(pb::InfoRequest::default()).await.unwrap().into_inner();
     assert_eq!(info.state(), pb::AgentState::Idle);
     let e = first.await.unwrap();
     assert_eq!(e.code(), Code::Aborted, "{e:?}");

@@ -90,7 +90,7 @@ fn failed(events: &[pb::DrawEvent]) -> pb::Failed {
 }
 
 async fn state(c: &mut Client) -> pb::InfoResponse {
-    c.info(pb::InfoRequest {}).await.unwrap().into_inner()
+    c.info(pb::InfoRequest::default()).await.unwrap().into_inner()
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -111,7 +111,7 @@ pub async fn wait_info(
     pred: impl Fn(&pb::InfoResponse) -> bool,
 ) -> pb::InfoResponse {
     for _ in 0..200 {
-        let info = c.info(pb::InfoRequest {}).await.unwrap().into_inner();
+        let info = c.info(pb::InfoRequest::default()).await.unwrap().into_inner();
         if pred(&info) {
             return info;
         }
