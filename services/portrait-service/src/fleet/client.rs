@@ -60,6 +60,12 @@ pub trait Agent: Send + Sync + std::fmt::Debug {
     /// Whether calls carry a bearer token (shown in the robot's view).
     fn has_token(&self) -> bool;
     async fn info(&self) -> Result<InfoSummary, AgentError>;
+    /// Info from the holder of the robot's lease with token `fence`: the agent refuses Draws
+    /// with lower tokens from then on. Agents without fencing answer as [`Agent::info`].
+    async fn info_fenced(&self, fence: u64) -> Result<InfoSummary, AgentError> {
+        let _ = fence;
+        self.info().await
+    }
     /// Stops the drawing of `job_id`; true when one was running.
     async fn abort(&self, job_id: &str, reason: &str) -> Result<bool, AgentError>;
     async fn get_drawing(&self, job_id: &str) -> Result<GetDrawingResponse, AgentError>;
@@ -117,8 +123,12 @@ impl AgentClient {
     }
 
     pub async fn info_raw(&self) -> Result<InfoResponse, AgentError> {
+        self.info_with(0).await
+    }
+
+    async fn info_with(&self, fence_token: u64) -> Result<InfoResponse, AgentError> {
         let mut g = self.grpc.clone();
-        self.bounded(g.info(InfoRequest {})).await
+        self.bounded(g.info(InfoRequest { fence_token })).await
     }
 }
 
@@ -129,7 +139,11 @@ impl Agent for AgentClient {
     }
 
     async fn info(&self) -> Result<InfoSummary, AgentError> {
-        let i = self.info_raw().await?;
+        self.info_fenced(0).await
+    }
+
+    async fn info_fenced(&self, fence: u64) -> Result<InfoSummary, AgentError> {
+        let i = self.info_with(fence).await?;
         let state = match i.state() {
             painter_proto::v1::AgentState::Idle => AgentState::Idle,
             painter_proto::v1::AgentState::Busy => AgentState::Busy,

@@ -11,7 +11,10 @@ use super::Fleet;
 pub async fn check_all(fleet: &Fleet) -> usize {
     let checks = fleet.held_ids().into_iter().filter_map(|id| {
         let client = fleet.client(&id)?;
-        Some(async move { (id, client.info().await) })
+        // The holder's token goes with each check, so the agent fences out a previous holder
+        // as soon as this instance has taken the robot over.
+        let fence = fleet.fence(&id);
+        Some(async move { (id, client.info_fenced(fence).await) })
     });
     let results = futures::future::join_all(checks).await;
     let mut ok = 0;

@@ -15,7 +15,7 @@ pub use health::{check_all, check_one, health_loop};
 use std::collections::HashMap;
 use std::sync::{Arc, RwLock};
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::model::{MAX_FOREIGN_TEXT, clean_text, now_ms, rfc3339, valid_robot_id};
 
@@ -44,7 +44,7 @@ pub fn check_drawing_png(bytes: &[u8]) -> Result<(u32, u32), String> {
 }
 
 /// Health and state of one robot as the service last saw it.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct RobotView {
     pub id: String,
     pub address: String,
@@ -70,7 +70,7 @@ pub struct RobotView {
     pub driven_here: Option<bool>,
 }
 
-#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
 pub struct CanvasView {
     pub width_mm: f64,
     pub height_mm: f64,
@@ -118,10 +118,23 @@ struct Robot {
     failures: u32,
     last_dispatch_ms: i64,
     hold: Hold,
+    /// The robot as the instance holding its lease last recorded it (shared fleet, not held).
+    shared: Option<RobotView>,
 }
 
 impl Robot {
     fn view(&self) -> RobotView {
+        if let (Hold::NotHeld, Some(v)) = (self.hold, &self.shared) {
+            // Another instance drives it: its last record, with what is this instance's own.
+            return RobotView {
+                id: self.id.clone(),
+                address: self.address.clone(),
+                source: self.source.clone(),
+                has_token: self.client.has_token(),
+                driven_here: Some(false),
+                ..v.clone()
+            };
+        }
         let state = if !self.checked {
             "unknown"
         } else if !self.healthy {
@@ -250,6 +263,35 @@ impl Fleet {
         }
     }
 
+    /// The fencing token of this instance's lease of robot `id` (0: not held, or no leases).
+    pub fn fence(&self, id: &str) -> u64 {
+        self.read().get(id).map_or(0, Robot::fence)
+    }
+
+    /// Stops driving robot `id` if it is idle here (nothing reserved, the agent idle), so its
+    /// lease can go to another instance; false when it is in use or not held.
+    pub fn let_go_if_idle(&self, id: &str) -> bool {
+        let mut map = self.write();
+        match map.get_mut(id) {
+            Some(r) if matches!(r.hold, Hold::Held(_)) && r.available() => {
+                r.hold = Hold::NotHeld;
+                r.checked = false;
+                r.healthy = false;
+                r.agent_state = AgentState::Unknown;
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// What the lease holder recorded of robot `id`, shown while this instance does not
+    /// drive it.
+    pub fn set_shared(&self, id: &str, view: Option<RobotView>) {
+        if let Some(r) = self.write().get_mut(id) {
+            r.shared = view;
+        }
+    }
+
     /// Whether this instance may check and drive robot `id` (always, without leases).
     pub fn is_held(&self, id: &str) -> bool {
         self.read().get(id).is_some_and(|r| r.hold != Hold::NotHeld)
@@ -307,8 +349,10 @@ impl Fleet {
             failures: 0,
             last_dispatch_ms: 0,
             hold: if self.uses_leases() { Hold::NotHeld } else { Hold::Unmanaged },
+            shared: None,
         };
         if let Some(p) = prev {
+            robot.shared = p.shared;
             robot.local_job = p.local_job;
             robot.last_dispatch_ms = p.last_dispatch_ms;
             robot.hold = p.hold;

@@ -248,4 +248,10 @@ forward! {
     pub async fn release_all_robots(&self) -> Result<u64, StoreError>;
     /// Every robot lease: robot, owner (when held and not expired), fence.
     pub async fn robot_leases(&self) -> Result<Vec<RobotLease>, StoreError>;
+    /// Records the robot as its holder `owner` sees it; false when `owner` does not hold it.
+    pub async fn set_robot_status(&self, robot_id: &str, owner: &str, status: &str) -> Result<bool, StoreError>;
+    /// Marks instance `name` alive now; returns the instances seen within `live_ms`.
+    pub async fn heartbeat(&self, name: &str, live_ms: i64) -> Result<i64, StoreError>;
+    /// Instance `name` stops: the others stop counting it at once.
+    pub async fn leave(&self, name: &str) -> Result<(), StoreError>;
 }

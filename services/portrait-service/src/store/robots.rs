@@ -16,4 +16,6 @@ pub struct RobotLease {
     /// The instance holding a lease that has not expired.
     pub owner: Option<String>,
     pub fence: i64,
+    /// The robot as its holder last saw it (a JSON view), if it wrote one.
+    pub status: Option<String>,
 }

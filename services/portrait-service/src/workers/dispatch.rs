@@ -385,8 +385,12 @@ async fn follow(
                     robot: Robot::Lost,
                 };
             }
-            Ok(Some(Err(status))) => return classify(&AgentError::Status(status)),
+            Ok(Some(Err(status))) => {
+                stop_detached(client.as_ref(), job, fence).await;
+                return classify(&AgentError::Status(status));
+            }
             Ok(None) => {
+                stop_detached(client.as_ref(), job, fence).await;
                 return End::Retry {
                     code: ErrorCode::RobotLost,
                     reason: "The robot closed the drawing stream without finishing".into(),
@@ -472,6 +476,16 @@ async fn follow(
             }
             None => {}
         }
+    }
+}
+
+/// A fenced drawing outlives its Draw stream on the agent (for adoption after this instance
+/// dies); this instance is alive and requeues the job, so the arm is told to stop first.
+async fn stop_detached(client: &dyn Agent, job: &JobRow, fence: u64) {
+    if fence > 0
+        && let Err(e) = client.abort(&job.id, "the drawing stream was lost").await
+    {
+        tracing::warn!(error = %e, "could not tell the robot to stop after losing the stream");
     }
 }
 

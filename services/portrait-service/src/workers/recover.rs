@@ -9,7 +9,9 @@
 //! two arms at once.
 //!
 //! When instances share the database, the robot may still be drawing for an instance that
-//! died: a surviving instance *adopts* the drawing instead of aborting it. It holds the job's
+//! died (a fenced Draw outlives its caller on the agent): the surviving instance that took
+//! the robot's lease *adopts* the drawing instead of aborting it, after raising the agent's
+//! fencing token to its own. It holds the job's
 //! lease while the agent draws on, then keeps the finished drawing, so the sheet is not
 //! started again. An orphan whose robot another live instance drives is left to that one.
 
@@ -73,7 +75,9 @@ async fn reconcile(state: &WorkerState, job: &JobRow, lease: &Lease) -> anyhow::
             .await?;
         return Ok(());
     };
-    match client.info().await {
+    // On a shared fleet this instance holds the robot's lease (see `claim_orphan_drawing`):
+    // its token goes first, so the dead driver can start nothing once it is adopted.
+    match client.info_fenced(state.fleet.fence(&robot_id)).await {
         Ok(info)
             if info.current_job.as_deref() == Some(&job.id) && info.state == AgentState::Busy =>
         {
@@ -161,7 +165,10 @@ async fn adopt(
                 Ok(i)
                     if i.state == AgentState::Busy && i.current_job.as_deref() == Some(&job.id) => {
                 }
-                _ => return true,
+                Ok(_) => return true,
+                // A missed answer is no end: asking for the drawing now would requeue a job
+                // the arm may still be drawing (the bound still applies).
+                Err(e) => tracing::debug!(error = %e, "adopted drawing: robot did not answer"),
             }
             if started.elapsed() > bound {
                 return false;

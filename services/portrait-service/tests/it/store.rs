@@ -199,6 +199,40 @@ both! {
         assert_eq!(dispatched, 3);
     }
 
+    async fn heartbeats_count_live_instances_and_leases_carry_the_holders_view(s: Store) {
+        assert_eq!(s.heartbeat("a", 60_000).await.unwrap(), 1);
+        assert_eq!(s.heartbeat("b", 60_000).await.unwrap(), 2);
+        assert_eq!(s.heartbeat("a", 60_000).await.unwrap(), 2, "a heartbeat again is one");
+        s.leave("b").await.unwrap();
+        assert_eq!(s.heartbeat("a", 60_000).await.unwrap(), 1, "a stopped instance counts not");
+        s.heartbeat("c", 60_000).await.unwrap();
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+        assert_eq!(s.heartbeat("a", 10).await.unwrap(), 1, "c's heartbeat is too old");
+        let fence = s.hold_robot("r1", "a", 60_000).await.unwrap().unwrap();
+        assert!(s.set_robot_status("r1", "a", r#"{"state":"idle"}"#).await.unwrap());
+        assert!(!s.set_robot_status("r1", "b", "{}").await.unwrap(), "only the holder writes");
+        let leases = s.robot_leases().await.unwrap();
+        assert_eq!(leases.len(), 1);
+        assert_eq!(leases[0].owner.as_deref(), Some("a"));
+        assert_eq!(leases[0].fence, fence);
+        assert_eq!(leases[0].status.as_deref(), Some(r#"{"state":"idle"}"#));
+    }
+
+    async fn an_orphaned_drawing_waits_for_its_robots_lease_holder(s: Store) {
+        s.upsert_robot("r1", "http://127.0.0.1:1", None, "api").await.unwrap();
+        make_ready(&s, "a").await;
+        s.claim_for_robot("a", "r1", "dead/draw/1", 10_000).await.unwrap().unwrap();
+        s.release_leases_of("dead/").await.unwrap();
+        // Nobody drives r1 yet, then b does: neither a nor the free robot gets the orphan.
+        s.hold_robot("r1", "dead", 0).await.unwrap().unwrap();
+        tokio::time::sleep(std::time::Duration::from_millis(5)).await;
+        assert!(s.claim_orphan_drawing("a/recover/1", 10_000).await.unwrap().is_none());
+        s.hold_robot("r1", "b", 60_000).await.unwrap().unwrap();
+        assert!(s.claim_orphan_drawing("a/recover/2", 10_000).await.unwrap().is_none());
+        let j = s.claim_orphan_drawing("b/recover/3", 10_000).await.unwrap().unwrap();
+        assert_eq!(j.id, "a");
+    }
+
     async fn drawing_done_is_fenced(s: Store) {
         make_ready(&s, "a").await;
         let d = s.claim_for_robot("a", "r1", "d1", 10_000).await.unwrap().unwrap();

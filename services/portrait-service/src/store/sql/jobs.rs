@@ -682,9 +682,10 @@ impl Backend {
         Ok(rows.len() as u64)
     }
 
-    /// Claims a `drawing` job nobody holds (its service died mid-drawing) for reconciliation,
-    /// leaving out jobs whose robot another live instance drives: that instance reconciles
-    /// them (`owner` starts with this instance's name and a `/`).
+    /// Claims a `drawing` job nobody holds (its service died mid-drawing) for reconciliation.
+    /// A job whose robot has a lease is left to the lease's live holder (`owner` starts with
+    /// this instance's name and a `/`): only it may adopt the drawing, having fenced the dead
+    /// driver out first; while nobody holds the robot the job waits for the next holder.
     pub async fn claim_orphan_drawing(
         &self,
         owner: &str,
@@ -696,7 +697,8 @@ impl Backend {
             "UPDATE jobs SET lease_owner = ?1, lease_until = ?2, updated_at = ?3 \
              WHERE seq = (SELECT seq FROM jobs WHERE state = 'drawing' AND lease_owner IS NULL \
                AND NOT EXISTS (SELECT 1 FROM robot_leases r WHERE r.robot_id = jobs.robot_id \
-                 AND r.owner IS NOT NULL AND r.owner <> ?4 AND r.lease_until >= ?3) \
+                 AND (COALESCE(r.owner, '') <> ?4 OR COALESCE(r.lease_until, 0) < ?3) \
+                 AND EXISTS (SELECT 1 FROM robots b WHERE b.id = jobs.robot_id)) \
                ORDER BY seq LIMIT 1{SKIP_LOCKED}) \
              AND state = 'drawing' AND lease_owner IS NULL RETURNING {JOB_COLUMNS}"
         )))

@@ -100,11 +100,60 @@ impl Backend {
     /// Every robot lease: robot, owner (when held and not expired), fence.
     pub async fn robot_leases(&self) -> Result<Vec<RobotLease>, StoreError> {
         Ok(sqlx::query_as(q(
-            "SELECT robot_id, CASE WHEN lease_until >= ? THEN owner END AS owner, fence \
+            "SELECT robot_id, CASE WHEN lease_until >= ? THEN owner END AS owner, fence, status \
              FROM robot_leases ORDER BY robot_id",
         ))
         .bind(now_ms())
         .fetch_all(&self.read)
         .await?)
+    }
+
+    /// Records the robot as its holder `owner` sees it (for the instances that do not drive
+    /// it); nothing when `owner` no longer holds the lease.
+    pub async fn set_robot_status(
+        &self,
+        robot_id: &str,
+        owner: &str,
+        status: &str,
+    ) -> Result<bool, StoreError> {
+        let r =
+            sqlx::query(q("UPDATE robot_leases SET status = ? WHERE robot_id = ? AND owner = ?"))
+                .bind(status)
+                .bind(robot_id)
+                .bind(owner)
+                .execute(&self.write)
+                .await?;
+        Ok(r.rows_affected() == 1)
+    }
+
+    /// Marks instance `name` alive now and returns how many instances were seen within the
+    /// last `live_ms` (this one included).
+    pub async fn heartbeat(&self, name: &str, live_ms: i64) -> Result<i64, StoreError> {
+        let now = now_ms();
+        sqlx::query(q("INSERT INTO instances (name, seen_at) VALUES (?, ?) \
+             ON CONFLICT (name) DO UPDATE SET seen_at = excluded.seen_at"))
+        .bind(name)
+        .bind(now)
+        .execute(&self.write)
+        .await?;
+        // Rows of instances long gone are dropped, so the table stays as small as the fleet.
+        sqlx::query(q("DELETE FROM instances WHERE seen_at < ?"))
+            .bind(now - 100 * live_ms.max(1))
+            .execute(&self.write)
+            .await?;
+        let live: i64 = sqlx::query_scalar(q("SELECT COUNT(*) FROM instances WHERE seen_at >= ?"))
+            .bind(now - live_ms)
+            .fetch_one(&self.write)
+            .await?;
+        Ok(live.max(1))
+    }
+
+    /// Instance `name` stops: the others stop counting it at once.
+    pub async fn leave(&self, name: &str) -> Result<(), StoreError> {
+        sqlx::query(q("DELETE FROM instances WHERE name = ?"))
+            .bind(name)
+            .execute(&self.write)
+            .await?;
+        Ok(())
     }
 }
