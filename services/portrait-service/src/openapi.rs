@@ -324,7 +324,7 @@ pub fn document() -> Value {
                         "fault": { "type": "string", "nullable": true }, "last_seen_at": { "type": "string", "nullable": true },
                         "last_error": { "type": "string", "nullable": true }, "consecutive_failures": { "type": "integer" },
                         "source": { "type": "string", "enum": ["flag", "api"] }, "has_token": { "type": "boolean" },
-                        "driven_here": { "type": "boolean", "description": "Only when instances share the fleet (PostgreSQL): whether this instance holds the robot's lease." }
+                        "driven_here": { "type": "boolean", "description": "Only when instances share the fleet (PostgreSQL): whether this instance holds the robot's lease. When false, the other fields are the holder's last record of the robot." }
                     }
                 }
             }

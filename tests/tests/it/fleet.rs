@@ -1,7 +1,9 @@
 //! Several service instances on one PostgreSQL database driving one shared fleet: jobs
 //! uploaded through any instance, one instance killed with SIGKILL mid-run and restarted.
-//! Nothing is lost, no job is drawn to the end twice, and no robot ever has two drawings open
-//! at once, whoever drives it (the agents' own logs and the shared event history prove it).
+//! The robots are spread over the instances; nothing is lost, no job's drawing is started
+//! twice (the killed instance's drawing is adopted, not redrawn), and no robot ever has two
+//! drawings open at once, whoever drives it (the agents' own logs and the shared event
+//! history prove it).
 
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
@@ -11,8 +13,8 @@ use painter_system_tests::*;
 const T: Duration = Duration::from_secs(300);
 const JOBS: usize = 50;
 
-/// `job_id`s of the drawings an agent finished, from its log (ANSI colours stripped).
-fn finished_drawings(log: &str) -> Vec<String> {
+/// `job_id`s of the agent's log lines containing `what` (ANSI colours stripped).
+fn logged_drawings(log: &str, what: &str) -> Vec<String> {
     let mut plain = String::with_capacity(log.len());
     let mut chars = log.chars();
     while let Some(c) = chars.next() {
@@ -29,7 +31,7 @@ fn finished_drawings(log: &str) -> Vec<String> {
     }
     plain
         .lines()
-        .filter(|l| l.contains("drawing done"))
+        .filter(|l| l.contains(what))
         .filter_map(|l| {
             let rest = &l[l.find("job_id=")? + "job_id=".len()..];
             let id: String = rest
@@ -88,18 +90,33 @@ async fn three_instances_share_one_fleet_through_a_kill9_and_a_restart() {
         // The first live instance at or after `i`.
         (0..3).map(|k| (i + k) % 3).find(|k| svcs[*k].is_some()).unwrap()
     };
-    // Every robot is driven by exactly one instance once the first lease round has run.
+    // The leases spread: each instance drives its fair part, one robot of the three.
     let start = Instant::now();
     loop {
-        let mut held = 0;
+        let mut each = Vec::new();
         for s in svcs.iter().flatten() {
-            held += driven_here(s).await;
+            each.push(driven_here(s).await);
         }
-        if held == 3 {
+        let held: usize = each.iter().sum();
+        assert!(held <= 3, "a robot driven by two instances ({each:?} for 3 robots)");
+        if each == [1, 1, 1] {
             break;
         }
-        assert!(held <= 3, "a robot driven by two instances ({held} leases for 3 robots)");
-        assert!(start.elapsed() < T, "robots not leased after {T:?}");
+        assert!(start.elapsed() < T, "robots not spread after {T:?}: {each:?}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    // An instance that does not drive a robot shows it as its driver last saw it.
+    let start = Instant::now();
+    'shared: loop {
+        let (status, v) = svcs[0].as_ref().unwrap().get_json("/v1/robots").await.unwrap();
+        assert_eq!(status, 200, "{v}");
+        let robots = v["robots"].as_array().unwrap();
+        assert_eq!(robots.len(), 3, "{v}");
+        if robots.iter().all(|r| r["state"] == "idle" && r["healthy"] == true) {
+            assert_eq!(robots.iter().filter(|r| r["driven_here"] == false).count(), 2, "{v}");
+            break 'shared;
+        }
+        assert!(start.elapsed() < T, "robots driven elsewhere not shown: {v}");
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
 
@@ -120,14 +137,25 @@ async fn three_instances_share_one_fleet_through_a_kill9_and_a_restart() {
         assert!(start.elapsed() < T, "fewer than 5 jobs done after {T:?}");
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
-    let mut victim = 0;
-    let mut most = 0;
-    for (i, s) in svcs.iter().enumerate() {
-        let n = driven_here(s.as_ref().unwrap()).await;
-        if n > most {
-            (victim, most) = (i, n);
+    // The victim is an instance with a drawing under way, which a survivor must adopt.
+    let (victim, interrupted) = loop {
+        let mut found = None;
+        for (i, s) in svcs.iter().enumerate() {
+            let (_, v) = s.as_ref().unwrap().get_json("/v1/robots").await.unwrap();
+            let robots = v["robots"].as_array().cloned().unwrap_or_default();
+            if let Some(r) =
+                robots.iter().find(|r| r["driven_here"] == true && r["state"] == "drawing")
+            {
+                found = Some((i, r["current_job"].as_str().unwrap_or_default().to_string()));
+                break;
+            }
         }
-    }
+        if let Some(f) = found {
+            break f;
+        }
+        assert!(start.elapsed() < T, "no instance drawing after {T:?}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
     let mut killed = svcs[victim].take().unwrap();
     killed.proc.kill9().await;
     let killed_at = Instant::now();
@@ -173,23 +201,39 @@ async fn three_instances_share_one_fleet_through_a_kill9_and_a_restart() {
         events.insert(id.clone(), s.events(id).await.unwrap());
     }
 
-    // No plan drawn to the end twice: each job finished exactly once, on one agent.
-    let mut finished: HashMap<String, Vec<String>> = HashMap::new();
+    // No plan drawn twice: on the agents, each job's drawing was started exactly once and
+    // ended exactly once, done (an interrupted one would have been started again).
+    let mut logged: HashMap<&str, HashMap<String, Vec<String>>> = HashMap::new();
+    let whats = ["drawing started", "drawing done", "drawing aborted", "drawing failed"];
     for a in &agents {
         let log = std::fs::read_to_string(&a.proc.log).unwrap();
-        for job in finished_drawings(&log) {
-            finished.entry(job).or_default().push(a.id.clone());
+        for what in whats {
+            for job in logged_drawings(&log, what) {
+                logged.entry(what).or_default().entry(job).or_default().push(a.id.clone());
+            }
         }
     }
+    let of = |what: &str, id: &str| logged.get(what).and_then(|m| m.get(id)).cloned();
     for id in &ids {
-        assert_eq!(
-            finished.get(id).map(Vec::len),
-            Some(1),
-            "{id} finished on {:?}",
-            finished.get(id)
-        );
+        let started = of("drawing started", id);
+        assert_eq!(started.as_ref().map(Vec::len), Some(1), "{id} started on {started:?}");
+        let done = of("drawing done", id);
+        assert_eq!(done, started, "{id} started on {started:?}, done on {done:?}");
+        assert_eq!(of("drawing aborted", id), None, "{id} aborted: {started:?}");
+        assert_eq!(of("drawing failed", id), None, "{id} failed: {started:?}");
     }
-    assert_eq!(finished.len(), JOBS, "drawings of jobs nobody uploaded: {finished:?}");
+    for what in whats {
+        let n = logged.get(what).map_or(0, HashMap::len);
+        assert!(n <= JOBS, "{what}: drawings of jobs nobody uploaded: {:?}", logged.get(what));
+    }
+    // The drawing under way at the kill was carried on, not started again: a survivor adopted
+    // it, or found it finished when the lease ran out, and kept the drawing.
+    let adopted = events.values().filter(|ev| ev.iter().any(|e| e["kind"] == "adopted")).count();
+    let ev = &events[&interrupted];
+    let kinds: Vec<&str> = ev.iter().filter_map(|e| e["kind"].as_str()).collect();
+    eprintln!("drawing at the kill: {interrupted} {kinds:?}; adopted drawings: {adopted}");
+    assert_eq!(kinds.iter().filter(|k| **k == "dispatched").count(), 1, "{interrupted}: {ev:?}");
+    assert!(!kinds.contains(&"requeued"), "{interrupted} went back to the queue: {ev:?}");
 
     // No robot driven by two instances at once: per robot, the drawings (dispatch to its end,
     // in the shared history) never overlap, and no job is dispatched while its last attempt
@@ -209,10 +253,9 @@ async fn three_instances_share_one_fleet_through_a_kill9_and_a_restart() {
             let before = open.insert(job.clone(), (robot.unwrap_or_default(), at));
             assert!(before.is_none(), "{job} dispatched twice concurrently: {:?}", events[&job]);
         } else if let Some((r, from)) = open.remove(&job) {
-            // A drawing of the killed instance stays open in the history until its lease
-            // expires and a survivor requeues it, though the agent stopped it when the stream
-            // vanished (the agent then is idle and may take the next job): only drawings
-            // that ended under their own driver are intervals of the robot's time.
+            // A drawing of the killed instance stays open in the history until a survivor
+            // adopts it and records it drawn (the arm drew on meanwhile, so that is robot
+            // time too); a requeue after a restart is no interval of the robot's time.
             if kind == "drawn" || detail.as_deref().is_none_or(|d| !d.contains("restart")) {
                 spans.entry(r).or_default().push((from, at, job));
             }
@@ -222,7 +265,13 @@ async fn three_instances_share_one_fleet_through_a_kill9_and_a_restart() {
     for (robot, mut s) in spans {
         s.sort();
         for w in s.windows(2) {
-            assert!(w[1].0 >= w[0].1, "{robot} drew {} and {} at once: {w:?}", w[0].2, w[1].2);
+            let (a, b) = (&w[0].2, &w[1].2);
+            assert!(
+                w[1].0 >= w[0].1,
+                "{robot} drew {a} and {b} at once: {w:?} {:?} {:?}",
+                events[a],
+                events[b]
+            );
         }
     }
     for a in &agents {

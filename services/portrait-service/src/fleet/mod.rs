@@ -65,7 +65,7 @@ pub struct RobotView {
     pub source: String,
     pub has_token: bool,
     /// Instances share the fleet: whether this one drives the robot (the others neither check
-    /// nor use it, so their view of it is as old as their last lease). Absent on one instance.
+    /// nor use it, and show the holder's last record of it). Absent on one instance.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub driven_here: Option<bool>,
 }
@@ -120,6 +120,9 @@ struct Robot {
     hold: Hold,
     /// The robot as the instance holding its lease last recorded it (shared fleet, not held).
     shared: Option<RobotView>,
+    /// A drawing job of another driver (or an orphan) is still on it: no new work until that
+    /// one is reconciled.
+    settling: bool,
 }
 
 impl Robot {
@@ -184,6 +187,7 @@ impl Robot {
 
     fn available(&self) -> bool {
         self.hold != Hold::NotHeld
+            && !self.settling
             && self.checked
             && self.healthy
             && self.agent_state == AgentState::Idle
@@ -284,6 +288,13 @@ impl Fleet {
         }
     }
 
+    /// Marks which robots still carry another driver's drawing job (see `Robot::settling`).
+    pub fn set_settling(&self, ids: &[String]) {
+        for r in self.write().values_mut() {
+            r.settling = ids.contains(&r.id);
+        }
+    }
+
     /// What the lease holder recorded of robot `id`, shown while this instance does not
     /// drive it.
     pub fn set_shared(&self, id: &str, view: Option<RobotView>) {
@@ -350,9 +361,11 @@ impl Fleet {
             last_dispatch_ms: 0,
             hold: if self.uses_leases() { Hold::NotHeld } else { Hold::Unmanaged },
             shared: None,
+            settling: false,
         };
         if let Some(p) = prev {
             robot.shared = p.shared;
+            robot.settling = p.settling;
             robot.local_job = p.local_job;
             robot.last_dispatch_ms = p.last_dispatch_ms;
             robot.hold = p.hold;

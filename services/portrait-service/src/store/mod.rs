@@ -254,4 +254,6 @@ forward! {
     pub async fn heartbeat(&self, name: &str, live_ms: i64) -> Result<i64, StoreError>;
     /// Instance `name` stops: the others stop counting it at once.
     pub async fn leave(&self, name: &str) -> Result<(), StoreError>;
+    /// Robots with a `drawing` job whose lease owner does not start with `drawer`.
+    pub async fn robots_with_foreign_drawings(&self, drawer: &str) -> Result<Vec<String>, StoreError>;
 }

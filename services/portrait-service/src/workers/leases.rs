@@ -89,6 +89,12 @@ pub async fn lease_round(state: &WorkerState) -> anyhow::Result<usize> {
             }
         }
     }
+    // A robot taken over may still carry the dead driver's drawing: it gets no new work until
+    // the reconciler has adopted or closed that job.
+    // (The reconciler runs a few times per lease.)
+    let drawer = format!("{}/draw/", state.instance);
+    let settling = state.store.robots_with_foreign_drawings(&drawer).await?;
+    state.fleet.set_settling(&settling);
     if crate::fleet::check_all(&state.fleet).await > 0 {
         state.wake.dispatch.notify_one();
     }

@@ -254,6 +254,14 @@ async fn a_draw_with_a_stale_fencing_token_is_refused() {
     }
     let e = c.draw(fenced("lease-5c", 5)).await.unwrap_err();
     assert_eq!(e.code(), Code::Aborted, "token 6 was accepted since: {e:?}");
+    // A new holder announces token 8 in Info (before adopting a drawing, say): the holder of
+    // 7 is fenced out without having drawn anything since, and 8 itself still draws.
+    c.info(pb::InfoRequest { fence_token: 8 }).await.unwrap();
+    let e = c.draw(fenced("lease-7", 7)).await.unwrap_err();
+    assert_eq!(e.code(), Code::Aborted, "Info raised the fence to 8: {e:?}");
+    c.info(pb::InfoRequest { fence_token: 2 }).await.unwrap();
+    let events = collect(c.draw(fenced("lease-8", 8)).await.unwrap().into_inner()).await;
+    assert_eq!(event_name(events.last().unwrap()), "done", "a lower Info token lowers nothing");
     agent.shutdown().await.unwrap();
 }
 

@@ -156,4 +156,27 @@ impl Backend {
             .await?;
         Ok(())
     }
+
+    /// Robots with a `drawing` job whose lease owner does not start with `drawer` (an orphan,
+    /// one being reconciled, or another instance's): such a job must be closed before the
+    /// robot gets new work, or the drawing the agent kept for it could be pushed out by the
+    /// next ones.
+    pub async fn robots_with_foreign_drawings(
+        &self,
+        drawer: &str,
+    ) -> Result<Vec<String>, StoreError> {
+        let rows: Vec<(String, Option<String>)> = sqlx::query_as(q(
+            "SELECT robot_id, lease_owner FROM jobs WHERE state = 'drawing' AND robot_id IS NOT NULL",
+        ))
+        .fetch_all(&self.write)
+        .await?;
+        let mut ids: Vec<String> = rows
+            .into_iter()
+            .filter(|(_, owner)| owner.as_deref().is_none_or(|o| !o.starts_with(drawer)))
+            .map(|(id, _)| id)
+            .collect();
+        ids.sort();
+        ids.dedup();
+        Ok(ids)
+    }
 }
