@@ -73,8 +73,10 @@ async fn three_instances_share_one_fleet_through_a_kill9_and_a_restart() {
     let pg = pg_harness::PgServer::start().expect("this test needs a local PostgreSQL server");
     let db = pg.create_database("fleet").await.unwrap();
     let mut agents = Vec::new();
-    for name in ["arm-a", "arm-b", "arm-c"] {
-        agents.push(Agent::start(dir.path(), name, 40.0, None).await.unwrap());
+    // arm-a is slower: its drawings outlast a lease, so one interrupted by the kill is still
+    // under way when a survivor takes the robot over, and must be adopted.
+    for (name, speed) in [("arm-a", 10.0), ("arm-b", 40.0), ("arm-c", 40.0)] {
+        agents.push(Agent::start(dir.path(), name, speed, None).await.unwrap());
     }
     let opts = ServiceOpts {
         robots: agents.iter().map(Agent::robot_flag).collect(),
@@ -137,16 +139,28 @@ async fn three_instances_share_one_fleet_through_a_kill9_and_a_restart() {
         assert!(start.elapsed() < T, "fewer than 5 jobs done after {T:?}");
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
-    // The victim is an instance with a drawing under way, which a survivor must adopt.
+    // The victim is the instance driving arm-a, killed early in one of its drawings.
     let (victim, interrupted) = loop {
         let mut found = None;
         for (i, s) in svcs.iter().enumerate() {
-            let (_, v) = s.as_ref().unwrap().get_json("/v1/robots").await.unwrap();
+            let s = s.as_ref().unwrap();
+            let (_, v) = s.get_json("/v1/robots").await.unwrap();
             let robots = v["robots"].as_array().cloned().unwrap_or_default();
-            if let Some(r) =
-                robots.iter().find(|r| r["driven_here"] == true && r["state"] == "drawing")
+            if let Some(r) = robots
+                .iter()
+                .find(|r| r["id"] == "arm-a" && r["driven_here"] == true && r["state"] == "drawing")
             {
-                found = Some((i, r["current_job"].as_str().unwrap_or_default().to_string()));
+                let job = r["current_job"].as_str().unwrap_or_default().to_string();
+                if let Ok(j) = s.job(&job).await {
+                    let p = &j["progress"];
+                    let (done, total) = (p["strokes_done"].as_i64(), p["strokes_total"].as_i64());
+                    if let (Some(d), Some(t)) = (done, total)
+                        && t > 0
+                        && d * 4 < t
+                    {
+                        found = Some((i, job));
+                    }
+                }
                 break;
             }
         }
@@ -227,13 +241,14 @@ async fn three_instances_share_one_fleet_through_a_kill9_and_a_restart() {
         assert!(n <= JOBS, "{what}: drawings of jobs nobody uploaded: {:?}", logged.get(what));
     }
     // The drawing under way at the kill was carried on, not started again: a survivor adopted
-    // it, or found it finished when the lease ran out, and kept the drawing.
+    // it and kept the drawing.
     let adopted = events.values().filter(|ev| ev.iter().any(|e| e["kind"] == "adopted")).count();
     let ev = &events[&interrupted];
     let kinds: Vec<&str> = ev.iter().filter_map(|e| e["kind"].as_str()).collect();
     eprintln!("drawing at the kill: {interrupted} {kinds:?}; adopted drawings: {adopted}");
     assert_eq!(kinds.iter().filter(|k| **k == "dispatched").count(), 1, "{interrupted}: {ev:?}");
     assert!(!kinds.contains(&"requeued"), "{interrupted} went back to the queue: {ev:?}");
+    assert!(kinds.contains(&"adopted"), "{interrupted} was not adopted: {ev:?}");
 
     // No robot driven by two instances at once: per robot, the drawings (dispatch to its end,
     // in the shared history) never overlap, and no job is dispatched while its last attempt

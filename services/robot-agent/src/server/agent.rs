@@ -190,11 +190,11 @@ impl Agent {
         if token == 0 {
             return Ok(());
         }
-        let highest = self.fence.load(Ordering::Acquire);
+        // One atomic step: an Info raising the fence at the same time is never undone.
+        let highest = self.fence.fetch_max(token, Ordering::AcqRel);
         if token < highest {
             return Err(AgentError::StaleFence { token, highest });
         }
-        self.fence.store(token, Ordering::Release);
         Ok(())
     }
 
