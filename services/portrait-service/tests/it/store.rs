@@ -233,6 +233,19 @@ both! {
         assert_eq!(j.id, "a");
     }
 
+    async fn a_robot_with_another_drivers_drawing_is_listed_until_it_is_closed(s: Store) {
+        make_ready(&s, "a").await;
+        s.claim_for_robot("a", "r1", "x/draw/1", 10_000).await.unwrap().unwrap();
+        assert!(s.robots_with_foreign_drawings("x/draw/").await.unwrap().is_empty(), "x's own");
+        assert_eq!(s.robots_with_foreign_drawings("y/draw/").await.unwrap(), ["r1"]);
+        s.release_leases_of("x/").await.unwrap();
+        assert_eq!(s.robots_with_foreign_drawings("x/draw/").await.unwrap(), ["r1"], "orphan");
+        let j = s.claim_orphan_drawing("x/recover/2", 10_000).await.unwrap().unwrap();
+        assert_eq!(s.robots_with_foreign_drawings("x/draw/").await.unwrap(), ["r1"], "recovering");
+        assert!(s.draw_done(&lease(&j), 7, Some(b"png"), "r1").await.unwrap());
+        assert!(s.robots_with_foreign_drawings("x/draw/").await.unwrap().is_empty(), "closed");
+    }
+
     async fn drawing_done_is_fenced(s: Store) {
         make_ready(&s, "a").await;
         let d = s.claim_for_robot("a", "r1", "d1", 10_000).await.unwrap().unwrap();
