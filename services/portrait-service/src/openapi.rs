@@ -489,7 +489,7 @@ fn components(state_enum: &Value) -> Value {
                         "last_error": { "type": "string", "nullable": true }, "consecutive_failures": { "type": "integer" },
                         "source": { "type": "string", "enum": ["flag", "api"] }, "has_token": { "type": "boolean" },
                         "calibration_source": { "type": "string", "nullable": true, "description": "The agent's board calibration (a file, or the built-in default)" },
-                        "driven_here": { "type": "boolean", "description": "Only when instances share the fleet (PostgreSQL): whether this instance holds the robot's lease." }
+                        "driven_here": { "type": "boolean", "description": "Only when instances share the fleet (PostgreSQL): whether this instance holds the robot's lease. When false, the other fields are the holder's last record of the robot." }
                     }
                 }
             }

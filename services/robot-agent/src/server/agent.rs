@@ -205,12 +205,21 @@ impl Agent {
         if token == 0 {
             return Ok(());
         }
-        let highest = self.fence.load(Ordering::Acquire);
+        // One atomic step: an Info raising the fence at the same time is never undone.
+        let highest = self.fence.fetch_max(token, Ordering::AcqRel);
         if token < highest {
             return Err(AgentError::StaleFence { token, highest });
         }
-        self.fence.store(token, Ordering::Release);
         Ok(())
+    }
+
+    /// A new lease holder announces its token (Info) before it sends any Draw: from then on
+    /// the old holder's Draws are refused, even while the arm is busy with its last drawing.
+    pub fn raise_fence(&self, token: u64) {
+        let old = self.fence.fetch_max(token, std::sync::atomic::Ordering::AcqRel);
+        if token > old && old > 0 {
+            info!(token, previous = old, "fencing token raised by a new lease holder");
+        }
     }
 
     /// What a Draw is checked against before it claims the arm.
@@ -291,11 +300,14 @@ impl Agent {
 }
 
 /// Progress of one trajectory in the plan's stroke numbering: the trajectory starts with
-/// stroke `offset` of `total`.
+/// stroke `offset` of `total`. `detached` (a fenced Draw, from a shared fleet): a caller that
+/// goes away does not stop the arm, as the instance taking the robot over adopts the drawing;
+/// the operator's Abort and the planner's duration bound still end it.
 struct ChannelSink<'a> {
     tx: &'a EventTx,
     offset: u32,
     total: u32,
+    detached: bool,
 }
 
 impl ProgressSink for ChannelSink<'_> {
@@ -325,7 +337,7 @@ impl ProgressSink for ChannelSink<'_> {
         let _ = self.tx.send(Ok(pb::DrawEvent { event: Some(event) }));
     }
     fn closed(&self) -> bool {
-        self.tx.is_closed()
+        !self.detached && self.tx.is_closed()
     }
 }
 
@@ -349,7 +361,8 @@ impl Claim {
 
     /// Hands the arm to an executor thread that draws `traj` (and, after pauses, the rest of
     /// `job`) and ends the stream. If the thread cannot start, the claim is dropped with it and
-    /// the arm is free again.
+    /// the arm is free again. `detached`: the drawing goes on if the caller goes away (see
+    /// [`ChannelSink`]).
     pub fn start(
         self,
         traj: Trajectory,
@@ -357,18 +370,26 @@ impl Claim {
         settings: ExecSettings,
         tx: EventTx,
         span: Span,
+        detached: bool,
     ) {
         self.agent().lock().cycle_s = Some(traj.dt_s);
         let name = format!("draw-{}", self.ticket.job.id);
         let spawned = std::thread::Builder::new()
             .name(name)
-            .spawn(move || span.in_scope(|| self.run(traj, &job, settings, &tx)));
+            .spawn(move || span.in_scope(|| self.run(traj, &job, settings, &tx, detached)));
         if let Err(e) = spawned {
             warn!(error = %e, "could not start the executor thread");
         }
     }
 
-    fn run(mut self, traj: Trajectory, plan: &DrawJob, settings: ExecSettings, tx: &EventTx) {
+    fn run(
+        mut self,
+        traj: Trajectory,
+        plan: &DrawJob,
+        settings: ExecSettings,
+        tx: &EventTx,
+        detached: bool,
+    ) {
         let t0 = Instant::now();
         let agent = self.ticket.agent.clone();
         let job = self.ticket.job.clone();
@@ -379,9 +400,12 @@ impl Claim {
         let mut offset = plan.first_stroke;
         let mut motion_s = 0.0;
         let mut setpoints = 0;
+        // With "drawing done/aborted/failed" below, one line per drawing begun and ended: the
+        // record that no plan was drawn twice.
+        info!(strokes = total - plan.first_stroke, detached, "drawing started");
         // One trajectory per stretch between pauses; the ink canvas spans them all.
         let (outcome, strokes_done) = loop {
-            let sink = ChannelSink { tx, offset, total };
+            let sink = ChannelSink { tx, offset, total, detached };
             let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                 executor::execute(
                     self.arm.driver(),

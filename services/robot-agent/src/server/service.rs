@@ -73,9 +73,10 @@ impl AgentService {
 impl RobotAgent for AgentService {
     async fn info(
         &self,
-        _req: Request<pb::InfoRequest>,
+        req: Request<pb::InfoRequest>,
     ) -> Result<Response<pb::InfoResponse>, Status> {
         let a = &self.agent;
+        a.raise_fence(req.into_inner().fence_token);
         let p = &a.planner;
         let l = p.limits();
         let [w, h] = p.canvas_mm();
@@ -202,7 +203,9 @@ impl RobotAgent for AgentService {
             settings.lift_clearance_mm = lift;
         }
         let job = DrawJob { strokes, home_mm: home, pen, first_stroke };
-        claim.start(traj, job, settings, tx, span);
+        // A fenced Draw comes from a shared fleet: once motion starts, the drawing outlives its
+        // caller, so an instance killed mid-drawing leaves it to the one that adopts it.
+        claim.start(traj, job, settings, tx, span, fence > 0);
         Ok(Response::new(UnboundedReceiverStream::new(rx)))
     }
 

@@ -54,7 +54,7 @@ async fn info_from(src: IpAddr, agent: &RunningAgent) -> bool {
         .connect_timeout(GUARD)
         .timeout(GUARD);
     let Ok(channel) = endpoint.connect().await else { return false };
-    RobotAgentClient::new(channel).info(pb::InfoRequest {}).await.is_ok()
+    RobotAgentClient::new(channel).info(pb::InfoRequest::default()).await.is_ok()
 }
 
 /// A client from 127.0.0.1 over one channel, and how many TCP connections it opened.
@@ -115,7 +115,7 @@ async fn one_address_cannot_take_every_place_and_live_clients_are_not_timed_out(
         live.push((c, connects));
     }
     for (c, _) in &mut live {
-        c.info(pb::InfoRequest {}).await.unwrap();
+        c.info(pb::InfoRequest::default()).await.unwrap();
     }
     // A third from the same address is closed at once; another address still gets in.
     let mut third = raw_from(LO, a.addr).await;
@@ -126,7 +126,7 @@ async fn one_address_cannot_take_every_place_and_live_clients_are_not_timed_out(
     let mut silent = raw_from(LO2, a.addr).await;
     closed_by_agent(&mut silent).await;
     for (c, connects) in &mut live {
-        c.info(pb::InfoRequest {}).await.expect("a live connection outlives the deadline");
+        c.info(pb::InfoRequest::default()).await.expect("a live connection outlives the deadline");
         assert_eq!(connects.load(Ordering::SeqCst), 1, "the channel had to reconnect");
     }
     a.shutdown().await.unwrap();

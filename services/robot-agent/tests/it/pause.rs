@@ -73,7 +73,7 @@ pub(crate) async fn pause_resume_done(c: &mut Client, job: &str, strokes: &[Vec<
     assert!(p.stroke_index >= 1 && p.stroke_index < n, "{p:?}");
 
     // Holding: busy with the job, nothing more on the stream, a second Pause is a no-op.
-    let info = c.info(pb::InfoRequest {}).await.unwrap().into_inner();
+    let info = c.info(pb::InfoRequest::default()).await.unwrap().into_inner();
     assert_eq!(info.state, pb::AgentState::Busy as i32);
     assert_eq!(info.current_job_id, job);
     let again = c.pause(pause(job)).await.unwrap().into_inner();
@@ -122,7 +122,7 @@ pub(crate) async fn pause_resume_done(c: &mut Client, job: &str, strokes: &[Vec<
 async fn pause_holds_with_the_stream_open_and_resume_redraws_the_interrupted_stroke() {
     let (agent, mut c) = start(config(4.0)).await;
     pause_resume_done(&mut c, "pause-1", &many_lines(4, 120.0)).await;
-    let info = c.info(pb::InfoRequest {}).await.unwrap().into_inner();
+    let info = c.info(pb::InfoRequest::default()).await.unwrap().into_inner();
     assert_eq!(info.state, pb::AgentState::Idle as i32);
     agent.shutdown().await.unwrap();
 }
