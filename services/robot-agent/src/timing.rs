@@ -131,6 +131,9 @@ impl HermiteBasis {
 pub struct Profile {
     pub x: Vec<f64>,
     pub t: Vec<f64>,
+    /// The maximum velocity curve (ṡ²) the passes ran under: where x reaches it the limits,
+    /// not the ramps, set the speed.
+    pub mvc: Vec<f64>,
 }
 
 /// Where a piece could not be timed (zero admissible speed on an interior interval).
@@ -181,6 +184,7 @@ pub fn time_piece(
     out.t.clear();
     out.x.resize(n, 0.0);
     out.t.resize(n, 0.0);
+    out.mvc.clear();
     if n < 2 {
         return Ok(());
     }
@@ -271,6 +275,8 @@ pub fn time_piece(
         xmax[n - 1] = 0.0;
         passes(s, sp, lim, a_tan, &xmax, &at_rest, &mut out.x);
     }
+    out.mvc.clear();
+    out.mvc.extend_from_slice(&xmax);
     let x = &out.x;
     out.t[0] = 0.0;
     for k in 0..n - 1 {

@@ -103,6 +103,9 @@ struct Estimates {
     lower_bound: f64,
     lower_bound_full_lift: f64,
     accel_bound: f64,
+    /// The acceleration-aware bound's share of tracing strokes, and of the moves between them.
+    accel_bound_trace: f64,
+    accel_bound_moves: f64,
     stop_and_go: f64,
     pen_down_m: f64,
     pen_up_m: f64,
@@ -146,11 +149,46 @@ struct StrokeMarks {
     leave: Vec<usize>,
 }
 
+/// Where a drawing's time goes, by what the arm does (s): each interval of the timed grid
+/// counted in the phase of the grid point it ends at, and beside it the time the same
+/// intervals would take at the maximum velocity curve (the limits' speed, no ramps), so the
+/// gap between the two is what starting and stopping cost.
+#[derive(Debug, Default, Clone, Copy)]
+struct Breakdown {
+    trace: f64,
+    trace_mvc: f64,
+    /// Lowering and the touch-down arc.
+    lower: f64,
+    lower_mvc: f64,
+    lift: f64,
+    lift_mvc: f64,
+    /// Pen-up travel between strokes (hops) and from and to home.
+    travel: f64,
+    travel_mvc: f64,
+    /// Stops inside the drawing (rest-to-rest piece boundaries), and those on the board.
+    stops: usize,
+    stops_down: usize,
+}
+
+impl Breakdown {
+    fn add(&mut self, phase: Phase, t: f64, t_mvc: f64) {
+        let (a, b) = match phase {
+            Phase::Trace => (&mut self.trace, &mut self.trace_mvc),
+            Phase::Lower => (&mut self.lower, &mut self.lower_mvc),
+            Phase::Lift => (&mut self.lift, &mut self.lift_mvc),
+            _ => (&mut self.travel, &mut self.travel_mvc),
+        };
+        *a += t;
+        *b += t_mvc;
+    }
+}
+
 /// Start time of every piece (one more entry: the end of the last), and the totals.
 struct Timeline {
     piece_t0: Vec<f64>,
     duration_s: f64,
     pen_down_s: f64,
+    breakdown: Breakdown,
 }
 
 impl MotionPlanner {
@@ -217,6 +255,22 @@ impl MotionPlanner {
         let marks = self.build_path(&path, strokes.len(), &settings, &mut b, &mut est, budget)?;
         let timeline = self.time_pieces(&mut b, budget)?;
         budget.check_timed(timeline.duration_s, self.dt)?;
+        let bd = &timeline.breakdown;
+        tracing::debug!(
+            trace_s = bd.trace,
+            trace_mvc_s = bd.trace_mvc,
+            lower_s = bd.lower,
+            lower_mvc_s = bd.lower_mvc,
+            lift_s = bd.lift,
+            lift_mvc_s = bd.lift_mvc,
+            travel_s = bd.travel,
+            travel_mvc_s = bd.travel_mvc,
+            stops = bd.stops,
+            stops_down = bd.stops_down,
+            accel_bound_trace_s = est.accel_bound_trace,
+            accel_bound_moves_s = est.accel_bound_moves,
+            "time breakdown"
+        );
         let mut traj = self.sample(&b, &marks, &timeline, &est, budget)?;
         budget.check_cancelled()?;
         safety::check_samples(&self.arm, &self.limits, &traj).map_err(|v| {
@@ -299,7 +353,7 @@ impl MotionPlanner {
             };
             let from_mm = last.map_or(home_mm, |l| l.2);
             let hop_m = (self.board.point(stroke[0], 0.0) - self.board.point(from_mm, 0.0)).norm();
-            est.accel_bound += if last.is_some() {
+            let move_bound = if last.is_some() {
                 self.hop_bound(hop_m, clearance, press, settings)
             } else if start.is_none() {
                 self.rest_move_bound(hop_m, lift, press, settings)
@@ -309,12 +363,15 @@ impl MotionPlanner {
                 0.0
             };
             let trace_m: f64 = b.pts.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
-            est.accel_bound += bound::line_time(
+            let trace_bound = bound::line_time(
                 trace_m,
                 self.approach_speed.min(settings.draw),
                 settings.draw,
                 self.pen_accel.plane,
             );
+            est.accel_bound += move_bound + trace_bound;
+            est.accel_bound_moves += move_bound;
+            est.accel_bound_trace += trace_bound;
             let first_up = self.board.point(stroke[0], -clearance);
             for line in [&mut path, &mut raw] {
                 if let Some((ps, pp, end_mm)) = last {
@@ -338,7 +395,9 @@ impl MotionPlanner {
         let (ps, pp, end_mm) = last.expect("validated: at least one stroke");
         let up = self.board.point(end_mm, -lift);
         let back_m = (self.board.point(home_mm, 0.0) - self.board.point(end_mm, 0.0)).norm();
-        est.accel_bound += self.rest_move_bound(back_m, lift, press, settings);
+        let back_bound = self.rest_move_bound(back_m, lift, press, settings);
+        est.accel_bound += back_bound;
+        est.accel_bound_moves += back_bound;
         for line in [&mut path, &mut raw] {
             line.to(up, Seg { phase: Phase::Lift, stroke: ps, point: pp });
             line.to(home_up, Seg { phase: Phase::Return, stroke: ps, point: pp });
@@ -390,6 +449,7 @@ impl MotionPlanner {
         let mut piece_t0 = Vec::with_capacity(b.pieces.len() + 1);
         let mut clock = 0.0;
         let mut pen_down_s = 0.0;
+        let mut breakdown = Breakdown::default();
         for pc in &b.pieces {
             budget.check_cancelled()?;
             let r = pc.start..pc.end;
@@ -430,14 +490,25 @@ impl MotionPlanner {
             }
             // An interval belongs to the phase of the grid point it ends at.
             for i in pc.start + 1..pc.end {
+                let dt = b.t[i] - b.t[i - 1];
                 if b.phase[i] == Phase::Trace {
-                    pen_down_s += b.t[i] - b.t[i - 1];
+                    pen_down_s += dt;
                 }
+                let k = i - pc.start;
+                let (m0, m1) = (b.profile.mvc[k - 1].sqrt(), b.profile.mvc[k].sqrt());
+                let at_mvc =
+                    if m0 > 0.0 && m1 > 0.0 { 2.0 * (b.s[i] - b.s[i - 1]) / (m0 + m1) } else { dt };
+                breakdown.add(b.phase[i], dt, at_mvc.min(dt));
+            }
+            if pc.end < total_grid {
+                breakdown.stops += 1;
+                let depth = (b.p[pc.end - 1] - self.board.origin).dot(&self.board.normal);
+                breakdown.stops_down += usize::from(depth > 0.0);
             }
             clock += *b.profile.t.last().unwrap_or(&0.0);
         }
         piece_t0.push(clock);
-        Ok(Timeline { piece_t0, duration_s: clock, pen_down_s })
+        Ok(Timeline { piece_t0, duration_s: clock, pen_down_s, breakdown })
     }
 
     /// Samples the timed path at the controller rate.
