@@ -479,11 +479,11 @@ mod tests {
         ) {
             let line = staircase(&steps, px);
             let (mut anchors, mut origins, mut relaxed, mut keep) = (vec![], vec![], vec![], vec![]);
-            relax(&line, 0.2e-3, 1e-3, 40, &mut anchors, &mut origins, &mut relaxed);
+            relax(&line, 0.13e-3, 1e-3, 40, &mut anchors, &mut origins, &mut relaxed);
             simplify(&relaxed, 0.03e-3, &mut keep);
             let pts: Vec<_> = keep.iter().map(|&k| relaxed[k]).collect();
             let mut r = Vec::new();
-            auto_radii(&pts, 2.0, 0.03, &mut r);
+            auto_radii(&pts, 2.0, 0.10, &mut r);
             validate_radii(&pts, &r).unwrap();
             let mut runs_ = Vec::new();
             runs(&pts, &r, &mut runs_);

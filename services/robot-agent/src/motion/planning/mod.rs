@@ -30,6 +30,12 @@ use crate::toolpath::{self, PathGrid, PolylineTracker};
 /// Grid spacing of pen-down, travel and approach paths (m).
 const DS_TRACE: f64 = 0.004;
 const DS_TRAVEL: f64 = 0.010;
+/// Grid spacing of lowering and lifting, and of travel between strokes (m). The timing pass
+/// holds s̈ constant on a grid interval, so a lowering or lifting line of a few millimetres
+/// on one 10 mm interval could only speed up or only slow down along it (measured: the pen
+/// crossed the board surface at 20–40 mm/s with every joint at a fifth of its limit).
+const DS_APPROACH: f64 = 0.001;
+const DS_HOP: f64 = 0.002;
 /// Largest blend radius of pen-up corners (mm).
 const AIR_BLEND_MM: f64 = 15.0;
 /// Within this distance above the board the pen moves at the approach speed (mm).
@@ -42,12 +48,18 @@ const MAX_GRID_STEP_RAD: f64 = 0.5;
 const FIDELITY_MM: f64 = 0.3;
 /// Budget of relaxing each stroke towards a smooth curve, its sub-division step and the number
 /// of diffusion sweeps (the smoothing reaches about step × √sweeps along the stroke).
-const RELAX_MM: f64 = 0.2;
+const RELAX_MM: f64 = 0.13;
 const RELAX_STEP_MM: f64 = 1.0;
 const RELAX_SWEEPS: usize = 40;
 /// Budget of dropping the relaxed curve's points that a chord replaces, and of corner blends.
+/// The relaxation removes the pixel staircase well within 0.13 mm; what is left of the budget
+/// goes to the blends, whose radius (and so the speed through a corner at a given joint
+/// acceleration) grows with it: measured on portraits, 0.2 / 0.03 / 0.03 mm traced 25 % slower.
 const SIMPLIFY_MM: f64 = 0.03;
-const BLEND_BUDGET_MM: f64 = 0.03;
+const BLEND_BUDGET_MM: f64 = 0.10;
+// The three budgets leave at least 0.04 mm of the fidelity bound to the interpolation between
+// grid points (the proptests of `toolpath` check the sum on random pixel staircases).
+const _: () = assert!(RELAX_MM + SIMPLIFY_MM + BLEND_BUDGET_MM <= FIDELITY_MM - 0.04 + 1e-12);
 /// Touch-down and lift-off corners are blended with a radius of at most this share of the
 /// press depth: the arc then starts below the board surface, so the pen lands on the stroke's
 /// first point and only then turns along it (and leaves from its last point).
@@ -720,7 +732,9 @@ mod tests {
         let near = clearance_between(&p, &t, 0);
         let far = clearance_between(&p, &t, 1);
         let hop = MotionConfig::default().hop_mm;
-        assert!(near > hop - 0.5 && near <= hop + 1e-6, "near hop {near} mm");
+        // Above the hop by no more than the micrometres the tip's interpolation between grid
+        // points overshoots where a corner arc meets a line.
+        assert!(near > hop - 0.5 && near <= hop + 0.01, "near hop {near} mm");
         assert!((far - p.board().lift_mm).abs() < 0.5, "far hop {far} mm");
         // Every bound is below the trajectory, the acceleration-aware one the closest.
         assert!(t.lower_bound_s < t.lower_bound_full_lift_s);

@@ -8,8 +8,8 @@ use std::time::Instant;
 use nalgebra::Vector3;
 
 use super::{
-    AIR_BLEND_MM, APPROACH_ZONE_MM, BLEND_BUDGET_MM, Buffers, DS_TRACE, DS_TRAVEL, Estimates,
-    MAX_GRID_STEP_RAD, Piece, Polyline, Seg, StrokeMarks, TOUCH_BLEND_SHARE,
+    AIR_BLEND_MM, APPROACH_ZONE_MM, BLEND_BUDGET_MM, Buffers, DS_APPROACH, DS_HOP, DS_TRACE,
+    DS_TRAVEL, Estimates, MAX_GRID_STEP_RAD, Piece, Polyline, Seg, StrokeMarks, TOUCH_BLEND_SHARE,
 };
 use crate::kinematics::joint_distance;
 use crate::model::{Joints, Phase};
@@ -22,7 +22,12 @@ use crate::toolpath::{self, PathGrid, REVERSAL_RAD, STRAIGHT_RAD};
 
 /// Grid spacing of a segment by what the arm does along it.
 fn ds_of(seg: &Seg) -> f64 {
-    if seg.phase == Phase::Trace { DS_TRACE } else { DS_TRAVEL }
+    match seg.phase {
+        Phase::Trace => DS_TRACE,
+        Phase::Lower | Phase::Lift => DS_APPROACH,
+        Phase::Travel => DS_HOP,
+        _ => DS_TRAVEL,
+    }
 }
 
 impl MotionPlanner {
