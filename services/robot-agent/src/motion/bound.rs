@@ -34,6 +34,9 @@ impl MotionPlanner {
         let (ex, ey) = (b.ex.normalize(), b.ey.normalize());
         let cap = self.timing.tool_accel;
         let mut best = PenAccel { plane: 0.0, normal: 0.0 };
+        // Per probe pose: along the normal, and the best and worst direction in the plane
+        // (for the log: how far the typical pose is from the best one the bound assumes).
+        let (mut normal, mut plane_best, mut plane_worst) = (vec![], vec![], vec![]);
         let along = |jinv: &nalgebra::Matrix6<f64>, u: Vector3<f64>| -> f64 {
             let w = jinv * Vector6::new(u.x, u.y, u.z, 0.0, 0.0, 0.0);
             let mut a = cap;
@@ -54,16 +57,39 @@ impl MotionPlanner {
                     let p = b.point(mm, depth);
                     let Ok(sol) = self.solve(&p, &self.home_q) else { continue };
                     let Some(jinv) = self.arm.jacobian(&sol.q).try_inverse() else { continue };
-                    best.normal = best.normal.max(along(&jinv, b.normal));
+                    let an = along(&jinv, b.normal);
+                    best.normal = best.normal.max(an);
+                    normal.push(an);
+                    let (mut hi, mut lo) = (0.0f64, f64::INFINITY);
                     for k in 0..DIRECTIONS {
                         let th = std::f64::consts::PI * k as f64 / DIRECTIONS as f64;
-                        best.plane = best.plane.max(along(&jinv, ex * th.cos() + ey * th.sin()));
+                        let a = along(&jinv, ex * th.cos() + ey * th.sin());
+                        (hi, lo) = (hi.max(a), lo.min(a));
                     }
+                    best.plane = best.plane.max(hi);
+                    plane_best.push(hi);
+                    plane_worst.push(lo);
                 }
             }
         }
+        tracing::debug!(
+            normal_median = median(&mut normal),
+            plane_best_median = median(&mut plane_best),
+            plane_worst_median = median(&mut plane_worst),
+            normal_best = best.normal,
+            plane_best = best.plane,
+            "pen acceleration over the board's probe poses (m/s²)"
+        );
         best
     }
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
 }
 
 /// Least time (s) to cover `len` (m) along a line starting and ending no faster than `v_end`,
