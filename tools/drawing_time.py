@@ -48,7 +48,8 @@ def main() -> None:
         full = a.get("lower_bound_full_lift_s", a["lower_bound_s"])
         lb, ab = a["lower_bound_s"], a.get("accel_bound_s", float("nan"))
         ratio_sg = f"{b['stop_and_go_s'] / b['duration_s']:.2f}× → " if b else ""
-        ratio_lb = f"{b['duration_s'] / b['lower_bound_s']:.2f}× → " if b else ""
+        b_full = b.get("lower_bound_full_lift_s", b["lower_bound_s"]) if b else 0.0
+        ratio_lb = f"{b['duration_s'] / b_full:.2f}× → " if b else ""
         dev = f"{a['deviation_max_mm']:.3f} / {a['deviation_rms_mm']:.3f} mm"
         print(f"| {name} | {ink_mm(p):.0f} mm | {len(p['strokes'])} | {fig('duration_s', '{:.1f} s')} "
               f"| {full:.1f} / {lb:.1f} s | {ab:.1f} s | {fig('stop_and_go_s', '{:.1f} s')} "
