@@ -367,10 +367,24 @@ impl Link {
                 }
             }
             Ok(Err(e)) if !e.is_connection_problem() => {
-                self.set_fault(fault(
-                    "setpoint_refused",
-                    format!("the controller refused a set-point: {e}"),
-                ));
+                // A controller refuses set-points once it is in an emergency stop, and the
+                // refusal can arrive before the frame that reports the state: ask, so the
+                // operator is told about the e-stop rather than a refused write.
+                let estop = tokio::time::timeout(self.cfg.watchdog, self.read_state())
+                    .await
+                    .ok()
+                    .and_then(Result::ok)
+                    .filter(|s| state::is_estop(*s));
+                self.set_fault(match estop {
+                    Some(s) => fault(
+                        "emergency_stop",
+                        format!("the controller reports an emergency stop (state {s})"),
+                    ),
+                    None => fault(
+                        "setpoint_refused",
+                        format!("the controller refused a set-point: {e}"),
+                    ),
+                });
             }
             Ok(Err(e)) => self.set_fault(controller_lost(format!("writing a set-point: {e}"))),
             Err(_) => self.set_fault(controller_lost(format!(
