@@ -15,13 +15,17 @@
 //! fencing token to its own. It holds the job's
 //! lease while the agent draws on, then keeps the finished drawing, so the sheet is not
 //! started again. An orphan whose robot another live instance drives is left to that one.
+//! If that robot does not answer, it may still be drawing (a partition, not a dead arm): the
+//! job waits for it, as long as the drawing could take, before it goes back to the queue.
+//! Following an adopted drawing runs beside the sweeps, which must not stop meanwhile.
 
+use std::sync::Arc;
 use std::time::Duration;
 
 use tracing::Instrument;
 
 use super::WorkerState;
-use crate::fleet::AgentState;
+use crate::fleet::{Agent, AgentState};
 use crate::model::{Attempt, ErrorCode, now_ms};
 use crate::store::{DrawRetry, JobRow, Lease};
 
@@ -90,7 +94,19 @@ async fn reconcile(state: &WorkerState, job: &JobRow, lease: &Lease) -> anyhow::
             if info.current_job.as_deref() == Some(&job.id) && info.state == AgentState::Busy =>
         {
             if state.store.is_shared() {
-                return adopt(state, job, lease, &robot_id, client.as_ref()).await;
+                state
+                    .store
+                    .add_event(
+                        &job.id,
+                        "adopted",
+                        Some(&robot_id),
+                        Some(&format!("by {}", state.instance)),
+                    )
+                    .await?;
+                tracing::warn!(robot = %robot_id, "robot still drawing an orphaned job; adopting it");
+                let deadline = tokio::time::Instant::now() + drawing_bound(state, job);
+                follow(state, job, lease, &robot_id, client, deadline);
+                return Ok(());
             }
             tracing::warn!(robot = %robot_id, "robot still drawing an orphaned job; aborting it");
             if let Err(e) =
@@ -123,6 +139,20 @@ async fn reconcile(state: &WorkerState, job: &JobRow, lease: &Lease) -> anyhow::
             // Not drawing it (any more): it may have finished while we were away.
             finish_orphan(state, job, lease, &robot_id, client.as_ref()).await?;
         }
+        Err(e) if state.store.is_shared() && still_drawing_by(state, job).is_some() => {
+            // A fenced drawing goes on without its caller: requeueing it now could draw the
+            // plan a second time while the unreachable arm finishes the first.
+            state.fleet.record_failure(&robot_id, &e.to_string());
+            let detail = crate::model::clean_text(&e.to_string(), crate::model::MAX_FOREIGN_TEXT);
+            state
+                .store
+                .add_event(&job.id, "waiting_for_robot", Some(&robot_id), Some(&detail))
+                .await?;
+            tracing::warn!(robot = %robot_id, error = %e, "robot unreachable while it may still be drawing an orphaned job; waiting for it");
+            let deadline = still_drawing_by(state, job).unwrap_or_else(tokio::time::Instant::now);
+            follow(state, job, lease, &robot_id, client, deadline);
+            return Ok(());
+        }
         Err(e) => {
             state.fleet.record_failure(&robot_id, &e.to_string());
             state
@@ -147,26 +177,55 @@ async fn reconcile(state: &WorkerState, job: &JobRow, lease: &Lease) -> anyhow::
     Ok(())
 }
 
-/// Keeps the drawing of the orphan the robot is still working on: waits (holding the job's
-/// lease) until the agent is no longer drawing it, then records how it ended.
-async fn adopt(
+/// How long an orphaned drawing can go on: as long as the drawing takes, twice over, plus
+/// the stall budget. An agent still busy on the job beyond that is stopped, as a stalled
+/// drawing would be.
+fn drawing_bound(state: &WorkerState, job: &JobRow) -> Duration {
+    let expected = job.estimated_draw_s.filter(|s| s.is_finite() && *s > 0.0).unwrap_or(600.0);
+    Duration::from_secs_f64(expected.min(24.0 * 3600.0) * 2.0) + state.config.draw_stall_timeout
+}
+
+/// When the orphan's drawing, begun at `draw_started_at`, may still be going on: the end of
+/// [`drawing_bound`] from its start, or `None` when it has passed or motion never began.
+fn still_drawing_by(state: &WorkerState, job: &JobRow) -> Option<tokio::time::Instant> {
+    let started = job.draw_started_at?;
+    let end_ms = started.saturating_add(drawing_bound(state, job).as_millis() as i64);
+    let left = end_ms - now_ms();
+    (left > 0).then(|| tokio::time::Instant::now() + Duration::from_millis(left as u64))
+}
+
+/// Follows an orphan the robot is (or may be) still drawing, on a task of its own: holds the
+/// job's lease until the agent answers and is no longer drawing it, then records how it ended.
+/// Past `deadline` the agent is told to stop and the job goes back to the queue.
+fn follow(
     state: &WorkerState,
     job: &JobRow,
     lease: &Lease,
     robot_id: &str,
-    client: &dyn crate::fleet::Agent,
+    client: Arc<dyn Agent>,
+    deadline: tokio::time::Instant,
+) {
+    let (state, job, lease, robot_id) =
+        (state.clone(), job.clone(), lease.clone(), robot_id.to_string());
+    let span = tracing::Span::current();
+    tokio::spawn(
+        async move {
+            if let Err(e) = follow_until(&state, &job, &lease, &robot_id, client, deadline).await {
+                tracing::error!(error = %e, "following an orphaned drawing failed");
+            }
+        }
+        .instrument(span),
+    );
+}
+
+async fn follow_until(
+    state: &WorkerState,
+    job: &JobRow,
+    lease: &Lease,
+    robot_id: &str,
+    client: Arc<dyn Agent>,
+    deadline: tokio::time::Instant,
 ) -> anyhow::Result<()> {
-    tracing::warn!(robot = %robot_id, "robot still drawing an orphaned job; adopting it");
-    state
-        .store
-        .add_event(&job.id, "adopted", Some(robot_id), Some(&format!("by {}", state.instance)))
-        .await?;
-    // As long as the drawing can take, plus the stall budget: an agent that stays busy on the
-    // job beyond that is stopped as a stalled drawing would be.
-    let expected = job.estimated_draw_s.filter(|s| s.is_finite() && *s > 0.0).unwrap_or(600.0);
-    let bound = Duration::from_secs_f64(expected.min(24.0 * 3600.0) * 2.0)
-        + state.config.draw_stall_timeout;
-    let started = std::time::Instant::now();
     let watch = async {
         loop {
             match client.info().await {
@@ -175,10 +234,10 @@ async fn adopt(
                 }
                 Ok(_) => return true,
                 // A missed answer is no end: asking for the drawing now would requeue a job
-                // the arm may still be drawing (the bound still applies).
-                Err(e) => tracing::debug!(error = %e, "adopted drawing: robot did not answer"),
+                // the arm may still be drawing (the deadline still applies).
+                Err(e) => tracing::debug!(error = %e, "orphaned drawing: robot did not answer"),
             }
-            if started.elapsed() > bound {
+            if tokio::time::Instant::now() >= deadline {
                 return false;
             }
             tokio::time::sleep(Duration::from_millis(300)).await;
@@ -187,18 +246,22 @@ async fn adopt(
     let ended = tokio::select! {
         ended = watch => Some(ended),
         _ = super::keep_lease(state, lease) => None,
+        _ = state.shutdown.cancelled() => {
+            tracing::info!("shutting down: the orphaned drawing's lease is left to expire");
+            return Ok(());
+        }
     };
     match ended {
         None => {
-            tracing::info!("adopted drawing's lease lost (canceled); leaving it");
+            tracing::info!("orphaned drawing's lease lost (canceled); leaving it");
             return Ok(());
         }
         Some(false) => {
-            let _ = client.abort(&job.id, "no end of the adopted drawing in sight").await;
+            let _ = client.abort(&job.id, "no end of the orphaned drawing in sight").await;
         }
         Some(true) => {}
     }
-    finish_orphan(state, job, lease, robot_id, client).await?;
+    finish_orphan(state, job, lease, robot_id, client.as_ref()).await?;
     state.wake.dispatch.notify_one();
     Ok(())
 }

@@ -1,6 +1,7 @@
 //! Dispatch, recovery and reconciliation in-process, against fake robot agents put into the
 //! fleet (no gRPC, no binaries) and a temp-file store.
 
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -39,6 +40,9 @@ struct FakeAgent {
     state: Mutex<(AgentState, Option<String>)>,
     drawing: Mutex<Option<GetDrawingResponse>>,
     aborts: Mutex<Vec<String>>,
+    /// `Info` fails as an unreachable agent's would.
+    unreachable: AtomicBool,
+    infos: AtomicUsize,
 }
 
 impl FakeAgent {
@@ -48,6 +52,8 @@ impl FakeAgent {
             state: Mutex::new((AgentState::Idle, None)),
             drawing: Mutex::new(None),
             aborts: Mutex::new(Vec::new()),
+            unreachable: AtomicBool::new(false),
+            infos: AtomicUsize::new(0),
         })
     }
 }
@@ -67,6 +73,10 @@ impl Agent for FakeAgent {
     }
 
     async fn info(&self) -> Result<InfoSummary, AgentError> {
+        self.infos.fetch_add(1, Ordering::SeqCst);
+        if self.unreachable.load(Ordering::SeqCst) {
+            return Err(AgentError::Timeout(Duration::from_secs(1)));
+        }
         let (state, job) = self.state.lock().unwrap().clone();
         Ok(InfoSummary {
             state,
@@ -164,6 +174,16 @@ struct T {
 
 async fn setup() -> T {
     setup_with(|_| {}).await
+}
+
+/// The same, on a PostgreSQL database of the shared test server: a shared store.
+async fn setup_pg(tweak: impl FnOnce(&mut Config)) -> T {
+    let url = pg_harness::shared().create_database("dispatch").await.expect("a test database");
+    setup_with(move |c| {
+        c.database = url;
+        tweak(c);
+    })
+    .await
 }
 
 async fn setup_with(tweak: impl FnOnce(&mut Config)) -> T {
@@ -305,6 +325,81 @@ async fn orphan(t: &T) {
     let d = s.claim_for_robot("j1", "r1", "dead-process/draw/1", 10_000).await.unwrap().unwrap();
     assert_eq!(d.state(), JobState::Drawing);
     assert_eq!(s.sweep_leases(true).await.unwrap().drawing, 1);
+}
+
+/// `orphan`, but the arm had begun to move: its agent had reported the plan, estimated at
+/// `estimated_s`.
+async fn started_orphan(t: &T, estimated_s: f64) {
+    ready_job(t.app.store(), "j1").await;
+    let s = t.app.store();
+    let d = s.claim_for_robot("j1", "r1", "dead-process/draw/1", 10_000).await.unwrap().unwrap();
+    assert!(s.draw_progress(&lease(&d), 0, Some(2), Some(estimated_s), Some(1.0)).await.unwrap());
+    assert_eq!(s.sweep_leases(true).await.unwrap().drawing, 1);
+}
+
+async fn wait_for_state(t: &T, id: &str, want: JobState) -> JobRow {
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    loop {
+        let job = t.job(id).await;
+        if job.state() == want || std::time::Instant::now() > deadline {
+            return job;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+#[tokio::test]
+async fn on_a_shared_store_an_orphan_whose_robot_does_not_answer_waits_for_it_and_keeps_its_drawing()
+ {
+    let t = setup_pg(|_| {}).await;
+    started_orphan(&t, 30.0).await;
+    let agent = FakeAgent::new(Script::Finish);
+    t.robot("r1", agent.clone()).await;
+    agent.unreachable.store(true, Ordering::SeqCst);
+    let asked = agent.infos.load(Ordering::SeqCst);
+    let attempts = t.job("j1").await.attempts;
+    assert_eq!(reconcile_orphans(t.app.workers()).await.unwrap(), 1);
+    // The follower keeps asking; while the robot is silent the job stays where it is.
+    while agent.infos.load(Ordering::SeqCst) < asked + 4 {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let job = t.job("j1").await;
+    assert_eq!(job.state(), JobState::Drawing, "not requeued while the arm may still draw");
+    assert_eq!(job.attempts, attempts, "no attempt spent");
+    assert!(t.event_kinds("j1").await.iter().any(|k| k == "waiting_for_robot"));
+    assert_eq!(reconcile_orphans(t.app.workers()).await.unwrap(), 0, "followed, not claimed again");
+    // The robot answers again: it had finished the sheet.
+    *agent.drawing.lock().unwrap() =
+        Some(GetDrawingResponse { job_id: "j1".into(), png: drawing_png(), complete: true });
+    agent.unreachable.store(false, Ordering::SeqCst);
+    let job = wait_for_state(&t, "j1", JobState::Done).await;
+    assert_eq!(job.state(), JobState::Done);
+    assert!(job.has_artifact(kind::DRAWING));
+    assert!(agent.aborts.lock().unwrap().is_empty());
+}
+
+#[tokio::test]
+async fn on_a_shared_store_a_silent_robot_past_the_drawings_bound_or_before_motion_is_requeued() {
+    // Past the bound: the drawing cannot still be going on.
+    let t = setup_pg(|c| c.draw_stall_timeout = Duration::ZERO).await;
+    started_orphan(&t, 0.001).await;
+    tokio::time::sleep(Duration::from_millis(20)).await;
+    let agent = FakeAgent::new(Script::Finish);
+    t.robot("r1", agent.clone()).await;
+    agent.unreachable.store(true, Ordering::SeqCst);
+    assert_eq!(reconcile_orphans(t.app.workers()).await.unwrap(), 1);
+    let job = t.job("j1").await;
+    assert_eq!(job.state(), JobState::Ready);
+    let events = t.app.store().events("j1").await.unwrap();
+    assert!(events.last().unwrap().detail.as_deref().unwrap().starts_with("robot_lost:"));
+    // Motion never began (no plan reported): a fenced drawing stops with its caller.
+    let t = setup_pg(|_| {}).await;
+    orphan(&t).await;
+    agent.unreachable.store(false, Ordering::SeqCst);
+    t.robot("r1", agent.clone()).await;
+    agent.unreachable.store(true, Ordering::SeqCst);
+    assert_eq!(reconcile_orphans(t.app.workers()).await.unwrap(), 1);
+    assert_eq!(t.job("j1").await.state(), JobState::Ready);
 }
 
 #[tokio::test]
