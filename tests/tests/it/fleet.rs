@@ -215,6 +215,21 @@ async fn three_instances_share_one_fleet_through_a_kill9_and_a_restart() {
         events.insert(id.clone(), s.events(id).await.unwrap());
     }
 
+    // The restarted instance gets its part of the fleet back once the robots are idle: the
+    // others let one go each round while they hold more than ceil(robots / instances).
+    let start = Instant::now();
+    loop {
+        let mut each = Vec::new();
+        for s in svcs.iter().flatten() {
+            each.push(driven_here(s).await);
+        }
+        if each == [1, 1, 1] {
+            break;
+        }
+        assert!(start.elapsed() < T, "robot leases not spread again after the restart: {each:?}");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+
     // No plan drawn twice: on the agents, each job's drawing was started exactly once and
     // ended exactly once, done (an interrupted one would have been started again).
     let mut logged: HashMap<&str, HashMap<String, Vec<String>>> = HashMap::new();
