@@ -3,41 +3,12 @@
 //! state machine commands. This is what shows the mock speaks the real protocol.
 
 use motorcortex_mock::{MockConfig, MockHandle, Transport, params};
-use std::path::PathBuf;
 use std::process::Stdio;
-use std::sync::OnceLock;
 use std::time::Duration;
 
-fn repo_root() -> PathBuf {
-    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."))
-}
-
-/// The venv's python, or None after printing loudly why the interop test cannot run.
-fn vendor_python() -> Option<PathBuf> {
-    static PY: OnceLock<Option<PathBuf>> = OnceLock::new();
-    PY.get_or_init(|| {
-        let venv = std::env::var_os("MOTORCORTEX_VENV")
-            .map(PathBuf::from)
-            .unwrap_or_else(|| repo_root().join("deploy/.venv-motorcortex"));
-        let status = std::process::Command::new("bash")
-            .arg(repo_root().join("deploy/setup-venv.sh"))
-            .arg(&venv)
-            .status();
-        match status {
-            Ok(s) if s.success() => Some(venv.join("bin/python")),
-            other => {
-                eprintln!(
-                    "\n!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!\n\
-                     SKIPPING Motorcortex vendor interop: deploy/setup-venv.sh could not create\n\
-                     the venv with motorcortex-python ({other:?}). Nothing was tested here.\n\
-                     !!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!\n"
-                );
-                None
-            }
-        }
-    })
-    .clone()
-}
+#[path = "../../../crates/motorcortex/tests/common/mod.rs"]
+mod common;
+use common::{repo_root, vendor_python};
 
 /// Runs the vendor client script; returns its JSON report (None when the venv is unavailable).
 async fn run_vendor(

@@ -1,4 +1,5 @@
-//! Finds (creating it if needed) the venv with the controller vendor's Python client.
+//! Finds (creating it if needed) the venv with the controller vendor's Python client; shared
+//! by the client crate's and the mock's interop tests.
 
 use std::path::PathBuf;
 use std::sync::OnceLock;
@@ -7,7 +8,8 @@ pub fn repo_root() -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."))
 }
 
-/// The venv's python, or None after printing loudly why the interop test cannot run.
+/// The venv's python. Without it the interop tests would prove nothing, so they fail, unless
+/// `PAINTER_ALLOW_NO_VENDOR=1` says the caller knows (then None, after a loud note).
 pub fn vendor_python() -> Option<PathBuf> {
     static PY: OnceLock<Option<PathBuf>> = OnceLock::new();
     PY.get_or_init(|| {
@@ -21,11 +23,16 @@ pub fn vendor_python() -> Option<PathBuf> {
         match status {
             Ok(s) if s.success() => Some(venv.join("bin/python")),
             other => {
+                let why = format!(
+                    "deploy/setup-venv.sh could not create the venv with the vendor's \
+                     motorcortex-python ({other:?})"
+                );
+                assert!(
+                    std::env::var("PAINTER_ALLOW_NO_VENDOR").is_ok_and(|v| v == "1"),
+                    "{why}; set PAINTER_ALLOW_NO_VENDOR=1 to skip the vendor interop tests"
+                );
                 eprintln!(
-                    "\n!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!\n\
-                     SKIPPING Motorcortex vendor interop: deploy/setup-venv.sh could not create\n\
-                     the venv with motorcortex-python ({other:?}). Nothing was tested here.\n\
-                     !!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!\n"
+                    "\n!!!! SKIPPING Motorcortex vendor interop: {why}. Nothing was tested here.\n"
                 );
                 None
             }

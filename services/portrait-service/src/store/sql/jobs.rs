@@ -10,6 +10,29 @@ use crate::store::{
     ListedJob, NewJob, PlanResult, Requeue, SketchResult, StoreError, Swept,
 };
 
+/// Takes a job's lease away, with an event of `kind`: a sketch goes back to `queued` (it is
+/// made again from the photo), a plan or a drawing keeps its state for the planner or the
+/// drawing reconciler to pick up.
+async fn drop_lease(
+    tx: &mut Transaction<'_, Db>,
+    id: &str,
+    state: &str,
+    kind: &str,
+    now: i64,
+) -> Result<(), sqlx::Error> {
+    let next =
+        if state == JobState::Sketching.as_str() { JobState::Queued.as_str() } else { state };
+    sqlx::query(q(
+        "UPDATE jobs SET state = ?, lease_owner = NULL, lease_until = NULL, updated_at = ? WHERE id = ?",
+    ))
+    .bind(next)
+    .bind(now)
+    .bind(id)
+    .execute(&mut **tx)
+    .await?;
+    event(tx, id, kind, None, Some(&format!("was {state}"))).await
+}
+
 async fn event(
     tx: &mut Transaction<'_, Db>,
     job_id: &str,
@@ -635,16 +658,7 @@ impl Backend {
             .fetch_all(&mut *tx)
             .await?;
             for (id,) in &ids {
-                let next = if state == "sketching" { "queued" } else { state };
-                sqlx::query(q(
-                    "UPDATE jobs SET state = ?, lease_owner = NULL, lease_until = NULL, updated_at = ? WHERE id = ?",
-                ))
-                .bind(next)
-                .bind(now)
-                .bind(id)
-                .execute(&mut *tx)
-                .await?;
-                event(&mut tx, id, "lease_expired", None, Some(&format!("was {state}"))).await?;
+                drop_lease(&mut tx, id, state, "lease_expired", now).await?;
             }
             *slot = ids.len() as u64;
         }
@@ -668,16 +682,7 @@ impl Backend {
         .fetch_all(&mut *tx)
         .await?;
         for (id, state) in &rows {
-            let next = if *state == JobState::Sketching { JobState::Queued } else { *state };
-            sqlx::query(q(
-                "UPDATE jobs SET state = ?, lease_owner = NULL, lease_until = NULL, updated_at = ? WHERE id = ?",
-            ))
-            .bind(next)
-            .bind(now)
-            .bind(id)
-            .execute(&mut *tx)
-            .await?;
-            event(&mut tx, id, "lease_released", None, Some(&format!("was {state}"))).await?;
+            drop_lease(&mut tx, id, state.as_str(), "lease_released", now).await?;
         }
         tx.commit().await?;
         self.bump();
