@@ -611,3 +611,297 @@ async fn gemini_failure_is_explained_and_consent_names_google() {
     no_console_errors(&b).await;
     b.close().await.unwrap();
 }
+
+/// The operator's desk browser, logged in with the admin key.
+async fn operator_desk(dir: &Path, svc: &Service, key: &str) -> Browser {
+    let b = Browser::start(dir, "operator", &BrowserOpts::desktop()).await.unwrap();
+    b.goto(&svc.url("/operator")).await.unwrap();
+    type_into(&b, "#admin-key", key).await;
+    b.click("#login-form button").await.unwrap();
+    b.wait_js("the operator data", "document.body.dataset.loaded === '1'", T).await.unwrap();
+    b
+}
+
+/// The board calibration shipped for the sim's default model, so the robot has a named one.
+fn arm95_calibration() -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../deploy/examples/calibration-arm95.toml")
+        .display()
+        .to_string()
+}
+
+/// A log as plain text: the children colour their fields (ESC [ … m).
+fn without_ansi(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    let mut chars = text.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            for c in chars.by_ref() {
+                if c.is_ascii_alphabetic() {
+                    break;
+                }
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+fn event_kinds(events: &[Value]) -> Vec<String> {
+    events.iter().filter_map(|e| e["kind"].as_str().map(str::to_string)).collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn operator_pauses_the_visitor_sees_it_and_resume_finishes_the_drawing() {
+    let _lock = browser_lock().await;
+    let dir = tempfile::tempdir().unwrap();
+    let calibration = arm95_calibration();
+    let arm = Agent::start_with(dir.path(), "arm-hold", 5.0, None, &["--calibration", &calibration])
+        .await
+        .unwrap();
+    let opts = ServiceOpts {
+        robots: vec![arm.robot_flag()],
+        args: vec!["--admin-key".into(), "root".into()],
+        ..Default::default()
+    };
+    let mut svc = Service::start(dir.path(), &dir.path().join("p.db"), &opts).await.unwrap();
+    svc.key = Some("root".into());
+    svc.wait_robots_idle(1, T).await.unwrap();
+
+    // The visitor sends a photo from a phone and watches the arm start.
+    let phone = Browser::start(dir.path(), "phone", &BrowserOpts::phone()).await.unwrap();
+    phone.goto(&svc.url("/")).await.unwrap();
+    agree_and_choose(&phone, &svc, &fixture("matplotlib_grace_hopper.jpg")).await;
+    phone.click("#send").await.unwrap();
+    phone.wait_state("drawing", T).await.unwrap();
+    let id = job_id_of(&phone.js("return location.pathname").await.unwrap());
+    svc.wait_job(&id, T, "a stroke drawn", |j| {
+        j["state"] == "drawing" && j["progress"]["strokes_done"].as_i64() >= Some(1)
+    })
+    .await
+    .unwrap();
+
+    let desk = operator_desk(dir.path(), &svc, "root").await;
+    // The robot's calibration is the file it was started with, as the API reports it.
+    desk.wait_js(
+        "arm-hold drawing",
+        "document.querySelector('#fleet tr[data-robot=\"arm-hold\"] td:nth-child(6)')",
+        T,
+    )
+    .await
+    .unwrap();
+    let (_, robots) = svc.get_json("/v1/robots").await.unwrap();
+    let api_calib = robots["robots"][0]["calibration_source"].as_str().unwrap_or("").to_string();
+    assert!(api_calib.ends_with("calibration-arm95.toml"), "{robots}");
+    let calib_header = desk.text("#fleet thead th:nth-child(6)").await.unwrap();
+    assert_eq!(calib_header, "Calibration");
+    let calib_cell = desk.text("#fleet tr[data-robot=\"arm-hold\"] td:nth-child(6)").await.unwrap();
+    assert_eq!(calib_cell, api_calib, "the operator sees the robot's calibration source");
+
+    let pause = format!("button[aria-label=\"Pause job {id}\"]");
+    let resume = format!("button[aria-label=\"Resume job {id}\"]");
+    desk.wait_js(
+        "the Pause button",
+        &format!("document.querySelector({})", serde_json::to_string(&pause).unwrap()),
+        T,
+    )
+    .await
+    .unwrap();
+    desk.click(&pause).await.unwrap();
+    desk.wait_js(
+        "the paused drawing",
+        &format!(
+            "document.querySelector('#queue tr[data-job=\"{id}\"] .pill.paused') && document.querySelector({})",
+            serde_json::to_string(&resume).unwrap()
+        ),
+        T,
+    )
+    .await
+    .unwrap();
+    let held = svc.job(&id).await.unwrap();
+    assert_eq!(held["state"], "drawing", "{held}");
+    let stroke = held["paused"]["stroke"].as_i64().expect("the job is paused");
+    let total = held["progress"]["strokes_total"].as_i64().unwrap();
+    assert!(stroke >= 1 && stroke < total, "{held}");
+    let row = desk.text(&format!("#queue tr[data-job=\"{id}\"]")).await.unwrap();
+    assert!(row.contains("paused"), "{row}");
+    assert!(row.contains(&format!("next stroke {}", stroke + 1)), "{row}");
+    assert!(!desk.is_displayed(&pause).await.unwrap(), "no Pause on a paused drawing");
+    desk.screenshot(&shot("operator-paused-desktop")).await.unwrap();
+
+    // The visitor's page says who stopped the arm and where it stands.
+    phone
+        .wait_js(
+            "the paused state",
+            "document.getElementById('job').dataset.paused === '1' && document.getElementById('status').textContent.includes('Paused by the operator')",
+            T,
+        )
+        .await
+        .unwrap();
+    assert_eq!(phone.job_state().await.unwrap(), "drawing");
+    let status = phone.text("#status").await.unwrap();
+    assert!(status.contains(&format!("after {stroke} of {total} strokes")), "{status}");
+    assert!(!status.contains("left"), "no time left is counted while the arm holds: {status}");
+    let bar = phone.js("return [document.getElementById('bar').value, document.getElementById('bar').max]").await.unwrap();
+    let bar: Vec<f64> = bar.as_array().unwrap().iter().filter_map(Value::as_f64).collect();
+    assert_eq!(bar, [stroke as f64, total as f64], "the progress bar stands at the paused stroke");
+    assert!(phone.is_displayed("#cancel").await.unwrap(), "the visitor can still cancel");
+    let sw = phone.js("return document.documentElement.scrollWidth").await.unwrap();
+    assert!(sw.as_i64().unwrap() <= 360, "page is {sw} px wide at 360 px");
+    phone.screenshot(&shot("visitor-paused-phone")).await.unwrap();
+
+    desk.click(&resume).await.unwrap();
+    phone.wait_state("done", 2 * T).await.unwrap();
+    phone
+        .wait_js("the drawing", "document.getElementById('drawing').naturalWidth > 0", T)
+        .await
+        .unwrap();
+    assert!(phone.text("#status").await.unwrap().contains("Done"));
+    assert_eq!(phone.js("return document.getElementById('job').dataset.paused").await.unwrap(), "");
+    let done = svc.job(&id).await.unwrap();
+    assert_eq!(done["state"], "done", "{done}");
+    assert!(done["paused"].is_null(), "{done}");
+    assert_eq!(done["progress"]["strokes_done"].as_i64(), Some(total), "every stroke drawn: {done}");
+    assert_eq!(done["first_stroke"].as_i64(), Some(0), "{done}");
+    // Every planned stroke, and the agent's own word that its drawing is complete.
+    let (s, plan) = svc.get_json(&format!("/v1/jobs/{id}/plan.json")).await.unwrap();
+    assert_eq!(s, 200, "{plan}");
+    assert_eq!(plan["strokes"].as_array().map(|a| a.len() as i64), Some(total), "plan strokes");
+    let drawing = arm.drawing(&id).await.unwrap();
+    assert!(drawing.complete, "the agent's drawing is complete");
+    let (s, png) = svc.get_bytes(&format!("/v1/jobs/{id}/drawing.png")).await.unwrap();
+    assert_eq!(s, 200);
+    assert!(png.starts_with(b"\x89PNG"));
+    let kinds = event_kinds(&svc.events(&id).await.unwrap());
+    let p = kinds.iter().position(|k| k == "paused").expect("a paused event");
+    let r = kinds.iter().position(|k| k == "resumed").expect("a resumed event");
+    let d = kinds.iter().position(|k| k == "drawn").expect("a drawn event");
+    assert!(p < r && r < d, "{kinds:?}");
+    no_console_errors(&phone).await;
+    no_console_errors(&desk).await;
+    phone.close().await.unwrap();
+    desk.close().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn operator_restarts_an_aborted_drawing_from_a_chosen_stroke() {
+    let _lock = browser_lock().await;
+    let dir = tempfile::tempdir().unwrap();
+    let arm = agent(dir.path(), "arm-restart", 5.0).await;
+    let opts = ServiceOpts {
+        robots: vec![arm.robot_flag()],
+        args: vec!["--admin-key".into(), "root".into()],
+        ..Default::default()
+    };
+    let mut svc = Service::start(dir.path(), &dir.path().join("p.db"), &opts).await.unwrap();
+    svc.key = Some("root".into());
+    svc.wait_robots_idle(1, T).await.unwrap();
+    // The visitor keeps the page open on a phone throughout.
+    let phone = Browser::start(dir.path(), "phone", &BrowserOpts::phone()).await.unwrap();
+    phone.goto(&svc.url("/")).await.unwrap();
+    agree_and_choose(&phone, &svc, &fixture("matplotlib_grace_hopper.jpg")).await;
+    phone.click("#send").await.unwrap();
+    phone.wait_state("drawing", T).await.unwrap();
+    let id = job_id_of(&phone.js("return location.pathname").await.unwrap());
+    svc.wait_job(&id, T, "three strokes drawn", |j| {
+        j["state"] == "drawing" && j["progress"]["strokes_done"].as_i64() >= Some(3)
+    })
+    .await
+    .unwrap();
+
+    // The paper slipped: the operator stops the drawing from the queue.
+    let b = operator_desk(dir.path(), &svc, "root").await;
+    let cancel = format!("button[aria-label=\"Cancel job {id}\"]");
+    b.wait_js(
+        "the drawing in the queue",
+        &format!("document.querySelector({})", serde_json::to_string(&cancel).unwrap()),
+        T,
+    )
+    .await
+    .unwrap();
+    b.click(&cancel).await.unwrap();
+    let row = format!("#failures tr[data-job=\"{id}\"]");
+    b.wait_js(
+        "the stopped drawing",
+        &format!("document.querySelector({})", serde_json::to_string(&row).unwrap()),
+        T,
+    )
+    .await
+    .unwrap();
+    let stopped = svc.job(&id).await.unwrap();
+    assert_eq!(stopped["state"], "canceled", "{stopped}");
+    let total = stopped["progress"]["strokes_total"].as_i64().unwrap();
+    let done_then = stopped["progress"]["strokes_done"].as_i64().unwrap();
+    assert!(done_then >= 3 && done_then < total, "{stopped}");
+    phone.wait_state("canceled", T).await.unwrap();
+    let text = b.text(&row).await.unwrap();
+    assert!(text.contains(&format!("Canceled after {done_then} of {total} strokes")), "{text}");
+    // The page proposes the stroke after the last one drawn (1-based on screen).
+    let input = format!("#failures tr[data-job=\"{id}\"] input.stroke-input");
+    let proposed = b
+        .js(&format!("return document.querySelector({}).value", serde_json::to_string(&input).unwrap()))
+        .await
+        .unwrap();
+    assert_eq!(proposed, json!((done_then + 1).to_string()));
+
+    // An impossible stroke is refused on the page and changes nothing.
+    let restart = format!("button[aria-label=\"Restart job {id} from the stroke given\"]");
+    type_into(&b, &input, &(total + 1).to_string()).await;
+    b.click(&restart).await.unwrap();
+    b.wait_js("the refusal", "!document.getElementById('banner').hidden", T).await.unwrap();
+    let banner = b.text("#banner").await.unwrap();
+    assert!(banner.contains(&format!("1 to {total}")), "{banner}");
+    assert_eq!(svc.job(&id).await.unwrap()["state"], "canceled");
+
+    // The last two strokes are drawn again on the straightened sheet: stroke N on screen is
+    // index N - 1, so the drawing continues at index done_then - 2.
+    let from = done_then - 2;
+    type_into(&b, &input, &(from + 1).to_string()).await;
+    b.click(&restart).await.unwrap();
+    b.wait_js(
+        "the stopped drawing gone from the list",
+        &format!("!document.querySelector({})", serde_json::to_string(&row).unwrap()),
+        T,
+    )
+    .await
+    .unwrap();
+    assert!(!b.is_displayed("#banner").await.unwrap(), "{}", b.text("#banner").await.unwrap());
+    let restarted = svc.job(&id).await.unwrap();
+    assert_eq!(restarted["first_stroke"].as_i64(), Some(from), "{restarted}");
+    // The visitor's open page notices the drawing going on again and follows it to the end.
+    phone.wait_state("done", 2 * T).await.unwrap();
+    phone
+        .wait_js("the drawing", "document.getElementById('drawing').naturalWidth > 0", T)
+        .await
+        .unwrap();
+    assert!(phone.text("#status").await.unwrap().contains("Done"));
+    let end = svc.wait_final(&id, 2 * T).await.unwrap();
+    assert_eq!(end["state"], "done", "{end}");
+    assert_eq!(end["robot_id"], "arm-restart", "the same sheet on the same robot");
+    assert_eq!(end["first_stroke"].as_i64(), Some(from), "{end}");
+    assert_eq!(end["progress"]["strokes_done"].as_i64(), Some(total), "{end}");
+    assert!(arm.drawing(&id).await.unwrap().complete, "the agent's drawing is complete");
+
+    // The restart is in the job's history, with the stroke chosen.
+    let events = svc.events(&id).await.unwrap();
+    let kinds = event_kinds(&events);
+    let c = kinds.iter().position(|k| k == "canceled").expect("a canceled event");
+    let r = kinds.iter().position(|k| k == "restarted").expect("a restarted event");
+    let d = kinds.iter().position(|k| k == "drawn").expect("a drawn event");
+    assert!(c < r && r < d, "{kinds:?}");
+    let detail = events[r]["detail"].as_str().unwrap_or("");
+    assert!(detail.contains(&format!("continues from stroke {from}")), "{detail}");
+    // The agent drew the rest from the chosen stroke on: its second drawing held
+    // total - from strokes (the first held them all).
+    let log = without_ansi(&std::fs::read_to_string(&arm.proc.log).unwrap());
+    let started: Vec<&str> = log.lines().filter(|l| l.contains("drawing started")).collect();
+    assert_eq!(started.len(), 2, "two drawings on the arm:\n{log}");
+    assert!(started[0].contains(&format!("strokes={total}")), "{}", started[0]);
+    assert!(started[1].contains(&format!("strokes={}", total - from)), "{}", started[1]);
+
+    no_console_errors(&phone).await;
+    phone.close().await.unwrap();
+    no_console_errors(&b).await;
+    b.close().await.unwrap();
+}

@@ -409,7 +409,9 @@
         setNote("Connection trouble, still trying…");
         next = 3000;
       }
-      if (gen === pollGen && !FINAL.includes(job.state)) poll(gen, next);
+      // A failed or canceled drawing can still go round again (the operator's Retry, or
+      // Restart from a stroke), so the page keeps looking, slowly; only done is the end.
+      if (gen === pollGen && job.state !== "done") poll(gen, FINAL.includes(job.state) ? Math.max(next, 5000) : next);
     }, delay);
   }
 
@@ -432,6 +434,10 @@
     let kind = "", detail = "";
     if (["queued", "sketching", "planning", "ready"].includes(j.state) && j.queue_position) {
       detail = j.queue_position === 1 ? "You are next." : "You are number " + j.queue_position + " in line.";
+    }
+    if (j.state === "ready" && j.first_stroke > 0 && !j.attempts) {
+      detail = (detail ? detail + " " : "") + "The robot will carry on from stroke " + (j.first_stroke + 1) +
+        " of " + p.strokes_total + " on the same sheet.";
     }
     let title = WORDS[j.state] || j.state;
     if (j.state === "drawing" && j.paused) {

@@ -164,6 +164,15 @@
     $("queue-empty").hidden = jobs.length > 0;
   }
 
+  // Failed jobs, and drawings stopped part-way (the paper slipped, the operator canceled):
+  // both can go round again or continue from a stroke. Newest first.
+  function stoppedDrawings(failed, canceled) {
+    const stopped = canceled.filter((j) => j.progress.strokes_done > 0 && j.links.plan_json);
+    return failed.concat(stopped)
+      .sort((a, b) => Date.parse(b.updated_at) - Date.parse(a.updated_at))
+      .slice(0, 10);
+  }
+
   function renderFailures(jobs) {
     const body = $("failures").querySelector("tbody");
     body.replaceChildren(...jobs.map((j) => {
@@ -188,7 +197,9 @@
         }));
         actions.append(" ", from, " ", restart);
       }
-      const reason = j.error ? j.error.code + ": " + j.error.message : "—";
+      const reason = j.state === "canceled"
+        ? "Canceled after " + j.progress.strokes_done + " of " + j.progress.strokes_total + " strokes."
+        : (j.error ? j.error.code + ": " + j.error.message : "—");
       return el("tr", { "data-job": j.id },
         el("td", { text: ago(j.updated_at) }),
         el("td", {}, jobLink(j.id)),
@@ -219,16 +230,17 @@
     if (busy) return;
     busy = true;
     try {
-      const [robots, queue, failures, stats] = await Promise.all([
+      const [robots, queue, failed, canceled, stats] = await Promise.all([
         api("GET", "/v1/robots"),
         api("GET", "/v1/queue"),
         api("GET", "/v1/jobs?state=failed&limit=10"),
+        api("GET", "/v1/jobs?state=canceled&limit=10"),
         api("GET", "/v1/stats?since=" + encodeURIComponent(since())),
       ]);
       renderStats(stats);
       renderFleet(robots.robots, stats.drawings_by_robot || {});
       renderQueue(queue.jobs);
-      renderFailures(failures.jobs);
+      renderFailures(stoppedDrawings(failed.jobs, canceled.jobs));
       $("updated").textContent = "Updated " + new Date().toLocaleTimeString();
       document.body.dataset.loaded = "1";
       banner("");
