@@ -139,7 +139,6 @@ async fn upload_follow_reload_reopen_elsewhere_and_download() {
             .wait_js("inked strokes on the phone", "document.querySelectorAll('#live-svg polyline.done').length > 0 || document.getElementById('job').dataset.state === 'done'", T)
             .await
             .unwrap();
-        phone.screenshot(&shot("visitor-drawing-phone")).await.unwrap();
     }
 
     desk.wait_state("done", 2 * T).await.unwrap();
@@ -624,10 +623,8 @@ async fn operator_desk(dir: &Path, svc: &Service, key: &str) -> Browser {
 
 /// The board calibration shipped for the sim's default model, so the robot has a named one.
 fn arm95_calibration() -> String {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../deploy/examples/calibration-arm95.toml")
-        .display()
-        .to_string()
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/examples/calibration-arm95.toml");
+    std::fs::canonicalize(&p).unwrap_or(p).display().to_string()
 }
 
 /// A log as plain text: the children colour their fields (ESC [ … m).
@@ -657,9 +654,10 @@ async fn operator_pauses_the_visitor_sees_it_and_resume_finishes_the_drawing() {
     let _lock = browser_lock().await;
     let dir = tempfile::tempdir().unwrap();
     let calibration = arm95_calibration();
-    let arm = Agent::start_with(dir.path(), "arm-hold", 5.0, None, &["--calibration", &calibration])
-        .await
-        .unwrap();
+    let arm =
+        Agent::start_with(dir.path(), "arm-hold", 5.0, None, &["--calibration", &calibration])
+            .await
+            .unwrap();
     let opts = ServiceOpts {
         robots: vec![arm.robot_flag()],
         args: vec!["--admin-key".into(), "root".into()],
@@ -681,6 +679,17 @@ async fn operator_pauses_the_visitor_sees_it_and_resume_finishes_the_drawing() {
     })
     .await
     .unwrap();
+
+    // The slow arm leaves time to see the drawing in progress on the phone.
+    phone
+        .wait_js(
+            "inked strokes on the phone",
+            "document.querySelectorAll('#live-svg polyline.done').length > 0",
+            T,
+        )
+        .await
+        .unwrap();
+    phone.screenshot(&shot("visitor-drawing-phone")).await.unwrap();
 
     let desk = operator_desk(dir.path(), &svc, "root").await;
     // The robot's calibration is the file it was started with, as the API reports it.
@@ -743,7 +752,10 @@ async fn operator_pauses_the_visitor_sees_it_and_resume_finishes_the_drawing() {
     let status = phone.text("#status").await.unwrap();
     assert!(status.contains(&format!("after {stroke} of {total} strokes")), "{status}");
     assert!(!status.contains("left"), "no time left is counted while the arm holds: {status}");
-    let bar = phone.js("return [document.getElementById('bar').value, document.getElementById('bar').max]").await.unwrap();
+    let bar = phone
+        .js("return [document.getElementById('bar').value, document.getElementById('bar').max]")
+        .await
+        .unwrap();
     let bar: Vec<f64> = bar.as_array().unwrap().iter().filter_map(Value::as_f64).collect();
     assert_eq!(bar, [stroke as f64, total as f64], "the progress bar stands at the paused stroke");
     assert!(phone.is_displayed("#cancel").await.unwrap(), "the visitor can still cancel");
@@ -762,7 +774,11 @@ async fn operator_pauses_the_visitor_sees_it_and_resume_finishes_the_drawing() {
     let done = svc.job(&id).await.unwrap();
     assert_eq!(done["state"], "done", "{done}");
     assert!(done["paused"].is_null(), "{done}");
-    assert_eq!(done["progress"]["strokes_done"].as_i64(), Some(total), "every stroke drawn: {done}");
+    assert_eq!(
+        done["progress"]["strokes_done"].as_i64(),
+        Some(total),
+        "every stroke drawn: {done}"
+    );
     assert_eq!(done["first_stroke"].as_i64(), Some(0), "{done}");
     // Every planned stroke, and the agent's own word that its drawing is complete.
     let (s, plan) = svc.get_json(&format!("/v1/jobs/{id}/plan.json")).await.unwrap();
@@ -840,10 +856,23 @@ async fn operator_restarts_an_aborted_drawing_from_a_chosen_stroke() {
     // The page proposes the stroke after the last one drawn (1-based on screen).
     let input = format!("#failures tr[data-job=\"{id}\"] input.stroke-input");
     let proposed = b
-        .js(&format!("return document.querySelector({}).value", serde_json::to_string(&input).unwrap()))
+        .js(&format!(
+            "return document.querySelector({}).value",
+            serde_json::to_string(&input).unwrap()
+        ))
         .await
         .unwrap();
     assert_eq!(proposed, json!((done_then + 1).to_string()));
+    // The number is labelled on screen, not only for a screen reader.
+    let label = b
+        .js(&format!(
+            "const l = document.querySelector({}).labels; return l.length ? l[0].textContent : ''",
+            serde_json::to_string(&input).unwrap()
+        ))
+        .await
+        .unwrap();
+    let label = label.as_str().unwrap_or("");
+    assert!(label.contains("From stroke") && label.contains(&format!("of {total}")), "{label:?}");
 
     // An impossible stroke is refused on the page and changes nothing.
     let restart = format!("button[aria-label=\"Restart job {id} from the stroke given\"]");

@@ -187,7 +187,9 @@
           value: String(Math.min(j.progress.strokes_done + 1, total)),
           "aria-label": "Stroke to restart job " + j.id + " from (1 to " + total + ")",
         });
-        const restart = el("button", { type: "button", class: "small", text: "Restart from stroke", "aria-label": "Restart job " + j.id + " from the stroke given" });
+        // The number says what it is on screen too, not only to a screen reader.
+        const pick = el("label", { class: "stroke-pick" }, "From stroke ", from, " of " + total);
+        const restart = el("button", { type: "button", class: "small", text: "Restart", "aria-label": "Restart job " + j.id + " from the stroke given" });
         restart.addEventListener("click", () => act(restart, "Restart", () => {
           const n = Number(from.value);
           if (!Number.isInteger(n) || n < 1 || n > total) {
@@ -195,7 +197,7 @@
           }
           return api("POST", "/v1/jobs/" + encodeURIComponent(j.id) + "/restart", { from_stroke: n - 1 });
         }));
-        actions.append(" ", from, " ", restart);
+        actions.append(" ", pick, " ", restart);
       }
       const reason = j.state === "canceled"
         ? "Canceled after " + j.progress.strokes_done + " of " + j.progress.strokes_total + " strokes."

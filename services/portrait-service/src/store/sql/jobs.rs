@@ -526,7 +526,8 @@ impl Backend {
         }
         let now = now_ms();
         let outcome = if attempts >= max_attempts {
-            let message = format!("{reason} (gave up after {attempts} drawing attempts)");
+            let tries = if attempts == 1 { "attempt" } else { "attempts" };
+            let message = format!("{reason} (gave up after {attempts} drawing {tries})");
             sqlx::query(q(
                 "UPDATE jobs SET state = 'failed', lease_owner = NULL, lease_until = NULL, attempts = ?, \
                  error_code = ?, error_message = ?, updated_at = ?, paused_at = NULL WHERE id = ?",
