@@ -737,6 +737,8 @@ async fn operator_pauses_the_visitor_sees_it_and_resume_finishes_the_drawing() {
     assert!(row.contains("paused"), "{row}");
     assert!(row.contains(&format!("next stroke {}", stroke + 1)), "{row}");
     assert!(!desk.is_displayed(&pause).await.unwrap(), "no Pause on a paused drawing");
+    let robot_row = desk.text("#fleet tr[data-robot=\"arm-hold\"]").await.unwrap();
+    assert!(robot_row.contains("(paused, pen up)"), "the robot's row says it holds: {robot_row}");
     desk.screenshot(&shot("operator-paused-desktop")).await.unwrap();
 
     // The visitor's page says who stopped the arm and where it stands.
@@ -764,6 +766,15 @@ async fn operator_pauses_the_visitor_sees_it_and_resume_finishes_the_drawing() {
     phone.screenshot(&shot("visitor-paused-phone")).await.unwrap();
 
     desk.click(&resume).await.unwrap();
+    desk.wait_js(
+        "the drawing going on",
+        &format!(
+            "!document.querySelector('#fleet tr[data-robot=\"arm-hold\"]').textContent.includes('paused') || !document.querySelector('#queue tr[data-job=\"{id}\"]')"
+        ),
+        T,
+    )
+    .await
+    .unwrap();
     phone.wait_state("done", 2 * T).await.unwrap();
     phone
         .wait_js("the drawing", "document.getElementById('drawing').naturalWidth > 0", T)

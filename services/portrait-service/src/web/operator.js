@@ -97,7 +97,7 @@
     }
   }
 
-  function renderFleet(robots, byRobot) {
+  function renderFleet(robots, byRobot, paused) {
     const body = $("fleet").querySelector("tbody");
     body.replaceChildren(...robots.map((r) => {
       const actions = el("td", {});
@@ -124,7 +124,8 @@
         el("td", { text: r.driver || "—" }),
         el("td", { text: r.model || "—" }),
         el("td", { text: calib }),
-        el("td", {}, jobLink(r.current_job)),
+        el("td", {}, jobLink(r.current_job),
+          paused.has(r.current_job) ? el("span", { class: "muted", text: " (paused, pen up)" }) : null),
         el("td", { class: err ? "err-text" : "", text: err || "—" }),
         el("td", { class: "num", text: String(byRobot[r.id] || 0) }),
         actions);
@@ -240,7 +241,9 @@
         api("GET", "/v1/stats?since=" + encodeURIComponent(since())),
       ]);
       renderStats(stats);
-      renderFleet(robots.robots, stats.drawings_by_robot || {});
+      // The agent reports a held arm as drawing; the queue knows it is paused.
+      const paused = new Set(queue.jobs.filter((j) => j.paused).map((j) => j.id));
+      renderFleet(robots.robots, stats.drawings_by_robot || {}, paused);
       renderQueue(queue.jobs);
       renderFailures(stoppedDrawings(failed.jobs, canceled.jobs));
       $("updated").textContent = "Updated " + new Date().toLocaleTimeString();
