@@ -123,7 +123,7 @@
         el("td", { text: health + (r.consecutive_failures ? " (" + r.consecutive_failures + " failed checks)" : "") }),
         el("td", { text: r.driver || "—" }),
         el("td", { text: r.model || "—" }),
-        el("td", { text: calib }),
+        el("td", { class: "path", text: calib }),
         el("td", {}, jobLink(r.current_job),
           paused.has(r.current_job) ? el("span", { class: "muted", text: " (paused, pen up)" }) : null),
         el("td", { class: err ? "err-text" : "", text: err || "—" }),

@@ -4,9 +4,7 @@
 use axum::body::Body;
 use http::{Request, StatusCode, header};
 use portrait_service::App;
-use portrait_service::config::{Config, SketchBackendChoice};
-use portrait_service::stages::real_stages;
-use portrait_service::store::Store;
+use portrait_service::config::Config;
 use portrait_service::workers::{plan_once, sketch_once};
 use serde_json::Value;
 
@@ -18,17 +16,8 @@ struct T {
 }
 
 async fn setup(tweak: impl FnOnce(&mut Config)) -> T {
-    let dir = tempfile::tempdir().unwrap();
-    let mut cfg = Config {
-        database: format!("sqlite://{}", dir.path().join("api.db").display()),
-        sketch_backend: SketchBackendChoice::Local,
-        upload_rate_per_min: 0,
-        ..Config::default()
-    };
-    tweak(&mut cfg);
-    let store = Store::open(&cfg.database).await.unwrap();
-    let stages = real_stages(&cfg).unwrap();
-    T { _dir: dir, state: App::new(cfg, store, stages) }
+    let (dir, app) = crate::support::app_with(tweak).await;
+    T { _dir: dir, state: app }
 }
 
 fn blank_png(w: u32, h: u32) -> Vec<u8> {

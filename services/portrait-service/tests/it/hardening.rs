@@ -10,7 +10,6 @@ use http::{Request, StatusCode, header};
 use portrait_service::App;
 use portrait_service::config::{Config, SketchBackendChoice};
 use portrait_service::stages::real_stages;
-use portrait_service::store::Store;
 use serde_json::Value;
 use tower::ServiceExt;
 
@@ -23,17 +22,8 @@ struct T {
 }
 
 async fn setup(tweak: impl FnOnce(&mut Config)) -> T {
-    let dir = tempfile::tempdir().unwrap();
-    let mut cfg = Config {
-        database: format!("sqlite://{}", dir.path().join("h.db").display()),
-        sketch_backend: SketchBackendChoice::Local,
-        upload_rate_per_min: 0,
-        ..Config::default()
-    };
-    tweak(&mut cfg);
-    let store = Store::open(&cfg.database).await.unwrap();
-    let stages = real_stages(&cfg).unwrap();
-    T { _dir: dir, app: App::new(cfg, store, stages) }
+    let (dir, app) = crate::support::app_with(tweak).await;
+    T { _dir: dir, app }
 }
 
 fn req(method: &str, path: &str, key: Option<&str>) -> http::request::Builder {

@@ -6,6 +6,9 @@ use axum::body::Body;
 use http::{HeaderMap, Request, StatusCode};
 use http_body_util::BodyExt;
 use portrait_service::App;
+use portrait_service::config::{Config, SketchBackendChoice};
+use portrait_service::stages::real_stages;
+use portrait_service::store::Store;
 use serde_json::Value;
 use tower::ServiceExt;
 
@@ -29,4 +32,21 @@ pub async fn send_json(app: &App, req: Request<Body>) -> (StatusCode, HeaderMap,
     let v = serde_json::from_slice(&b)
         .unwrap_or_else(|_| panic!("{s}: not JSON: {}", String::from_utf8_lossy(&b)));
     (s, h, v)
+}
+
+/// An app in process on a temp-file SQLite with the real pipeline and the local sketcher, no
+/// upload rate limit; `tweak` changes the configuration first. The directory lives as long
+/// as the returned guard.
+pub async fn app_with(tweak: impl FnOnce(&mut Config)) -> (tempfile::TempDir, App) {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = Config {
+        database: format!("sqlite://{}", dir.path().join("t.db").display()),
+        sketch_backend: SketchBackendChoice::Local,
+        upload_rate_per_min: 0,
+        ..Config::default()
+    };
+    tweak(&mut cfg);
+    let store = Store::open(&cfg.database).await.unwrap();
+    let stages = real_stages(&cfg).unwrap();
+    (dir, App::new(cfg, store, stages))
 }
