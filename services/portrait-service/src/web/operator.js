@@ -97,7 +97,7 @@
     }
   }
 
-  function renderFleet(robots, byRobot) {
+  function renderFleet(robots, byRobot, paused) {
     const body = $("fleet").querySelector("tbody");
     body.replaceChildren(...robots.map((r) => {
       const actions = el("td", {});
@@ -123,8 +123,9 @@
         el("td", { text: health + (r.consecutive_failures ? " (" + r.consecutive_failures + " failed checks)" : "") }),
         el("td", { text: r.driver || "—" }),
         el("td", { text: r.model || "—" }),
-        el("td", { text: calib }),
-        el("td", {}, jobLink(r.current_job)),
+        el("td", { class: "path", text: calib }),
+        el("td", {}, jobLink(r.current_job),
+          paused.has(r.current_job) ? el("span", { class: "muted", text: " (paused, pen up)" }) : null),
         el("td", { class: err ? "err-text" : "", text: err || "—" }),
         el("td", { class: "num", text: String(byRobot[r.id] || 0) }),
         actions);
@@ -164,6 +165,15 @@
     $("queue-empty").hidden = jobs.length > 0;
   }
 
+  // Failed jobs, and drawings stopped part-way (the paper slipped, the operator canceled):
+  // both can go round again or continue from a stroke. Newest first.
+  function stoppedDrawings(failed, canceled) {
+    const stopped = canceled.filter((j) => j.progress.strokes_done > 0 && j.links.plan_json);
+    return failed.concat(stopped)
+      .sort((a, b) => Date.parse(b.updated_at) - Date.parse(a.updated_at))
+      .slice(0, 10);
+  }
+
   function renderFailures(jobs) {
     const body = $("failures").querySelector("tbody");
     body.replaceChildren(...jobs.map((j) => {
@@ -178,7 +188,9 @@
           value: String(Math.min(j.progress.strokes_done + 1, total)),
           "aria-label": "Stroke to restart job " + j.id + " from (1 to " + total + ")",
         });
-        const restart = el("button", { type: "button", class: "small", text: "Restart from stroke", "aria-label": "Restart job " + j.id + " from the stroke given" });
+        // The number says what it is on screen too, not only to a screen reader.
+        const pick = el("label", { class: "stroke-pick" }, "From stroke ", from, " of " + total);
+        const restart = el("button", { type: "button", class: "small", text: "Restart", "aria-label": "Restart job " + j.id + " from the stroke given" });
         restart.addEventListener("click", () => act(restart, "Restart", () => {
           const n = Number(from.value);
           if (!Number.isInteger(n) || n < 1 || n > total) {
@@ -186,9 +198,11 @@
           }
           return api("POST", "/v1/jobs/" + encodeURIComponent(j.id) + "/restart", { from_stroke: n - 1 });
         }));
-        actions.append(" ", from, " ", restart);
+        actions.append(" ", pick, " ", restart);
       }
-      const reason = j.error ? j.error.code + ": " + j.error.message : "—";
+      const reason = j.state === "canceled"
+        ? "Canceled after " + j.progress.strokes_done + " of " + j.progress.strokes_total + " strokes."
+        : (j.error ? j.error.code + ": " + j.error.message : "—");
       return el("tr", { "data-job": j.id },
         el("td", { text: ago(j.updated_at) }),
         el("td", {}, jobLink(j.id)),
@@ -219,16 +233,19 @@
     if (busy) return;
     busy = true;
     try {
-      const [robots, queue, failures, stats] = await Promise.all([
+      const [robots, queue, failed, canceled, stats] = await Promise.all([
         api("GET", "/v1/robots"),
         api("GET", "/v1/queue"),
         api("GET", "/v1/jobs?state=failed&limit=10"),
+        api("GET", "/v1/jobs?state=canceled&limit=10"),
         api("GET", "/v1/stats?since=" + encodeURIComponent(since())),
       ]);
       renderStats(stats);
-      renderFleet(robots.robots, stats.drawings_by_robot || {});
+      // The agent reports a held arm as drawing; the queue knows it is paused.
+      const paused = new Set(queue.jobs.filter((j) => j.paused).map((j) => j.id));
+      renderFleet(robots.robots, stats.drawings_by_robot || {}, paused);
       renderQueue(queue.jobs);
-      renderFailures(failures.jobs);
+      renderFailures(stoppedDrawings(failed.jobs, canceled.jobs));
       $("updated").textContent = "Updated " + new Date().toLocaleTimeString();
       document.body.dataset.loaded = "1";
       banner("");
