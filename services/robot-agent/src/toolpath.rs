@@ -282,41 +282,87 @@ pub fn segment_distance2_2d(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
     d[0] * d[0] + d[1] * d[1]
 }
 
-/// Distance (mm) of each drawn canvas point from a stroke polyline, found by a search that
-/// follows the pen along the stroke (a window around the last nearest segment, the whole
-/// polyline when the window finds nothing close). Feeds `on_point` with each distance.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct PolylineTracker {
-    seg: usize,
+/// Exact nearest distance (mm) of drawn canvas points from one stroke polyline: a bounding-box
+/// tree over the segments (an implicit complete binary tree, leaves in stroke order), searched
+/// branch and bound from the segment nearest the previous point. The pen follows the stroke, so
+/// that first guess is usually the answer and only a few boxes are visited; a stroke that comes
+/// back near itself is still measured against its nearest part.
+#[derive(Debug, Clone, Default)]
+pub struct PolylineIndex {
+    /// `[min x, min y, max x, max y]` per tree node; node 1 is the root, leaf i is `leaves + i`.
+    boxes: Vec<[f64; 4]>,
+    leaves: usize,
+    segs: usize,
+    cursor: usize,
+    stack: Vec<usize>,
 }
 
-/// Segments either side of the last nearest one searched first.
-const TRACK_WINDOW: usize = 48;
+impl PolylineIndex {
+    /// Indexes `stroke` (reusing the allocation of the previous one).
+    pub fn reset(&mut self, stroke: &[[f64; 2]]) {
+        self.segs = stroke.len().saturating_sub(1);
+        self.leaves = self.segs.max(1).next_power_of_two();
+        self.cursor = 0;
+        self.boxes.clear();
+        self.boxes.resize(
+            2 * self.leaves,
+            [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY],
+        );
+        for i in 0..self.segs {
+            let (a, b) = (stroke[i], stroke[i + 1]);
+            self.boxes[self.leaves + i] =
+                [a[0].min(b[0]), a[1].min(b[1]), a[0].max(b[0]), a[1].max(b[1])];
+        }
+        for n in (1..self.leaves).rev() {
+            let (l, r) = (self.boxes[2 * n], self.boxes[2 * n + 1]);
+            self.boxes[n] = [l[0].min(r[0]), l[1].min(r[1]), l[2].max(r[2]), l[3].max(r[3])];
+        }
+    }
 
-impl PolylineTracker {
-    pub fn distance_mm(&mut self, stroke: &[[f64; 2]], p: [f64; 2], near_mm: f64) -> f64 {
-        if stroke.len() < 2 {
+    /// Distance (mm) of `p` from the indexed `stroke` (the one given to [`Self::reset`]).
+    pub fn distance_mm(&mut self, stroke: &[[f64; 2]], p: [f64; 2]) -> f64 {
+        if self.segs == 0 {
             let q = stroke.first().copied().unwrap_or(p);
             return ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt();
         }
-        let segs = stroke.len() - 1;
-        let scan = |lo: usize, hi: usize| {
-            let mut best = (f64::INFINITY, lo);
-            for i in lo..hi {
-                let d = segment_distance2_2d(p, stroke[i], stroke[i + 1]);
+        let d2 = |i: usize| segment_distance2_2d(p, stroke[i], stroke[i + 1]);
+        let mut best = (d2(self.cursor), self.cursor);
+        for i in [self.cursor.saturating_sub(1), self.cursor + 1] {
+            if i < self.segs {
+                let d = d2(i);
                 if d < best.0 {
                     best = (d, i);
                 }
             }
-            best
-        };
-        let lo = self.seg.saturating_sub(TRACK_WINDOW);
-        let hi = (self.seg + TRACK_WINDOW + 1).min(segs);
-        let mut best = scan(lo, hi);
-        if best.0 > near_mm * near_mm && (lo > 0 || hi < segs) {
-            best = scan(0, segs);
         }
-        self.seg = best.1;
+        let box_d2 = |b: &[f64; 4]| {
+            let dx = (b[0] - p[0]).max(p[0] - b[2]).max(0.0);
+            let dy = (b[1] - p[1]).max(p[1] - b[3]).max(0.0);
+            dx * dx + dy * dy
+        };
+        self.stack.clear();
+        self.stack.push(1);
+        while let Some(n) = self.stack.pop() {
+            if box_d2(&self.boxes[n]) >= best.0 {
+                continue;
+            }
+            if n >= self.leaves {
+                let i = n - self.leaves;
+                let d = d2(i);
+                if d < best.0 {
+                    best = (d, i);
+                }
+            } else {
+                // The nearer child is searched first (pushed last).
+                let (l, r) = (2 * n, 2 * n + 1);
+                if box_d2(&self.boxes[l]) <= box_d2(&self.boxes[r]) {
+                    self.stack.extend([r, l]);
+                } else {
+                    self.stack.extend([l, r]);
+                }
+            }
+        }
+        self.cursor = best.1;
         best.0.sqrt()
     }
 }
@@ -417,6 +463,46 @@ pub fn blended_grid_spaced(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_polyline_index_finds_the_nearest_segment_of_the_whole_stroke() {
+        // Pseudo-random strokes that wander and come back near themselves, and points along
+        // and across them: the index must agree with a scan of every segment.
+        let mut seed = 0x2545_f491_4f6c_dd1d_u64;
+        let mut rnd = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut index = PolylineIndex::default();
+        for len in [1usize, 2, 3, 7, 33, 64, 65, 200] {
+            let mut stroke = vec![[50.0, 50.0]];
+            let mut heading: f64 = 0.0;
+            for _ in 1..len {
+                heading += (rnd() - 0.5) * 1.5;
+                let l = stroke[stroke.len() - 1];
+                let step = 0.5 + 2.5 * rnd();
+                stroke.push([l[0] + step * heading.cos(), l[1] + step * heading.sin()]);
+            }
+            index.reset(&stroke);
+            for k in 0..400 {
+                let base = stroke[(k * stroke.len() / 400).min(stroke.len() - 1)];
+                let p = [base[0] + (rnd() - 0.5) * 8.0, base[1] + (rnd() - 0.5) * 8.0];
+                let brute = if stroke.len() < 2 {
+                    ((p[0] - stroke[0][0]).powi(2) + (p[1] - stroke[0][1]).powi(2)).sqrt()
+                } else {
+                    stroke
+                        .windows(2)
+                        .map(|w| segment_distance2_2d(p, w[0], w[1]))
+                        .fold(f64::INFINITY, f64::min)
+                        .sqrt()
+                };
+                let d = index.distance_mm(&stroke, p);
+                assert!((d - brute).abs() < 1e-12, "len {len}, point {k}: {d} vs {brute}");
+            }
+        }
+    }
 
     fn v(x: f64, y: f64) -> Vector3<f64> {
         Vector3::new(x * 1e-3, y * 1e-3, 0.0)

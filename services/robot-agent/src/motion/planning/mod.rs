@@ -25,7 +25,7 @@ use super::{MotionError, MotionPlanner, PenOverrides};
 use crate::model::{JOINTS, Joints, Phase, Trajectory};
 use crate::safety;
 use crate::timing::{self, Profile, SplineData};
-use crate::toolpath::{self, PathGrid, PolylineTracker};
+use crate::toolpath::{self, PathGrid, PolylineIndex};
 
 /// Grid spacing of pen-down, travel and approach paths (m).
 const DS_TRACE: f64 = 0.004;
@@ -40,6 +40,7 @@ const MAX_GRID_STEP_RAD: f64 = 0.5;
 /// How far the drawn pen path may leave the plan's polylines (mm), split between stroke
 /// simplification and corner blends; the rest absorbs interpolation between grid points.
 const FIDELITY_MM: f64 = 0.3;
+const _: () = assert!(RELAX_MM + SIMPLIFY_MM + BLEND_BUDGET_MM < FIDELITY_MM);
 /// Budget of relaxing each stroke towards a smooth curve, its sub-division step and the number
 /// of diffusion sweeps (the smoothing reaches about step × √sweeps along the stroke).
 const RELAX_MM: f64 = 0.2;
@@ -520,14 +521,15 @@ impl MotionPlanner {
     /// stroke's polyline as planned.
     fn deviation(&self, strokes: &[Vec<[f64; 2]>], t: &Trajectory) -> (f64, f64) {
         let (mut worst, mut sum2, mut n) = (0.0f64, 0.0, 0usize);
+        let mut index = PolylineIndex::default();
         for (stroke, &(a, z)) in strokes.iter().zip(&t.stroke_spans) {
-            let mut tracker = PolylineTracker::default();
+            index.reset(stroke);
             for i in a..z.min(t.tcp.len()) {
                 if !t.pen_down[i] {
                     continue;
                 }
                 let (mm, _) = self.board.locate(&Vector3::from(t.tcp[i]));
-                let d = tracker.distance_mm(stroke, mm, FIDELITY_MM);
+                let d = index.distance_mm(stroke, mm);
                 worst = worst.max(d);
                 sum2 += d * d;
                 n += 1;
