@@ -191,7 +191,6 @@ pub fn time_piece(
     let mut xmax = vec![0.0; n];
     let mut at_rest = vec![0.0; n];
     let mut bind = vec![None; n];
-    let mut rows = [(0.0, 0.0, 0.0); 5 * JOINTS];
     for k in 0..n {
         let cap = speed_cap[k].min(lim.speed);
         let mut x = cap * cap;
@@ -245,23 +244,45 @@ pub fn time_piece(
             if xa_joint.is_some() {
                 bind[k] = xa_joint;
             }
-            controllable(sp, lim, a_tan, k, n, xa_min, x, &mut rows)
+            controllable(sp, lim, a_tan, k, n, xa_min, x)
         };
     }
     xmax[0] = 0.0;
     xmax[n - 1] = 0.0;
     let mut settled = false;
-    // Each round settles the intervals the last one broke; three are enough on portraits.
-    for _ in 0..3 {
-        passes(s, sp, lim, a_tan, &xmax, &at_rest, &mut out.x);
-        let broken = broken_intervals(s, sp, &out.x, lim, a_tan);
+    let mut passes = Passes::new(s, sp, lim, a_tan, &at_rest);
+    passes.run(&xmax, &mut out.x);
+    let mut broken = broken_intervals(s, sp, &out.x, lim, a_tan);
+    // Each round settles the intervals the last one broke; three are enough on portraits. A
+    // round changes the profile near the broken intervals only, so only that is recomputed
+    // and re-checked (with the intervals still broken).
+    for round in 0..3 {
         if broken.is_empty() {
             settled = true;
             break;
         }
-        for k in broken {
-            xmax[k] = xmax[k].min(at_rest[k]);
-            xmax[k + 1] = xmax[k + 1].min(at_rest[k + 1]);
+        if round == 2 {
+            break;
+        }
+        let mut lowered: Option<(usize, usize)> = None;
+        for &k in &broken {
+            for i in [k, k + 1] {
+                if at_rest[i] < xmax[i] {
+                    xmax[i] = at_rest[i];
+                    lowered = Some(lowered.map_or((i, i), |(a, b)| (a.min(i), b.max(i))));
+                }
+            }
+        }
+        let Some((lo, hi)) = lowered else { continue };
+        if let Some((a, z)) = passes.rerun(&xmax, lo, hi, &mut out.x) {
+            let mut recheck: Vec<usize> = broken.clone();
+            recheck.extend(a.saturating_sub(1)..=z.min(n - 2));
+            recheck.sort_unstable();
+            recheck.dedup();
+            broken = recheck
+                .into_iter()
+                .filter(|&k| interval_broken(s, sp, &out.x, lim, a_tan, k))
+                .collect();
         }
     }
     if !settled {
@@ -269,7 +290,7 @@ pub fn time_piece(
         xmax.copy_from_slice(&at_rest);
         xmax[0] = 0.0;
         xmax[n - 1] = 0.0;
-        passes(s, sp, lim, a_tan, &xmax, &at_rest, &mut out.x);
+        passes.run(&xmax, &mut out.x);
     }
     let x = &out.x;
     out.t[0] = 0.0;
@@ -287,8 +308,18 @@ pub fn time_piece(
 
 /// The largest ṡ² in `[lo, hi]` at grid point k at which one s̈ keeps every joint-acceleration
 /// row of both neighbouring intervals (evaluated at that ṡ²) and the tangential limit;
-/// `lo` (the s̈ = 0 bound) is known to be feasible. Bisection on the (convex) feasible set.
-#[allow(clippy::too_many_arguments)]
+/// `lo` (the s̈ = 0 bound) is known to be feasible.
+///
+/// Closed form: row r, |a·s̈ + d·ṡ²| ≤ A, is the strip s̈ ∈ [c·x − w, c·x + w] with
+/// c = −d/a, w = A/|a| (a > 0 after flipping the row's sign), x = ṡ². Some s̈ lies in every
+/// strip and in |s̈| ≤ a_tan exactly when every pair of strips overlaps and each meets the
+/// tangential band: |c_i − c_j|·x ≤ w_i + w_j and |c_i|·x ≤ w_i + a_tan. Each is an upper bound
+/// on x, so the answer is the least of them (a row with a ≈ 0 bounds x by A/|d| directly).
+///
+/// The answer is then rounded down to the dyadic grid of `[lo, hi]` in 1/1024 steps (what a
+/// ten-step bisection of the feasible set finds): that sliver of slack below the exact bound
+/// keeps the passes off a knife edge, where the row check would break intervals and fall back
+/// to the slower s̈ = 0 curve.
 fn controllable(
     sp: &SplineData,
     lim: &TimingLimits,
@@ -297,38 +328,15 @@ fn controllable(
     n: usize,
     lo: f64,
     hi: f64,
-    rows: &mut [(f64, f64, f64); 5 * JOINTS],
 ) -> f64 {
-    // (coefficient of s̈, coefficient of ṡ²) of each row at point k.
-    let mut coef = [(0.0, 0.0); 5 * JOINTS];
-    let mut nr = 0;
-    for j in 0..JOINTS {
-        if k + 1 < n {
-            coef[nr] = (sp.m[k][j], sp.dd_start[k][j]);
-            coef[nr + 1] = (sp.m_mid[k][j], sp.dd_mid[k][j]);
-            nr += 2;
-        }
-        if k > 0 {
-            coef[nr] = (sp.m[k][j], sp.dd_end[k][j]);
-            coef[nr + 1] = (sp.m_mid[k - 1][j], sp.dd_mid[k - 1][j]);
-            nr += 2;
-        }
-    }
-    let feasible = |x: f64, rows: &mut [(f64, f64, f64); 5 * JOINTS]| {
-        for (r, &(a, d)) in coef[..nr].iter().enumerate() {
-            let j = joint_of_row(r, k, n);
-            rows[r] = (a, d * x, lim.acceleration[j]);
-        }
-        let (l, h) = u_bounds(&rows[..nr], a_tan);
-        l <= h
-    };
-    if feasible(hi, rows) {
+    let exact = controllable_exact(sp, lim, a_tan, k, n, hi);
+    if exact >= hi {
         return hi;
     }
     let (mut good, mut bad) = (lo, hi);
     for _ in 0..10 {
         let mid = 0.5 * (good + bad);
-        if feasible(mid, rows) {
+        if mid <= exact {
             good = mid;
         } else {
             bad = mid;
@@ -337,31 +345,102 @@ fn controllable(
     good
 }
 
-/// The joint of row r in [`controllable`]'s layout (two or four rows per joint).
-#[inline]
-fn joint_of_row(r: usize, k: usize, n: usize) -> usize {
-    let per = 2 * usize::from(k + 1 < n) + 2 * usize::from(k > 0);
-    r / per
-}
-
-/// The backward and forward passes under the maximum velocity curve `xmax` (`at_rest` is the
-/// s̈ = 0 curve, tried first when an interval cannot be entered).
-fn passes(
-    s: &[f64],
+/// The exact largest feasible ṡ² of [`controllable`], at most `hi`.
+fn controllable_exact(
     sp: &SplineData,
     lim: &TimingLimits,
     a_tan: f64,
-    xmax: &[f64],
-    at_rest: &[f64],
-    x: &mut [f64],
-) {
-    let n = s.len();
-    let mut rows = [(0.0, 0.0, 0.0); 3 * JOINTS];
-    // Backward: the largest x_k from which x_{k+1} can still be reached decelerating.
-    x[n - 1] = 0.0;
-    // The largest x_k reachable backwards from x1, or None when no s̈ connects any x_k ≥ 0 to
-    // x1 (x1 is too fast to be entered at all).
-    let back = |k: usize, x1: f64, rows: &mut [(f64, f64, f64); 3 * JOINTS]| -> Option<f64> {
+    k: usize,
+    n: usize,
+    hi: f64,
+) -> f64 {
+    let mut c = [0.0; 4 * JOINTS];
+    let mut w = [0.0; 4 * JOINTS];
+    let mut nr = 0;
+    let mut x = hi;
+    let mut row = |a: f64, d: f64, acc: f64, x: &mut f64| {
+        if a.abs() < 1e-12 {
+            if d != 0.0 {
+                *x = x.min(acc / d.abs());
+            }
+            return;
+        }
+        let (a, d) = if a < 0.0 { (-a, -d) } else { (a, d) };
+        c[nr] = -d / a;
+        w[nr] = acc / a;
+        nr += 1;
+    };
+    for j in 0..JOINTS {
+        let acc = lim.acceleration[j];
+        if k + 1 < n {
+            row(sp.m[k][j], sp.dd_start[k][j], acc, &mut x);
+            row(sp.m_mid[k][j], sp.dd_mid[k][j], acc, &mut x);
+        }
+        if k > 0 {
+            row(sp.m[k][j], sp.dd_end[k][j], acc, &mut x);
+            row(sp.m_mid[k - 1][j], sp.dd_mid[k - 1][j], acc, &mut x);
+        }
+    }
+    for i in 0..nr {
+        let (ci, wi) = (c[i], w[i]);
+        if ci.abs() * x > wi + a_tan {
+            x = (wi + a_tan) / ci.abs();
+        }
+        for jj in 0..i {
+            let dc = (ci - c[jj]).abs();
+            let ww = wi + w[jj];
+            if dc * x > ww {
+                x = ww / dc;
+            }
+        }
+    }
+    x
+}
+
+/// The backward and forward passes under a maximum velocity curve `xmax` (`at_rest` is the
+/// s̈ = 0 curve, tried first when an interval cannot be entered), keeping what a later run
+/// needs: after `xmax` was lowered at a few points, [`Passes::rerun`] recomputes only the
+/// steps those points change and gives exactly what a full run would.
+struct Passes<'a> {
+    s: &'a [f64],
+    sp: &'a SplineData,
+    lim: &'a TimingLimits,
+    a_tan: f64,
+    at_rest: &'a [f64],
+    /// The backward curve, the x_{k+1} each backward step k started from and the one it kept
+    /// (it may lower it): a step given the same start and `xmax[k]` ends the same way.
+    bx: Vec<f64>,
+    b_in: Vec<f64>,
+    b_keep: Vec<f64>,
+    rows: [(f64, f64, f64); 3 * JOINTS],
+}
+
+impl<'a> Passes<'a> {
+    fn new(
+        s: &'a [f64],
+        sp: &'a SplineData,
+        lim: &'a TimingLimits,
+        a_tan: f64,
+        at_rest: &'a [f64],
+    ) -> Self {
+        let n = s.len();
+        Passes {
+            s,
+            sp,
+            lim,
+            a_tan,
+            at_rest,
+            bx: vec![0.0; n],
+            b_in: vec![0.0; n],
+            b_keep: vec![0.0; n],
+            rows: [(0.0, 0.0, 0.0); 3 * JOINTS],
+        }
+    }
+
+    /// The largest x_k reachable backwards from x1, or None when no s̈ connects any x_k ≥ 0
+    /// to x1 (x1 is too fast to be entered at all).
+    fn back(&mut self, k: usize, x1: f64) -> Option<f64> {
+        let (s, sp, lim) = (self.s, self.sp, self.lim);
         let h = s[k + 1] - s[k];
         for j in 0..JOINTS {
             let (m0, d0) = (sp.m[k][j], sp.dd_start[k][j]);
@@ -369,27 +448,28 @@ fn passes(
             // x_k = x1 − 2hu at the start; x1 at the end.
             let (mm, dm) = (sp.m_mid[k][j], sp.dd_mid[k][j]);
             let a = lim.acceleration[j];
-            rows[3 * j] = (m0 - 2.0 * h * d0, d0 * x1, a);
-            rows[3 * j + 1] = (m1, d1 * x1, a);
-            rows[3 * j + 2] = (mm - h * dm, dm * x1, a);
+            self.rows[3 * j] = (m0 - 2.0 * h * d0, d0 * x1, a);
+            self.rows[3 * j + 1] = (m1, d1 * x1, a);
+            self.rows[3 * j + 2] = (mm - h * dm, dm * x1, a);
         }
-        let (lo, hi) = u_bounds(rows, a_tan);
+        let (lo, hi) = u_bounds(&self.rows, self.a_tan);
         // x_k ≥ 0 needs u ≤ x1 / 2h.
         if lo > hi.min(x1 / (2.0 * h)) { None } else { Some(x1 - 2.0 * h * lo) }
-    };
-    for k in (0..n - 1).rev() {
-        let x1 = x[k + 1];
-        let xk = match back(k, x1, &mut rows) {
-            Some(v) => v,
+    }
+
+    /// Backward step k from x_{k+1} = `x1`: the x_{k+1} it keeps and x_k.
+    fn back_step(&mut self, k: usize, x1: f64, xmax_k: f64) -> (f64, f64) {
+        let (x1, xk) = match self.back(k, x1) {
+            Some(v) => (x1, v),
             None => {
                 // Lower x_{k+1} (bisection) until it can be entered; x = 0 always can, and so
                 // can the s̈ = 0 bound of the point, which is tried first.
-                let rest = x1.min(at_rest[k]);
-                let mut good = if back(k, rest, &mut rows).is_some() { rest } else { 0.0 };
+                let rest = x1.min(self.at_rest[k]);
+                let mut good = if self.back(k, rest).is_some() { rest } else { 0.0 };
                 let mut bad = x1;
                 for _ in 0..12 {
                     let mid = 0.5 * (good + bad);
-                    if back(k, mid, &mut rows).is_some() {
+                    if self.back(k, mid).is_some() {
                         good = mid;
                     } else {
                         bad = mid;
@@ -398,29 +478,103 @@ fn passes(
                         break;
                     }
                 }
-                x[k + 1] = good;
-                back(k, good, &mut rows).unwrap_or(0.0)
+                (good, self.back(k, good).unwrap_or(0.0))
             }
         };
-        x[k] = xmax[k].min(xk.max(0.0));
+        (x1, xmax_k.min(xk.max(0.0)))
     }
-    // Forward: accelerate as hard as allowed, never above the backward curve.
-    x[0] = 0.0;
-    for k in 0..n - 1 {
+
+    /// Forward step k: accelerate from x_k as hard as allowed.
+    fn fwd(&mut self, k: usize, x0: f64) -> f64 {
+        let (s, sp, lim) = (self.s, self.sp, self.lim);
         let h = s[k + 1] - s[k];
-        let x0 = x[k];
         for j in 0..JOINTS {
             let (m0, d0) = (sp.m[k][j], sp.dd_start[k][j]);
             let (m1, d1) = (sp.m[k + 1][j], sp.dd_end[k + 1][j]);
             let (mm, dm) = (sp.m_mid[k][j], sp.dd_mid[k][j]);
             let a = lim.acceleration[j];
-            rows[3 * j] = (m0, d0 * x0, a);
-            rows[3 * j + 1] = (m1 + 2.0 * h * d1, d1 * x0, a);
-            rows[3 * j + 2] = (mm + h * dm, dm * x0, a);
+            self.rows[3 * j] = (m0, d0 * x0, a);
+            self.rows[3 * j + 1] = (m1 + 2.0 * h * d1, d1 * x0, a);
+            self.rows[3 * j + 2] = (mm + h * dm, dm * x0, a);
         }
-        let (_, hi) = u_bounds(&rows, a_tan);
-        let fwd = (x0 + 2.0 * h * hi.max(0.0)).max(0.0);
-        x[k + 1] = x[k + 1].min(fwd);
+        let (_, hi) = u_bounds(&self.rows, self.a_tan);
+        (x0 + 2.0 * h * hi.max(0.0)).max(0.0)
+    }
+
+    /// Both passes in full; the profile goes to `x`.
+    fn run(&mut self, xmax: &[f64], x: &mut [f64]) {
+        let n = self.s.len();
+        // Backward: the largest x_k from which x_{k+1} can still be reached decelerating.
+        self.bx[n - 1] = 0.0;
+        for k in (0..n - 1).rev() {
+            let x1 = self.bx[k + 1];
+            self.b_in[k] = x1;
+            (self.bx[k + 1], self.bx[k]) = self.back_step(k, x1, xmax[k]);
+            self.b_keep[k] = self.bx[k + 1];
+        }
+        // Forward: accelerate as hard as allowed, never above the backward curve.
+        x[0] = 0.0;
+        for k in 0..n - 1 {
+            let f = self.fwd(k, x[k]);
+            x[k + 1] = self.bx[k + 1].min(f);
+        }
+    }
+
+    /// The passes again after `xmax` was lowered only at points in `[lo, hi]`; `x` holds the
+    /// last run's profile. Returns the range of points whose profile changed.
+    fn rerun(
+        &mut self,
+        xmax: &[f64],
+        lo: usize,
+        hi: usize,
+        x: &mut [f64],
+    ) -> Option<(usize, usize)> {
+        let n = self.s.len();
+        // Backward steps above `hi` see what they saw before; below `lo` they repeat the last
+        // run as soon as one starts from the same x_{k+1}.
+        let mut b_changed: Option<(usize, usize)> = None;
+        let mark = |r: &mut Option<(usize, usize)>, i: usize| {
+            *r = Some(r.map_or((i, i), |(a, b)| (a.min(i), b.max(i))));
+        };
+        for k in (0..=hi.min(n - 2)).rev() {
+            let x1 = self.bx[k + 1];
+            if k < lo && x1 == self.b_in[k] {
+                // Step k and every one below it end as they did.
+                self.bx[k + 1] = self.b_keep[k];
+                break;
+            }
+            self.b_in[k] = x1;
+            let (x1_new, xk) = self.back_step(k, x1, xmax[k]);
+            self.b_keep[k] = x1_new;
+            if x1_new != self.bx[k + 1] {
+                mark(&mut b_changed, k + 1);
+                self.bx[k + 1] = x1_new;
+            }
+            if xk != self.bx[k] {
+                mark(&mut b_changed, k);
+                self.bx[k] = xk;
+            }
+        }
+        let (b_lo, b_hi) = b_changed?;
+        // Forward steps before the first changed point repeat the last run; after the last
+        // one they do as soon as one lands where it landed before.
+        let mut f_changed = None;
+        // (x_0 stays 0 whatever the backward curve says.)
+        let mut k = b_lo.saturating_sub(1);
+        while k + 1 < n {
+            let f = self.fwd(k, x[k]);
+            let v = self.bx[k + 1].min(f);
+            if v == x[k + 1] {
+                if k + 1 > b_hi {
+                    break;
+                }
+            } else {
+                mark(&mut f_changed, k + 1);
+                x[k + 1] = v;
+            }
+            k += 1;
+        }
+        f_changed
     }
 }
 
@@ -433,24 +587,30 @@ fn broken_intervals(
     lim: &TimingLimits,
     a_tan: f64,
 ) -> Vec<usize> {
-    let mut out = Vec::new();
+    (0..s.len().saturating_sub(1)).filter(|&k| interval_broken(s, sp, x, lim, a_tan, k)).collect()
+}
+
+/// Whether interval k breaks a row of [`broken_intervals`].
+fn interval_broken(
+    s: &[f64],
+    sp: &SplineData,
+    x: &[f64],
+    lim: &TimingLimits,
+    a_tan: f64,
+    k: usize,
+) -> bool {
     const SLACK: f64 = 1.0 + 1e-9;
-    for k in 0..s.len().saturating_sub(1) {
-        let h = s[k + 1] - s[k];
-        let u = (x[k + 1] - x[k]) / (2.0 * h);
-        let xm = 0.5 * (x[k] + x[k + 1]);
-        let mut ok = u.abs() <= a_tan * SLACK;
-        for j in 0..JOINTS {
-            let a0 = sp.m[k][j] * u + sp.dd_start[k][j] * x[k];
-            let a1 = sp.m[k + 1][j] * u + sp.dd_end[k + 1][j] * x[k + 1];
-            let am = sp.m_mid[k][j] * u + sp.dd_mid[k][j] * xm;
-            ok &= a0.abs().max(a1.abs()).max(am.abs()) <= lim.acceleration[j] * SLACK;
-        }
-        if !ok {
-            out.push(k);
-        }
+    let h = s[k + 1] - s[k];
+    let u = (x[k + 1] - x[k]) / (2.0 * h);
+    let xm = 0.5 * (x[k] + x[k + 1]);
+    let mut ok = u.abs() <= a_tan * SLACK;
+    for j in 0..JOINTS {
+        let a0 = sp.m[k][j] * u + sp.dd_start[k][j] * x[k];
+        let a1 = sp.m[k + 1][j] * u + sp.dd_end[k + 1][j] * x[k + 1];
+        let am = sp.m_mid[k][j] * u + sp.dd_mid[k][j] * xm;
+        ok &= a0.abs().max(a1.abs()).max(am.abs()) <= lim.acceleration[j] * SLACK;
     }
-    out
+    !ok
 }
 
 #[cfg(test)]
@@ -533,7 +693,6 @@ mod tests {
             speed: 1.0,
             tool_accel: 100.0,
         };
-        let mut rows = [(0.0, 0.0, 0.0); 5 * JOINTS];
         let mut above = 0;
         for k in 1..n - 1 {
             // The s̈ = 0 bound over the rows `controllable` looks at.
@@ -543,7 +702,7 @@ mod tests {
                 dd = dd.max(sp.dd_mid[k][j].abs()).max(sp.dd_mid[k - 1][j].abs());
             }
             let rest = (1.0 / dd).min(1.0);
-            let x = controllable(&sp, &lim, 100.0, k, n, rest, 1.0, &mut rows);
+            let x = controllable(&sp, &lim, 100.0, k, n, rest, 1.0);
             assert!(x >= rest, "{x} < {rest}");
             // Some s̈ keeps every row at the answer.
             let u_ok = (-2000..=2000).any(|i| {
@@ -564,6 +723,143 @@ mod tests {
             }
         }
         assert!(above > 0, "the bound never rose above s̈ = 0's");
+    }
+
+    /// Whether one s̈ with |s̈| ≤ a_tan keeps every row `controllable` looks at, at ṡ² = x
+    /// (rows scaled by `slack`).
+    fn rows_feasible(
+        sp: &SplineData,
+        lim: &TimingLimits,
+        a_tan: f64,
+        k: usize,
+        x: f64,
+        slack: f64,
+    ) -> bool {
+        let n = sp.m.len();
+        let mut rows = Vec::new();
+        for j in 0..JOINTS {
+            let acc = lim.acceleration[j] * slack;
+            if k + 1 < n {
+                rows.push((sp.m[k][j], sp.dd_start[k][j] * x, acc));
+                rows.push((sp.m_mid[k][j], sp.dd_mid[k][j] * x, acc));
+            }
+            if k > 0 {
+                rows.push((sp.m[k][j], sp.dd_end[k][j] * x, acc));
+                rows.push((sp.m_mid[k - 1][j], sp.dd_mid[k - 1][j] * x, acc));
+            }
+        }
+        let (lo, hi) = rows.iter().fold((-a_tan * slack, a_tan * slack), |(lo, hi), &(a, b, l)| {
+            if a.abs() < 1e-12 {
+                return if b.abs() <= l { (lo, hi) } else { (1.0, -1.0) };
+            }
+            let (u1, u2) = ((-l - b) / a, (l - b) / a);
+            (lo.max(u1.min(u2)), hi.min(u1.max(u2)))
+        });
+        lo <= hi
+    }
+
+    #[test]
+    fn the_closed_form_bound_is_the_largest_feasible_speed() {
+        // Uneven curvature on every joint, a tangential limit that binds at some points: the
+        // closed form must be feasible, and a hair above it must not be (unless it is `hi`).
+        let mut s = vec![0.0];
+        for k in 1..120 {
+            s.push(s[k - 1] + 0.001 + 0.002 * ((k * 5) % 7) as f64 / 6.0);
+        }
+        let q: Vec<Joints> = s
+            .iter()
+            .map(|&v| {
+                std::array::from_fn(|j| {
+                    (v * (30.0 + 11.0 * j as f64)).sin() * 0.04 + v * (0.2 - 0.05 * j as f64)
+                })
+            })
+            .collect();
+        let mut sp = SplineData::default();
+        spline(&s, &q, &mut sp);
+        let n = s.len();
+        let mut binding = 0;
+        for a_tan in [0.05, 0.5, 50.0] {
+            let lim = TimingLimits {
+                velocity: [10.0; 6],
+                acceleration: [0.8, 1.0, 1.2, 1.0, 0.9, 1.1],
+                speed: 1.0,
+                tool_accel: a_tan / std::f64::consts::FRAC_1_SQRT_2,
+            };
+            for k in 1..n - 1 {
+                let hi = 4.0;
+                let x = controllable_exact(&sp, &lim, a_tan, k, n, hi);
+                assert!(rows_feasible(&sp, &lim, a_tan, k, x, 1.0 + 1e-9), "k {k}: {x} infeasible");
+                if x < hi {
+                    binding += 1;
+                    assert!(
+                        !rows_feasible(&sp, &lim, a_tan, k, x * (1.0 + 1e-6), 1.0),
+                        "k {k}: {x} is not the largest"
+                    );
+                }
+                // What the planner uses: feasible, on the 1/1024 grid of [lo, hi] just below.
+                let q = controllable(&sp, &lim, a_tan, k, n, 0.0, hi);
+                assert!(q <= x && (q == hi || x - q <= hi / 1024.0 + 1e-15), "k {k}: {q} vs {x}");
+            }
+        }
+        assert!(binding > 100, "the bound should bind at most points ({binding})");
+    }
+
+    #[test]
+    fn rerunning_the_passes_after_lowering_a_few_points_equals_a_full_run() {
+        let mut s = vec![0.0];
+        for k in 1..400 {
+            s.push(s[k - 1] + 0.0008 + 0.0016 * ((k * 3) % 5) as f64 / 4.0);
+        }
+        let q: Vec<Joints> = s
+            .iter()
+            .map(|&v| {
+                std::array::from_fn(|j| (v * (25.0 + 9.0 * j as f64)).sin() * 0.06 + v * 0.25)
+            })
+            .collect();
+        let mut sp = SplineData::default();
+        spline(&s, &q, &mut sp);
+        let n = s.len();
+        let lim = TimingLimits {
+            velocity: [10.0; 6],
+            acceleration: [1.0; 6],
+            speed: 1.0,
+            tool_accel: 3.0,
+        };
+        let a_tan = lim.tool_accel * std::f64::consts::FRAC_1_SQRT_2;
+        let mut xmax: Vec<f64> = (0..n).map(|k| 0.02 + 0.01 * ((k * 7) % 11) as f64).collect();
+        let at_rest: Vec<f64> = xmax.iter().map(|x| x * 0.3).collect();
+        xmax[0] = 0.0;
+        xmax[n - 1] = 0.0;
+        let mut inc = Passes::new(&s, &sp, &lim, a_tan, &at_rest);
+        let mut x = vec![0.0; n];
+        inc.run(&xmax, &mut x);
+        let mut changed = 0;
+        for (round, points) in
+            [[17usize, 18, 19], [200, 201, 330], [5, 6, 390], [100, 250, 251]].iter().enumerate()
+        {
+            for &i in points {
+                xmax[i] = xmax[i].min(at_rest[i]);
+            }
+            let (lo, hi) = (points[0], points[2]);
+            let before = x.clone();
+            let range = inc.rerun(&xmax, lo, hi, &mut x);
+            let mut full = Passes::new(&s, &sp, &lim, a_tan, &at_rest);
+            let mut x_full = vec![0.0; n];
+            full.run(&xmax, &mut x_full);
+            assert_eq!(x, x_full, "round {round}: the rerun differs from a full run");
+            assert_eq!(inc.bx, full.bx, "round {round}: backward curves differ");
+            for k in 0..n {
+                if x[k] != before[k] {
+                    let (a, z) = range.expect("a change outside the reported range");
+                    assert!(
+                        (a..=z).contains(&k),
+                        "round {round}: point {k} changed outside {a}..={z}"
+                    );
+                    changed += 1;
+                }
+            }
+        }
+        assert!(changed > 0, "lowering the curve should change the profile");
     }
 
     #[test]
