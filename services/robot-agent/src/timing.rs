@@ -457,6 +457,48 @@ impl<'a> Passes<'a> {
         if lo > hi.min(x1 / (2.0 * h)) { None } else { Some(x1 - 2.0 * h * lo) }
     }
 
+    /// The largest x_{k+1} that [`Self::back`] can enter, in closed form: each of its rows
+    /// |a·s̈ + d·x| ≤ A (rows with a ≈ 0 do not count there) is the strip s̈ ∈ [c·x − w, c·x + w],
+    /// and some s̈ ≤ x / 2h with |s̈| ≤ a_tan lies in all of them exactly when every pair of strips
+    /// overlaps, each meets the tangential band and each starts below x / 2h.
+    fn enterable(&mut self, k: usize) -> f64 {
+        let (s, sp, lim) = (self.s, self.sp, self.lim);
+        let h = s[k + 1] - s[k];
+        let mut c = [0.0; 3 * JOINTS];
+        let mut w = [0.0; 3 * JOINTS];
+        let mut nr = 0;
+        for j in 0..JOINTS {
+            let acc = lim.acceleration[j];
+            let (m0, d0) = (sp.m[k][j], sp.dd_start[k][j]);
+            let (m1, d1) = (sp.m[k + 1][j], sp.dd_end[k + 1][j]);
+            let (mm, dm) = (sp.m_mid[k][j], sp.dd_mid[k][j]);
+            for (a, d) in [(m0 - 2.0 * h * d0, d0), (m1, d1), (mm - h * dm, dm)] {
+                if a.abs() < 1e-12 {
+                    continue;
+                }
+                let (a, d) = if a < 0.0 { (-a, -d) } else { (a, d) };
+                c[nr] = -d / a;
+                w[nr] = acc / a;
+                nr += 1;
+            }
+        }
+        let inv_2h = 1.0 / (2.0 * h);
+        let mut y = f64::INFINITY;
+        let bound = |alpha: f64, beta: f64, y: &mut f64| {
+            if alpha * *y > beta {
+                *y = beta / alpha;
+            }
+        };
+        for i in 0..nr {
+            bound(c[i].abs(), w[i] + self.a_tan, &mut y);
+            bound(c[i] - inv_2h, w[i], &mut y);
+            for jj in 0..i {
+                bound((c[i] - c[jj]).abs(), w[i] + w[jj], &mut y);
+            }
+        }
+        y
+    }
+
     /// Backward step k from x_{k+1} = `x1`: the x_{k+1} it keeps and x_k.
     fn back_step(&mut self, k: usize, x1: f64, xmax_k: f64) -> (f64, f64) {
         let (x1, xk) = match self.back(k, x1) {
@@ -464,21 +506,19 @@ impl<'a> Passes<'a> {
             None => {
                 // Lower x_{k+1} (bisection) until it can be entered; x = 0 always can, and so
                 // can the s̈ = 0 bound of the point, which is tried first.
+                // The set of enterable x_{k+1} is [0, top] (convex, and 0 is), so the search
+                // runs on the closed form of `top`; the same search on the rows themselves
+                // is the fallback should rounding put its answer a hair outside.
                 let rest = x1.min(self.at_rest[k]);
-                let mut good = if self.back(k, rest).is_some() { rest } else { 0.0 };
-                let mut bad = x1;
-                for _ in 0..12 {
-                    let mid = 0.5 * (good + bad);
-                    if self.back(k, mid).is_some() {
-                        good = mid;
-                    } else {
-                        bad = mid;
-                    }
-                    if bad - good <= 1e-3 * x1 {
-                        break;
+                let top = self.enterable(k);
+                let good = bisect_below(rest, x1, |y| y <= top);
+                match self.back(k, good) {
+                    Some(xk) => (good, xk),
+                    None => {
+                        let good = bisect_below(rest, x1, |y| self.back(k, y).is_some());
+                        (good, self.back(k, good).unwrap_or(0.0))
                     }
                 }
-                (good, self.back(k, good).unwrap_or(0.0))
             }
         };
         (x1, xmax_k.min(xk.max(0.0)))
@@ -576,6 +616,25 @@ impl<'a> Passes<'a> {
         }
         f_changed
     }
+}
+
+/// The backward pass's search for an enterable x_{k+1} below `x1`: from `rest` if `ok` there
+/// (else 0) up towards `x1`, 12 halvings or to a thousandth of `x1`.
+fn bisect_below(rest: f64, x1: f64, mut ok: impl FnMut(f64) -> bool) -> f64 {
+    let mut good = if ok(rest) { rest } else { 0.0 };
+    let mut bad = x1;
+    for _ in 0..12 {
+        let mid = 0.5 * (good + bad);
+        if ok(mid) {
+            good = mid;
+        } else {
+            bad = mid;
+        }
+        if bad - good <= 1e-3 * x1 {
+            break;
+        }
+    }
+    good
 }
 
 /// Intervals on which the profile breaks a joint-acceleration row (at either end or the
