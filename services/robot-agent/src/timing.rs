@@ -922,6 +922,41 @@ mod tests {
     }
 
     #[test]
+    fn the_closed_form_entry_speed_is_where_the_rows_stop_admitting_one() {
+        let mut s = vec![0.0];
+        for k in 1..300 {
+            s.push(s[k - 1] + 0.0006 + 0.002 * ((k * 5) % 7) as f64 / 6.0);
+        }
+        let q: Vec<Joints> = s
+            .iter()
+            .map(|&v| std::array::from_fn(|j| (v * (35.0 + 7.0 * j as f64)).cos() * 0.05 + v * 0.3))
+            .collect();
+        let mut sp = SplineData::default();
+        spline(&s, &q, &mut sp);
+        let lim = TimingLimits {
+            velocity: [10.0; 6],
+            acceleration: [0.7, 1.0, 1.3, 0.9, 1.1, 1.0],
+            speed: 1.0,
+            tool_accel: 2.0,
+        };
+        let at_rest = vec![0.0; s.len()];
+        let mut p = Passes::new(&s, &sp, &lim, 0.5, &at_rest);
+        let mut finite = 0;
+        for k in 0..s.len() - 1 {
+            let y = p.enterable(k);
+            assert!(y > 0.0, "k {k}: {y}");
+            if y.is_finite() {
+                finite += 1;
+                assert!(p.back(k, y * (1.0 - 1e-7)).is_some(), "k {k}: {y} cannot be entered");
+                assert!(p.back(k, y * (1.0 + 1e-6)).is_none(), "k {k}: {y} is not the largest");
+            } else {
+                assert!(p.back(k, 1e6).is_some(), "k {k}: unbounded but 1e6 cannot be entered");
+            }
+        }
+        assert!(finite > 100, "the entry speed should be bounded at most points ({finite})");
+    }
+
+    #[test]
     fn curved_joint_path_keeps_accelerations_on_the_grid() {
         // A joint path with strong, uneven curvature on a non-uniform grid.
         let mut s = vec![0.0];
