@@ -878,43 +878,43 @@ mod tests {
         let mut sp = SplineData::default();
         spline(&s, &q, &mut sp);
         let n = s.len();
-        let lim = TimingLimits {
-            velocity: [10.0; 6],
-            acceleration: [1.0; 6],
-            speed: 1.0,
-            tool_accel: 3.0,
-        };
-        let a_tan = lim.tool_accel * std::f64::consts::FRAC_1_SQRT_2;
-        let mut xmax: Vec<f64> = (0..n).map(|k| 0.02 + 0.01 * ((k * 7) % 11) as f64).collect();
-        let at_rest: Vec<f64> = xmax.iter().map(|x| x * 0.3).collect();
-        xmax[0] = 0.0;
-        xmax[n - 1] = 0.0;
-        let mut inc = Passes::new(&s, &sp, &lim, a_tan, &at_rest);
-        let mut x = vec![0.0; n];
-        inc.run(&xmax, &mut x);
         let mut changed = 0;
-        for (round, points) in
-            [[17usize, 18, 19], [200, 201, 330], [5, 6, 390], [100, 250, 251]].iter().enumerate()
-        {
-            for &i in points {
-                xmax[i] = xmax[i].min(at_rest[i]);
-            }
-            let (lo, hi) = (points[0], points[2]);
-            let before = x.clone();
-            let range = inc.rerun(&xmax, lo, hi, &mut x);
-            let mut full = Passes::new(&s, &sp, &lim, a_tan, &at_rest);
-            let mut x_full = vec![0.0; n];
-            full.run(&xmax, &mut x_full);
-            assert_eq!(x, x_full, "round {round}: the rerun differs from a full run");
-            assert_eq!(inc.bx, full.bx, "round {round}: backward curves differ");
-            for k in 0..n {
-                if x[k] != before[k] {
-                    let (a, z) = range.expect("a change outside the reported range");
-                    assert!(
-                        (a..=z).contains(&k),
-                        "round {round}: point {k} changed outside {a}..={z}"
-                    );
-                    changed += 1;
+        // Tight limits (the passes bind and some intervals cannot be entered) and loose ones
+        // (the velocity curve binds, so lowering it changes the profile).
+        for acc in [1.0, 40.0] {
+            let lim = TimingLimits {
+                velocity: [10.0; 6],
+                acceleration: [acc; 6],
+                speed: 1.0,
+                tool_accel: 3.0,
+            };
+            let a_tan = lim.tool_accel * std::f64::consts::FRAC_1_SQRT_2;
+            let mut xmax: Vec<f64> = (0..n).map(|k| 0.02 + 0.01 * ((k * 7) % 11) as f64).collect();
+            let at_rest: Vec<f64> = xmax.iter().map(|x| x * 0.3).collect();
+            xmax[0] = 0.0;
+            xmax[n - 1] = 0.0;
+            let mut inc = Passes::new(&s, &sp, &lim, a_tan, &at_rest);
+            let mut x = vec![0.0; n];
+            inc.run(&xmax, &mut x);
+            let lowered = [[17usize, 18, 19], [200, 201, 330], [5, 6, 390], [100, 250, 251]];
+            for (round, points) in lowered.iter().enumerate() {
+                for &i in points {
+                    xmax[i] = xmax[i].min(at_rest[i]);
+                }
+                let (lo, hi) = (points[0], points[2]);
+                let before = x.clone();
+                let range = inc.rerun(&xmax, lo, hi, &mut x);
+                let mut full = Passes::new(&s, &sp, &lim, a_tan, &at_rest);
+                let mut x_full = vec![0.0; n];
+                full.run(&xmax, &mut x_full);
+                assert_eq!(x, x_full, "a {acc}, round {round}: the rerun differs from a full run");
+                assert_eq!(inc.bx, full.bx, "a {acc}, round {round}: backward curves differ");
+                for k in 0..n {
+                    if x[k] != before[k] {
+                        let (a, z) = range.expect("a change outside the reported range");
+                        assert!((a..=z).contains(&k), "point {k} changed outside {a}..={z}");
+                        changed += 1;
+                    }
                 }
             }
         }
