@@ -459,7 +459,7 @@ pub fn execute(
 }
 
 fn driver_failure(e: DriverError) -> Outcome {
-    Outcome::Failed { code: e.code().to_string(), message: e.to_string(), fault: true }
+    Outcome::Failed { code: e.code().to_string(), message: e.detail(), fault: true }
 }
 
 /// Decelerates along the path being streamed (from its last commanded sample), then lifts

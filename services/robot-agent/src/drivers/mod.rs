@@ -117,6 +117,15 @@ impl DriverError {
             DriverError::Refused(_) => "driver_refused",
         }
     }
+
+    /// What went wrong, without the code: the Failed event carries the code beside it, and a
+    /// reason that repeats it reads "joint_fault: … joint_fault: …" to the operator.
+    pub fn detail(&self) -> String {
+        match self {
+            DriverError::Fault(f) => format!("controller fault: {}", f.message),
+            e => e.to_string(),
+        }
+    }
 }
 
 /// How a driver wants a drawing to begin when the arm is not at its first pose.

@@ -537,6 +537,7 @@ async fn a_joint_fault_fails_the_job() {
     let Some(Event::Failed(f)) = &events.last().unwrap().event else { panic!("{events:?}") };
     assert_eq!(f.code, "joint_fault");
     assert!(f.message.contains("joint 3"), "{}", f.message);
+    assert!(!f.message.contains("joint_fault"), "the code travels beside it: {}", f.message);
     let info = c.info(pb::InfoRequest::default()).await.unwrap().into_inner();
     assert_eq!(info.state(), pb::AgentState::Fault);
     agent.shutdown().await.unwrap();
