@@ -649,6 +649,36 @@ fn event_kinds(events: &[Value]) -> Vec<String> {
     events.iter().filter_map(|e| e["kind"].as_str().map(str::to_string)).collect()
 }
 
+/// The service with one robot and the admin key `root`, the robot idle.
+async fn keyed_service(dir: &Path, arm: &Agent) -> Service {
+    let opts = ServiceOpts {
+        robots: vec![arm.robot_flag()],
+        args: vec!["--admin-key".into(), "root".into()],
+        ..Default::default()
+    };
+    let mut svc = Service::start(dir, &dir.join("p.db"), &opts).await.unwrap();
+    svc.key = Some("root".into());
+    svc.wait_robots_idle(1, T).await.unwrap();
+    svc
+}
+
+/// A visitor's phone sends a photo and waits until the arm has drawn `strokes` strokes of it;
+/// the phone stays on the job's page.
+async fn drawing_on_a_phone(dir: &Path, svc: &Service, strokes: i64) -> (Browser, String) {
+    let phone = Browser::start(dir, "phone", &BrowserOpts::phone()).await.unwrap();
+    phone.goto(&svc.url("/")).await.unwrap();
+    agree_and_choose(&phone, svc, &fixture("matplotlib_grace_hopper.jpg")).await;
+    phone.click("#send").await.unwrap();
+    phone.wait_state("drawing", T).await.unwrap();
+    let id = job_id_of(&phone.js("return location.pathname").await.unwrap());
+    svc.wait_job(&id, T, "strokes drawn", |j| {
+        j["state"] == "drawing" && j["progress"]["strokes_done"].as_i64() >= Some(strokes)
+    })
+    .await
+    .unwrap();
+    (phone, id)
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn operator_pauses_the_visitor_sees_it_and_resume_finishes_the_drawing() {
     let _lock = browser_lock().await;
@@ -658,27 +688,10 @@ async fn operator_pauses_the_visitor_sees_it_and_resume_finishes_the_drawing() {
         Agent::start_with(dir.path(), "arm-hold", 5.0, None, &["--calibration", &calibration])
             .await
             .unwrap();
-    let opts = ServiceOpts {
-        robots: vec![arm.robot_flag()],
-        args: vec!["--admin-key".into(), "root".into()],
-        ..Default::default()
-    };
-    let mut svc = Service::start(dir.path(), &dir.path().join("p.db"), &opts).await.unwrap();
-    svc.key = Some("root".into());
-    svc.wait_robots_idle(1, T).await.unwrap();
+    let svc = keyed_service(dir.path(), &arm).await;
 
     // The visitor sends a photo from a phone and watches the arm start.
-    let phone = Browser::start(dir.path(), "phone", &BrowserOpts::phone()).await.unwrap();
-    phone.goto(&svc.url("/")).await.unwrap();
-    agree_and_choose(&phone, &svc, &fixture("matplotlib_grace_hopper.jpg")).await;
-    phone.click("#send").await.unwrap();
-    phone.wait_state("drawing", T).await.unwrap();
-    let id = job_id_of(&phone.js("return location.pathname").await.unwrap());
-    svc.wait_job(&id, T, "a stroke drawn", |j| {
-        j["state"] == "drawing" && j["progress"]["strokes_done"].as_i64() >= Some(1)
-    })
-    .await
-    .unwrap();
+    let (phone, id) = drawing_on_a_phone(dir.path(), &svc, 1).await;
 
     // The slow arm leaves time to see the drawing in progress on the phone.
     phone
@@ -816,26 +829,9 @@ async fn operator_restarts_an_aborted_drawing_from_a_chosen_stroke() {
     let _lock = browser_lock().await;
     let dir = tempfile::tempdir().unwrap();
     let arm = agent(dir.path(), "arm-restart", 5.0).await;
-    let opts = ServiceOpts {
-        robots: vec![arm.robot_flag()],
-        args: vec!["--admin-key".into(), "root".into()],
-        ..Default::default()
-    };
-    let mut svc = Service::start(dir.path(), &dir.path().join("p.db"), &opts).await.unwrap();
-    svc.key = Some("root".into());
-    svc.wait_robots_idle(1, T).await.unwrap();
+    let svc = keyed_service(dir.path(), &arm).await;
     // The visitor keeps the page open on a phone throughout.
-    let phone = Browser::start(dir.path(), "phone", &BrowserOpts::phone()).await.unwrap();
-    phone.goto(&svc.url("/")).await.unwrap();
-    agree_and_choose(&phone, &svc, &fixture("matplotlib_grace_hopper.jpg")).await;
-    phone.click("#send").await.unwrap();
-    phone.wait_state("drawing", T).await.unwrap();
-    let id = job_id_of(&phone.js("return location.pathname").await.unwrap());
-    svc.wait_job(&id, T, "three strokes drawn", |j| {
-        j["state"] == "drawing" && j["progress"]["strokes_done"].as_i64() >= Some(3)
-    })
-    .await
-    .unwrap();
+    let (phone, id) = drawing_on_a_phone(dir.path(), &svc, 3).await;
 
     // The paper slipped: the operator stops the drawing from the queue.
     let b = operator_desk(dir.path(), &svc, "root").await;
