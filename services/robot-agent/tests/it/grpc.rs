@@ -6,25 +6,12 @@ use std::time::Duration;
 use crate::support::*;
 use painter_proto::v1 as pb;
 use painter_proto::v1::draw_event::Event;
-use robot_agent::MotionConfig;
-use robot_agent::{RunningAgent, ServeConfig, spawn};
+use robot_agent::{ServeConfig, spawn};
 use tokio_stream::StreamExt as _;
 use tonic::Code;
 
 fn config(speed: f64) -> ServeConfig {
-    let mut cfg = ServeConfig::new(MotionConfig::default());
-    cfg.sim.speed = speed;
-    cfg.robot_id = Some("test-arm".into());
-    // A loaded 2-core CI machine can starve a thread for longer than the production 150 ms;
-    // the watchdog tests only need it to fire eventually.
-    cfg.watchdog = Duration::from_millis(1000);
-    cfg
-}
-
-async fn start(cfg: ServeConfig) -> (RunningAgent, Client) {
-    let agent = spawn(cfg).await.expect("agent starts");
-    let c = client(&agent.url(), None).await;
-    (agent, c)
+    sim_config(speed, "test-arm")
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -9,22 +9,11 @@ use std::time::{Duration, Instant};
 use crate::support::*;
 use painter_proto::v1 as pb;
 use painter_proto::v1::draw_event::Event;
-use robot_agent::MotionConfig;
-use robot_agent::{RunningAgent, ServeConfig, spawn};
+use robot_agent::ServeConfig;
 use tonic::Code;
 
 fn config(speed: f64) -> ServeConfig {
-    let mut cfg = ServeConfig::new(MotionConfig::default());
-    cfg.sim.speed = speed;
-    cfg.robot_id = Some("pause-arm".into());
-    cfg.watchdog = Duration::from_millis(1000);
-    cfg
-}
-
-async fn start(cfg: ServeConfig) -> (RunningAgent, Client) {
-    let agent = spawn(cfg).await.expect("agent starts");
-    let c = client(&agent.url(), None).await;
-    (agent, c)
+    sim_config(speed, "pause-arm")
 }
 
 pub(crate) fn pause(job: &str) -> pb::PauseRequest {

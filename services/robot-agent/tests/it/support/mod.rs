@@ -29,6 +29,24 @@ impl Interceptor for Token {
     }
 }
 
+/// A simulated arm's agent at sim `speed`, named `robot_id`. A loaded 2-core CI machine can
+/// starve a thread for longer than the production 150 ms watchdog; tests of the watchdog only
+/// need it to fire eventually.
+pub fn sim_config(speed: f64, robot_id: &str) -> robot_agent::ServeConfig {
+    let mut cfg = robot_agent::ServeConfig::new(robot_agent::MotionConfig::default());
+    cfg.sim.speed = speed;
+    cfg.robot_id = Some(robot_id.into());
+    cfg.watchdog = Duration::from_millis(1000);
+    cfg
+}
+
+/// The agent in this process on 127.0.0.1:0, and a client of it without a token.
+pub async fn start(cfg: robot_agent::ServeConfig) -> (robot_agent::RunningAgent, Client) {
+    let agent = robot_agent::spawn(cfg).await.expect("agent starts");
+    let c = client(&agent.url(), None).await;
+    (agent, c)
+}
+
 pub type Client = RobotAgentClient<tonic::service::interceptor::InterceptedService<Channel, Token>>;
 
 pub async fn channel(url: &str) -> Channel {
