@@ -13,6 +13,19 @@ async fn store() -> (tempfile::TempDir, Store) {
 
 /// A fresh database on the test process's PostgreSQL server (started on first use; a
 /// machine without PostgreSQL fails here with what to install, it is never skipped).
+/// A claimer that takes queued jobs for sketching as `owner` until none is left; its ids.
+fn claim_all(s: Store, owner: String) -> tokio::task::JoinHandle<Vec<String>> {
+    tokio::spawn(async move {
+        let mut got = Vec::new();
+        while let Some(j) =
+            s.claim(JobState::Queued, JobState::Sketching, &owner, 10_000).await.unwrap()
+        {
+            got.push(j.id);
+        }
+        got
+    })
+}
+
 async fn pg_url() -> String {
     pg_harness::shared().create_database("store").await.expect("creating a test database")
 }
@@ -92,18 +105,7 @@ both! {
         }
         let mut tasks = Vec::new();
         for w in 0..8 {
-            let s = s.clone();
-            tasks.push(tokio::spawn(async move {
-                let mut got = Vec::new();
-                while let Some(j) = s
-                    .claim(JobState::Queued, JobState::Sketching, &format!("w{w}"), 10_000)
-                    .await
-                    .unwrap()
-                {
-                    got.push(j.id);
-                }
-                got
-            }));
+            tasks.push(claim_all(s.clone(), format!("w{w}")));
         }
         let mut all = Vec::new();
         for t in tasks {
@@ -485,18 +487,7 @@ async fn postgres_instances_claim_disjoint_jobs() {
     }
     let mut tasks = Vec::new();
     for w in 0..12 {
-        let s = stores[w % 3].clone();
-        tasks.push(tokio::spawn(async move {
-            let mut got = Vec::new();
-            while let Some(j) = s
-                .claim(JobState::Queued, JobState::Sketching, &format!("i{}/w{w}", w % 3), 10_000)
-                .await
-                .unwrap()
-            {
-                got.push(j.id);
-            }
-            got
-        }));
+        tasks.push(claim_all(stores[w % 3].clone(), format!("i{}/w{w}", w % 3)));
     }
     let mut all = Vec::new();
     for t in tasks {
