@@ -1,6 +1,7 @@
 //! Agent-side costs: an Info round trip over loopback gRPC, the Draw admission latency
-//! (validation, planning, first event) and how fast the executor can stream a real trajectory
-//! through the simulated controller (headroom over the controller rate).
+//! (validation, planning, first event), how soon the arm starts on a 10,000-point plan planned
+//! whole and planned ahead, and how fast the executor can stream a real trajectory through
+//! the simulated controller (headroom over the controller rate).
 
 use std::time::{Duration, Instant};
 
@@ -15,6 +16,9 @@ use robot_agent::{Contact, Joints, MotionPlanner, PenOverrides};
 use robot_agent::{ServeConfig, spawn};
 use robot_agent::{SimConfig, SimDriver};
 use tokio_stream::StreamExt as _;
+
+#[path = "../tests/it/support/portrait.rs"]
+mod portrait;
 
 fn strokes() -> Vec<Vec<[f64; 2]>> {
     // A 20-stroke stand-in for a portrait: gentle waves, 40 points per stroke.
@@ -31,12 +35,16 @@ fn strokes() -> Vec<Vec<[f64; 2]>> {
 }
 
 fn request(id: String) -> pb::DrawRequest {
+    request_of(id, &strokes())
+}
+
+fn request_of(id: String, strokes: &[Vec<[f64; 2]>]) -> pb::DrawRequest {
     pb::DrawRequest {
         job_id: id,
         plan: Some(pb::CanvasPlan {
             width_mm: 210.0,
             height_mm: 297.0,
-            strokes: strokes()
+            strokes: strokes
                 .iter()
                 .map(|s| pb::Stroke { xy_mm: s.iter().flat_map(|p| [p[0], p[1]]).collect() })
                 .collect(),
@@ -131,5 +139,65 @@ fn executor_throughput(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, grpc, executor_throughput);
+/// `Draw` call → its answer, which the agent gives once the arm has been handed its first
+/// trajectory (the executor thread then streams the first set-point), for the bench's
+/// 300-stroke, 10,000-point plan: planned whole (`--plan-ahead-points 0`) and planned ahead
+/// (the default). Both agents run side by side, alternating, so the shared machine's load
+/// hits both alike; medians go to stderr next to criterion's figures.
+fn draw_start(c: &mut Criterion) {
+    let rt =
+        tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    let plan = portrait::portrait(300, 10_000, 210.0, 297.0, 42);
+    let mut agents = Vec::new();
+    for ahead in [0, robot_agent::PLAN_AHEAD_POINTS] {
+        let mut cfg = ServeConfig::new(MotionConfig::default());
+        cfg.sim.speed = 1000.0;
+        cfg.plan_ahead_points = ahead;
+        let agent = rt.block_on(spawn(cfg)).unwrap();
+        let client = rt.block_on(RobotAgentClient::connect(agent.url())).unwrap();
+        agents.push((if ahead == 0 { "whole" } else { "ahead" }, agent, client));
+    }
+    let mut n = 0u64;
+    let mut once = |client: &mut RobotAgentClient<_>| -> Duration {
+        n += 1;
+        let t0 = Instant::now();
+        let mut stream = rt
+            .block_on(client.draw(request_of(format!("start-{n}"), &plan)))
+            .expect("draw accepted")
+            .into_inner();
+        let started = t0.elapsed();
+        rt.block_on(client.abort(pb::AbortRequest::default())).unwrap();
+        rt.block_on(async { while stream.next().await.is_some() {} });
+        started
+    };
+    let mut times: [Vec<f64>; 2] = [vec![], vec![]];
+    for _ in 0..15 {
+        for (k, (_, _, client)) in agents.iter_mut().enumerate() {
+            times[k].push(once(client).as_secs_f64() * 1e3);
+        }
+    }
+    for (k, (name, _, _)) in agents.iter().enumerate() {
+        let t = &mut times[k];
+        t.sort_by(f64::total_cmp);
+        eprintln!(
+            "draw start, 10,000 points, {name}: median {:.1} ms, min {:.1}, max {:.1} (15 alternating runs)",
+            t[t.len() / 2],
+            t[0],
+            t[t.len() - 1]
+        );
+    }
+    let mut group = c.benchmark_group("agent/draw_start_10k_points");
+    group.sample_size(10);
+    for (name, _, client) in &mut agents {
+        group.bench_function(*name, |b| {
+            b.iter_custom(|iters| (0..iters).map(|_| once(client)).sum());
+        });
+    }
+    group.finish();
+    for (_, agent, _) in agents {
+        rt.block_on(agent.shutdown()).unwrap();
+    }
+}
+
+criterion_group!(benches, grpc, draw_start, executor_throughput);
 criterion_main!(benches);

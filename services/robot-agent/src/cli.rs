@@ -203,6 +203,10 @@ pub struct ServeArgs {
     /// Finished drawings kept for GetDrawing.
     #[arg(long, env = "AGENT_KEEP_DRAWINGS", default_value_t = 16)]
     pub keep_drawings: usize,
+    /// Plans with more points start drawing once their first strokes are planned, the rest
+    /// planned while the arm draws them (one stop at the top of a hop); 0: always plan whole.
+    #[arg(long, env = "AGENT_PLAN_AHEAD_POINTS", default_value_t = crate::server::PLAN_AHEAD_POINTS)]
+    pub plan_ahead_points: usize,
     /// Arm watchdog: no feedback for this long while moving stops the job (ms).
     #[arg(long, env = "AGENT_WATCHDOG_MS", default_value_t = 150)]
     pub watchdog_ms: u64,
@@ -295,6 +299,7 @@ impl ServeArgs {
             insecure_no_token: self.insecure_no_token,
             limits: self.limits.to_limits()?,
             keep_drawings: self.keep_drawings,
+            plan_ahead_points: self.plan_ahead_points,
             watchdog: Duration::from_millis(self.watchdog_ms.max(1)),
             conns: ConnLimits {
                 max_total: self.max_connections as usize,

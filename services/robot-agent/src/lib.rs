@@ -28,8 +28,8 @@ pub use model::{BoardFrame, Contact, JOINTS, JointLimits, Joints, Phase, Traject
 pub use calibration::{Board, CalibrationError, CalibrationFile, SPRING_TRAVEL_MM};
 pub use kinematics::{FK_CHECK_M, IkFailure, IkSolution, Pose, UrArm, joint_distance};
 pub use motion::{
-    InvalidSetting, LiftError, MotionConfig, MotionError, MotionPlanner, PenOverrides, PlanBudget,
-    RobotModel, SingularityKind, default_board,
+    Hover, InvalidSetting, LiftError, MotionConfig, MotionError, MotionPlanner, PenOverrides,
+    PlanBudget, RobotModel, SingularityKind, default_board,
 };
 pub use safety::{SafetyThresholds, Violation, check_samples};
 pub use toolpath::{BlendError, PathGrid, auto_radii, blended_grid, validate_radii};
@@ -49,6 +49,6 @@ pub use render::{InkCanvas, render_trajectory};
 pub use cli::main;
 pub use offline::{OfflineError, PlanJob, TrajectoryJson, plan_command};
 pub use server::{
-    AgentService, App, BuildError, ConnLimits, PauseSettings, PlanLimits, PlanningStats,
-    RunningAgent, ServeConfig, ServeError, SimOptions, serve, spawn,
+    AgentService, App, BuildError, ConnLimits, PLAN_AHEAD_POINTS, PauseSettings, PlanLimits,
+    PlanningStats, RunningAgent, ServeConfig, ServeError, SimOptions, serve, spawn,
 };

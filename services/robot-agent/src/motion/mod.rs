@@ -14,7 +14,8 @@
 //! the previous point, so no stroke can switch branch; a joint step above 0.5 rad between
 //! neighbouring grid points (a flip through a singularity) is refused as
 //! `Singularity { kind: BranchSwitch }`. A trajectory starts and ends at rest above the plan's
-//! `home_mm` (its first row is that pose).
+//! `home_mm` (its first row is that pose), except the two parts of a drawing planned ahead of
+//! the arm, which meet at rest at the top of one hop ([`MotionPlanner::plan_head`]).
 
 mod bound;
 mod budget;
@@ -29,6 +30,7 @@ pub use budget::PlanBudget;
 pub use config::{InvalidSetting, MotionConfig, PenOverrides, RobotModel, default_board};
 pub use error::{MotionError, SingularityKind};
 pub use lifts::LiftError;
+pub use planning::Hover;
 
 use nalgebra::{Matrix3, Vector3};
 

@@ -21,7 +21,7 @@ use super::validation::PlanBounds;
 use crate::drivers::{DriverError, DriverKind};
 use crate::executor::{self, ExecSettings, Execution, Outcome, Progress, ProgressSink, StopSignal};
 use crate::model::{Joints, Trajectory};
-use crate::motion::{MotionPlanner, PenOverrides, PlanBudget};
+use crate::motion::{MotionError, MotionPlanner, PenOverrides, PlanBudget};
 use crate::render::InkCanvas;
 
 /// The job holding the arm, as other calls see it.
@@ -139,6 +139,8 @@ pub(super) struct Agent {
     pub limits: PlanLimits,
     pub planning: PlanningCounters,
     pub pause: PauseSettings,
+    /// See [`super::config::ServeConfig::plan_ahead_points`].
+    pub plan_ahead_points: usize,
     /// The highest fencing token a Draw was accepted with (0: none yet).
     fence: std::sync::atomic::AtomicU64,
 }
@@ -193,6 +195,7 @@ impl Agent {
             limits: PlanLimits::default(),
             planning: PlanningCounters::default(),
             pause: PauseSettings::default(),
+            plan_ahead_points: super::config::PLAN_AHEAD_POINTS,
             fence: std::sync::atomic::AtomicU64::new(0),
         }
     }
@@ -304,7 +307,7 @@ impl Agent {
 /// goes away does not stop the arm, as the instance taking the robot over adopts the drawing;
 /// the operator's Abort and the planner's duration bound still end it.
 struct ChannelSink<'a> {
-    tx: &'a EventTx,
+    tx: &'a Events,
     offset: u32,
     total: u32,
     detached: bool,
@@ -334,16 +337,71 @@ impl ProgressSink for ChannelSink<'_> {
                 })
             }
         };
-        let _ = self.tx.send(Ok(pb::DrawEvent { event: Some(event) }));
+        self.tx.send(event);
     }
     fn closed(&self) -> bool {
         !self.detached && self.tx.is_closed()
     }
 }
 
-fn send_event(tx: &EventTx, event: pb::draw_event::Event) {
-    let _ = tx.send(Ok(pb::DrawEvent { event: Some(event) }));
+fn send_event(tx: &Events, event: pb::draw_event::Event) {
+    tx.send(event);
 }
+
+/// The Draw stream's sender. While the rest of a drawing planned ahead of the arm is still
+/// being planned, the executor's events are held back, so that the Planned event of the whole
+/// drawing still comes first.
+#[derive(Debug, Clone)]
+pub(super) struct Events {
+    tx: EventTx,
+    held: Arc<Mutex<Option<Vec<pb::draw_event::Event>>>>,
+}
+
+impl Events {
+    pub fn new(tx: EventTx) -> Self {
+        Events { tx, held: Arc::new(Mutex::new(None)) }
+    }
+
+    /// Holds events back until [`Self::release`].
+    pub fn held(tx: EventTx) -> Self {
+        Events { tx, held: Arc::new(Mutex::new(Some(Vec::new()))) }
+    }
+
+    pub fn send(&self, event: pb::draw_event::Event) {
+        let mut held = self.held.lock().unwrap_or_else(|e| e.into_inner());
+        match held.as_mut() {
+            Some(queue) => queue.push(event),
+            None => {
+                let _ = self.tx.send(Ok(pb::DrawEvent { event: Some(event) }));
+            }
+        }
+    }
+
+    /// Sends `first`, then what was held back, and stops holding. Once released (the drawing
+    /// may have ended first), `first` comes too late to be first and is dropped.
+    pub fn release(&self, first: Option<pb::draw_event::Event>) {
+        let mut held = self.held.lock().unwrap_or_else(|e| e.into_inner());
+        let Some(queue) = held.take() else { return };
+        for event in first.into_iter().chain(queue) {
+            let _ = self.tx.send(Ok(pb::DrawEvent { event: Some(event) }));
+        }
+    }
+
+    pub fn is_closed(&self) -> bool {
+        self.tx.is_closed()
+    }
+}
+
+/// The rest of a drawing, planned on its own thread while the arm draws the first strokes.
+pub(super) struct Ahead {
+    /// The plan's stroke the rest starts with.
+    pub first: u32,
+    pub rx: std::sync::mpsc::Receiver<Result<Trajectory, MotionError>>,
+}
+
+/// How often the executor thread looks at the stop signal and the controller while it waits
+/// for the rest of a drawing.
+const AHEAD_POLL: Duration = Duration::from_millis(5);
 
 impl Claim {
     pub fn agent(&self) -> &Arc<Agent> {
@@ -359,16 +417,18 @@ impl Claim {
         self.arm.driver().engage(cycle_s, deadline)
     }
 
-    /// Hands the arm to an executor thread that draws `traj` (and, after pauses, the rest of
-    /// `job`) and ends the stream. If the thread cannot start, the claim is dropped with it and
+    /// Hands the arm to an executor thread that draws `traj` (then `ahead`'s trajectory when
+    /// it was planned ahead of the arm, and after pauses the rest of `job`) and ends the
+    /// stream. If the thread cannot start, the claim is dropped with it and
     /// the arm is free again. `detached`: the drawing goes on if the caller goes away (see
     /// [`ChannelSink`]).
     pub fn start(
         self,
         traj: Trajectory,
+        ahead: Option<Ahead>,
         job: DrawJob,
         settings: ExecSettings,
-        tx: EventTx,
+        tx: Events,
         span: Span,
         detached: bool,
     ) {
@@ -376,7 +436,7 @@ impl Claim {
         let name = format!("draw-{}", self.ticket.job.id);
         let spawned = std::thread::Builder::new()
             .name(name)
-            .spawn(move || span.in_scope(|| self.run(traj, &job, settings, &tx, detached)));
+            .spawn(move || span.in_scope(|| self.run(traj, ahead, &job, settings, &tx, detached)));
         if let Err(e) = spawned {
             warn!(error = %e, "could not start the executor thread");
         }
@@ -385,9 +445,10 @@ impl Claim {
     fn run(
         mut self,
         traj: Trajectory,
+        mut ahead: Option<Ahead>,
         plan: &DrawJob,
         settings: ExecSettings,
-        tx: &EventTx,
+        tx: &Events,
         detached: bool,
     ) {
         let t0 = Instant::now();
@@ -431,9 +492,24 @@ impl Claim {
             motion_s += exec.motion_s;
             setpoints += exec.setpoints;
             let done = offset + exec.strokes_done;
+            if exec.outcome == Outcome::Done
+                && let Some(next) = ahead.take()
+            {
+                // The arm is at rest at the top of the hop where the rest begins.
+                match self.wait_ahead(next.rx, detached, tx) {
+                    Ok(t) => {
+                        traj = t;
+                        offset = next.first;
+                        continue;
+                    }
+                    Err(outcome) => break (outcome, done),
+                }
+            }
             if exec.outcome != Outcome::Paused {
                 break (exec.outcome, done);
             }
+            // A resume plans the rest from where the arm holds, whatever was planned ahead.
+            ahead = None;
             job.stop.clear_pause();
             match self.hold(plan, done, motion_s, tx) {
                 Ok((next, ack)) => {
@@ -505,7 +581,69 @@ impl Claim {
         };
         // The arm is free before the client hears the end, so a follow-up call sees IDLE.
         drop(self);
-        let _ = tx.send(Ok(pb::DrawEvent { event: Some(event) }));
+        tx.release(None);
+        tx.send(event);
+    }
+
+    /// Waits at rest for the rest of the drawing planned ahead of the arm, watching the stop
+    /// signal, the caller and the controller meanwhile.
+    fn wait_ahead(
+        &mut self,
+        rx: std::sync::mpsc::Receiver<Result<Trajectory, MotionError>>,
+        detached: bool,
+        tx: &Events,
+    ) -> Result<Trajectory, Outcome> {
+        use std::sync::mpsc::RecvTimeoutError;
+        let job = self.ticket.job.clone();
+        let waited = Instant::now();
+        let mut fb = Vec::new();
+        loop {
+            match rx.recv_timeout(AHEAD_POLL) {
+                Ok(Ok(t)) => {
+                    let waited_ms = waited.elapsed().as_secs_f64() * 1e3;
+                    tracing::debug!(waited_ms, samples = t.joints.len(), "going on with the rest");
+                    return Ok(t);
+                }
+                Ok(Err(MotionError::Cancelled)) if job.stop.is_requested() => {
+                    let reason = job.stop.reason().unwrap_or_default();
+                    return Err(Outcome::Aborted { reason });
+                }
+                Ok(Err(e)) => {
+                    return Err(Outcome::Failed {
+                        code: "plan_refused".into(),
+                        message: format!(
+                            "the rest of the drawing cannot be drawn ({e}); the arm stopped \
+                             with the pen up after the strokes before it"
+                        ),
+                        fault: false,
+                    });
+                }
+                Err(RecvTimeoutError::Disconnected) => {
+                    return Err(Outcome::Failed {
+                        code: "internal".into(),
+                        message: "planning the rest of the drawing stopped without an answer"
+                            .into(),
+                        fault: false,
+                    });
+                }
+                Err(RecvTimeoutError::Timeout) => {}
+            }
+            if let Some(reason) = job.stop.reason() {
+                return Err(Outcome::Aborted { reason });
+            }
+            if !detached && tx.is_closed() {
+                return Err(Outcome::Aborted { reason: "the client went away".into() });
+            }
+            fb.clear();
+            if let Err(e) = self.arm.driver().feedback(&mut fb, Some(Instant::now() + AHEAD_POLL)) {
+                self.arm.driver().stop();
+                return Err(Outcome::Failed {
+                    code: e.code().to_string(),
+                    message: e.detail(),
+                    fault: true,
+                });
+            }
+        }
     }
 
     /// The arm holds after a pause with `done` strokes finished: reports Paused, then waits
@@ -516,7 +654,7 @@ impl Claim {
         plan: &DrawJob,
         done: u32,
         motion_s: f64,
-        tx: &EventTx,
+        tx: &Events,
     ) -> Result<(Trajectory, pause::ResumeAck), Outcome> {
         let agent = self.ticket.agent.clone();
         let job = self.ticket.job.clone();

@@ -118,6 +118,7 @@ impl App {
         );
         agent.limits = cfg.limits;
         agent.pause = cfg.pause;
+        agent.plan_ahead_points = cfg.plan_ahead_points;
         // A cap of 0 would refuse every caller, the service included.
         let conns = super::ConnLimits {
             max_total: cfg.conns.max_total.max(1),

@@ -37,7 +37,21 @@ pub struct ServeConfig {
     pub pause: PauseSettings,
     /// TCP connections held at once, in all and per peer, and the preface deadline.
     pub conns: ConnLimits,
+    /// A plan with more points than this starts drawing once its first strokes (about
+    /// [`PLAN_AHEAD_HEAD_POINTS`]) are planned, the rest planned while the arm draws them; 0
+    /// always plans the whole drawing first.
+    pub plan_ahead_points: usize,
 }
+
+/// Points of the first part of a drawing planned ahead of the arm (whole strokes, at least
+/// one): a few milliseconds of planning.
+pub const PLAN_AHEAD_HEAD_POINTS: usize = 1_000;
+
+/// Default of [`ServeConfig::plan_ahead_points`]: whole planning of this many points takes
+/// ≈ 30 ms on one quiet core, so larger plans would keep the arm waiting longer than the 50 ms
+/// it may wait, and a portrait (a few thousand points at most) is still planned whole, with
+/// no stop at the top of a hop.
+pub const PLAN_AHEAD_POINTS: usize = 4_000;
 
 /// Bounds of one Draw, checked before any planning work (counts) or before any sampling
 /// (duration, samples). A portrait is 25–300 strokes, at most ~20k points and minutes of
@@ -126,6 +140,7 @@ impl ServeConfig {
             px_per_mm: 4.0,
             pause: PauseSettings::default(),
             conns: ConnLimits::default(),
+            plan_ahead_points: PLAN_AHEAD_POINTS,
         }
     }
 }

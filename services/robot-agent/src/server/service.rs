@@ -12,32 +12,153 @@ use tokio_util::sync::CancellationToken;
 use tonic::{Request, Response, Status};
 use tracing::{Instrument as _, info, info_span, warn};
 
-use super::agent::{Agent, DrawJob, PlanEnd};
+use super::agent::{Agent, Ahead, DrawJob, Events, PlanEnd};
+use super::config::PLAN_AHEAD_HEAD_POINTS;
 use super::pause::Hold;
 use super::status::AgentError;
 use super::validation::{DrawInput, MAX_TEXT_CHARS, clean_text, validate_job_id, validate_request};
 use crate::model::Trajectory;
-use crate::motion::{MotionError, PlanBudget};
+use crate::motion::{Hover, MotionError, PlanBudget};
 
 const VERSION: &str = env!("CARGO_PKG_VERSION");
 
-fn planned_event(t: &Trajectory, first_stroke: u32, total: u32) -> pb::DrawEvent {
-    pb::DrawEvent {
-        event: Some(pb::draw_event::Event::Planned(pb::Planned {
-            first_stroke,
-            strokes_total: total,
-            estimated_duration_s: t.duration_s,
+/// What the Planned event says of one trajectory.
+#[derive(Debug, Clone, Copy)]
+struct Figures {
+    duration_s: f64,
+    lower_bound_s: f64,
+    lower_bound_full_lift_s: f64,
+    accel_bound_s: f64,
+    stop_and_go_s: f64,
+    samples: usize,
+    planning_ms: f64,
+    ik_ms: f64,
+    deviation_max_mm: f64,
+    deviation_rms_mm: f64,
+}
+
+impl Figures {
+    fn of(t: &Trajectory) -> Self {
+        Figures {
+            duration_s: t.duration_s,
             lower_bound_s: t.lower_bound_s,
+            lower_bound_full_lift_s: t.lower_bound_full_lift_s,
+            accel_bound_s: t.accel_bound_s,
             stop_and_go_s: t.stop_and_go_s,
-            samples: t.joints.len() as u32,
+            samples: t.joints.len(),
             planning_ms: t.planning_ms,
             ik_ms: t.ik_ms,
             deviation_max_mm: t.deviation_max_mm,
             deviation_rms_mm: t.deviation_rms_mm,
-            lower_bound_full_lift_s: t.lower_bound_full_lift_s,
-            accel_bound_s: t.accel_bound_s,
-        })),
+        }
     }
+}
+
+/// The Planned event of a drawing, or of its two parts when the rest was planned ahead of the
+/// arm (durations and bounds add up, the deviation is the worse one and the RMS over both
+/// parts' samples).
+fn planned_event(parts: &[Figures], first_stroke: u32, total: u32) -> pb::draw_event::Event {
+    let sum = |f: fn(&Figures) -> f64| parts.iter().map(f).sum::<f64>();
+    let samples: usize = parts.iter().map(|f| f.samples).sum();
+    let sq = sum(|f| f.deviation_rms_mm.powi(2) * f.samples as f64);
+    pb::draw_event::Event::Planned(pb::Planned {
+        first_stroke,
+        strokes_total: total,
+        estimated_duration_s: sum(|f| f.duration_s),
+        lower_bound_s: sum(|f| f.lower_bound_s),
+        stop_and_go_s: sum(|f| f.stop_and_go_s),
+        samples: samples as u32,
+        planning_ms: sum(|f| f.planning_ms),
+        ik_ms: sum(|f| f.ik_ms),
+        deviation_max_mm: parts.iter().map(|f| f.deviation_max_mm).fold(0.0, f64::max),
+        deviation_rms_mm: (sq / samples.max(1) as f64).sqrt(),
+        lower_bound_full_lift_s: sum(|f| f.lower_bound_full_lift_s),
+        accel_bound_s: sum(|f| f.accel_bound_s),
+    })
+}
+
+/// How many of `strokes` to plan before the arm starts when the rest is planned while it
+/// draws them: none (plan whole) unless the plan has more than `ahead_points` points (0:
+/// never), else whole strokes up to [`PLAN_AHEAD_HEAD_POINTS`], at least one and not all.
+fn head_strokes(strokes: &[Vec<[f64; 2]>], ahead_points: usize) -> Option<usize> {
+    let total: usize = strokes.iter().map(Vec::len).sum();
+    if ahead_points == 0 || total <= ahead_points {
+        return None;
+    }
+    let mut points = 0;
+    let mut k = 0;
+    while k < strokes.len() && (k == 0 || points + strokes[k].len() <= PLAN_AHEAD_HEAD_POINTS) {
+        points += strokes[k].len();
+        k += 1;
+    }
+    (k < strokes.len()).then_some(k)
+}
+
+/// Plans the rest of a drawing on its own thread while the arm draws `head`; sends the
+/// Planned event of the whole drawing (`numbers`: its first stroke and stroke count) once it
+/// is planned, then lets the held-back events through. The trajectory (or why there is none)
+/// comes on the returned channel.
+#[allow(clippy::too_many_arguments)]
+fn plan_rest(
+    agent: &Arc<Agent>,
+    job: Arc<super::agent::ActiveJob>,
+    span: &tracing::Span,
+    head: Figures,
+    rest: Vec<Vec<[f64; 2]>>,
+    hover: Hover,
+    home: [f64; 2],
+    pen: crate::motion::PenOverrides,
+    events: &Events,
+    [first_stroke, total]: [u32; 2],
+) -> std::sync::mpsc::Receiver<Result<Trajectory, MotionError>> {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let (agent, events, span) = (agent.clone(), events.clone(), span.clone());
+    let spawned =
+        std::thread::Builder::new().name(format!("plan-rest-{}", job.id)).spawn(move || {
+            span.in_scope(|| {
+                // Also once the drawing ended without it (the caller went away, a fault): the arm
+                // is free and nothing would draw the rest.
+                let cancelled = || job.stop.is_requested() || *job.done.borrow();
+                let budget = PlanBudget {
+                    max_duration_s: agent.limits.max_duration_s - head.duration_s,
+                    max_samples: agent.limits.max_samples.saturating_sub(head.samples),
+                    cancelled: &cancelled,
+                };
+                let run = agent.planning.start();
+                let rest = agent.planner.plan_after(&rest, &hover, home, &pen, &budget);
+                match &rest {
+                    Ok(t) => {
+                        run.finish(PlanEnd::Completed);
+                        info!(
+                            samples = t.joints.len(),
+                            duration_s = t.duration_s,
+                            planning_ms = t.planning_ms,
+                            "planned the rest while drawing"
+                        );
+                        events.release(Some(planned_event(
+                            &[head, Figures::of(t)],
+                            first_stroke,
+                            total,
+                        )));
+                    }
+                    Err(e) => {
+                        run.finish(if matches!(e, MotionError::Cancelled) {
+                            PlanEnd::Cancelled
+                        } else {
+                            PlanEnd::Refused
+                        });
+                        info!(error = %e, "the rest of the drawing was refused");
+                        events.release(None);
+                    }
+                }
+                let _ = tx.send(rest);
+            })
+        });
+    if let Err(e) = spawned {
+        // The sender went with the closure: the executor hears of it when the head is drawn.
+        warn!(error = %e, "could not start planning the rest of the drawing");
+    }
+    rx
 }
 
 /// The gRPC face of the agent.
@@ -145,12 +266,17 @@ impl RobotAgent for AgentService {
                         cancelled: &cancelled,
                     };
                     let run = agent.planning.start();
-                    let planned = agent.planner.plan_within(
-                        &strokes[first_stroke as usize..],
-                        home,
-                        &pen,
-                        &budget,
-                    );
+                    let todo = &strokes[first_stroke as usize..];
+                    let p = &agent.planner;
+                    // Planned ahead: every point is range-checked before the arm moves, what
+                    // only planning finds in the rest ends the drawing after the head.
+                    let planned = match head_strokes(todo, agent.plan_ahead_points) {
+                        None => p.plan_within(todo, home, &pen, &budget).map(|t| (t, None)),
+                        Some(k) => p.check_input(todo, home).and_then(|()| {
+                            p.plan_head(&todo[..k], todo[k][0], home, &pen, &budget)
+                                .map(|(t, h)| (t, Some((k, h))))
+                        }),
+                    };
                     match &planned {
                         Ok(_) => run.finish(PlanEnd::Completed),
                         Err(MotionError::Cancelled) => {
@@ -169,7 +295,7 @@ impl RobotAgent for AgentService {
         .await
         .map_err(|e| AgentError::TaskFailed { what: "planning", error: e.to_string() })?;
         caller_gone.disarm();
-        let traj = match planned {
+        let (traj, head) = match planned {
             Ok(t) => t,
             Err(e) => {
                 let error = e.to_string();
@@ -193,11 +319,38 @@ impl RobotAgent for AgentService {
                 lower_bound_s = traj.lower_bound_s,
                 planning_ms = traj.planning_ms,
                 ik_ms = traj.ik_ms,
+                ahead_from = head.as_ref().map(|(k, _)| first_stroke as usize + k),
                 "planned"
             )
         });
         let (tx, rx) = mpsc::unbounded_channel();
-        let _ = tx.send(Ok(planned_event(&traj, first_stroke, n_strokes as u32)));
+        let total = n_strokes as u32;
+        let (events, ahead) = match head {
+            None => {
+                let events = Events::new(tx);
+                events.send(planned_event(&[Figures::of(&traj)], first_stroke, total));
+                (events, None)
+            }
+            Some((k, hover)) => {
+                let events = Events::held(tx);
+                let first = first_stroke + k as u32;
+                let rest = strokes[first as usize..].to_vec();
+                let job = claim.job().clone();
+                let rx = plan_rest(
+                    agent,
+                    job,
+                    &span,
+                    Figures::of(&traj),
+                    rest,
+                    hover,
+                    home,
+                    pen,
+                    &events,
+                    [first_stroke, total],
+                );
+                (events, Some(Ahead { first, rx }))
+            }
+        };
         let mut settings = agent.settings;
         if let Some(lift) = pen.lift_mm {
             settings.lift_clearance_mm = lift;
@@ -205,7 +358,7 @@ impl RobotAgent for AgentService {
         let job = DrawJob { strokes, home_mm: home, pen, first_stroke };
         // A fenced Draw comes from a shared fleet: once motion starts, the drawing outlives its
         // caller, so an instance killed mid-drawing leaves it to the one that adopts it.
-        claim.start(traj, job, settings, tx, span, fence > 0);
+        claim.start(traj, ahead, job, settings, events, span, fence > 0);
         Ok(Response::new(UnboundedReceiverStream::new(rx)))
     }
 

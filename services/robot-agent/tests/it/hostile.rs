@@ -20,8 +20,11 @@ use tonic::Code;
 
 const BIN: &str = env!("CARGO_BIN_EXE_robot-agent");
 
+/// An agent that plans every drawing whole before the arm moves: the planner these tests
+/// refuse, cancel and abort (a plan planned ahead of the arm is in `ahead`).
 fn config(limits: PlanLimits) -> ServeConfig {
     let mut cfg = ServeConfig::new(MotionConfig::default());
+    cfg.plan_ahead_points = 0;
     cfg.sim.speed = 50.0;
     cfg.robot_id = Some("hostile".into());
     cfg.watchdog = Duration::from_millis(1000);
@@ -344,6 +347,8 @@ async fn the_binary_logs_the_cancelled_planner_before_it_accepts_the_next_draw()
             "10000000",
             "--max-samples",
             "100000000",
+            "--plan-ahead-points",
+            "0",
         ],
         &[("RUST_LOG", "info"), ("NO_COLOR", "1")],
     );

@@ -5,6 +5,7 @@
 mod support;
 
 mod agent_binary;
+mod ahead;
 mod calibration;
 mod conns;
 mod grpc;

@@ -196,6 +196,23 @@ impl Breakdown {
     }
 }
 
+/// Where a plan starts: at rest above home, at rest at a pen tip position (a paused arm), or
+/// at rest where the first part of a drawing planned ahead of the arm ended.
+enum Start {
+    Home,
+    At(Vector3<f64>),
+    Hover { p: Vector3<f64>, q: Joints, clearance_mm: f64 },
+}
+
+/// Where [`MotionPlanner::plan_head`] leaves the arm at rest: above the last stroke's end
+/// (canvas mm) at the hop clearance (mm), in these joints.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Hover {
+    pub canvas_mm: [f64; 2],
+    pub clearance_mm: f64,
+    pub q: Joints,
+}
+
 /// Start time of every piece (one more entry: the end of the last), and the totals.
 struct Timeline {
     piece_t0: Vec<f64>,
@@ -224,7 +241,7 @@ impl MotionPlanner {
         pen: &PenOverrides,
         budget: &PlanBudget<'_>,
     ) -> Result<Trajectory, MotionError> {
-        self.plan_inner(strokes, None, home_mm, pen, budget)
+        self.plan_inner(strokes, Start::Home, None, home_mm, pen, budget)
     }
 
     /// [`Self::plan_within`] starting at rest from a pen tip position other than above home:
@@ -246,14 +263,64 @@ impl MotionPlanner {
                 reason: "the start position is not finite".into(),
             });
         }
-        let start = self.board.point(start_mm, start_depth_mm);
-        self.plan_inner(strokes, Some(start), home_mm, pen, budget)
+        let start = Start::At(self.board.point(start_mm, start_depth_mm));
+        self.plan_inner(strokes, start, None, home_mm, pen, budget)
     }
 
+    /// The first strokes of a drawing whose rest is planned while the arm draws these: like
+    /// [`Self::plan_within`] but ending at rest above the last stroke's end at the hop
+    /// clearance towards `next_mm` (the first point of the rest), where [`Self::plan_after`]
+    /// goes on. The arm stops there once, at the top of that hop.
+    pub fn plan_head(
+        &self,
+        strokes: &[Vec<[f64; 2]>],
+        next_mm: [f64; 2],
+        home_mm: [f64; 2],
+        pen: &PenOverrides,
+        budget: &PlanBudget<'_>,
+    ) -> Result<(Trajectory, Hover), MotionError> {
+        let settings = self.settings(pen)?;
+        let last = strokes.last().and_then(|s| s.last()).copied().ok_or_else(|| {
+            MotionError::InvalidPlan { stroke: None, point: None, reason: "no strokes".into() }
+        })?;
+        let clearance_mm = hop_clearance(&settings, dist_mm(last, next_mm));
+        let t = self.plan_inner(strokes, Start::Home, Some(clearance_mm), home_mm, pen, budget)?;
+        let q = *t.joints.last().expect("a planned trajectory has samples");
+        Ok((t, Hover { canvas_mm: last, clearance_mm, q }))
+    }
+
+    /// The rest of a drawing after [`Self::plan_head`]: from rest at its `hover` pose (the
+    /// hop to the first stroke at the same clearance, joints continuous with the head's last
+    /// sample) to rest above home.
+    pub fn plan_after(
+        &self,
+        strokes: &[Vec<[f64; 2]>],
+        hover: &Hover,
+        home_mm: [f64; 2],
+        pen: &PenOverrides,
+        budget: &PlanBudget<'_>,
+    ) -> Result<Trajectory, MotionError> {
+        let p = self.board.point(hover.canvas_mm, -hover.clearance_mm);
+        let start = Start::Hover { p, q: hover.q, clearance_mm: hover.clearance_mm };
+        self.plan_inner(strokes, start, None, home_mm, pen, budget)
+    }
+
+    /// Range checks of a whole plan without planning it (what every plan call checks first).
+    pub fn check_input(
+        &self,
+        strokes: &[Vec<[f64; 2]>],
+        home_mm: [f64; 2],
+    ) -> Result<(), MotionError> {
+        self.validate_input(strokes, home_mm)
+    }
+
+    /// `end_hover`: end at rest this high (mm) above the last stroke's end instead of above
+    /// home.
     fn plan_inner(
         &self,
         strokes: &[Vec<[f64; 2]>],
-        start: Option<Vector3<f64>>,
+        start: Start,
+        end_hover: Option<f64>,
         home_mm: [f64; 2],
         pen: &PenOverrides,
         budget: &PlanBudget<'_>,
@@ -263,9 +330,14 @@ impl MotionPlanner {
         self.validate_input(strokes, home_mm)?;
         let mut b = Buffers::default();
         let mut est = Estimates::default();
-        let (path, raw) =
-            self.polylines(strokes, start, home_mm, &settings, &mut b, &mut est, budget)?;
-        let marks = self.build_path(&path, strokes.len(), &settings, &mut b, &mut est, budget)?;
+        let (path, raw) = self
+            .polylines(strokes, &start, end_hover, home_mm, &settings, &mut b, &mut est, budget)?;
+        let q_ref = match start {
+            Start::Hover { q, .. } => q,
+            _ => self.home_q,
+        };
+        let marks =
+            self.build_path(&path, strokes.len(), &settings, &q_ref, &mut b, &mut est, budget)?;
         let timeline = self.time_pieces(&mut b, budget)?;
         budget.check_timed(timeline.duration_s, self.dt)?;
         let bd = &timeline.breakdown;
@@ -292,7 +364,7 @@ impl MotionPlanner {
             let gi = b.t.partition_point(|&tg| tg <= t).saturating_sub(1).min(b.t.len() - 1);
             violation_error(v, b.stroke[gi] as usize, b.phase[gi], self.dt)
         })?;
-        traj.stop_and_go_s = self.stop_and_go(&raw, &settings, &mut b, &mut est, budget)?;
+        traj.stop_and_go_s = self.stop_and_go(&raw, &settings, &q_ref, &mut b, &mut est, budget)?;
         (traj.deviation_max_mm, traj.deviation_rms_mm) = self.deviation(strokes, &traj);
         traj.ik_ms = est.ik_s * 1e3;
         traj.planning_ms = t0.elapsed().as_secs_f64() * 1e3;
@@ -318,7 +390,8 @@ impl MotionPlanner {
     fn polylines(
         &self,
         strokes: &[Vec<[f64; 2]>],
-        start: Option<Vector3<f64>>,
+        start: &Start,
+        end_hover: Option<f64>,
         home_mm: [f64; 2],
         settings: &Settings,
         b: &mut Buffers,
@@ -330,7 +403,10 @@ impl MotionPlanner {
         let home_up = self.board.point(home_mm, -lift);
         let mut path = Polyline::default();
         let mut raw = Polyline::default();
-        let first = start.unwrap_or(home_up);
+        let first = match *start {
+            Start::Home => home_up,
+            Start::At(p) | Start::Hover { p, .. } => p,
+        };
         path.to(first, Seg { phase: Phase::Home, stroke: 0, point: 0 });
         raw.to(first, Seg { phase: Phase::Home, stroke: 0, point: 0 });
         let mut last: Option<(u32, u32, [f64; 2])> = None;
@@ -360,19 +436,22 @@ impl MotionPlanner {
             let plan_point = |k: usize, b: &Buffers| b.idx[b.origins[k]] as u32;
             // From home the pen comes at the lift height; between strokes it hops, higher the
             // further it travels.
-            let clearance = match last {
-                Some((_, _, end_mm)) => hop_clearance(settings, dist_mm(end_mm, stroke[0])),
-                None => lift,
+            // (A drawing planned ahead of the arm goes on at the clearance its first part
+            // stopped at.)
+            let clearance = match (last, start) {
+                (Some((_, _, end_mm)), _) => hop_clearance(settings, dist_mm(end_mm, stroke[0])),
+                (None, Start::Hover { clearance_mm, .. }) => *clearance_mm,
+                (None, _) => lift,
             };
             let from_mm = last.map_or(home_mm, |l| l.2);
             let hop_m = (self.board.point(stroke[0], 0.0) - self.board.point(from_mm, 0.0)).norm();
             let move_bound = if last.is_some() {
                 self.hop_bound(hop_m, clearance, press, settings)
-            } else if start.is_none() {
+            } else if matches!(start, Start::Home) {
                 self.rest_move_bound(hop_m, lift, press, settings)
             } else {
-                // From where a paused arm holds the first move can be arbitrarily short:
-                // counting none keeps the bound a bound.
+                // From where a paused arm holds (or the first part of a drawing ended) the
+                // first move can be arbitrarily short: counting none keeps the bound a bound.
                 0.0
             };
             let trace_m: f64 = b.pts.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
@@ -406,14 +485,23 @@ impl MotionPlanner {
             last = Some((st, last_idx as u32, stroke[last_idx]));
         }
         let (ps, pp, end_mm) = last.expect("validated: at least one stroke");
-        let up = self.board.point(end_mm, -lift);
-        let back_m = (self.board.point(home_mm, 0.0) - self.board.point(end_mm, 0.0)).norm();
-        let back_bound = self.rest_move_bound(back_m, lift, press, settings);
-        est.accel_bound += back_bound;
-        est.accel_bound_moves += back_bound;
-        for line in [&mut path, &mut raw] {
-            line.to(up, Seg { phase: Phase::Lift, stroke: ps, point: pp });
-            line.to(home_up, Seg { phase: Phase::Return, stroke: ps, point: pp });
+        if let Some(clearance) = end_hover {
+            // Ends at the top of the hop to the strokes planned next: the lift is counted
+            // here, the travel and the lower with them.
+            let up = self.board.point(end_mm, -clearance);
+            for line in [&mut path, &mut raw] {
+                line.to(up, Seg { phase: Phase::Lift, stroke: ps, point: pp });
+            }
+        } else {
+            let up = self.board.point(end_mm, -lift);
+            let back_m = (self.board.point(home_mm, 0.0) - self.board.point(end_mm, 0.0)).norm();
+            let back_bound = self.rest_move_bound(back_m, lift, press, settings);
+            est.accel_bound += back_bound;
+            est.accel_bound_moves += back_bound;
+            for line in [&mut path, &mut raw] {
+                line.to(up, Seg { phase: Phase::Lift, stroke: ps, point: pp });
+                line.to(home_up, Seg { phase: Phase::Return, stroke: ps, point: pp });
+            }
         }
         // The lower bound is of the raw drawing, whatever the planner makes of it; the
         // full-lift one has every lift and lower as long as the lift height.
@@ -711,6 +799,49 @@ mod tests {
         assert!(t.duration_s >= t.lower_bound_s && t.stop_and_go_s > t.lower_bound_s);
         let expected = ((t.joints.len() - 1) as f64 * t.dt_s - t.duration_s).abs();
         assert!(expected < 1e-9);
+    }
+
+    #[test]
+    fn a_head_ends_at_rest_at_the_top_of_the_hop_where_the_rest_starts() {
+        let p = MotionPlanner::new(&MotionConfig::default()).unwrap();
+        let strokes = vec![
+            vec![[50.0, 50.0], [80.0, 50.0], [80.0, 80.0]],
+            vec![[90.0, 90.0], [120.0, 100.0]],
+            vec![[125.0, 110.0], [100.0, 200.0], [60.0, 220.0]],
+            vec![[70.0, 230.0], [40.0, 260.0]],
+        ];
+        let (home, pen, budget) = ([0.0, 0.0], PenOverrides::default(), PlanBudget::UNLIMITED);
+        let whole = p.plan(&strokes, home, &pen).unwrap();
+        let (head, hover) = p.plan_head(&strokes[..2], strokes[2][0], home, &pen, &budget).unwrap();
+        let rest = p.plan_after(&strokes[2..], &hover, home, &pen, &budget).unwrap();
+        // The head stops above its last point at the hop's clearance, where the rest starts
+        // in the same joints; the rest ends at home like every plan.
+        assert_eq!(head.joints.first(), Some(&p.home_joints()));
+        assert_eq!(head.joints.last(), Some(&hover.q));
+        let c = p.contact(&hover.q);
+        assert!((c.canvas_mm[0] - 120.0).abs() < 1e-6 && (c.canvas_mm[1] - 100.0).abs() < 1e-6);
+        assert!((c.depth_mm + hover.clearance_mm).abs() < 1e-6, "{c:?} {hover:?}");
+        assert!(hover.clearance_mm >= 4.0 && hover.clearance_mm < 25.0, "{hover:?}");
+        assert!(joint_distance(&rest.joints[0], &hover.q) < 1e-9);
+        assert!(joint_distance(rest.joints.last().unwrap(), &p.home_joints()) < 1e-6);
+        // At rest where they meet: the last and first steps are what stopping at the joint
+        // acceleration limits leaves (a·dt²/2, micro-radians), not a moving arm's.
+        let n = head.joints.len();
+        assert!(joint_distance(&head.joints[n - 1], &head.joints[n - 2]) < 1e-4);
+        assert!(joint_distance(&rest.joints[1], &rest.joints[0]) < 1e-4);
+        assert_eq!((head.stroke_spans.len(), rest.stroke_spans.len()), (2, 2));
+        // Two parts cost one stop more than the whole, never less than it.
+        let split = head.duration_s + rest.duration_s;
+        assert!(
+            split >= whole.duration_s - 0.05 && split <= whole.duration_s + 1.0,
+            "{split} vs {}",
+            whole.duration_s
+        );
+        for t in [&head, &rest] {
+            assert!(t.deviation_max_mm <= FIDELITY_MM, "{}", t.deviation_max_mm);
+        }
+        let bound = head.lower_bound_s + rest.lower_bound_s;
+        assert!((bound - whole.lower_bound_s).abs() < 1e-6, "{bound} vs {}", whole.lower_bound_s);
     }
 
     /// Highest pen clearance above the board (mm) between the end of stroke k and the start

@@ -73,6 +73,7 @@ impl MotionPlanner {
         line: &Polyline,
         n_strokes: usize,
         st: &Settings,
+        q_ref: &Joints,
         b: &mut Buffers,
         est: &mut Estimates,
         budget: &PlanBudget<'_>,
@@ -80,7 +81,7 @@ impl MotionPlanner {
         let home_up = line.points[0];
         let t_ik = Instant::now();
         let home_sol = self
-            .solve(&home_up, &self.home_q)
+            .solve(&home_up, q_ref)
             .map_err(|e| self.ik_error(e, &home_up, 0, 0, Phase::Home))?;
         est.ik_s += t_ik.elapsed().as_secs_f64();
         let c = self.arm.condition_number(&home_sol.q);
@@ -162,13 +163,14 @@ impl MotionPlanner {
         &self,
         raw: &Polyline,
         st: &Settings,
+        q_ref: &Joints,
         b: &mut Buffers,
         est: &mut Estimates,
         budget: &PlanBudget<'_>,
     ) -> Result<f64, MotionError> {
         let t_ik = Instant::now();
         let zone = -APPROACH_ZONE_MM * 1e-3;
-        let Ok(first) = self.solve_estimate(&raw.points[0], &self.home_q) else {
+        let Ok(first) = self.solve_estimate(&raw.points[0], q_ref) else {
             return Ok(f64::NAN);
         };
         let mut q_prev = first.q;
