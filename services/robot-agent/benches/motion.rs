@@ -60,6 +60,38 @@ fn bench(c: &mut Criterion) {
             );
         }
     }
+    // Planned ahead of the arm (what the agent does with a plan this large): the first whole
+    // strokes up to 1,000 points before the arm starts, the rest while it draws them.
+    let mut k = 1;
+    let mut points = plan[0].len();
+    while k < plan.len() && points + plan[k].len() <= robot_agent::PLAN_AHEAD_HEAD_POINTS {
+        points += plan[k].len();
+        k += 1;
+    }
+    let (pen, unlimited) = (PenOverrides::default(), robot_agent::PlanBudget::UNLIMITED);
+    let (head, hover) =
+        planner.plan_head(&plan[..k], plan[k][0], [0.0, 0.0], &pen, &unlimited).expect("head");
+    let rest = planner.plan_after(&plan[k..], &hover, [0.0, 0.0], &pen, &unlimited).expect("rest");
+    if let Some(before) = cpu_ns() {
+        let runs = 20;
+        for _ in 0..runs {
+            black_box(
+                planner.plan_head(&plan[..k], plan[k][0], [0.0, 0.0], &pen, &unlimited).unwrap(),
+            );
+        }
+        if let Some(after) = cpu_ns() {
+            eprintln!(
+                "planned ahead: head {k} strokes, {points} points, {:.2} ms CPU per plan; drawing {:.1} s + {:.1} s = {:.1} s (whole {:.1} s), deviation {:.3} / {:.3} mm max",
+                (after - before) as f64 / 1e6 / runs as f64,
+                head.duration_s,
+                rest.duration_s,
+                head.duration_s + rest.duration_s,
+                t.duration_s,
+                head.deviation_max_mm,
+                rest.deviation_max_mm,
+            );
+        }
+    }
     // The same plan with the full nominal joint limits (--limit-scale 1): shorter drawing,
     // fewer controller samples.
     let full = MotionPlanner::new(&MotionConfig { limit_scale: 1.0, ..MotionConfig::default() })
