@@ -23,8 +23,8 @@ use super::error::violation_error;
 use super::input::Settings;
 use super::{MotionError, MotionPlanner, PenOverrides};
 use crate::model::{JOINTS, Joints, Phase, Trajectory};
-use crate::safety;
-use crate::timing::{self, Profile, SplineData};
+use crate::safety::{self, Violation};
+use crate::timing::{self, Profile, SplineData, TimingLimits};
 use crate::toolpath::{self, PathGrid, PolylineIndex};
 
 /// Grid spacing of pen-down, travel and approach paths (m).
@@ -338,33 +338,49 @@ impl MotionPlanner {
         };
         let marks =
             self.build_path(&path, strokes.len(), &settings, &q_ref, &mut b, &mut est, budget)?;
-        let timeline = self.time_pieces(&mut b, budget)?;
-        budget.check_timed(timeline.duration_s, self.dt)?;
-        let bd = &timeline.breakdown;
-        tracing::debug!(
-            trace_s = bd.trace,
-            trace_mvc_s = bd.trace_mvc,
-            lower_s = bd.lower,
-            lower_mvc_s = bd.lower_mvc,
-            lift_s = bd.lift,
-            lift_mvc_s = bd.lift_mvc,
-            travel_s = bd.travel,
-            travel_mvc_s = bd.travel_mvc,
-            stops = bd.stops,
-            stops_down = bd.stops_down,
-            accel_bound_trace_s = est.accel_bound_trace,
-            accel_bound_moves_s = est.accel_bound_moves,
-            "time breakdown"
-        );
-        let mut traj = self.sample(&b, &marks, &timeline, &est, budget)?;
-        budget.check_cancelled()?;
-        safety::check_samples(&self.arm, &self.limits, &traj).map_err(|v| {
-            // The grid point the arm passes at the failing sample's time.
-            let t = v.sample() as f64 * self.dt;
-            let gi = b.t.partition_point(|&tg| tg <= t).saturating_sub(1).min(b.t.len() - 1);
-            violation_error(v, b.stroke[gi] as usize, b.phase[gi], self.dt)
-        })?;
-        traj.stop_and_go_s = self.stop_and_go(&raw, &settings, &q_ref, &mut b, &mut est, budget)?;
+        // Timed with the planning margin, and once more with the safe one if the samples
+        // still break a joint limit (what the margin is there to absorb).
+        let mut timing = &self.timing;
+        let mut traj = loop {
+            let timeline = self.time_pieces(&mut b, timing, budget)?;
+            budget.check_timed(timeline.duration_s, self.dt)?;
+            let bd = &timeline.breakdown;
+            tracing::debug!(
+                trace_s = bd.trace,
+                trace_mvc_s = bd.trace_mvc,
+                lower_s = bd.lower,
+                lower_mvc_s = bd.lower_mvc,
+                lift_s = bd.lift,
+                lift_mvc_s = bd.lift_mvc,
+                travel_s = bd.travel,
+                travel_mvc_s = bd.travel_mvc,
+                stops = bd.stops,
+                stops_down = bd.stops_down,
+                accel_bound_trace_s = est.accel_bound_trace,
+                accel_bound_moves_s = est.accel_bound_moves,
+                "time breakdown"
+            );
+            let traj = self.sample(&b, &marks, &timeline, &est, budget)?;
+            budget.check_cancelled()?;
+            match safety::check_samples(&self.arm, &self.limits, &traj) {
+                Ok(()) => break traj,
+                Err(v @ (Violation::Velocity { .. } | Violation::Acceleration { .. }))
+                    if !std::ptr::eq(timing, &self.timing_safe) =>
+                {
+                    tracing::info!(violation = ?v, "samples over a joint limit: timed again with the safe margin");
+                    timing = &self.timing_safe;
+                }
+                Err(v) => {
+                    // The grid point the arm passes at the failing sample's time.
+                    let t = v.sample() as f64 * self.dt;
+                    let gi =
+                        b.t.partition_point(|&tg| tg <= t).saturating_sub(1).min(b.t.len() - 1);
+                    return Err(violation_error(v, b.stroke[gi] as usize, b.phase[gi], self.dt));
+                }
+            }
+        };
+        traj.stop_and_go_s =
+            self.stop_and_go(&raw, &settings, &q_ref, timing, &mut b, &mut est, budget)?;
         (traj.deviation_max_mm, traj.deviation_rms_mm) = self.deviation(strokes, &traj);
         traj.ik_ms = est.ik_s * 1e3;
         traj.planning_ms = t0.elapsed().as_secs_f64() * 1e3;
@@ -536,6 +552,7 @@ impl MotionPlanner {
     fn time_pieces(
         &self,
         b: &mut Buffers,
+        timing: &TimingLimits,
         budget: &PlanBudget<'_>,
     ) -> Result<Timeline, MotionError> {
         let total_grid = b.s.len();
@@ -559,7 +576,7 @@ impl MotionPlanner {
                 &b.s[r.clone()],
                 &b.kappa[r.clone()],
                 &b.spline,
-                &self.timing,
+                timing,
                 &b.cap[r.clone()],
                 &mut b.profile,
             )
@@ -799,6 +816,36 @@ mod tests {
         assert!(t.duration_s >= t.lower_bound_s && t.stop_and_go_s > t.lower_bound_s);
         let expected = ((t.joints.len() - 1) as f64 * t.dt_s - t.duration_s).abs();
         assert!(expected < 1e-9);
+    }
+
+    #[test]
+    fn samples_over_a_joint_limit_are_timed_again_with_the_safe_margin() {
+        let p = MotionPlanner::new(&MotionConfig::default()).unwrap();
+        // Tight curves, where joint acceleration binds along most of the path.
+        let strokes: Vec<Vec<[f64; 2]>> = (0..4)
+            .map(|k| {
+                (0..=60)
+                    .map(|i| {
+                        let a = std::f64::consts::TAU * i as f64 / 60.0;
+                        [50.0 + 30.0 * k as f64 + 6.0 * a.cos(), 120.0 + 6.0 * a.sin()]
+                    })
+                    .collect()
+            })
+            .collect();
+        let pen = PenOverrides::default();
+        let timed = |margin: f64| {
+            let mut q = p.clone();
+            q.timing.acceleration = p.limits.acceleration.map(|a| a * margin);
+            q.plan(&strokes, [0.0, 0.0], &pen)
+        };
+        let tight = timed(super::super::ACC_MARGIN).unwrap();
+        let safe = timed(super::super::ACC_MARGIN_SAFE).unwrap();
+        assert!(tight.duration_s < safe.duration_s, "{} {}", tight.duration_s, safe.duration_s);
+        // With no margin the samples break a limit, so the plan is the safe margin's.
+        let none = timed(1.0).unwrap();
+        assert_eq!(none.duration_s, safe.duration_s);
+        assert_eq!(none.joints, safe.joints);
+        assert!(safety::check_samples(&p.arm, &p.limits, &none).is_ok());
     }
 
     #[test]

@@ -164,6 +164,7 @@ impl MotionPlanner {
         raw: &Polyline,
         st: &Settings,
         q_ref: &Joints,
+        lim: &timing::TimingLimits,
         b: &mut Buffers,
         est: &mut Estimates,
         budget: &PlanBudget<'_>,
@@ -190,8 +191,7 @@ impl MotionPlanner {
                 let t = Instant::now();
                 let Ok(sol) = self.solve_estimate(&z, &q_prev) else { return Ok(f64::NAN) };
                 ik_s += t.elapsed().as_secs_f64();
-                let Some(dt) = short_segment_time(len, &q_prev, &sol.q, st.draw, &self.timing)
-                else {
+                let Some(dt) = short_segment_time(len, &q_prev, &sol.q, st.draw, lim) else {
                     return Ok(f64::NAN);
                 };
                 q_prev = sol.q;
@@ -229,7 +229,7 @@ impl MotionPlanner {
             }
             ik_s += t.elapsed().as_secs_f64();
             timing::spline(&s, &q, &mut b.spline);
-            match timing::time_piece(&s, &kappa, &b.spline, &self.timing, &cap, &mut b.profile) {
+            match timing::time_piece(&s, &kappa, &b.spline, lim, &cap, &mut b.profile) {
                 Ok(()) => total += b.profile.t.last().copied().unwrap_or(0.0),
                 Err(_) => return Ok(f64::NAN),
             }
