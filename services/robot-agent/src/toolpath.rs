@@ -16,10 +16,6 @@ pub enum BlendError {
     #[error("blend radius at end point {point} must be 0, is {radius_mm} mm")]
     EndNotZero { point: usize, radius_mm: f64 },
     #[error(
-        "blend radius {radius_mm} mm at point {point} exceeds half the neighbouring segment ({limit_mm} mm)"
-    )]
-    ExceedsHalfSegment { point: usize, radius_mm: f64, limit_mm: f64 },
-    #[error(
         "blends at points {point} and {} overlap: {radius_mm} + {next_radius_mm} mm > segment {segment_mm} mm",
         point + 1
     )]
@@ -34,7 +30,6 @@ impl BlendError {
         match *self {
             BlendError::Negative { point, .. }
             | BlendError::EndNotZero { point, .. }
-            | BlendError::ExceedsHalfSegment { point, .. }
             | BlendError::Overlap { point, .. } => point,
             BlendError::Count { .. } => 0,
         }
@@ -47,8 +42,10 @@ pub const REVERSAL_RAD: f64 = 179.0 * std::f64::consts::PI / 180.0;
 /// Turning angles below this are straight-through (no arc, no stop).
 pub const STRAIGHT_RAD: f64 = 1e-3;
 
-/// Checks radii (mm, one per point) against the Pilz/UR rules: r ≥ 0, r = 0 at both ends,
-/// r ≤ half of each neighbouring segment and r_i + r_{i+1} ≤ segment length.
+/// Checks radii (mm, one per point): r ≥ 0, r = 0 at both ends and r_i + r_{i+1} ≤ segment
+/// length, so neighbouring blends never overlap (the Pilz/UR rule also asks r ≤ half of each
+/// segment, which is stricter than the geometry needs: [`share_segments`] gives a sharp corner
+/// more of a segment its gentler neighbour does not need).
 pub fn validate_radii(points_m: &[Vector3<f64>], radii_mm: &[f64]) -> Result<(), BlendError> {
     let n = points_m.len();
     if radii_mm.len() != n {
@@ -70,15 +67,6 @@ pub fn validate_radii(points_m: &[Vector3<f64>], radii_mm: &[f64]) -> Result<(),
     const EPS: f64 = 1e-9;
     for i in 0..n.saturating_sub(1) {
         let seg = (points_m[i + 1] - points_m[i]).norm() * 1000.0;
-        for &k in &[i, i + 1] {
-            if radii_mm[k] > seg / 2.0 + EPS {
-                return Err(BlendError::ExceedsHalfSegment {
-                    point: k,
-                    radius_mm: radii_mm[k],
-                    limit_mm: seg / 2.0,
-                });
-            }
-        }
         if radii_mm[i] + radii_mm[i + 1] > seg + EPS {
             return Err(BlendError::Overlap {
                 point: i,
@@ -109,6 +97,40 @@ pub fn auto_radii(points_m: &[Vector3<f64>], max_mm: f64, tolerance_mm: f64, out
         }
         let by_tol = tolerance_mm / (phi / 4.0).tan();
         out[i] = max_mm.min(by_tol).min(la * 500.0).min(lb * 500.0).max(0.0);
+    }
+}
+
+/// Fits wanted blend radii (mm, one per point: the distance from the corner at which each
+/// blend would like to start) to the polyline: where two neighbouring blends want more of a
+/// segment than it has, it is split so that both arcs get the same radius (ρ = r / tan(φ/2),
+/// so the sharper corner takes the larger share), and what one of them needs less of goes to
+/// the other. `half_tan[i]` is tan(φ_i / 2) of corner i's turning angle. Never more than
+/// wanted; the result passes [`validate_radii`] whenever `wanted` is 0 at both ends.
+pub fn share_segments(
+    points_m: &[Vector3<f64>],
+    wanted_mm: &[f64],
+    half_tan: &[f64],
+    out: &mut Vec<f64>,
+) {
+    let n = points_m.len();
+    out.clear();
+    out.extend_from_slice(wanted_mm);
+    for i in 0..n.saturating_sub(1) {
+        let len = (points_m[i + 1] - points_m[i]).norm() * 1e3;
+        let (wi, wj) = (wanted_mm[i], wanted_mm[i + 1]);
+        if wi + wj <= len {
+            continue;
+        }
+        let rho = len / (half_tan[i] + half_tan[i + 1]).max(1e-12);
+        let (mut ai, mut aj) = (wi.min(half_tan[i] * rho), wj.min(half_tan[i + 1] * rho));
+        let spare = (len - ai - aj).max(0.0);
+        if ai < wi {
+            ai = wi.min(ai + spare);
+        } else {
+            aj = wj.min(aj + spare);
+        }
+        out[i] = out[i].min(ai);
+        out[i + 1] = out[i + 1].min(aj);
     }
 }
 
@@ -527,7 +549,47 @@ mod tests {
         p
     }
 
+    #[test]
+    fn a_sharp_corner_takes_the_larger_share_of_a_short_segment() {
+        // A 90° corner (tan 45° = 1) and a 20° one (tan 10°) both want 2 mm of a 2 mm segment:
+        // equal arc radii give the sharp one 2 / (1 + 0.176) mm.
+        let pts = [v(0.0, -10.0), v(0.0, 0.0), v(2.0, 0.0), v(12.0, 1.8), v(20.0, 1.8)];
+        let (k90, k20) = (1.0, (10f64).to_radians().tan());
+        let mut out = Vec::new();
+        share_segments(&pts, &[0.0, 2.0, 2.0, 0.0, 0.0], &[0.0, k90, k20, 0.0, 0.0], &mut out);
+        let expect = 2.0 / (k90 + k20);
+        assert!((out[1] - expect).abs() < 1e-12, "{out:?}");
+        assert!((out[1] / k90 - out[2] / k20).abs() < 1e-9, "equal arc radii: {out:?}");
+        assert!((out[1] + out[2] - 2.0).abs() < 1e-12);
+        // A neighbour that wants little leaves the rest: 0.1 mm wanted, 1.9 mm to the corner.
+        share_segments(&pts, &[0.0, 2.0, 0.1, 0.0, 0.0], &[0.0, k90, k20, 0.0, 0.0], &mut out);
+        assert!((out[1] - 1.9).abs() < 1e-12 && (out[2] - 0.1).abs() < 1e-12, "{out:?}");
+        // Room for both: untouched.
+        share_segments(&pts, &[0.0, 0.5, 0.5, 0.0, 0.0], &[0.0, k90, k20, 0.0, 0.0], &mut out);
+        assert_eq!(out, [0.0, 0.5, 0.5, 0.0, 0.0]);
+    }
+
     proptest::proptest! {
+        #[test]
+        fn shared_radii_never_overlap_nor_exceed_what_was_wanted(
+            pts in proptest::collection::vec((-50.0f64..50.0, -50.0f64..50.0), 3..40),
+            wanted in proptest::collection::vec(0.0f64..20.0, 40),
+            angles in proptest::collection::vec(0.0f64..3.1, 40),
+        ) {
+            let line: Vec<Vector3<f64>> = pts.iter().map(|&(x, y)| v(x, y)).collect();
+            let n = line.len();
+            let mut w: Vec<f64> = wanted[..n].to_vec();
+            w[0] = 0.0;
+            w[n - 1] = 0.0;
+            let k: Vec<f64> = angles[..n].iter().map(|a| (a / 2.0).tan()).collect();
+            let mut out = Vec::new();
+            share_segments(&line, &w, &k, &mut out);
+            proptest::prop_assert!(validate_radii(&line, &out).is_ok(), "{:?}", validate_radii(&line, &out));
+            for i in 0..n {
+                proptest::prop_assert!(out[i] >= 0.0 && out[i] <= w[i] + 1e-12);
+            }
+        }
+
         #[test]
         fn relaxed_and_simplified_strokes_stay_within_their_budget(
             steps in proptest::collection::vec((proptest::bool::ANY, proptest::bool::ANY), 2..120),

@@ -212,7 +212,6 @@ pub(super) fn blend_error(stroke: usize, idx: &[usize], e: BlendError) -> Motion
     let (radius_mm, limit_mm) = match e {
         BlendError::Negative { radius_mm, .. } => (radius_mm, 0.0),
         BlendError::EndNotZero { radius_mm, .. } => (radius_mm, 0.0),
-        BlendError::ExceedsHalfSegment { radius_mm, limit_mm, .. } => (radius_mm, limit_mm),
         BlendError::Overlap { radius_mm, next_radius_mm, segment_mm, .. } => {
             (radius_mm + next_radius_mm, segment_mm)
         }

@@ -157,7 +157,7 @@ fn mm(points: &[[f64; 2]]) -> Vec<Vector3<f64>> {
 }
 
 #[test]
-fn blend_radii_follow_the_pilz_rules() {
+fn blend_radii_never_overlap_and_end_at_zero() {
     let pts = mm(&[[0.0, 0.0], [10.0, 0.0], [10.0, 4.0], [20.0, 4.0], [20.0, 30.0]]);
     assert!(validate_radii(&pts, &[0.0, 2.0, 2.0, 2.0, 0.0]).is_ok());
     assert!(matches!(
@@ -172,19 +172,19 @@ fn blend_radii_follow_the_pilz_rules() {
         validate_radii(&pts, &[0.3, 1.0, 1.0, 1.0, 0.0]),
         Err(BlendError::EndNotZero { point: 0, .. })
     ));
-    // 2.5 mm on a 4 mm segment is more than half of it.
-    match validate_radii(&pts, &[0.0, 2.5, 1.0, 1.0, 0.0]) {
-        Err(BlendError::ExceedsHalfSegment { point: 1, radius_mm, limit_mm }) => {
-            assert_eq!(radius_mm, 2.5);
-            assert!((limit_mm - 2.0).abs() < 1e-9);
+    // 2.5 + 2.0 mm on a 4 mm segment overlap; 2.5 + 1.5 mm just fit (more than half of it
+    // for one of them is fine when its neighbour leaves the room).
+    match validate_radii(&pts, &[0.0, 2.5, 2.0, 1.0, 0.0]) {
+        Err(BlendError::Overlap { point: 1, radius_mm, next_radius_mm, segment_mm }) => {
+            assert_eq!((radius_mm, next_radius_mm), (2.5, 2.0));
+            assert!((segment_mm - 4.0).abs() < 1e-9);
         }
         other => panic!("{other:?}"),
     }
+    assert!(validate_radii(&pts, &[0.0, 2.5, 1.5, 1.0, 0.0]).is_ok());
     assert!(matches!(validate_radii(&pts, &[0.0, 1.0, 1.0],), Err(BlendError::Count { .. })));
-    // Overlap on its own (half-segment rule satisfied on each side is impossible to break
-    // without also overlapping, so check the rule directly on a long/short pair).
-    let e = validate_radii(&mm(&[[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]]), &[0.0, 5.0, 0.0]);
-    assert!(e.is_ok(), "exactly half is allowed: {e:?}");
+    let e = validate_radii(&mm(&[[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]]), &[0.0, 10.0, 0.0]);
+    assert!(e.is_ok(), "a whole segment next to an end is allowed: {e:?}");
     let mut r = Vec::new();
     let wiggly =
         mm(&[[0.0, 0.0], [3.0, 1.0], [3.5, 1.2], [9.0, 0.0], [9.0, 0.1], [15.0, 8.0], [0.0, 8.0]]);

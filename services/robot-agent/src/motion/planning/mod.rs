@@ -148,6 +148,9 @@ struct Buffers {
     origins: Vec<usize>,
     relaxed: Vec<Vector3<f64>>,
     radii: Vec<f64>,
+    /// Corner radii before neighbours share segments, and tan(φ/2) per corner.
+    wanted: Vec<f64>,
+    half_tan: Vec<f64>,
     runs: Vec<(usize, usize)>,
     spline: SplineData,
     m: Vec<Joints>,
