@@ -4,6 +4,9 @@
 //! acceleration of any sample as a share of its limit. `cargo run --release --example
 //! margin_probe` after changing `ACC_MARGIN` or a grid spacing (numbers in docs/benchmarks.md).
 
+// Joint loops index several parallel arrays at once.
+#![allow(clippy::needless_range_loop)]
+
 #[path = "../tests/it/support/portrait.rs"]
 mod portrait;
 
@@ -60,7 +63,7 @@ fn main() {
             }
         }
     }
-    println!(
+    eprintln!(
         "{refused} of {plans} refused; drawing time of the first 180: {total_s:.1} s; \
          highest sample joint acceleration {worst:.4} of its limit"
     );
