@@ -74,8 +74,10 @@ async fn three_instances_share_one_fleet_through_a_kill9_and_a_restart() {
     let db = pg.create_database("fleet").await.unwrap();
     let mut agents = Vec::new();
     // arm-a is slower: its drawings outlast a lease, so one interrupted by the kill is still
-    // under way when a survivor takes the robot over, and must be adopted.
-    for (name, speed) in [("arm-a", 10.0), ("arm-b", 40.0), ("arm-c", 40.0)] {
+    // under way when a survivor takes the robot over, and must be adopted. At 4× real time
+    // the three quarters of a 22 s portrait still to draw at the kill take 4 s, above the 3 s
+    // takeover (at 10× a faster planner's drawings ended just before it).
+    for (name, speed) in [("arm-a", 4.0), ("arm-b", 40.0), ("arm-c", 40.0)] {
         agents.push(Agent::start(dir.path(), name, speed, None).await.unwrap());
     }
     let opts = ServiceOpts {
