@@ -160,3 +160,30 @@ async fn a_caller_gone_during_the_head_stops_the_arm_and_the_planner_of_the_rest
     assert_eq!(event_name(events.last().unwrap()), "done");
     agent.shutdown().await.unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_pause_during_the_head_resumes_from_where_the_arm_holds_and_draws_every_stroke() {
+    // Four 120 mm lines of 400 points each: the first two are the head, the rest is planned
+    // ahead; the pause comes as stroke 1 starts, so what was planned ahead is never drawn
+    // and the rest is planned again from the held pose.
+    let strokes: Vec<Vec<[f64; 2]>> = many_lines(4, 120.0)
+        .into_iter()
+        .map(|s| {
+            let (a, b) = (s[0], s[s.len() - 1]);
+            (0..400)
+                .map(|i| {
+                    let f = i as f64 / 399.0;
+                    [a[0] + (b[0] - a[0]) * f, a[1] + (b[1] - a[1]) * f]
+                })
+                .collect()
+        })
+        .collect();
+    let mut cfg = sim_config(4.0, "ahead-pause-arm");
+    cfg.plan_ahead_points = 1_000;
+    let (agent, mut c) = start(cfg).await;
+    crate::pause::pause_resume_done(&mut c, "ahead-pause", &strokes).await;
+    let stats = agent.planning_stats();
+    // Head, rest planned ahead, and the rest again after the pause.
+    assert_eq!((stats.completed, stats.running), (3, 0), "{stats:?}");
+    agent.shutdown().await.unwrap();
+}
