@@ -187,3 +187,41 @@ async fn a_pause_during_the_head_resumes_from_where_the_arm_holds_and_draws_ever
     assert_eq!((stats.completed, stats.running), (3, 0), "{stats:?}");
     agent.shutdown().await.unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_arm_done_with_the_head_first_waits_at_rest_for_the_rest() {
+    // A one-stroke head drawn at 1000× real time, then 40 strokes (16,000 points) whose
+    // planning takes far longer than that: the arm reaches the top of the hop first and holds
+    // there until the rest is planned, then draws it all.
+    let mut strokes = circles(1, 900);
+    strokes.extend((0..40).map(|k| {
+        let c = [20.0 + 4.5 * k as f64, 200.0];
+        (0..400)
+            .map(|i| {
+                let a = TAU * i as f64 / 399.0;
+                [c[0] + 2.0 * a.cos(), c[1] + 40.0 * a.sin()]
+            })
+            .collect::<Vec<_>>()
+    }));
+    let n = strokes.len() as u32;
+    let mut cfg = sim_config(1000.0, "ahead-wait-arm");
+    cfg.plan_ahead_points = 1_000;
+    let (agent, mut c) = start(cfg).await;
+    let stream = c.draw(draw_request("wait", &strokes)).await.expect("accepted").into_inner();
+    let events = collect(stream).await;
+    assert_eq!(event_name(&events[0]), "planned");
+    let finished: Vec<u32> = events
+        .iter()
+        .filter_map(|e| match &e.event {
+            Some(Event::StrokeFinished(f)) => Some(f.index),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(finished, (0..n).collect::<Vec<_>>());
+    let Some(Event::Done(done)) = &events.last().unwrap().event else {
+        panic!("{:?}", events.iter().map(event_name).collect::<Vec<_>>())
+    };
+    assert_eq!(done.strokes_done, n);
+    assert_eq!(agent.planning_stats().completed, 2);
+    agent.shutdown().await.unwrap();
+}
