@@ -62,18 +62,7 @@ async fn a_large_plan_starts_before_the_rest_is_planned_and_reads_like_one_drawi
         }
         let Some(Event::Done(done)) = &events.last().unwrap().event else { unreachable!() };
         assert_eq!(done.strokes_done, n);
-        let d = c
-            .get_drawing(pb::GetDrawingRequest { job_id: "job-1".into() })
-            .await
-            .unwrap()
-            .into_inner();
-        assert!(d.complete);
-        let img = Drawing::decode(&d.png, 210.0);
-        for s in &strokes {
-            for p in along(s, 2.0) {
-                assert!(img.inked_near(p, 1.0), "plan ahead of {ahead}: no ink at {p:?}");
-            }
-        }
+        complete_drawing(&mut c, "job-1", &strokes).await;
         // Planned ahead: the head and the rest are two planner runs.
         let stats = agent.planning_stats();
         assert_eq!(stats.completed, if ahead == 0 { 1 } else { 2 }, "{stats:?}");

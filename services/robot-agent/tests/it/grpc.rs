@@ -49,16 +49,7 @@ async fn draws_a_small_plan_and_renders_ink_where_the_strokes_are() {
     // The arm's own clock: about the planned duration (plus any approach move).
     assert!(done.duration_s >= p.estimated_duration_s * 0.99, "{done:?} vs {p:?}");
 
-    let d =
-        c.get_drawing(pb::GetDrawingRequest { job_id: "job-1".into() }).await.unwrap().into_inner();
-    assert!(d.complete);
-    assert_eq!(d.job_id, "job-1");
-    let img = Drawing::decode(&d.png, 210.0);
-    for s in &strokes {
-        for p in along(s, 2.0) {
-            assert!(img.inked_near(p, 1.0), "no ink at {p:?}");
-        }
-    }
+    let img = complete_drawing(&mut c, "job-1", &strokes).await;
     // Nothing where the pen only travelled or never went.
     for p in [[105.0, 150.0], [20.0, 270.0], [190.0, 20.0], [65.0, 65.0], [105.0, 120.0]] {
         assert!(!img.inked_near(p, 1.5), "ink at {p:?}");

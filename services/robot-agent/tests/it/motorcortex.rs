@@ -120,15 +120,7 @@ async fn draws_on_the_mock_controller_with_ink_from_the_reported_joints() {
         assert!((q[j] - last[j]).abs() < 1e-3, "joint {j}: {} vs {}", q[j], last[j]);
     }
 
-    let d =
-        c.get_drawing(pb::GetDrawingRequest { job_id: "mcx-1".into() }).await.unwrap().into_inner();
-    assert!(d.complete);
-    let img = Drawing::decode(&d.png, 210.0);
-    for s in &strokes {
-        for p in along(s, 2.0) {
-            assert!(img.inked_near(p, 1.0), "no ink at {p:?}");
-        }
-    }
+    let img = complete_drawing(&mut c, "mcx-1", &strokes).await;
     for p in [[105.0, 150.0], [20.0, 270.0], [190.0, 20.0], [65.0, 65.0]] {
         assert!(!img.inked_near(p, 1.5), "ink at {p:?}");
     }
@@ -315,17 +307,6 @@ async fn pause_holds_on_the_mock_a_moved_arm_refuses_resume_and_moved_back_it_fi
     assert_eq!(events.last().map(event_name), Some("done"), "{events:?}");
     let log = m.commands();
     assert!(setpoints(&log).iter().all(|c| c.accepted), "every set-point taken");
-    let d = c
-        .get_drawing(pb::GetDrawingRequest { job_id: "mcx-pause".into() })
-        .await
-        .unwrap()
-        .into_inner();
-    assert!(d.complete);
-    let img = Drawing::decode(&d.png, 210.0);
-    for s in &strokes {
-        for p in along(s, 2.0) {
-            assert!(img.inked_near(p, 1.0), "no ink at {p:?}");
-        }
-    }
+    complete_drawing(&mut c, "mcx-pause", &strokes).await;
     agent.shutdown().await.unwrap();
 }

@@ -95,14 +95,7 @@ pub(crate) async fn pause_resume_done(c: &mut Client, job: &str, strokes: &[Vec<
             assert_eq!(f.total, n);
         }
     }
-    let d = c.get_drawing(pb::GetDrawingRequest { job_id: job.into() }).await.unwrap().into_inner();
-    assert!(d.complete);
-    let img = Drawing::decode(&d.png, 210.0);
-    for s in strokes {
-        for p in along(s, 2.0) {
-            assert!(img.inked_near(p, 1.0), "no ink at {p:?}");
-        }
-    }
+    complete_drawing(c, job, strokes).await;
     // Not an assertion (timing lives in docs/benchmarks.md), a line for the record.
     eprintln!("pause {pause_ms:.1} ms to the hold; resume {resume_ms:.1} ms to the first stroke");
 }

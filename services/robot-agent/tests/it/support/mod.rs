@@ -199,6 +199,21 @@ pub async fn wait_info(
     panic!("agent never reached the expected state");
 }
 
+/// The finished drawing of `job` from GetDrawing, checked complete and inked along every
+/// stroke (every 2 mm, within 1 mm), for the tests' further checks.
+pub async fn complete_drawing(c: &mut Client, job: &str, strokes: &[Vec<[f64; 2]>]) -> Drawing {
+    let d = c.get_drawing(pb::GetDrawingRequest { job_id: job.into() }).await.unwrap().into_inner();
+    assert!(d.complete, "{job}: the drawing is not complete");
+    assert_eq!(d.job_id, job);
+    let img = Drawing::decode(&d.png, 210.0);
+    for s in strokes {
+        for p in along(s, 2.0) {
+            assert!(img.inked_near(p, 1.0), "{job}: no ink at {p:?}");
+        }
+    }
+    img
+}
+
 /// A decoded drawing with canvas-mm ink queries.
 pub struct Drawing {
     img: image::GrayImage,
