@@ -62,12 +62,9 @@ fn bench(c: &mut Criterion) {
     }
     // Planned ahead of the arm (what the agent does with a plan this large): the first whole
     // strokes up to 1,000 points before the arm starts, the rest while it draws them.
-    let mut k = 1;
-    let mut points = plan[0].len();
-    while k < plan.len() && points + plan[k].len() <= robot_agent::PLAN_AHEAD_HEAD_POINTS {
-        points += plan[k].len();
-        k += 1;
-    }
+    let k = robot_agent::head_strokes(&plan, robot_agent::PLAN_AHEAD_POINTS)
+        .expect("the bench plan is large enough to be planned ahead");
+    let points: usize = plan[..k].iter().map(Vec::len).sum();
     let (pen, unlimited) = (PenOverrides::default(), robot_agent::PlanBudget::UNLIMITED);
     let (head, hover) =
         planner.plan_head(&plan[..k], plan[k][0], [0.0, 0.0], &pen, &unlimited).expect("head");

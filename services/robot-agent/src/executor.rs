@@ -458,7 +458,8 @@ pub fn execute(
     finish(outcome, Some(&run))
 }
 
-fn driver_failure(e: DriverError) -> Outcome {
+/// How a drawing ends when the controller link or the arm failed (the agent goes to FAULT).
+pub(crate) fn driver_failure(e: DriverError) -> Outcome {
     Outcome::Failed { code: e.code().to_string(), message: e.detail(), fault: true }
 }
 

@@ -49,7 +49,6 @@ pub use render::{InkCanvas, render_trajectory};
 pub use cli::main;
 pub use offline::{OfflineError, PlanJob, TrajectoryJson, plan_command};
 pub use server::{
-    AgentService, App, BuildError, ConnLimits, PLAN_AHEAD_HEAD_POINTS, PLAN_AHEAD_POINTS,
-    PauseSettings, PlanLimits, PlanningStats, RunningAgent, ServeConfig, ServeError, SimOptions,
-    serve, spawn,
+    AgentService, App, BuildError, ConnLimits, PLAN_AHEAD_POINTS, PauseSettings, PlanLimits,
+    PlanningStats, RunningAgent, ServeConfig, ServeError, SimOptions, head_strokes, serve, spawn,
 };

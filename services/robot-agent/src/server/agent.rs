@@ -344,10 +344,6 @@ impl ProgressSink for ChannelSink<'_> {
     }
 }
 
-fn send_event(tx: &Events, event: pb::draw_event::Event) {
-    tx.send(event);
-}
-
 /// The Draw stream's sender. While the rest of a drawing planned ahead of the arm is still
 /// being planned, the executor's events are held back, so that the Planned event of the whole
 /// drawing still comes first.
@@ -514,13 +510,10 @@ impl Claim {
             match self.hold(plan, done, motion_s, tx) {
                 Ok((next, ack)) => {
                     info!(stroke = ack.stroke, paused_s = ack.paused_s, "drawing resumed");
-                    send_event(
-                        tx,
-                        pb::draw_event::Event::Resumed(pb::Resumed {
-                            stroke_index: ack.stroke,
-                            paused_s: ack.paused_s,
-                        }),
-                    );
+                    tx.send(pb::draw_event::Event::Resumed(pb::Resumed {
+                        stroke_index: ack.stroke,
+                        paused_s: ack.paused_s,
+                    }));
                     traj = next;
                     offset = done;
                 }
@@ -637,11 +630,7 @@ impl Claim {
             fb.clear();
             if let Err(e) = self.arm.driver().feedback(&mut fb, Some(Instant::now() + AHEAD_POLL)) {
                 self.arm.driver().stop();
-                return Err(Outcome::Failed {
-                    code: e.code().to_string(),
-                    message: e.detail(),
-                    fault: true,
-                });
+                return Err(executor::driver_failure(e));
             }
         }
     }
@@ -668,16 +657,13 @@ impl Claim {
         };
         let settings = agent.pause;
         info!(stroke = done, "paused: the pen is up and the arm holds");
-        send_event(
-            tx,
-            pb::draw_event::Event::Paused(pb::Paused {
-                stroke_index: done,
-                strokes_done: done,
-                reason: "paused by the client".into(),
-                max_pause_s: settings.max_pause.as_secs_f64(),
-                elapsed_s: motion_s,
-            }),
-        );
+        tx.send(pb::draw_event::Event::Paused(pb::Paused {
+            stroke_index: done,
+            strokes_done: done,
+            reason: "paused by the client".into(),
+            max_pause_s: settings.max_pause.as_secs_f64(),
+            elapsed_s: motion_s,
+        }));
         let planner = &agent.planner;
         let mut prepare = || -> Result<Trajectory, AgentError> {
             let rest = &plan.strokes[done as usize..];

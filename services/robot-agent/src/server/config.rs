@@ -47,6 +47,23 @@ pub struct ServeConfig {
 /// one): a few milliseconds of planning.
 pub const PLAN_AHEAD_HEAD_POINTS: usize = 1_000;
 
+/// How many of `strokes` to plan before the arm starts when the rest is planned while it
+/// draws them: none (plan whole) unless the plan has more than `ahead_points` points (0:
+/// never), else whole strokes up to [`PLAN_AHEAD_HEAD_POINTS`], at least one and not all.
+pub fn head_strokes(strokes: &[Vec<[f64; 2]>], ahead_points: usize) -> Option<usize> {
+    let total: usize = strokes.iter().map(Vec::len).sum();
+    if ahead_points == 0 || total <= ahead_points {
+        return None;
+    }
+    let mut points = 0;
+    let mut k = 0;
+    while k < strokes.len() && (k == 0 || points + strokes[k].len() <= PLAN_AHEAD_HEAD_POINTS) {
+        points += strokes[k].len();
+        k += 1;
+    }
+    (k < strokes.len()).then_some(k)
+}
+
 /// Default of [`ServeConfig::plan_ahead_points`]: whole planning of this many points takes
 /// ≈ 30 ms on one quiet core, so larger plans would keep the arm waiting longer than the 50 ms
 /// it may wait, and a portrait (a few thousand points at most) is still planned whole, with

@@ -26,7 +26,7 @@ mod validation;
 
 pub use agent::PlanningStats;
 pub use bootstrap::{App, RunningAgent, serve, spawn};
-pub use config::{PLAN_AHEAD_HEAD_POINTS, PLAN_AHEAD_POINTS, PlanLimits, ServeConfig, SimOptions};
+pub use config::{PLAN_AHEAD_POINTS, PlanLimits, ServeConfig, SimOptions, head_strokes};
 pub use conns::ConnLimits;
 pub use pause::PauseSettings;
 pub use service::AgentService;

@@ -13,7 +13,7 @@ use tonic::{Request, Response, Status};
 use tracing::{Instrument as _, info, info_span, warn};
 
 use super::agent::{Agent, Ahead, DrawJob, Events, PlanEnd};
-use super::config::PLAN_AHEAD_HEAD_POINTS;
+use super::config::head_strokes;
 use super::pause::Hold;
 use super::status::AgentError;
 use super::validation::{DrawInput, MAX_TEXT_CHARS, clean_text, validate_job_id, validate_request};
@@ -75,23 +75,6 @@ fn planned_event(parts: &[Figures], first_stroke: u32, total: u32) -> pb::draw_e
         lower_bound_full_lift_s: sum(|f| f.lower_bound_full_lift_s),
         accel_bound_s: sum(|f| f.accel_bound_s),
     })
-}
-
-/// How many of `strokes` to plan before the arm starts when the rest is planned while it
-/// draws them: none (plan whole) unless the plan has more than `ahead_points` points (0:
-/// never), else whole strokes up to [`PLAN_AHEAD_HEAD_POINTS`], at least one and not all.
-fn head_strokes(strokes: &[Vec<[f64; 2]>], ahead_points: usize) -> Option<usize> {
-    let total: usize = strokes.iter().map(Vec::len).sum();
-    if ahead_points == 0 || total <= ahead_points {
-        return None;
-    }
-    let mut points = 0;
-    let mut k = 0;
-    while k < strokes.len() && (k == 0 || points + strokes[k].len() <= PLAN_AHEAD_HEAD_POINTS) {
-        points += strokes[k].len();
-        k += 1;
-    }
-    (k < strokes.len()).then_some(k)
 }
 
 /// Plans the rest of a drawing on its own thread while the arm draws `head`; sends the
