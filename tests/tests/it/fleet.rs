@@ -74,10 +74,11 @@ async fn three_instances_share_one_fleet_through_a_kill9_and_a_restart() {
     let db = pg.create_database("fleet").await.unwrap();
     let mut agents = Vec::new();
     // arm-a is slower: its drawings outlast a lease, so one interrupted by the kill is still
-    // under way when a survivor takes the robot over, and must be adopted. At 4× real time
-    // the three quarters of a 22 s portrait still to draw at the kill take 4 s, above the 3 s
-    // takeover (at 10× a faster planner's drawings ended just before it).
-    for (name, speed) in [("arm-a", 4.0), ("arm-b", 40.0), ("arm-c", 40.0)] {
+    // under way when a survivor takes the robot over, and must be adopted. At 3× real time
+    // the three quarters of a 22 s portrait still to draw at the kill take 5.5 s, above the
+    // 3 s takeover and the reconciling after it (at 10× a faster planner's drawings ended
+    // just before it).
+    for (name, speed) in [("arm-a", 3.0), ("arm-b", 40.0), ("arm-c", 40.0)] {
         agents.push(Agent::start(dir.path(), name, speed, None).await.unwrap());
     }
     let opts = ServiceOpts {
@@ -156,8 +157,10 @@ async fn three_instances_share_one_fleet_through_a_kill9_and_a_restart() {
                 if let Ok(j) = s.job(&job).await {
                     let p = &j["progress"];
                     let (done, total) = (p["strokes_done"].as_i64(), p["strokes_total"].as_i64());
+                    // At least one stroke drawn: the agent has the drawing under way (a kill
+                    // while it still plans cancels it, and the job is rightly drawn again).
                     if let (Some(d), Some(t)) = (done, total)
-                        && t > 0
+                        && d >= 1
                         && d * 4 < t
                     {
                         found = Some((i, job));

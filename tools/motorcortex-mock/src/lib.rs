@@ -149,14 +149,21 @@ pub(crate) struct Shared {
 }
 
 impl Shared {
-    pub(crate) fn record(&self, path: &str, values: Vec<f64>, accepted: bool, state: i32) {
+    pub(crate) fn record(
+        &self,
+        path: &str,
+        values: Vec<f64>,
+        accepted: bool,
+        state: i32,
+        after_fault: bool,
+    ) {
         let rec = CommandRecord {
             t_ms: self.started.elapsed().as_secs_f64() * 1e3,
             path: path.to_string(),
             values,
             accepted,
             state,
-            after_fault: self.faulted.load(Ordering::SeqCst),
+            after_fault,
         };
         if let Some(f) = self.log_file.lock().expect("log file lock").as_mut()
             && let Ok(line) = serde_json::to_string(&rec)
@@ -391,8 +398,10 @@ fn raise_estop(s: &Shared) {
 }
 
 fn drop_connections(s: &Shared) {
-    s.faulted.store(true, Ordering::SeqCst);
-    s.kill.send_modify(|g| *g += 1);
+    s.kill.send_modify(|g| {
+        s.faulted.store(true, Ordering::SeqCst);
+        *g += 1;
+    });
     tracing::warn!("mock dropped all connections");
 }
 

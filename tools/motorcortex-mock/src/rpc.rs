@@ -33,6 +33,8 @@ pub(crate) async fn serve_requests(s: Arc<Shared>, listener: Listener) {
 struct Conn {
     id: u64,
     logged_in: bool,
+    /// Whether a fault was raised when the request being handled arrived.
+    fault_at_receive: bool,
 }
 
 async fn request_conn(
@@ -41,11 +43,17 @@ async fn request_conn(
     mut w: motorcortex::transport::MsgWriter,
 ) {
     let mut kill = s.kill.subscribe();
-    let mut conn = Conn { id: s.next_conn.fetch_add(1, Ordering::Relaxed), logged_in: false };
+    let mut conn = Conn {
+        id: s.next_conn.fetch_add(1, Ordering::Relaxed),
+        logged_in: false,
+        fault_at_receive: false,
+    };
     loop {
         let msg = tokio::select! {
-            m = r.recv() => m,
+            // A killed connection handles nothing more, even what was already buffered.
+            biased;
             _ = kill.changed() => break,
+            m = r.recv() => m,
         };
         let msg = match msg {
             Ok(Some(m)) => m,
@@ -54,6 +62,15 @@ async fn request_conn(
                 tracing::debug!(error = %e, "mock request connection failed");
                 break;
             }
+        };
+        // The drop raises its fault under the watch's lock: a request taken before the kill
+        // counts as received before the fault, one taken after it is never handled.
+        conn.fault_at_receive = {
+            let generation = kill.borrow();
+            if generation.has_changed() {
+                break;
+            }
+            s.faulted.load(Ordering::SeqCst)
         };
         let Ok((header, body)) = split_backtrace(&msg) else { continue };
         let reply = handle(&s, &mut conn, body);
@@ -206,14 +223,14 @@ fn handle(s: &Shared, conn: &mut Conn, frame: &[u8]) -> Option<Vec<u8>> {
         h if h == pb::SetParameterMsg::TYPE_HASH => {
             need_login!();
             let m = req!(pb::SetParameterMsg);
-            Some(status(set_one(s, &m.path, m.offset.as_ref(), &m.value, false)))
+            Some(status(set_one(s, conn, &m.path, m.offset.as_ref(), &m.value, false)))
         }
         h if h == pb::SetParameterListMsg::TYPE_HASH => {
             need_login!();
             let m = req!(pb::SetParameterListMsg);
             let mut worst = StatusCode::Ok;
             for p in &m.params {
-                let st = set_one(s, &p.path, p.offset.as_ref(), &p.value, false);
+                let st = set_one(s, conn, &p.path, p.offset.as_ref(), &p.value, false);
                 if st != StatusCode::Ok {
                     worst = st;
                 }
@@ -223,7 +240,7 @@ fn handle(s: &Shared, conn: &mut Conn, frame: &[u8]) -> Option<Vec<u8>> {
         h if h == pb::OverwriteParameterMsg::TYPE_HASH => {
             need_login!();
             let m = req!(pb::OverwriteParameterMsg);
-            Some(status(set_one(s, &m.path, m.offset.as_ref(), &m.value, true)))
+            Some(status(set_one(s, conn, &m.path, m.offset.as_ref(), &m.value, true)))
         }
         h if h == pb::ReleaseParameterMsg::TYPE_HASH => {
             need_login!();
@@ -251,6 +268,7 @@ fn handle(s: &Shared, conn: &mut Conn, frame: &[u8]) -> Option<Vec<u8>> {
                 vec![f64::from(m.id), m.commandlist.len() as f64],
                 ok,
                 state_now,
+                conn.fault_at_receive,
             );
             Some(status(if ok { StatusCode::Ok } else { StatusCode::Failed }))
         }
@@ -294,6 +312,7 @@ fn get_one(t: &Tree, path: &str) -> pb::ParameterMsg {
 
 fn set_one(
     s: &Shared,
+    conn: &Conn,
     path: &str,
     offset: Option<&pb::ParameterOffset>,
     value: &[u8],
@@ -303,7 +322,7 @@ fn set_one(
     let state_now = sim.tree.i32(params::STATE);
     let Some(p) = sim.tree.get(path).cloned() else {
         drop(sim);
-        s.record(path, Vec::new(), false, state_now);
+        s.record(path, Vec::new(), false, state_now, conn.fault_at_receive);
         return StatusCode::WrongParameterPath;
     };
     let ty = DataType::from_tag(p.info.data_type);
@@ -311,7 +330,7 @@ fn set_one(
         ty.and_then(|t| Value::decode(t, value).ok()).and_then(|v| v.as_f64s()).unwrap_or_default();
     let refuse = |sim: std::sync::MutexGuard<'_, crate::Sim>, code| {
         drop(sim);
-        s.record(path, numbers.clone(), false, state_now);
+        s.record(path, numbers.clone(), false, state_now, conn.fault_at_receive);
         code
     };
     if p.info.param_type == pb::ParameterType::Output as i32 && !overwrite {
@@ -412,7 +431,7 @@ fn set_one(
         }
     };
     drop(sim);
-    s.record(path, numbers, accepted, state_now);
+    s.record(path, numbers, accepted, state_now, conn.fault_at_receive);
     if accepted { StatusCode::Ok } else { StatusCode::Failed }
 }
 
