@@ -65,6 +65,14 @@ const _: () = assert!(RELAX_MM + SIMPLIFY_MM + BLEND_BUDGET_MM <= FIDELITY_MM - 
 /// press depth: the arc then starts below the board surface, so the pen lands on the stroke's
 /// first point and only then turns along it (and leaves from its last point).
 const TOUCH_BLEND_SHARE: f64 = 0.8;
+/// The pen glides onto the board instead of dropping onto it: it comes down along the
+/// stroke's first chord, crosses the surface exactly at the stroke's first point and reaches
+/// the press depth this many press depths further along (1: at 45°), so the turn into the
+/// stroke is 45° instead of 90° and is taken several times faster (and the lift-off mirrors
+/// it). The run is at most a third of the chord, and the glide starts at most
+/// [`GLIDE_BACK_MM`] behind the first point, so a full lift comes down almost vertically.
+const GLIDE_RUN: f64 = 1.0;
+const GLIDE_BACK_MM: f64 = 4.0;
 /// A hop between strokes clears the board by the configured least hop plus this share of the
 /// distance travelled (mm per mm), up to the full lift: near strokes are a few millimetres
 /// apart, and a lift of 25 mm and back costs more time than the stroke itself.
@@ -428,7 +436,7 @@ impl MotionPlanner {
         };
         path.to(first, Seg { phase: Phase::Home, stroke: 0, point: 0 });
         raw.to(first, Seg { phase: Phase::Home, stroke: 0, point: 0 });
-        let mut last: Option<(u32, u32, [f64; 2])> = None;
+        let mut last: Option<(u32, u32, [f64; 2], Glide)> = None;
         for (si, stroke) in strokes.iter().enumerate() {
             budget.check_cancelled()?;
             let st = si as u32;
@@ -458,7 +466,7 @@ impl MotionPlanner {
             // (A drawing planned ahead of the arm goes on at the clearance its first part
             // stopped at.)
             let clearance = match (last, start) {
-                (Some((_, _, end_mm)), _) => hop_clearance(settings, dist_mm(end_mm, stroke[0])),
+                (Some((_, _, end_mm, _)), _) => hop_clearance(settings, dist_mm(end_mm, stroke[0])),
                 (None, Start::Hover { clearance_mm, .. }) => *clearance_mm,
                 (None, _) => lift,
             };
@@ -483,27 +491,61 @@ impl MotionPlanner {
             est.accel_bound += move_bound + trace_bound;
             est.accel_bound_moves += move_bound;
             est.accel_bound_trace += trace_bound;
-            let first_up = self.board.point(stroke[0], -clearance);
-            for line in [&mut path, &mut raw] {
-                if let Some((ps, pp, end_mm)) = last {
-                    let up = self.board.point(end_mm, -clearance);
+            // The drawn path glides on and off (the raw one, the stop-and-go baseline's, drops
+            // and lifts vertically); a head planned ahead ends straight above its last point,
+            // where the rest starts.
+            let next_clearance = match strokes.get(si + 1) {
+                Some(next) => hop_clearance(settings, dist_mm(stroke[stroke.len() - 1], next[0])),
+                None => end_hover.unwrap_or(lift),
+            };
+            let n_keep = b.keep.len();
+            let (k0, j1) = (b.relaxed[b.keep[0]], b.relaxed[b.keep[n_keep - 1]]);
+            let (on, off) = if n_keep >= 2 {
+                let (k1, j0) = (b.relaxed[b.keep[1]], b.relaxed[b.keep[n_keep - 2]]);
+                let off_clearance = if strokes.get(si + 1).is_none() && end_hover.is_some() {
+                    None
+                } else {
+                    Some(next_clearance)
+                };
+                (
+                    glide(k0, k1, press, Some(clearance), n_keep == 2),
+                    glide(j1, j0, press, off_clearance, n_keep == 2),
+                )
+            } else {
+                (Glide::straight(k0, press), Glide::straight(j1, press))
+            };
+            let n = self.board.normal;
+            for (li, line) in [&mut path, &mut raw].into_iter().enumerate() {
+                let drawn = li == 0;
+                if let Some((ps, pp, end_mm, off)) = last {
+                    let up = if drawn {
+                        off.top(&n, clearance)
+                    } else {
+                        self.board.point(end_mm, -clearance)
+                    };
                     line.to(up, Seg { phase: Phase::Lift, stroke: ps, point: pp });
                 }
-                line.to(first_up, Seg { phase: Phase::Travel, stroke: st, point: 0 });
-                line.to(b.pts[0], Seg { phase: Phase::Lower, stroke: st, point: 0 });
+                let (top, down) = if drawn {
+                    (on.top(&n, clearance), on.down())
+                } else {
+                    (self.board.point(stroke[0], -clearance), b.pts[0])
+                };
+                line.to(top, Seg { phase: Phase::Travel, stroke: st, point: 0 });
+                line.to(down, Seg { phase: Phase::Lower, stroke: st, point: 0 });
             }
-            for w in b.keep.windows(2) {
+            for (wi, w) in b.keep.windows(2).enumerate() {
                 let seg = Seg { phase: Phase::Trace, stroke: st, point: plan_point(w[0], b) };
-                path.to(b.relaxed[w[1]], seg);
+                let to = if wi + 2 == n_keep { off.down() } else { b.relaxed[w[1]] };
+                path.to(to, seg);
             }
             for k in 1..b.pts.len() {
                 let seg = Seg { phase: Phase::Trace, stroke: st, point: b.idx[k - 1] as u32 };
                 raw.to(b.pts[k], seg);
             }
             let last_idx = stroke.len() - 1;
-            last = Some((st, last_idx as u32, stroke[last_idx]));
+            last = Some((st, last_idx as u32, stroke[last_idx], off));
         }
-        let (ps, pp, end_mm) = last.expect("validated: at least one stroke");
+        let (ps, pp, end_mm, off) = last.expect("validated: at least one stroke");
         if let Some(clearance) = end_hover {
             // Ends at the top of the hop to the strokes planned next: the lift is counted
             // here, the travel and the lower with them.
@@ -517,7 +559,8 @@ impl MotionPlanner {
             let back_bound = self.rest_move_bound(back_m, lift, press, settings);
             est.accel_bound += back_bound;
             est.accel_bound_moves += back_bound;
-            for line in [&mut path, &mut raw] {
+            for (li, line) in [&mut path, &mut raw].into_iter().enumerate() {
+                let up = if li == 0 { off.top(&self.board.normal, lift) } else { up };
                 line.to(up, Seg { phase: Phase::Lift, stroke: ps, point: pp });
                 line.to(home_up, Seg { phase: Phase::Return, stroke: ps, point: pp });
             }
@@ -760,6 +803,57 @@ impl MotionPlanner {
 }
 
 /// Pen clearance (mm) of the hop between two strokes `travel_mm` apart.
+/// How the pen comes onto (or leaves) the board at one end of a stroke: it crosses the
+/// surface at the stroke's end point `at` (at press depth; the surface is `press_mm` above it)
+/// moving along `dir` (unit, in the board plane, pointing into the stroke) and reaches the
+/// press depth `run_mm` further on. A zero run is straight down.
+#[derive(Debug, Clone, Copy)]
+struct Glide {
+    at: Vector3<f64>,
+    dir: Vector3<f64>,
+    run_mm: f64,
+    press_mm: f64,
+}
+
+impl Glide {
+    fn straight(at: Vector3<f64>, press_mm: f64) -> Glide {
+        Glide { at, dir: Vector3::zeros(), run_mm: 0.0, press_mm }
+    }
+
+    /// Where the glide line is `clearance_mm` above the board: behind the end point.
+    fn top(&self, normal: &Vector3<f64>, clearance_mm: f64) -> Vector3<f64> {
+        let back =
+            if self.press_mm > 0.0 { self.run_mm * clearance_mm / self.press_mm } else { 0.0 };
+        self.at - normal * ((self.press_mm + clearance_mm) * 1e-3) - self.dir * (back * 1e-3)
+    }
+
+    /// Where it reaches the press depth, on the stroke's first chord.
+    fn down(&self) -> Vector3<f64> {
+        self.at + self.dir * (self.run_mm * 1e-3)
+    }
+}
+
+/// The glide onto a stroke's end `p0` (at press depth) whose first chord runs to `p1`, for a
+/// pen coming from `clearance_mm` above the board (`None`: straight down, as where a head
+/// planned ahead stops). A one-chord stroke shares its chord between both ends.
+fn glide(
+    p0: Vector3<f64>,
+    p1: Vector3<f64>,
+    press_mm: f64,
+    clearance_mm: Option<f64>,
+    one_chord: bool,
+) -> Glide {
+    let chord_mm = (p1 - p0).norm() * 1e3;
+    let Some(clearance_mm) = clearance_mm else { return Glide::straight(p0, press_mm) };
+    if !(press_mm > 0.0 && clearance_mm > 0.0 && chord_mm > 1e-6) {
+        return Glide::straight(p0, press_mm);
+    }
+    let share = if one_chord { 0.25 } else { 1.0 / 3.0 };
+    let run_mm =
+        (GLIDE_RUN * press_mm).min(share * chord_mm).min(GLIDE_BACK_MM * press_mm / clearance_mm);
+    Glide { at: p0, dir: (p1 - p0) / (chord_mm * 1e-3), run_mm, press_mm }
+}
+
 fn hop_clearance(st: &Settings, travel_mm: f64) -> f64 {
     st.hop_mm.max(travel_mm * HOP_PER_TRAVEL).min(st.lift_mm)
 }
@@ -933,10 +1027,56 @@ mod tests {
     }
 
     #[test]
+    fn the_pen_glides_onto_the_first_point_and_off_the_last_one() {
+        let p = MotionPlanner::new(&MotionConfig::default()).unwrap();
+        let strokes =
+            vec![vec![[60.0, 100.0], [120.0, 100.0]], vec![[125.0, 100.0], [180.0, 100.0]]];
+        let t = p.plan(&strokes, [0.0, 0.0], &PenOverrides::default()).unwrap();
+        let at = |i: usize| p.board().locate(&Vector3::from(t.tcp[i]));
+        // Where the sampled tip crosses the surface between samples `i` and `i + 1`.
+        let crossing = |i: usize| {
+            let ((a, da), (b, db)) = (at(i), at(i + 1));
+            let f = da / (da - db);
+            [a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])]
+        };
+        let near =
+            |c: [f64; 2], q: [f64; 2]| ((c[0] - q[0]).powi(2) + (c[1] - q[1]).powi(2)).sqrt();
+        let (a1, _) = t.stroke_spans[1];
+        let first_down = (a1..t.tcp.len()).find(|&i| t.pen_down[i]).unwrap();
+        let c = crossing(first_down - 1);
+        assert!(near(c, [125.0, 100.0]) < 0.05, "ink starts at {c:?}");
+        // Coming down along the stroke, not straight down: 1 mm above the board the tip is
+        // still behind the first point (and never over the canvas beyond the other end).
+        let above = (a1..first_down).rev().find(|&i| at(i).1 < -1.0).unwrap();
+        assert!(at(above).0[0] < 124.6, "1 mm up at {:?}", at(above).0);
+        let (_, z0) = t.stroke_spans[0];
+        let last_down = (0..z0.max(1)).rev().find(|&i| t.pen_down[i]).unwrap();
+        let c = crossing(last_down);
+        assert!(near(c, [120.0, 100.0]) < 0.05, "ink ends at {c:?}");
+        let up = (last_down..t.tcp.len()).find(|&i| at(i).1 < -1.0).unwrap();
+        assert!(at(up).0[0] > 120.4, "1 mm up at {:?}", at(up).0);
+        // The ink is the strokes' length, ramps included; the glides cost no fidelity.
+        assert!((t.pen_down_mm - 115.0).abs() < 0.5, "{}", t.pen_down_mm);
+        assert!(t.deviation_max_mm < 0.3, "{}", t.deviation_max_mm);
+    }
+
+    #[test]
     fn a_single_point_stroke_is_a_dot_with_no_trace_piece() {
         let p = MotionPlanner::new(&MotionConfig::default()).unwrap();
         let t = p.plan(&[vec![[100.0, 100.0]]], [0.0, 0.0], &PenOverrides::default()).unwrap();
         assert!(t.pen_down.iter().any(|d| *d), "the pen touches the board for a dot");
         assert!(t.pen_down_mm < 1e-9, "{}", t.pen_down_mm);
+        // Between strokes a dot is hopped to and from like any stroke, straight down and up.
+        let strokes = vec![
+            vec![[50.0, 50.0], [70.0, 50.0]],
+            vec![[72.0, 50.0]],
+            vec![[74.0, 50.0], [94.0, 50.0]],
+        ];
+        let t = p.plan(&strokes, [0.0, 0.0], &PenOverrides::default()).unwrap();
+        let hop = MotionConfig::default().hop_mm;
+        for k in 0..2 {
+            let c = clearance_between(&p, &t, k);
+            assert!(c > hop - 0.5 && c <= hop + 0.6, "hop {k}: {c} mm");
+        }
     }
 }

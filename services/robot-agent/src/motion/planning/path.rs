@@ -38,6 +38,17 @@ impl MotionPlanner {
     /// by [`toolpath::share_segments`]: a touch-down corner (90°) next to a gentle stroke
     /// corner gets most of a short first chord (measured: 3–4.5 % faster portraits than half
     /// of each segment per corner, the same deviation).
+    /// How much of the straight line from `air` (above the board) to `pressed` (at the press
+    /// depth) lies under the board surface (mm).
+    fn under_surface_mm(&self, air: Vector3<f64>, pressed: Vector3<f64>, press_mm: f64) -> f64 {
+        let depth = |p: Vector3<f64>| (p - self.board.origin).dot(&self.board.normal) * 1e3;
+        let (da, dp) = (depth(air), depth(pressed));
+        if dp - da <= 1e-9 {
+            return press_mm;
+        }
+        (pressed - air).norm() * 1e3 * (dp.max(0.0) / (dp - da))
+    }
+
     fn radii(&self, line: &Polyline, st: &Settings, buf: &mut Buffers, out: &mut Vec<f64>) {
         let pts = &line.points;
         let n = pts.len();
@@ -58,8 +69,13 @@ impl MotionPlanner {
             let (pa, pb) = (line.segs[i - 1].phase, line.segs[i].phase);
             let r = match (pa, pb) {
                 (Phase::Trace, Phase::Trace) => st.blend_mm.min(trace_tol / (phi / 4.0).tan()),
-                (Phase::Lower, Phase::Trace) | (Phase::Trace, Phase::Lift) => {
-                    TOUCH_BLEND_SHARE * st.press_mm
+                // The arc starts below the surface: a share of the lower's (or lift's) length
+                // under it, the press depth when it is vertical, more when it glides.
+                (Phase::Lower, Phase::Trace) => {
+                    TOUCH_BLEND_SHARE * self.under_surface_mm(pts[i - 1], pts[i], st.press_mm)
+                }
+                (Phase::Trace, Phase::Lift) => {
+                    TOUCH_BLEND_SHARE * self.under_surface_mm(pts[i + 1], pts[i], st.press_mm)
                 }
                 // In the air the arc stays above the board: no larger than the corner's
                 // height above it (a hop's corner is lower than a full lift's).
@@ -139,6 +155,8 @@ impl MotionPlanner {
                 (cap, if touching { Phase::Lower } else { seg.phase })
             })?;
         }
+        let normal = self.board.normal;
+        let depth = |p: &Vector3<f64>| (p - self.board.origin).dot(&normal);
         let mut touch = vec![usize::MAX; n_strokes];
         let mut leave = vec![0usize; n_strokes];
         for gi in 0..b.s.len() {
@@ -148,8 +166,11 @@ impl MotionPlanner {
                 Phase::Lift => leave[k] = gi,
                 _ => {}
             }
-            if gi > 0 && b.phase[gi] == Phase::Trace && b.phase[gi - 1] == Phase::Trace {
-                est.pen_down_m += (b.p[gi] - b.p[gi - 1]).norm();
+            // Ink is what the pen covers on the board, gliding on and off included: the
+            // in-plane part of every step taken with the pen down.
+            if gi > 0 && depth(&b.p[gi]) > 0.0 && depth(&b.p[gi - 1]) > 0.0 {
+                let d = b.p[gi] - b.p[gi - 1];
+                est.pen_down_m += (d - normal * d.dot(&normal)).norm();
             }
         }
         for k in 0..n_strokes {
