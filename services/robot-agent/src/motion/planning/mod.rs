@@ -66,12 +66,15 @@ const _: () = assert!(RELAX_MM + SIMPLIFY_MM + BLEND_BUDGET_MM <= FIDELITY_MM - 
 /// first point and only then turns along it (and leaves from its last point).
 const TOUCH_BLEND_SHARE: f64 = 0.8;
 /// The pen glides onto the board instead of dropping onto it: it comes down along the
-/// stroke's first chord, crosses the surface exactly at the stroke's first point and reaches
-/// the press depth this many press depths further along (1: at 45°), so the turn into the
-/// stroke is 45° instead of 90° and is taken several times faster (and the lift-off mirrors
-/// it). The run is at most a third of the chord, and the glide starts at most
-/// [`GLIDE_BACK_MM`] behind the first point, so a full lift comes down almost vertically.
-const GLIDE_RUN: f64 = 1.0;
+/// stroke's first chord at 60° to the board, crosses the surface exactly at the stroke's first
+/// point and reaches the press depth `GLIDE_RUN` press depths further along, so the turn into
+/// the stroke is 60° instead of 90° and is taken faster (and the lift-off mirrors it). The
+/// run is at most a third of the chord, and the glide starts at most [`GLIDE_BACK_MM`] behind
+/// the first point, so a full lift comes down almost vertically. Steeper than 45° because a
+/// sheet that is `e` higher or lower than calibrated moves where the ink starts by
+/// `e × GLIDE_RUN` along the stroke (0.58 e; dropping vertically it does not move): 45° was
+/// 0.3 % faster on the nine portraits.
+const GLIDE_RUN: f64 = 0.577;
 const GLIDE_BACK_MM: f64 = 4.0;
 /// A hop between strokes clears the board by the configured least hop plus this share of the
 /// distance travelled (mm per mm), up to the full lift: near strokes are a few millimetres

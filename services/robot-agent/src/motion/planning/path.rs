@@ -167,10 +167,13 @@ impl MotionPlanner {
                 _ => {}
             }
             // Ink is what the pen covers on the board, gliding on and off included: the
-            // in-plane part of every step taken with the pen down.
-            if gi > 0 && depth(&b.p[gi]) > 0.0 && depth(&b.p[gi - 1]) > 0.0 {
+            // in-plane part of every step taken with the pen down (of a step through the
+            // surface, the part under it).
+            let (d0, d1) = if gi > 0 { (depth(&b.p[gi - 1]), depth(&b.p[gi])) } else { (0.0, 0.0) };
+            if d0 > 0.0 || d1 > 0.0 {
                 let d = b.p[gi] - b.p[gi - 1];
-                est.pen_down_m += (d - normal * d.dot(&normal)).norm();
+                let under = if d0 > 0.0 && d1 > 0.0 { 1.0 } else { d0.max(d1) / (d0 - d1).abs() };
+                est.pen_down_m += under * (d - normal * d.dot(&normal)).norm();
             }
         }
         for k in 0..n_strokes {
