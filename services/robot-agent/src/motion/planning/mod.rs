@@ -73,8 +73,11 @@ const TOUCH_BLEND_SHARE: f64 = 0.8;
 /// the first point, so a full lift comes down almost vertically. Steeper than 45° because a
 /// sheet that is `e` higher or lower than calibrated moves where the ink starts by
 /// `e × GLIDE_RUN` along the stroke (0.58 e; dropping vertically it does not move): 45° was
-/// 0.3 % faster on the nine portraits.
+/// 0.3 % faster on the nine portraits. On a board whose taught corners are off their plane
+/// by `r` the run shrinks to at most [`GLIDE_SHIFT_MM`] / `r` press depths, steeper down to
+/// nearly vertical: a sheet that far off moves the ink's ends by at most that much.
 const GLIDE_RUN: f64 = 0.577;
+const GLIDE_SHIFT_MM: f64 = 0.15;
 const GLIDE_BACK_MM: f64 = 4.0;
 /// A hop between strokes clears the board by the configured least hop plus this share of the
 /// distance travelled (mm per mm), up to the full lift: near strokes are a few millimetres
@@ -440,6 +443,9 @@ impl MotionPlanner {
         path.to(first, Seg { phase: Phase::Home, stroke: 0, point: 0 });
         raw.to(first, Seg { phase: Phase::Home, stroke: 0, point: 0 });
         let mut last: Option<(u32, u32, [f64; 2], Glide)> = None;
+        let off_plane = self.board.plane_residual_mm.iter().fold(0.0_f64, |m, r| m.max(r.abs()));
+        let glide_run =
+            if off_plane > 0.0 { GLIDE_RUN.min(GLIDE_SHIFT_MM / off_plane) } else { GLIDE_RUN };
         for (si, stroke) in strokes.iter().enumerate() {
             budget.check_cancelled()?;
             let st = si as u32;
@@ -511,8 +517,8 @@ impl MotionPlanner {
                     Some(next_clearance)
                 };
                 (
-                    glide(k0, k1, press, Some(clearance), n_keep == 2),
-                    glide(j1, j0, press, off_clearance, n_keep == 2),
+                    glide(k0, k1, press, glide_run, Some(clearance), n_keep == 2),
+                    glide(j1, j0, press, glide_run, off_clearance, n_keep == 2),
                 )
             } else {
                 (Glide::straight(k0, press), Glide::straight(j1, press))
@@ -837,12 +843,14 @@ impl Glide {
 }
 
 /// The glide onto a stroke's end `p0` (at press depth) whose first chord runs to `p1`, for a
-/// pen coming from `clearance_mm` above the board (`None`: straight down, as where a head
-/// planned ahead stops). A one-chord stroke shares its chord between both ends.
+/// pen coming from `clearance_mm` above the board and reaching the press depth `run_per_press`
+/// press depths on (`None`: straight down, as where a head planned ahead stops). A one-chord
+/// stroke shares its chord between both ends.
 fn glide(
     p0: Vector3<f64>,
     p1: Vector3<f64>,
     press_mm: f64,
+    run_per_press: f64,
     clearance_mm: Option<f64>,
     one_chord: bool,
 ) -> Glide {
@@ -852,8 +860,9 @@ fn glide(
         return Glide::straight(p0, press_mm);
     }
     let share = if one_chord { 0.25 } else { 1.0 / 3.0 };
-    let run_mm =
-        (GLIDE_RUN * press_mm).min(share * chord_mm).min(GLIDE_BACK_MM * press_mm / clearance_mm);
+    let run_mm = (run_per_press * press_mm)
+        .min(share * chord_mm)
+        .min(GLIDE_BACK_MM * press_mm / clearance_mm);
     Glide { at: p0, dir: (p1 - p0) / (chord_mm * 1e-3), run_mm, press_mm }
 }
 
@@ -1061,6 +1070,57 @@ mod tests {
         // The ink is the strokes' length, ramps included; the glides cost no fidelity.
         assert!((t.pen_down_mm - 115.0).abs() < 0.5, "{}", t.pen_down_mm);
         assert!(t.deviation_max_mm < 0.3, "{}", t.deviation_max_mm);
+    }
+
+    #[test]
+    fn a_board_taught_off_its_plane_gets_a_steeper_glide() {
+        // The built-in board, its corners twisted 0.75 mm off their plane either way.
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("twisted.toml");
+        let b = MotionPlanner::new(&MotionConfig::default()).unwrap().board().clone();
+        let corner = |mm: [f64; 2], off: f64| {
+            let p = b.point(mm, off);
+            format!("[{}, {}, {}]", p[0], p[1], p[2])
+        };
+        let (w, h) = (b.width_mm, b.height_mm);
+        std::fs::write(
+            &path,
+            format!(
+                "top_left = {}\ntop_right = {}\nbottom_right = {}\nbottom_left = {}\n\
+                 canvas_width_mm = {w}\ncanvas_height_mm = {h}\nlift_mm = {}\npress_mm = {}\n\
+                 plane_tolerance_mm = 2.0\nshape_tolerance_mm = 3.0\n",
+                corner([0.0, 0.0], 0.75),
+                corner([w, 0.0], -0.75),
+                corner([w, h], 0.75),
+                corner([0.0, h], -0.75),
+                b.lift_mm,
+                b.press_mm,
+            ),
+        )
+        .unwrap();
+        let twisted = MotionPlanner::new(&MotionConfig {
+            calibration: Some(path),
+            ..MotionConfig::default()
+        })
+        .unwrap();
+        let r = twisted.board().plane_residual_mm;
+        assert!(r.iter().all(|r| (r.abs() - 0.75).abs() < 0.01), "{r:?}");
+        // How far behind the first point of the second stroke the tip is 1 mm above the board.
+        let back = |p: &MotionPlanner| {
+            let strokes =
+                vec![vec![[60.0, 100.0], [120.0, 100.0]], vec![[125.0, 100.0], [180.0, 100.0]]];
+            let t = p.plan(&strokes, [0.0, 0.0], &PenOverrides::default()).unwrap();
+            let (a1, _) = t.stroke_spans[1];
+            let down = (a1..t.tcp.len()).find(|&i| t.pen_down[i]).unwrap();
+            let at = |i: usize| p.board().locate(&Vector3::from(t.tcp[i]));
+            let above = (a1..down).rev().find(|&i| at(i).1 < -1.0).unwrap();
+            125.0 - at(above).0[0]
+        };
+        let flat = MotionPlanner::new(&MotionConfig::default()).unwrap();
+        let (on_flat, on_twisted) = (back(&flat), back(&twisted));
+        // 1 mm × tan 30° on the flat board; 1 mm × 0.15 / 0.75 on the twisted one.
+        assert!((on_flat - 0.577).abs() < 0.1, "{on_flat} mm");
+        assert!((on_twisted - 0.2).abs() < 0.1, "{on_twisted} mm");
     }
 
     #[test]
