@@ -62,8 +62,9 @@ const BLEND_BUDGET_MM: f64 = 0.10;
 // grid points (the proptests of `toolpath` check the sum on random pixel staircases).
 const _: () = assert!(RELAX_MM + SIMPLIFY_MM + BLEND_BUDGET_MM <= FIDELITY_MM - 0.04 + 1e-12);
 /// Touch-down and lift-off corners are blended with a radius of at most this share of the
-/// press depth: the arc then starts below the board surface, so the pen lands on the stroke's
-/// first point and only then turns along it (and leaves from its last point).
+/// lower's (or lift's) length under the board surface, the press depth when it is vertical:
+/// the arc then starts below the surface, so the pen lands on the stroke's first point and
+/// only then turns along it (and leaves from its last point).
 const TOUCH_BLEND_SHARE: f64 = 0.8;
 /// The pen glides onto the board instead of dropping onto it: it comes down along the
 /// stroke's first chord at 60° to the board, crosses the surface exactly at the stroke's first
@@ -811,7 +812,6 @@ impl MotionPlanner {
     }
 }
 
-/// Pen clearance (mm) of the hop between two strokes `travel_mm` apart.
 /// How the pen comes onto (or leaves) the board at one end of a stroke: it crosses the
 /// surface at the stroke's end point `at` (at press depth; the surface is `press_mm` above it)
 /// moving along `dir` (unit, in the board plane, pointing into the stroke) and reaches the
@@ -866,6 +866,7 @@ fn glide(
     Glide { at: p0, dir: (p1 - p0) / (chord_mm * 1e-3), run_mm, press_mm }
 }
 
+/// Pen clearance (mm) of the hop between two strokes `travel_mm` apart.
 fn hop_clearance(st: &Settings, travel_mm: f64) -> f64 {
     st.hop_mm.max(travel_mm * HOP_PER_TRAVEL).min(st.lift_mm)
 }

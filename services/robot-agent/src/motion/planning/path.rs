@@ -31,13 +31,6 @@ fn ds_of(seg: &Seg) -> f64 {
 }
 
 impl MotionPlanner {
-    /// The corner radii (mm) of the drawing's polyline: stroke corners pass within the blend
-    /// budget of the (simplified) corner; touch-down and lift-off corners stay under the board
-    /// surface; corners in the air stay at most the lift height from theirs. Reversals (a dot's
-    /// lower and lift, a stroke that turns back) stop. Neighbouring corners share a segment
-    /// by [`toolpath::share_segments`]: a touch-down corner (90°) next to a gentle stroke
-    /// corner gets most of a short first chord (measured: 3–4.5 % faster portraits than half
-    /// of each segment per corner, the same deviation).
     /// How much of the straight line from `air` (above the board) to `pressed` (at the press
     /// depth) lies under the board surface (mm).
     fn under_surface_mm(&self, air: Vector3<f64>, pressed: Vector3<f64>, press_mm: f64) -> f64 {
@@ -49,6 +42,13 @@ impl MotionPlanner {
         (pressed - air).norm() * 1e3 * (dp.max(0.0) / (dp - da))
     }
 
+    /// The corner radii (mm) of the drawing's polyline: stroke corners pass within the blend
+    /// budget of the (simplified) corner; touch-down and lift-off corners stay under the board
+    /// surface; corners in the air stay at most the lift height from theirs. Reversals (a dot's
+    /// lower and lift, a stroke that turns back) stop. Neighbouring corners share a segment
+    /// by [`toolpath::share_segments`]: a touch-down corner (60° gliding, 90° dropping) next
+    /// to a gentle stroke corner gets most of a short first chord (measured: 3–4.5 % faster
+    /// portraits than half of each segment per corner, the same deviation).
     fn radii(&self, line: &Polyline, st: &Settings, buf: &mut Buffers, out: &mut Vec<f64>) {
         let pts = &line.points;
         let n = pts.len();
