@@ -504,19 +504,17 @@ impl MotionPlanner {
             // The drawn path glides on and off (the raw one, the stop-and-go baseline's, drops
             // and lifts vertically); a head planned ahead ends straight above its last point,
             // where the rest starts.
-            let next_clearance = match strokes.get(si + 1) {
-                Some(next) => hop_clearance(settings, dist_mm(stroke[stroke.len() - 1], next[0])),
-                None => end_hover.unwrap_or(lift),
+            let off_clearance = match strokes.get(si + 1) {
+                Some(next) => {
+                    Some(hop_clearance(settings, dist_mm(stroke[stroke.len() - 1], next[0])))
+                }
+                None if end_hover.is_some() => None,
+                None => Some(lift),
             };
             let n_keep = b.keep.len();
             let (k0, j1) = (b.relaxed[b.keep[0]], b.relaxed[b.keep[n_keep - 1]]);
             let (on, off) = if n_keep >= 2 {
                 let (k1, j0) = (b.relaxed[b.keep[1]], b.relaxed[b.keep[n_keep - 2]]);
-                let off_clearance = if strokes.get(si + 1).is_none() && end_hover.is_some() {
-                    None
-                } else {
-                    Some(next_clearance)
-                };
                 (
                     glide(k0, k1, press, glide_run, Some(clearance), n_keep == 2),
                     glide(j1, j0, press, glide_run, off_clearance, n_keep == 2),
@@ -525,24 +523,17 @@ impl MotionPlanner {
                 (Glide::straight(k0, press), Glide::straight(j1, press))
             };
             let n = self.board.normal;
-            for (li, line) in [&mut path, &mut raw].into_iter().enumerate() {
-                let drawn = li == 0;
-                if let Some((ps, pp, end_mm, off)) = last {
-                    let up = if drawn {
-                        off.top(&n, clearance)
-                    } else {
-                        self.board.point(end_mm, -clearance)
-                    };
-                    line.to(up, Seg { phase: Phase::Lift, stroke: ps, point: pp });
-                }
-                let (top, down) = if drawn {
-                    (on.top(&n, clearance), on.down())
-                } else {
-                    (self.board.point(stroke[0], -clearance), b.pts[0])
-                };
-                line.to(top, Seg { phase: Phase::Travel, stroke: st, point: 0 });
-                line.to(down, Seg { phase: Phase::Lower, stroke: st, point: 0 });
+            if let Some((ps, pp, end_mm, off)) = last {
+                let seg = Seg { phase: Phase::Lift, stroke: ps, point: pp };
+                path.to(off.top(&n, clearance), seg);
+                raw.to(self.board.point(end_mm, -clearance), seg);
             }
+            let travel = Seg { phase: Phase::Travel, stroke: st, point: 0 };
+            let lower = Seg { phase: Phase::Lower, stroke: st, point: 0 };
+            path.to(on.top(&n, clearance), travel);
+            path.to(on.down(), lower);
+            raw.to(self.board.point(stroke[0], -clearance), travel);
+            raw.to(b.pts[0], lower);
             for (wi, w) in b.keep.windows(2).enumerate() {
                 let seg = Seg { phase: Phase::Trace, stroke: st, point: plan_point(w[0], b) };
                 let to = if wi + 2 == n_keep { off.down() } else { b.relaxed[w[1]] };
@@ -569,10 +560,14 @@ impl MotionPlanner {
             let back_bound = self.rest_move_bound(back_m, lift, press, settings);
             est.accel_bound += back_bound;
             est.accel_bound_moves += back_bound;
-            for (li, line) in [&mut path, &mut raw].into_iter().enumerate() {
-                let up = if li == 0 { off.top(&self.board.normal, lift) } else { up };
-                line.to(up, Seg { phase: Phase::Lift, stroke: ps, point: pp });
-                line.to(home_up, Seg { phase: Phase::Return, stroke: ps, point: pp });
+            let (lift_seg, ret) = (
+                Seg { phase: Phase::Lift, stroke: ps, point: pp },
+                Seg { phase: Phase::Return, stroke: ps, point: pp },
+            );
+            path.to(off.top(&self.board.normal, lift), lift_seg);
+            raw.to(up, lift_seg);
+            for line in [&mut path, &mut raw] {
+                line.to(home_up, ret);
             }
         }
         // The lower bound is of the raw drawing, whatever the planner makes of it; the
@@ -831,8 +826,7 @@ impl Glide {
 
     /// Where the glide line is `clearance_mm` above the board: behind the end point.
     fn top(&self, normal: &Vector3<f64>, clearance_mm: f64) -> Vector3<f64> {
-        let back =
-            if self.press_mm > 0.0 { self.run_mm * clearance_mm / self.press_mm } else { 0.0 };
+        let back = if self.run_mm > 0.0 { self.run_mm * clearance_mm / self.press_mm } else { 0.0 };
         self.at - normal * ((self.press_mm + clearance_mm) * 1e-3) - self.dir * (back * 1e-3)
     }
 
@@ -1039,12 +1033,25 @@ mod tests {
         assert!(t.duration_s < full.duration_s, "{} vs {}", t.duration_s, full.duration_s);
     }
 
+    /// Two straight strokes along x, 5 mm apart: (60, 100)–(120, 100), (125, 100)–(180, 100).
+    fn two_strokes_in_line() -> Vec<Vec<[f64; 2]>> {
+        vec![vec![[60.0, 100.0], [120.0, 100.0]], vec![[125.0, 100.0], [180.0, 100.0]]]
+    }
+
+    /// How far behind the second of [`two_strokes_in_line`] (mm along x) the tip is when it
+    /// is last 1 mm above the board before touching down.
+    fn behind_at_1mm(p: &MotionPlanner, t: &Trajectory) -> f64 {
+        let (a1, _) = t.stroke_spans[1];
+        let down = (a1..t.tcp.len()).find(|&i| t.pen_down[i]).unwrap();
+        let at = |i: usize| p.board().locate(&Vector3::from(t.tcp[i]));
+        let above = (a1..down).rev().find(|&i| at(i).1 < -1.0).unwrap();
+        125.0 - at(above).0[0]
+    }
+
     #[test]
     fn the_pen_glides_onto_the_first_point_and_off_the_last_one() {
         let p = MotionPlanner::new(&MotionConfig::default()).unwrap();
-        let strokes =
-            vec![vec![[60.0, 100.0], [120.0, 100.0]], vec![[125.0, 100.0], [180.0, 100.0]]];
-        let t = p.plan(&strokes, [0.0, 0.0], &PenOverrides::default()).unwrap();
+        let t = p.plan(&two_strokes_in_line(), [0.0, 0.0], &PenOverrides::default()).unwrap();
         let at = |i: usize| p.board().locate(&Vector3::from(t.tcp[i]));
         // Where the sampled tip crosses the surface between samples `i` and `i + 1`.
         let crossing = |i: usize| {
@@ -1059,9 +1066,9 @@ mod tests {
         let c = crossing(first_down - 1);
         assert!(near(c, [125.0, 100.0]) < 0.05, "ink starts at {c:?}");
         // Coming down along the stroke, not straight down: 1 mm above the board the tip is
-        // still behind the first point (and never over the canvas beyond the other end).
-        let above = (a1..first_down).rev().find(|&i| at(i).1 < -1.0).unwrap();
-        assert!(at(above).0[0] < 124.6, "1 mm up at {:?}", at(above).0);
+        // still behind the first point.
+        let behind = behind_at_1mm(&p, &t);
+        assert!(125.0 - behind < 124.6, "1 mm up {behind} mm behind");
         let (_, z0) = t.stroke_spans[0];
         let last_down = (0..z0.max(1)).rev().find(|&i| t.pen_down[i]).unwrap();
         let c = crossing(last_down);
@@ -1106,16 +1113,9 @@ mod tests {
         .unwrap();
         let r = twisted.board().plane_residual_mm;
         assert!(r.iter().all(|r| (r.abs() - 0.75).abs() < 0.01), "{r:?}");
-        // How far behind the first point of the second stroke the tip is 1 mm above the board.
         let back = |p: &MotionPlanner| {
-            let strokes =
-                vec![vec![[60.0, 100.0], [120.0, 100.0]], vec![[125.0, 100.0], [180.0, 100.0]]];
-            let t = p.plan(&strokes, [0.0, 0.0], &PenOverrides::default()).unwrap();
-            let (a1, _) = t.stroke_spans[1];
-            let down = (a1..t.tcp.len()).find(|&i| t.pen_down[i]).unwrap();
-            let at = |i: usize| p.board().locate(&Vector3::from(t.tcp[i]));
-            let above = (a1..down).rev().find(|&i| at(i).1 < -1.0).unwrap();
-            125.0 - at(above).0[0]
+            let t = p.plan(&two_strokes_in_line(), [0.0, 0.0], &PenOverrides::default()).unwrap();
+            behind_at_1mm(p, &t)
         };
         let flat = MotionPlanner::new(&MotionConfig::default()).unwrap();
         let (on_flat, on_twisted) = (back(&flat), back(&twisted));
