@@ -260,6 +260,12 @@ impl Board {
         self.origin + self.ex * mm[0] + self.ey * mm[1] + self.normal * (depth_mm * 1e-3)
     }
 
+    /// How deep a base-frame point is into the board along its normal (m; negative above it).
+    #[inline]
+    pub fn depth(&self, p: &Vector3<f64>) -> f64 {
+        (p - self.origin).dot(&self.normal)
+    }
+
     /// A base-frame point → (canvas mm of its projection, depth into the board in mm).
     #[inline]
     pub fn locate(&self, p: &Vector3<f64>) -> ([f64; 2], f64) {

@@ -671,7 +671,7 @@ impl MotionPlanner {
             }
             if pc.end < total_grid {
                 breakdown.stops += 1;
-                let depth = (b.p[pc.end - 1] - self.board.origin).dot(&self.board.normal);
+                let depth = self.board.depth(&b.p[pc.end - 1]);
                 breakdown.stops_down += usize::from(depth > 0.0);
             }
             clock += *b.profile.t.last().unwrap_or(&0.0);
@@ -720,7 +720,7 @@ impl MotionPlanner {
                 let w = timing::HermiteBasis::new(&b.s, k, s);
                 (w.joints(&b.q, &b.m, k), w.point(&b.p, &b.pt, k))
             };
-            let depth = (p - self.board.origin).dot(&self.board.normal);
+            let depth = self.board.depth(&p);
             joints.push(q);
             tcp.push([p.x, p.y, p.z]);
             pen_down.push(depth > 0.0);

@@ -34,8 +34,7 @@ impl MotionPlanner {
     /// How much of the straight line from `air` (above the board) to `pressed` (at the press
     /// depth) lies under the board surface (mm).
     fn under_surface_mm(&self, air: Vector3<f64>, pressed: Vector3<f64>, press_mm: f64) -> f64 {
-        let depth = |p: Vector3<f64>| (p - self.board.origin).dot(&self.board.normal) * 1e3;
-        let (da, dp) = (depth(air), depth(pressed));
+        let (da, dp) = (self.board.depth(&air) * 1e3, self.board.depth(&pressed) * 1e3);
         if dp - da <= 1e-9 {
             return press_mm;
         }
@@ -80,7 +79,7 @@ impl MotionPlanner {
                 // In the air the arc stays above the board: no larger than the corner's
                 // height above it (a hop's corner is lower than a full lift's).
                 _ => {
-                    let h = (-(pts[i] - self.board.origin).dot(&self.board.normal) * 1e3).max(0.0);
+                    let h = (-self.board.depth(&pts[i]) * 1e3).max(0.0);
                     AIR_BLEND_MM.min(h).min(h / (phi / 4.0).tan())
                 }
             };
@@ -136,7 +135,7 @@ impl MotionPlanner {
             toolpath::blended_grid_spaced(&line.points, &radii, a, z, &ds, &mut grid);
             self.push_grid(b, &grid, line, &mut q_prev, est, |p, seg_i| {
                 let seg = line.segs[seg_i];
-                let depth = (p - self.board.origin).dot(&self.board.normal);
+                let depth = self.board.depth(p);
                 // The touch-down arc turns from lowering into the stroke: it is part of the
                 // lowering, at approach speed like every move near the board that is not
                 // tracing a stroke (and never faster than drawing while the pen is down).
@@ -156,7 +155,6 @@ impl MotionPlanner {
             })?;
         }
         let normal = self.board.normal;
-        let depth = |p: &Vector3<f64>| (p - self.board.origin).dot(&normal);
         let mut touch = vec![usize::MAX; n_strokes];
         let mut leave = vec![0usize; n_strokes];
         for gi in 0..b.s.len() {
@@ -169,7 +167,11 @@ impl MotionPlanner {
             // Ink is what the pen covers on the board, gliding on and off included: the
             // in-plane part of every step taken with the pen down (of a step through the
             // surface, the part under it).
-            let (d0, d1) = if gi > 0 { (depth(&b.p[gi - 1]), depth(&b.p[gi])) } else { (0.0, 0.0) };
+            let (d0, d1) = if gi > 0 {
+                (self.board.depth(&b.p[gi - 1]), self.board.depth(&b.p[gi]))
+            } else {
+                (0.0, 0.0)
+            };
             if d0 > 0.0 || d1 > 0.0 {
                 let d = b.p[gi] - b.p[gi - 1];
                 let under = if d0 > 0.0 && d1 > 0.0 { 1.0 } else { d0.max(d1) / (d0 - d1).abs() };
@@ -248,7 +250,7 @@ impl MotionPlanner {
                     q.push(q_prev);
                 }
                 s.push(len * f);
-                let depth = (p - self.board.origin).dot(&self.board.normal);
+                let depth = self.board.depth(&p);
                 cap.push(if seg.phase == Phase::Trace {
                     st.draw
                 } else if depth > 0.0 {
