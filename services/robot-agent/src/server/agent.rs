@@ -92,6 +92,17 @@ pub(super) enum PlanEnd {
     Cancelled,
 }
 
+impl PlanEnd {
+    /// How a planner run that returned `r` ended.
+    pub fn of<T>(r: &Result<T, crate::motion::MotionError>) -> Self {
+        match r {
+            Ok(_) => PlanEnd::Completed,
+            Err(crate::motion::MotionError::Cancelled) => PlanEnd::Cancelled,
+            Err(_) => PlanEnd::Refused,
+        }
+    }
+}
+
 impl PlanningCounters {
     pub fn start(&self) -> PlannerRun<'_> {
         self.running.fetch_add(1, Ordering::SeqCst);
@@ -688,11 +699,7 @@ impl Claim {
                 &plan.pen,
                 &budget,
             );
-            run.finish(match &t {
-                Ok(_) => PlanEnd::Completed,
-                Err(crate::motion::MotionError::Cancelled) => PlanEnd::Cancelled,
-                Err(_) => PlanEnd::Refused,
-            });
+            run.finish(PlanEnd::of(&t));
             t.map_err(AgentError::from)
         };
         let end = pause::hold(

@@ -109,9 +109,9 @@ fn plan_rest(
                 };
                 let run = agent.planning.start();
                 let rest = agent.planner.plan_after(&rest, &hover, home, &pen, &budget);
+                run.finish(PlanEnd::of(&rest));
                 match &rest {
                     Ok(t) => {
-                        run.finish(PlanEnd::Completed);
                         info!(
                             samples = t.joints.len(),
                             duration_s = t.duration_s,
@@ -125,11 +125,6 @@ fn plan_rest(
                         )));
                     }
                     Err(e) => {
-                        run.finish(if matches!(e, MotionError::Cancelled) {
-                            PlanEnd::Cancelled
-                        } else {
-                            PlanEnd::Refused
-                        });
                         info!(error = %e, "the rest of the drawing was refused");
                         events.release(None);
                     }
@@ -260,15 +255,11 @@ impl RobotAgent for AgentService {
                                 .map(|(t, h)| (t, Some((k, h))))
                         }),
                     };
-                    match &planned {
-                        Ok(_) => run.finish(PlanEnd::Completed),
-                        Err(MotionError::Cancelled) => {
-                            run.finish(PlanEnd::Cancelled);
-                            let why =
-                                job.stop.reason().unwrap_or_else(|| "the caller went away".into());
-                            info!(reason = %why, "planning cancelled; the arm is free again");
-                        }
-                        Err(_) => run.finish(PlanEnd::Refused),
+                    run.finish(PlanEnd::of(&planned));
+                    if let Err(MotionError::Cancelled) = planned {
+                        let why =
+                            job.stop.reason().unwrap_or_else(|| "the caller went away".into());
+                        info!(reason = %why, "planning cancelled; the arm is free again");
                     }
                     (claim, planned, strokes)
                 })
