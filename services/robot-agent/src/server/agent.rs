@@ -94,10 +94,10 @@ pub(super) enum PlanEnd {
 
 impl PlanEnd {
     /// How a planner run that returned `r` ended.
-    pub fn of<T>(r: &Result<T, crate::motion::MotionError>) -> Self {
+    pub fn of<T>(r: &Result<T, MotionError>) -> Self {
         match r {
             Ok(_) => PlanEnd::Completed,
-            Err(crate::motion::MotionError::Cancelled) => PlanEnd::Cancelled,
+            Err(MotionError::Cancelled) => PlanEnd::Cancelled,
             Err(_) => PlanEnd::Refused,
         }
     }
