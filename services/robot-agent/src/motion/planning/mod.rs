@@ -515,9 +515,10 @@ impl MotionPlanner {
             let (k0, j1) = (b.relaxed[b.keep[0]], b.relaxed[b.keep[n_keep - 1]]);
             let (on, off) = if n_keep >= 2 {
                 let (k1, j0) = (b.relaxed[b.keep[1]], b.relaxed[b.keep[n_keep - 2]]);
+                let room = |at: Vector3<f64>, ahead: Vector3<f64>| self.room_behind(&at, &ahead);
                 (
-                    glide(k0, k1, press, glide_run, Some(clearance), n_keep == 2),
-                    glide(j1, j0, press, glide_run, off_clearance, n_keep == 2),
+                    glide(k0, k1, press, glide_run, Some(clearance), n_keep == 2, room(k0, k1)),
+                    glide(j1, j0, press, glide_run, off_clearance, n_keep == 2, room(j1, j0)),
                 )
             } else {
                 (Glide::straight(k0, press), Glide::straight(j1, press))
@@ -779,6 +780,31 @@ impl MotionPlanner {
 }
 
 impl MotionPlanner {
+    /// How far (mm, in the board plane) the canvas reaches from `at` backwards, away from
+    /// `ahead`; infinite when `ahead` is `at`.
+    fn room_behind(&self, at: &Vector3<f64>, ahead: &Vector3<f64>) -> f64 {
+        let (p, _) = self.board.locate(at);
+        let (q, _) = self.board.locate(ahead);
+        let d = [q[0] - p[0], q[1] - p[1]];
+        let len = d[0].hypot(d[1]);
+        if len <= 1e-9 {
+            return f64::INFINITY;
+        }
+        let size = [self.board.width_mm, self.board.height_mm];
+        (0..2).fold(f64::INFINITY, |room, k| {
+            // Going backwards is along -d.
+            let back = -d[k] / len;
+            let to_edge = if back > 1e-12 {
+                (size[k] - p[k]) / back
+            } else if back < -1e-12 {
+                p[k] / -back
+            } else {
+                f64::INFINITY
+            };
+            room.min(to_edge)
+        })
+    }
+
     /// Least time of a hop `d` (m) across the board clearing it by `clearance_mm`: up and down
     /// along the normal from the press depth, at rest along it at both ends and at the
     /// approach speed near the board, while crossing `d` no faster than the approach speed at
@@ -839,7 +865,9 @@ impl Glide {
 /// The glide onto a stroke's end `p0` (at press depth) whose first chord runs to `p1`, for a
 /// pen coming from `clearance_mm` above the board and reaching the press depth `run_per_press`
 /// press depths on (`None`: straight down, as where a head planned ahead stops). A one-chord
-/// stroke shares its chord between both ends.
+/// stroke shares its chord between both ends. `room_mm` is how far the canvas reaches behind
+/// `p0`: the glide starts no further back, so the pen stays above the canvas the board was
+/// checked for and a stroke at its edge comes down steeper.
 fn glide(
     p0: Vector3<f64>,
     p1: Vector3<f64>,
@@ -847,6 +875,7 @@ fn glide(
     run_per_press: f64,
     clearance_mm: Option<f64>,
     one_chord: bool,
+    room_mm: f64,
 ) -> Glide {
     let chord_mm = (p1 - p0).norm() * 1e3;
     let Some(clearance_mm) = clearance_mm else { return Glide::straight(p0, press_mm) };
@@ -856,7 +885,7 @@ fn glide(
     let share = if one_chord { 0.25 } else { 1.0 / 3.0 };
     let run_mm = (run_per_press * press_mm)
         .min(share * chord_mm)
-        .min(GLIDE_BACK_MM * press_mm / clearance_mm);
+        .min(GLIDE_BACK_MM.min(room_mm.max(0.0)) * press_mm / clearance_mm);
     Glide { at: p0, dir: (p1 - p0) / (chord_mm * 1e-3), run_mm, press_mm }
 }
 
@@ -1078,6 +1107,34 @@ mod tests {
         // The ink is the strokes' length, ramps included; the glides cost no fidelity.
         assert!((t.pen_down_mm - 115.0).abs() < 0.5, "{}", t.pen_down_mm);
         assert!(t.deviation_max_mm < 0.3, "{}", t.deviation_max_mm);
+    }
+
+    #[test]
+    fn a_stroke_at_the_canvas_edge_glides_from_above_the_canvas_only() {
+        let p = MotionPlanner::new(&MotionConfig::default()).unwrap();
+        let (w, h) = (p.board().width_mm, p.board().height_mm);
+        // Strokes from each edge and corner, heading into the canvas and ending on an edge,
+        // so every glide would start behind the edge.
+        let strokes = vec![
+            vec![[0.0, 150.0], [30.0, 150.0]],
+            vec![[w, 160.0], [w - 30.0, 160.0]],
+            vec![[100.0, 0.0], [100.0, 30.0]],
+            vec![[110.0, h], [110.0, h - 30.0], [110.0, h]],
+            vec![[0.0, 0.0], [20.0, 20.0], [0.0, 0.0]],
+            vec![[w, h], [w - 20.0, h - 20.0]],
+        ];
+        let t = p.plan(&strokes, [0.0, 0.0], &PenOverrides::default()).unwrap();
+        let mut worst = 0.0_f64;
+        for q in &t.tcp {
+            let ([x, y], _) = p.board().locate(&Vector3::from(*q));
+            worst = worst.max(-x).max(x - w).max(-y).max(y - h);
+        }
+        // Micrometres of interpolation between grid points, not the 4 mm of a whole glide.
+        assert!(worst < 0.05, "the tip passed {worst} mm outside the canvas");
+        assert!(t.deviation_max_mm < 0.3, "{}", t.deviation_max_mm);
+        // Inside the canvas a stroke still glides.
+        let inside = p.plan(&two_strokes_in_line(), [0.0, 0.0], &PenOverrides::default()).unwrap();
+        assert!(behind_at_1mm(&p, &inside) > 0.4);
     }
 
     #[test]
