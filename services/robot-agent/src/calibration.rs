@@ -282,6 +282,143 @@ impl Board {
     }
 }
 
+/// A corner of the sheet, in the order the calibration file lists them (as seen from the pen
+/// side).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Corner {
+    TopLeft,
+    TopRight,
+    BottomRight,
+    BottomLeft,
+}
+
+impl Corner {
+    pub const ALL: [Corner; 4] =
+        [Corner::TopLeft, Corner::TopRight, Corner::BottomRight, Corner::BottomLeft];
+
+    /// Its key in the calibration file.
+    pub fn key(self) -> &'static str {
+        CORNERS[self as usize]
+    }
+
+    /// Its name on a command line.
+    pub fn flag(self) -> &'static str {
+        ["top-left", "top-right", "bottom-right", "bottom-left"][self as usize]
+    }
+}
+
+impl std::fmt::Display for Corner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.flag())
+    }
+}
+
+/// Keys of the calibration file in the order a new one lists them.
+const FILE_KEYS: [&str; 10] = [
+    "top_left",
+    "top_right",
+    "bottom_right",
+    "bottom_left",
+    "canvas_width_mm",
+    "canvas_height_mm",
+    "lift_mm",
+    "press_mm",
+    "plane_tolerance_mm",
+    "shape_tolerance_mm",
+];
+
+/// A calibration file with no corner taught yet, for a `width_mm` × `height_mm` sheet.
+pub fn calibration_template(width_mm: f64, height_mm: f64) -> String {
+    format!(
+        "# Board calibration (robot-agent --calibration FILE), taught with `robot-agent teach`:\n\
+         # the pen tip's position (robot base frame, metres) with the tip just touching each\n\
+         # corner of the sheet, as seen from the pen side.\n\
+         canvas_width_mm = {width_mm:?}\n\
+         canvas_height_mm = {height_mm:?}\n\
+         # Travel this far above the paper; press this far into it (the holder's spring).\n\
+         lift_mm = {:?}\n\
+         press_mm = {:?}\n\
+         # Refuse a corner further than this from the best-fit plane, and corners further than\n\
+         # this from a parallelogram (mm).\n\
+         plane_tolerance_mm = {DEFAULT_PLANE_TOLERANCE_MM:?}\n\
+         shape_tolerance_mm = {DEFAULT_SHAPE_TOLERANCE_MM:?}\n",
+        default_lift(),
+        default_press(),
+    )
+}
+
+/// The corners a calibration file's text holds so far, in [`Corner::ALL`] order; an error
+/// says what is wrong with the text.
+pub fn taught_corners(text: &str) -> Result<[Option<[f64; 3]>; 4], String> {
+    let table: toml::Table = toml::from_str(text).map_err(|e| toml_error(text, &e))?;
+    let mut out = [None; 4];
+    for (k, c) in Corner::ALL.iter().enumerate() {
+        let Some(v) = table.get(c.key()) else { continue };
+        let xyz = v
+            .as_array()
+            .filter(|a| a.len() == 3)
+            .and_then(|a| {
+                let f: Vec<f64> = a
+                    .iter()
+                    .filter_map(|x| x.as_float().or_else(|| x.as_integer().map(|i| i as f64)))
+                    .collect();
+                (f.len() == 3 && f.iter().all(|x| x.is_finite())).then(|| [f[0], f[1], f[2]])
+            })
+            .ok_or_else(|| format!("{} must be three numbers (metres)", c.key()))?;
+        out[k] = Some(xyz);
+    }
+    Ok(out)
+}
+
+/// A TOML error on one line: where, and what.
+fn toml_error(text: &str, e: &toml::de::Error) -> String {
+    let message = e.message().trim().replace('\n', "; ");
+    match e.span() {
+        Some(span) => {
+            let line = text[..span.start.min(text.len())].matches('\n').count() + 1;
+            format!("not valid TOML at line {line}: {message}")
+        }
+        None => format!("not valid TOML: {message}"),
+    }
+}
+
+/// `text` with `corner` set to `xyz` (m, to the micrometre), everything else as it was: an
+/// existing line of the corner is replaced, a new one goes where a new file would list it, and
+/// comments stay. A value the line edit cannot replace cleanly (an array over several lines)
+/// is set by rewriting the file from its keys, without its comments.
+pub fn with_corner(text: &str, corner: Corner, xyz: [f64; 3]) -> Result<String, String> {
+    let before: toml::Table = toml::from_str(text).map_err(|e| toml_error(text, &e))?;
+    let line = format!("{} = [{:.6}, {:.6}, {:.6}]", corner.key(), xyz[0], xyz[1], xyz[2]);
+    let key_of = |l: &str| {
+        let t = l.trim_start();
+        FILE_KEYS
+            .iter()
+            .position(|k| t.strip_prefix(k).is_some_and(|rest| rest.trim_start().starts_with('=')))
+    };
+    let me = corner as usize;
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    if let Some(i) = lines.iter().position(|l| key_of(l) == Some(me)) {
+        lines[i] = line;
+    } else {
+        let at =
+            lines.iter().position(|l| key_of(l).is_some_and(|k| k > me)).unwrap_or(lines.len());
+        lines.insert(at, line);
+    }
+    let mut edited = lines.join("\n");
+    edited.push('\n');
+    // The edit is right when the file still parses to the same keys with the new corner.
+    let rounded = |v: f64| (v * 1e6).round() / 1e6;
+    let mut want = before.clone();
+    want.insert(
+        corner.key().to_string(),
+        toml::Value::Array(xyz.iter().map(|v| toml::Value::Float(rounded(*v))).collect()),
+    );
+    match toml::from_str::<toml::Table>(&edited) {
+        Ok(got) if got == want => Ok(edited),
+        _ => toml::to_string(&want).map_err(|e| e.to_string()),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -320,5 +457,54 @@ mod tests {
         std::mem::swap(&mut c.bottom_left, &mut c.bottom_right);
         let e = Board::fit(&c, Vector3::new(0.0, 0.0, 0.17)).unwrap_err();
         assert!(e.to_string().contains("behind the board"), "{e}");
+    }
+
+    #[test]
+    fn corners_are_taught_into_a_new_file_in_order_and_it_loads_when_complete() {
+        let shoulder = Vector3::new(0.0, 0.0, 0.17);
+        let c = flat();
+        let mut text = calibration_template(210.0, 297.0);
+        assert_eq!(taught_corners(&text).unwrap(), [None; 4]);
+        // Taught out of order, and one of them twice (the first try was off).
+        let order = [
+            (Corner::BottomRight, [0.1, 0.1, 0.1]),
+            (Corner::TopLeft, c.top_left),
+            (Corner::BottomRight, c.bottom_right),
+            (Corner::BottomLeft, c.bottom_left),
+            (Corner::TopRight, c.top_right),
+        ];
+        for (corner, xyz) in order {
+            text = with_corner(&text, corner, xyz).unwrap();
+        }
+        let keys: Vec<&str> =
+            text.lines().filter_map(|l| l.split_once(" = ").map(|(k, _)| k)).collect();
+        assert_eq!(&keys[..4], &CORNERS, "{text}");
+        assert!(text.starts_with("# Board calibration"), "comments stay: {text}");
+        let file: CalibrationFile = toml::from_str(&text).unwrap();
+        assert_eq!(file, c);
+        assert_eq!(Board::fit(&file, shoulder).unwrap(), Board::fit(&c, shoulder).unwrap());
+    }
+
+    #[test]
+    fn teaching_a_corner_keeps_the_operators_edits_and_comments() {
+        let text = "# our easel\ncanvas_width_mm = 148\ncanvas_height_mm = 210.0\n\
+                    lift_mm = 20.0 # low ceiling\ntop_left = [1, 2, 3]\n";
+        let out = with_corner(text, Corner::TopLeft, [0.5, -0.1234564, 0.0]).unwrap();
+        assert!(out.contains("# our easel") && out.contains("lift_mm = 20.0 # low ceiling"));
+        assert!(out.contains("top_left = [0.500000, -0.123456, 0.000000]"), "{out}");
+        assert_eq!(out.lines().count(), text.lines().count());
+        // An array over several lines is replaced by rewriting the keys, comments lost.
+        let multi = "top_left = [\n  1.0,\n  2.0,\n  3.0,\n]\ncanvas_width_mm = 210.0\n";
+        let out = with_corner(multi, Corner::TopLeft, [0.25, 0.5, 0.75]).unwrap();
+        assert_eq!(taught_corners(&out).unwrap()[0], Some([0.25, 0.5, 0.75]));
+        let table: toml::Table = toml::from_str(&out).unwrap();
+        assert_eq!(table.get("canvas_width_mm").and_then(|v| v.as_float()), Some(210.0));
+    }
+
+    #[test]
+    fn a_broken_calibration_file_is_named_not_overwritten() {
+        assert!(with_corner("top_left = [", Corner::TopLeft, [0.0; 3]).is_err());
+        let e = taught_corners("top_right = [1.0, \"x\", 2.0]\n").unwrap_err();
+        assert!(e.contains("top_right"), "{e}");
     }
 }

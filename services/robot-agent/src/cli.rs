@@ -1,5 +1,6 @@
-//! Command line of the `robot-agent` binary: `serve` (the gRPC agent) and `plan` (offline
-//! motion planning). Every flag has an env fallback so deployments configure by environment.
+//! Command line of the `robot-agent` binary: `serve` (the gRPC agent), `plan` (offline motion
+//! planning), `probe` (a controller's bring-up check) and `teach` (a calibration corner from
+//! the arm). Every flag has an env fallback so deployments configure by environment.
 
 use std::net::SocketAddr;
 use std::time::Duration;
@@ -9,12 +10,14 @@ use clap::{Args, Parser, Subcommand};
 
 use std::path::PathBuf;
 
+use crate::calibration::Corner;
 use crate::drivers::DriverKind;
 use crate::drivers::motorcortex::McConfig;
 use crate::drivers::motorcortex::probe::{ProbeReport, probe};
 use crate::motion::{InvalidSetting, MotionConfig, RobotModel};
 use crate::offline::PlanJob;
 use crate::server::{ConnLimits, PauseSettings, PlanLimits, ServeConfig, SimOptions};
+use crate::teach::{TeachJob, TeachReport, teach};
 
 /// Flag names follow the [`MotionConfig`] fields; this names the flag of a refused setting.
 fn flag_message(e: &InvalidSetting) -> String {
@@ -27,6 +30,15 @@ impl clap::ValueEnum for RobotModel {
     }
     fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
         Some(clap::builder::PossibleValue::new(self.name()).help(self.description()))
+    }
+}
+
+impl clap::ValueEnum for Corner {
+    fn value_variants<'a>() -> &'a [Self] {
+        &Corner::ALL
+    }
+    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
+        Some(clap::builder::PossibleValue::new(self.flag()))
     }
 }
 
@@ -134,6 +146,37 @@ pub enum Command {
     /// Check a Motorcortex controller before the first drawing: login, tree, paths, live
     /// joints, our pose next to the controller's. Exits non-zero on any problem.
     Probe(ProbeArgs),
+    /// Teach one corner of the board calibration: jog the pen tip onto the sheet's corner,
+    /// then run this; it reads the live joints from the controller, writes the tip's position
+    /// into the calibration file (created when missing) and, once all four corners are
+    /// taught, checks the board as `serve --calibration` will load it.
+    Teach(TeachArgs),
+}
+
+/// `teach` flags.
+#[derive(Debug, Clone, Args)]
+pub struct TeachArgs {
+    /// Agent TOML configuration with a `[motorcortex]` section.
+    #[arg(long, env = "AGENT_CONFIG")]
+    pub config: PathBuf,
+    /// The corner the pen tip is on, as seen from the pen side.
+    #[arg(long, value_enum)]
+    pub corner: Corner,
+    /// Calibration file to write (the one `serve --calibration` loads).
+    #[arg(long, env = "AGENT_CALIBRATION")]
+    pub calibration: PathBuf,
+    /// Arm kinematics the tip is computed with.
+    #[arg(long, env = "AGENT_ROBOT_MODEL", value_enum, default_value_t = MotionConfig::default().robot_model)]
+    pub robot_model: RobotModel,
+    /// Pen length along the flange z axis (mm), as the agent is started with.
+    #[arg(long, env = "AGENT_TOOL_OFFSET_MM", default_value_t = MotionConfig::default().tool_offset_mm)]
+    pub tool_offset_mm: f64,
+    /// Sheet width written into a new calibration file (mm).
+    #[arg(long, default_value_t = 210.0, value_parser = positive)]
+    pub canvas_width_mm: f64,
+    /// Sheet height written into a new calibration file (mm).
+    #[arg(long, default_value_t = 297.0, value_parser = positive)]
+    pub canvas_height_mm: f64,
 }
 
 /// `probe` flags.
@@ -421,6 +464,32 @@ fn print_probe(r: &ProbeReport) {
     }
 }
 
+/// Prints what teaching a corner did; stdout is the report.
+#[allow(clippy::print_stdout)]
+fn print_teach(r: &TeachReport, file: &std::path::Path) {
+    let fmt = |v: &[f64]| v.iter().map(|x| format!("{x:+.5}")).collect::<Vec<_>>().join(" ");
+    println!("corner       {}", r.corner.flag());
+    println!("joints (rad) {}", fmt(&r.joints));
+    println!("pen tip (m)  {}   (robot base frame)", fmt(&r.tip));
+    println!("file         {}{}", file.display(), if r.created { " (created)" } else { "" });
+    if !r.missing.is_empty() {
+        let names: Vec<String> = r.missing.iter().map(|c| c.flag().to_string()).collect();
+        println!("still to teach {}", names.join(", "));
+    }
+    if let Some(b) = &r.board {
+        let off: Vec<String> = b.plane_residual_mm.iter().map(|r| format!("{r:+.2}")).collect();
+        println!(
+            "board        corners off its plane {} mm, {:.2} mm from a parallelogram, {} of {} \
+             probe points in safe reach",
+            off.join(" "),
+            b.shape_residual_mm,
+            b.coverage.0,
+            b.coverage.1
+        );
+        println!("result       ok: start the agent with --calibration {}", file.display());
+    }
+}
+
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Serve(args) => tokio::runtime::Builder::new_multi_thread()
@@ -447,6 +516,24 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 "the probe found {} problem(s)",
                 report.problems.len()
             );
+            Ok(())
+        }
+        Command::Teach(args) => {
+            let controller =
+                McConfig::from_file(&args.config).map_err(|e| anyhow::anyhow!("--config {e}"))?;
+            let job = TeachJob {
+                controller,
+                corner: args.corner,
+                calibration: args.calibration.clone(),
+                motion: MotionConfig {
+                    robot_model: args.robot_model,
+                    tool_offset_mm: args.tool_offset_mm,
+                    ..MotionConfig::default()
+                },
+                canvas_mm: [args.canvas_width_mm, args.canvas_height_mm],
+            };
+            let report = teach(&job)?;
+            print_teach(&report, &args.calibration);
             Ok(())
         }
     }

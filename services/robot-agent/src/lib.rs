@@ -3,7 +3,7 @@
 //! Modules are private and layered one way (`layers.toml`, bottom first): `model` (joints,
 //! limits, trajectory) → `kinematics`, `calibration` → `toolpath`, `timing`, `safety` →
 //! `motion` (the planner) → `drivers`, `render`, `auth` → `executor` (one drawing on one
-//! driver) → `server` (gRPC), `offline` (`plan`) → `cli`. What other crates, the binary, tests
+//! driver) → `server` (gRPC), `offline` (`plan`), `teach` (calibration from the arm) → `cli`. What other crates, the binary, tests
 //! and benches use is re-exported here.
 
 mod auth;
@@ -18,6 +18,7 @@ mod offline;
 mod render;
 mod safety;
 mod server;
+mod teach;
 mod timing;
 mod toolpath;
 
@@ -25,7 +26,10 @@ mod toolpath;
 pub use model::{BoardFrame, Contact, JOINTS, JointLimits, Joints, Phase, Trajectory};
 
 // The motion stack.
-pub use calibration::{Board, CalibrationError, CalibrationFile, SPRING_TRAVEL_MM};
+pub use calibration::{
+    Board, CalibrationError, CalibrationFile, Corner, SPRING_TRAVEL_MM, calibration_template,
+    taught_corners, with_corner,
+};
 pub use kinematics::{FK_CHECK_M, IkFailure, IkSolution, Pose, UrArm, joint_distance};
 pub use motion::{
     Hover, InvalidSetting, LiftError, MotionConfig, MotionError, MotionPlanner, PenOverrides,
@@ -36,7 +40,10 @@ pub use toolpath::{BlendError, PathGrid, auto_radii, blended_grid, validate_radi
 
 // Drawing on an arm.
 pub use drivers::motorcortex::config::CertPin;
-pub use drivers::motorcortex::probe::{ProbeReport, probe as probe_controller};
+pub use drivers::motorcortex::probe::{
+    ProbeReport, ReadJointsError, STILL_FOR, STILL_RAD, probe as probe_controller,
+    read_joints_at_rest,
+};
 pub use drivers::motorcortex::{ConfigError, McConfig, McPaths, MotorcortexDriver, SetpointTrace};
 pub use drivers::sim::{SimConfig, SimDriver};
 pub use drivers::{Driver, DriverError, DriverFault, DriverKind, Feedback, StartPolicy};
@@ -52,3 +59,4 @@ pub use server::{
     AgentService, App, BuildError, ConnLimits, PLAN_AHEAD_POINTS, PauseSettings, PlanLimits,
     PlanningStats, RunningAgent, ServeConfig, ServeError, SimOptions, head_strokes, serve, spawn,
 };
+pub use teach::{BoardCheck, MIN_CORNER_GAP_MM, TeachError, TeachJob, TeachReport, teach};

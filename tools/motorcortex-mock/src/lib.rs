@@ -375,6 +375,15 @@ impl MockHandle {
         }
     }
 
+    /// Puts the arm at `q` as if an operator had jogged it there with the pendant: the actual
+    /// joints and the position the controller holds are both `q`.
+    pub fn jog_to(&self, q: [f64; 6]) {
+        let mut sim = self.shared.sim.lock().expect("sim lock");
+        for path in [params::JOINTS_ACTUAL, params::HOST_JOINT_POSITION] {
+            sim.tree.put_f64s(path, &q);
+        }
+    }
+
     pub fn frames_sent(&self) -> u64 {
         self.shared.frames_sent.load(Ordering::Relaxed)
     }

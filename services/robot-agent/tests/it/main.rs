@@ -16,3 +16,4 @@ mod motorcortex;
 mod offline;
 mod pause;
 mod sim_abort;
+mod teach;

@@ -56,6 +56,69 @@ pub fn flange_xyz_zyx(arm: &UrArm, q: &Joints) -> [f64; 6] {
     [f.pos.x, f.pos.y, f.pos.z, rz, ry, rx]
 }
 
+/// How long the arm must hold still for its joints to be taken as a taught pose, and how far
+/// (rad) any joint may move meanwhile: a pendant jog still settling, or an arm still driven,
+/// would teach a point it is only passing through.
+pub const STILL_FOR: Duration = Duration::from_millis(200);
+pub const STILL_RAD: f64 = 1e-4;
+
+/// Why the live joints could not be read as a pose at rest.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadJointsError {
+    #[error(transparent)]
+    Config(#[from] super::config::ConfigError),
+    #[error("{0}")]
+    Connect(String),
+    #[error("reading {path}: {message}")]
+    Read { path: String, message: String },
+    #[error(
+        "the arm is moving (joint {} moved {moved_rad:.5} rad in {} ms); teach with it at rest",
+        joint + 1,
+        STILL_FOR.as_millis()
+    )]
+    Moving { joint: usize, moved_rad: f64 },
+}
+
+/// The arm's live joints, read twice [`STILL_FOR`] apart and refused unless it held still
+/// (on its own runtime; call from a plain thread).
+pub fn read_joints_at_rest(cfg: &McConfig) -> Result<Joints, ReadJointsError> {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| ReadJointsError::Connect(format!("no async runtime: {e}")))?;
+    rt.block_on(async {
+        let client = motorcortex::Client::connect(cfg.connect_options()?)
+            .await
+            .map_err(|e| ReadJointsError::Connect(connect_error(&cfg.url, e).to_string()))?;
+        let path = cfg.paths.joints_actual.as_str();
+        let read = async || -> Result<Joints, ReadJointsError> {
+            let bad = |message: String| ReadJointsError::Read { path: path.to_string(), message };
+            let values = client.get_many(&[path]).await.map_err(|e| bad(e.to_string()))?;
+            let v = values
+                .first()
+                .and_then(|v| v.value.as_f64s())
+                .filter(|v| v.len() >= JOINTS && v.iter().all(|x| x.is_finite()))
+                .ok_or_else(|| bad("it does not hold six joint angles".to_string()))?;
+            Ok(std::array::from_fn(|i| v[i]))
+        };
+        let result = async {
+            let first = read().await?;
+            tokio::time::sleep(STILL_FOR).await;
+            let second = read().await?;
+            let (joint, moved_rad) = (0..JOINTS)
+                .map(|j| (j, (second[j] - first[j]).abs()))
+                .fold((0, 0.0), |w, c| if c.1 > w.1 { c } else { w });
+            if moved_rad > STILL_RAD {
+                return Err(ReadJointsError::Moving { joint, moved_rad });
+            }
+            Ok(second)
+        }
+        .await;
+        client.close().await;
+        result
+    })
+}
+
 /// Runs the probe (on its own runtime; call from a plain thread).
 pub fn probe(cfg: &McConfig, arm: &UrArm) -> ProbeReport {
     let mut report = ProbeReport { url: cfg.url.clone(), ..ProbeReport::default() };
