@@ -395,18 +395,31 @@ impl Service {
 
     /// Waits until `n` robots are healthy and idle.
     pub async fn wait_robots_idle(&self, n: usize, timeout: Duration) -> anyhow::Result<()> {
+        self.wait_robots_in("idle", n, timeout).await
+    }
+
+    /// Waits until at least `n` robots show `state` in `GET /v1/robots`.
+    pub async fn wait_robots_in(
+        &self,
+        state: &str,
+        n: usize,
+        timeout: Duration,
+    ) -> anyhow::Result<()> {
         let start = Instant::now();
         loop {
             let (_, v) = self.get_json("/v1/robots").await?;
             let idle = v["robots"]
                 .as_array()
-                .map(|a| a.iter().filter(|r| r["state"] == "idle").count())
+                .map(|a| a.iter().filter(|r| r["state"] == state).count())
                 .unwrap_or(0);
             if idle >= n {
                 return Ok(());
             }
             if start.elapsed() > timeout {
-                bail!("only {idle} robots idle after {timeout:?}: {v}\n{}", self.proc.log_tail());
+                bail!(
+                    "only {idle} robots {state} after {timeout:?}: {v}\n{}",
+                    self.proc.log_tail()
+                );
             }
             tokio::time::sleep(Duration::from_millis(50)).await;
         }

@@ -305,6 +305,18 @@ fn fleet_paths() -> Value {
                     }), &[ADMIN, PATH_ID, &[NotFound, RobotBusy, RobotStillFaulted, RobotUnreachable]])
                 }
             },
+            "/v1/robots/{id}/sheet": {
+                "post": {
+                    "summary": "The operator put a fresh sheet on the robot's board: it takes new jobs again (the agent's SheetChanged; admin)", "tags": ["robots"], "parameters": [id_param()],
+                    "responses": responses(json!({
+                        "200": json_ok("Confirmed; the robot as checked right after", json!({
+                            "type": "object", "required": ["robot", "was_used", "previous_job"],
+                            "properties": { "robot": { "$ref": "#/components/schemas/Robot" },
+                                "was_used": { "type": "boolean", "description": "false: the sheet was already fresh" },
+                                "previous_job": { "type": "string", "nullable": true, "description": "The job whose drawing was taken off" } } }))
+                    }), &[ADMIN, PATH_ID, &[NotFound, RobotBusy, RobotUnreachable]])
+                }
+            },
             "/v1/queue": {
                 "get": {
                     "summary": "Every job not yet final, oldest first, with its place in line (admin)", "tags": ["robots"],
@@ -479,13 +491,15 @@ fn components(state_enum: &Value) -> Value {
                     "type": "object", "required": ["id", "address", "state", "healthy"],
                     "properties": {
                         "id": { "type": "string" }, "address": { "type": "string" },
-                        "state": { "type": "string", "enum": ["idle", "drawing", "busy", "fault", "unhealthy", "unknown"] },
+                        "state": { "type": "string", "enum": ["idle", "needs_sheet", "drawing", "busy", "fault", "unhealthy", "unknown"], "description": "needs_sheet: idle, but the sheet on its board has a drawing on it; it takes new jobs once the operator confirms a fresh sheet (POST /v1/robots/{id}/sheet)" },
                         "healthy": { "type": "boolean" },
                         "current_job": { "type": "string", "nullable": true },
                         "canvas": { "type": "object", "nullable": true, "properties": { "width_mm": { "type": "number" }, "height_mm": { "type": "number" } } },
                         "model": { "type": "string", "nullable": true }, "driver": { "type": "string", "nullable": true },
                         "agent_robot_id": { "type": "string", "nullable": true }, "calibrated": { "type": "boolean", "nullable": true },
                         "fault": { "type": "string", "nullable": true }, "last_seen_at": { "type": "string", "nullable": true },
+                        "sheet_used": { "type": "boolean", "description": "The sheet on the board was drawn on and not changed yet (agents started with --sheet-change operator, the default for a real arm)" },
+                        "sheet_job": { "type": "string", "nullable": true, "description": "The job whose drawing is on that sheet; null when the sheet was not confirmed since the agent started" },
                         "last_error": { "type": "string", "nullable": true }, "consecutive_failures": { "type": "integer" },
                         "source": { "type": "string", "enum": ["flag", "api"] }, "has_token": { "type": "boolean" },
                         "calibration_source": { "type": "string", "nullable": true, "description": "The agent's board calibration (a file, or the built-in default)" },

@@ -16,7 +16,7 @@ use crate::drivers::motorcortex::McConfig;
 use crate::drivers::motorcortex::probe::{ProbeReport, probe};
 use crate::motion::{InvalidSetting, MotionConfig, RobotModel};
 use crate::offline::PlanJob;
-use crate::server::{ConnLimits, PauseSettings, PlanLimits, ServeConfig, SimOptions};
+use crate::server::{ConnLimits, PauseSettings, PlanLimits, ServeConfig, SheetChange, SimOptions};
 use crate::teach::{TeachJob, TeachReport, teach};
 
 /// Flag names follow the [`MotionConfig`] fields; this names the flag of a refused setting.
@@ -39,6 +39,15 @@ impl clap::ValueEnum for Corner {
     }
     fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
         Some(clap::builder::PossibleValue::new(self.flag()))
+    }
+}
+
+impl clap::ValueEnum for SheetChange {
+    fn value_variants<'a>() -> &'a [Self] {
+        &SheetChange::ALL
+    }
+    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
+        Some(clap::builder::PossibleValue::new(self.as_str()).help(self.description()))
     }
 }
 
@@ -250,6 +259,11 @@ pub struct ServeArgs {
     /// planned while the arm draws them (one stop at the top of a hop); 0: always plan whole.
     #[arg(long, env = "AGENT_PLAN_AHEAD_POINTS", default_value_t = crate::server::PLAN_AHEAD_POINTS)]
     pub plan_ahead_points: usize,
+    /// Who says a fresh sheet is on the board before the next job: `operator` refuses new
+    /// jobs after each drawing (and at start) until the operator confirms one; default
+    /// `operator` with a real arm, `auto` with the simulated one.
+    #[arg(long, env = "AGENT_SHEET_CHANGE", value_enum)]
+    pub sheet_change: Option<SheetChange>,
     /// Arm watchdog: no feedback for this long while moving stops the job (ms).
     #[arg(long, env = "AGENT_WATCHDOG_MS", default_value_t = 150)]
     pub watchdog_ms: u64,
@@ -343,6 +357,7 @@ impl ServeArgs {
             limits: self.limits.to_limits()?,
             keep_drawings: self.keep_drawings,
             plan_ahead_points: self.plan_ahead_points,
+            sheet_change: self.sheet_change,
             watchdog: Duration::from_millis(self.watchdog_ms.max(1)),
             conns: ConnLimits {
                 max_total: self.max_connections as usize,

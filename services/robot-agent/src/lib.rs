@@ -57,6 +57,7 @@ pub use cli::main;
 pub use offline::{OfflineError, PlanJob, TrajectoryJson, plan_command};
 pub use server::{
     AgentService, App, BuildError, ConnLimits, PLAN_AHEAD_POINTS, PauseSettings, PlanLimits,
-    PlanningStats, RunningAgent, ServeConfig, ServeError, SimOptions, head_strokes, serve, spawn,
+    PlanningStats, RunningAgent, ServeConfig, ServeError, SheetChange, SimOptions, head_strokes,
+    serve, spawn,
 };
 pub use teach::{BoardCheck, MIN_CORNER_GAP_MM, TeachError, TeachJob, TeachReport, teach};

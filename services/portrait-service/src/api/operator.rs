@@ -175,6 +175,34 @@ pub async fn stats(
     .into_response())
 }
 
+/// `POST /v1/robots/{id}/sheet`: the operator put a fresh sheet on the robot's board, so it
+/// takes new jobs again.
+pub async fn sheet_changed(
+    State(fleet): State<Fleet>,
+    ApiPath(id): ApiPath<String>,
+) -> Result<Response, ApiError> {
+    let client = fleet.client(&id).ok_or_else(|| ApiError::not_found("No such robot."))?;
+    match client.sheet_changed().await {
+        Ok(r) => {
+            tracing::info!(robot = %id, previous_job = %r.previous_job_id, "fresh sheet confirmed");
+            check_one(&fleet, &id).await;
+            let view = fleet.view(&id).ok_or_else(|| ApiError::not_found("No such robot."))?;
+            let previous = (!r.previous_job_id.is_empty()).then_some(r.previous_job_id);
+            Ok(axum::Json(
+                json!({ "robot": view, "was_used": r.was_used, "previous_job": previous }),
+            )
+            .into_response())
+        }
+        Err(e) => {
+            let code = match e.status().map(|s| s.code()) {
+                Some(tonic::Code::FailedPrecondition) => ErrorCode::RobotBusy,
+                _ => ErrorCode::RobotUnreachable,
+            };
+            Err(ApiError::new(code, format!("Robot {id}'s sheet was not confirmed: {e}")))
+        }
+    }
+}
+
 /// `POST /v1/robots/{id}/reset`: acknowledges a robot's fault and re-engages its arm.
 pub async fn reset_robot(
     State(fleet): State<Fleet>,

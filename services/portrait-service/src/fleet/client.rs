@@ -9,7 +9,7 @@ use painter_proto::v1::robot_agent_client::RobotAgentClient;
 use painter_proto::v1::{
     AbortRequest, DrawEvent, DrawRequest, GetDrawingRequest, GetDrawingResponse, InfoRequest,
     InfoResponse, PauseRequest, PauseResponse, ResetRequest, ResetResponse, ResumeRequest,
-    ResumeResponse,
+    ResumeResponse, SheetChangedRequest, SheetChangedResponse,
 };
 use tonic::metadata::{AsciiMetadataValue, MetadataValue};
 use tonic::service::Interceptor;
@@ -75,6 +75,10 @@ pub trait Agent: Send + Sync + std::fmt::Debug {
     /// Acknowledges the agent's fault and re-engages the arm (the operator's Reset).
     async fn reset(&self) -> Result<ResetResponse, AgentError> {
         Err(AgentError::Status(tonic::Status::unimplemented("this agent cannot be reset")))
+    }
+    /// The operator put a fresh sheet on the robot's board.
+    async fn sheet_changed(&self) -> Result<SheetChangedResponse, AgentError> {
+        Err(AgentError::Status(tonic::Status::unimplemented("this agent has no sheet to change")))
     }
     /// Pauses the drawing of `job_id` (pen up, the arm holds); answers once it holds.
     async fn pause(&self, _job_id: &str, _reason: &str) -> Result<PauseResponse, AgentError> {
@@ -200,6 +204,7 @@ impl Agent for AgentClient {
             calibrated: i.calibrated,
             calibration_source: i.calibration_source,
             fault: (!i.fault.is_empty()).then_some(i.fault),
+            sheet_used_by: i.sheet_used.then_some(i.sheet_job_id),
         })
     }
 
@@ -216,6 +221,11 @@ impl Agent for AgentClient {
     async fn reset(&self) -> Result<ResetResponse, AgentError> {
         let mut g = self.grpc.clone();
         self.bounded(g.reset(ResetRequest {})).await
+    }
+
+    async fn sheet_changed(&self) -> Result<SheetChangedResponse, AgentError> {
+        let mut g = self.grpc.clone();
+        self.bounded(g.sheet_changed(SheetChangedRequest {})).await
     }
 
     async fn pause(&self, job_id: &str, reason: &str) -> Result<PauseResponse, AgentError> {

@@ -50,8 +50,9 @@ pub fn check_drawing_png(bytes: &[u8]) -> Result<(u32, u32), String> {
 pub struct RobotView {
     pub id: String,
     pub address: String,
-    /// `idle`, `drawing` (a job of ours), `busy` (the agent says so), `fault`, `unhealthy`
-    /// (no answer), `unknown` (not checked yet).
+    /// `idle`, `needs_sheet` (idle, the sheet on its board drawn on and not changed yet),
+    /// `drawing` (a job of ours), `busy` (the agent says so), `fault`, `unhealthy` (no
+    /// answer), `unknown` (not checked yet).
     pub state: String,
     pub healthy: bool,
     pub current_job: Option<String>,
@@ -63,6 +64,12 @@ pub struct RobotView {
     /// Where the agent's board calibration comes from (a file, or the built-in default).
     pub calibration_source: Option<String>,
     pub fault: Option<String>,
+    /// The sheet on the board was drawn on and is waiting to be changed (state `needs_sheet`).
+    #[serde(default)]
+    pub sheet_used: bool,
+    /// The job whose drawing is on that sheet (absent: not confirmed since the agent started).
+    #[serde(default)]
+    pub sheet_job: Option<String>,
     pub last_seen_at: Option<String>,
     pub last_error: Option<String>,
     pub consecutive_failures: u32,
@@ -118,6 +125,7 @@ struct Robot {
     calibrated: Option<bool>,
     calibration_source: Option<String>,
     fault: Option<String>,
+    sheet_used_by: Option<String>,
     last_seen_ms: Option<i64>,
     last_error: Option<String>,
     failures: u32,
@@ -151,6 +159,7 @@ impl Robot {
             "drawing"
         } else {
             match self.agent_state {
+                AgentState::Idle if self.sheet_used_by.is_some() => "needs_sheet",
                 AgentState::Idle => "idle",
                 AgentState::Busy => "busy",
                 AgentState::Fault => "fault",
@@ -170,6 +179,8 @@ impl Robot {
             calibrated: self.calibrated,
             calibration_source: self.calibration_source.clone(),
             fault: self.fault.clone(),
+            sheet_used: self.sheet_used_by.is_some(),
+            sheet_job: self.sheet_used_by.clone().filter(|j| !j.is_empty()),
             last_seen_at: self.last_seen_ms.map(rfc3339),
             last_error: self.last_error.clone(),
             consecutive_failures: self.failures,
@@ -210,6 +221,9 @@ pub struct Candidate {
     pub last_dispatch_ms: i64,
     /// The fencing token of this instance's lease of the robot (0: no leases).
     pub fence: u64,
+    /// The sheet on its board has this job's drawing on it (see [`InfoSummary`]): only a
+    /// restart of that job part-way may go there.
+    pub sheet_used_by: Option<String>,
 }
 
 /// The registry of robots; cheap to clone.
@@ -242,6 +256,9 @@ pub struct InfoSummary {
     pub calibrated: bool,
     pub calibration_source: String,
     pub fault: Option<String>,
+    /// The sheet on the board has this job's drawing on it ("": not confirmed since the agent
+    /// started) and the agent takes no other job until the operator changes it.
+    pub sheet_used_by: Option<String>,
 }
 
 impl Fleet {
@@ -399,6 +416,7 @@ impl Fleet {
             agent_robot_id: None,
             calibrated: None,
             calibration_source: None,
+            sheet_used_by: None,
             fault: None,
             last_seen_ms: None,
             last_error: None,
@@ -459,6 +477,7 @@ impl Fleet {
                     canvas: r.canvas?,
                     last_dispatch_ms: r.last_dispatch_ms,
                     fence: r.fence(),
+                    sheet_used_by: r.sheet_used_by.clone(),
                 })
             })
             .collect()
@@ -515,6 +534,7 @@ impl Fleet {
         r.calibration_source =
             Some(clean_text(&info.calibration_source, MAX_FOREIGN_TEXT)).filter(|s| !s.is_empty());
         r.fault = info.fault.as_deref().map(|f| clean_text(f, MAX_FOREIGN_TEXT));
+        r.sheet_used_by = info.sheet_used_by.as_deref().map(|j| clean_text(j, 100));
         r.last_seen_ms = Some(now_ms());
         r.last_error = None;
         r.failures = 0;
@@ -537,7 +557,7 @@ impl Fleet {
     /// Robots per displayed state, for metrics.
     pub fn state_counts(&self) -> Vec<(String, i64)> {
         let mut counts: HashMap<String, i64> =
-            ["idle", "drawing", "busy", "fault", "unhealthy", "unknown"]
+            ["idle", "needs_sheet", "drawing", "busy", "fault", "unhealthy", "unknown"]
                 .into_iter()
                 .map(|s| (s.to_string(), 0))
                 .collect();

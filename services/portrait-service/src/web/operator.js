@@ -101,6 +101,13 @@
     const body = $("fleet").querySelector("tbody");
     body.replaceChildren(...robots.map((r) => {
       const actions = el("td", {});
+      if (r.sheet_used && r.state !== "drawing" && r.state !== "busy") {
+        // Only once the drawing is off the board and fresh paper is on: the next job is drawn
+        // on whatever is there.
+        const b = el("button", { type: "button", class: "small", text: "Fresh sheet on", "aria-label": "Fresh sheet on " + r.id });
+        b.addEventListener("click", () => act(b, "Fresh sheet on " + r.id, () => api("POST", "/v1/robots/" + encodeURIComponent(r.id) + "/sheet")));
+        actions.append(b, " ");
+      }
       if (r.state === "fault" || r.state === "unhealthy") {
         const b = el("button", { type: "button", class: "small", text: "Reset", "aria-label": "Reset " + r.id });
         b.addEventListener("click", () => act(b, "Reset " + r.id, () => api("POST", "/v1/robots/" + encodeURIComponent(r.id) + "/reset")));
@@ -119,7 +126,9 @@
       const err = r.fault || r.last_error;
       return el("tr", { "data-robot": r.id },
         el("td", {}, el("b", { text: r.id }), el("br"), el("span", { class: "muted", text: r.address })),
-        el("td", {}, pill(r.state)),
+        el("td", {}, pill(r.state), r.sheet_used
+          ? el("div", { class: "muted", text: r.sheet_job ? "sheet holds " + r.sheet_job + "'s drawing" : "sheet not confirmed since start" })
+          : null),
         el("td", { text: health + (r.consecutive_failures ? " (" + r.consecutive_failures + " failed checks)" : "") }),
         el("td", { text: r.driver || "—" }),
         el("td", { text: r.model || "—" }),

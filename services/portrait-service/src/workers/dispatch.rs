@@ -36,6 +36,12 @@ pub async fn dispatch_once(state: &WorkerState, tracker: &TaskTracker) -> anyhow
         candidates.retain(|c| {
             c.canvas.width_mm + FIT_TOLERANCE_MM >= w && c.canvas.height_mm + FIT_TOLERANCE_MM >= h
         });
+        // A sheet drawn on takes nothing new until the operator changes it; the drawing on it
+        // may still be restarted part-way there.
+        candidates.retain(|c| match c.sheet_used_by.as_deref() {
+            None => true,
+            Some(by) => job.first_stroke > 0 && by == job.id,
+        });
         if candidates.is_empty() {
             continue;
         }

@@ -43,6 +43,9 @@ struct FakeAgent {
     /// `Info` fails as an unreachable agent's would.
     unreachable: AtomicBool,
     infos: AtomicUsize,
+    /// What `Info` says of the sheet on the board (see `InfoSummary::sheet_used_by`).
+    sheet: Mutex<Option<String>>,
+    draws: AtomicUsize,
 }
 
 impl FakeAgent {
@@ -54,6 +57,8 @@ impl FakeAgent {
             aborts: Mutex::new(Vec::new()),
             unreachable: AtomicBool::new(false),
             infos: AtomicUsize::new(0),
+            sheet: Mutex::new(None),
+            draws: AtomicUsize::new(0),
         })
     }
 }
@@ -92,6 +97,7 @@ impl Agent for FakeAgent {
             calibrated: true,
             calibration_source: "board.toml".into(),
             fault: None,
+            sheet_used_by: self.sheet.lock().unwrap().clone(),
         })
     }
 
@@ -110,6 +116,7 @@ impl Agent for FakeAgent {
     }
 
     async fn draw(&self, req: DrawRequest, _first: Duration) -> Result<DrawStream, AgentError> {
+        self.draws.fetch_add(1, Ordering::SeqCst);
         let plan = req.plan.expect("a plan");
         let n = plan.strokes.len() as u32;
         let ev = |e| Ok(DrawEvent { event: Some(e) });
@@ -283,6 +290,54 @@ async fn a_ready_job_is_drawn_on_a_fake_robot_and_its_drawing_kept() {
         ["created", "sketched", "planned", "dispatched", "drawn"]
     );
     assert!(t.app.workers().fleet.local_job("r1").is_none(), "the robot is handed back");
+}
+
+#[tokio::test]
+async fn a_robot_whose_sheet_holds_a_drawing_gets_no_new_job_until_it_is_changed() {
+    let t = setup().await;
+    ready_job(t.app.store(), "j1").await;
+    let agent = FakeAgent::new(Script::Finish);
+    *agent.sheet.lock().unwrap() = Some("j0".into());
+    t.robot("r1", agent.clone()).await;
+    let view = t.app.workers().fleet.view("r1").unwrap();
+    assert_eq!((view.state.as_str(), view.sheet_job.as_deref()), ("needs_sheet", Some("j0")));
+    assert_eq!(t.dispatch().await, 0);
+    assert_eq!(agent.draws.load(Ordering::SeqCst), 0, "no Draw was even tried");
+    assert_eq!(t.job("j1").await.state(), JobState::Ready);
+    // Not confirmed since the agent started: the same.
+    *agent.sheet.lock().unwrap() = Some(String::new());
+    t.robot("r1", agent.clone()).await;
+    assert!(t.app.workers().fleet.view("r1").unwrap().sheet_job.is_none());
+    assert_eq!(t.dispatch().await, 0);
+    // The operator changed it.
+    *agent.sheet.lock().unwrap() = None;
+    t.robot("r1", agent.clone()).await;
+    assert_eq!(t.app.workers().fleet.view("r1").unwrap().state, "idle");
+    assert_eq!(t.dispatch().await, 1);
+    assert_eq!(t.job("j1").await.state(), JobState::Done);
+}
+
+#[tokio::test]
+async fn a_drawing_restarted_part_way_goes_back_onto_its_own_used_sheet() {
+    let t = setup().await;
+    ready_job(t.app.store(), "j1").await;
+    let agent = FakeAgent::new(Script::CloseEarly);
+    t.robot("r1", agent.clone()).await;
+    assert_eq!(t.dispatch().await, 1);
+    // The drawing stopped part-way and left its ink; the job is restarted from stroke 1.
+    let s = t.app.store();
+    let job = t.job("j1").await;
+    assert_eq!(job.state(), JobState::Ready);
+    *agent.sheet.lock().unwrap() = Some("j1".into());
+    t.robot("r1", agent.clone()).await;
+    assert_eq!(t.dispatch().await, 0, "a requeued job starts on a fresh sheet, not this one");
+    ready_job(s, "j2").await;
+    assert_eq!(t.dispatch().await, 0);
+    let _ = s.cancel("j1").await.unwrap();
+    s.restart("j1", 1).await.unwrap();
+    assert_eq!(t.dispatch().await, 1, "the restart of j1 goes onto j1's sheet");
+    assert_eq!(agent.draws.load(Ordering::SeqCst), 2);
+    assert_eq!(t.job("j2").await.state(), JobState::Ready, "j2 still waits for a fresh sheet");
 }
 
 #[tokio::test]

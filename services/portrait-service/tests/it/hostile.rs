@@ -135,6 +135,13 @@ impl RobotAgent for InfoOnly {
     ) -> Result<tonic::Response<pb::ResumeResponse>, tonic::Status> {
         Err(tonic::Status::unimplemented("info only"))
     }
+
+    async fn sheet_changed(
+        &self,
+        _: tonic::Request<pb::SheetChangedRequest>,
+    ) -> Result<tonic::Response<pb::SheetChangedResponse>, tonic::Status> {
+        Err(tonic::Status::unimplemented("info only"))
+    }
 }
 
 /// Serves [`InfoOnly`] on `ip:0`; its address and the count of accepted connections.

@@ -14,7 +14,7 @@ use tonic::Status;
 use tracing::{Span, info, warn};
 
 use super::arm::{Arm, ArmClaim};
-use super::config::PlanLimits;
+use super::config::{PlanLimits, SheetChange};
 use super::pause::{self, HoldEnd, PauseControl, PauseSettings};
 use super::status::AgentError;
 use super::validation::PlanBounds;
@@ -60,6 +60,9 @@ pub(super) struct Inner {
     pub shutting_down: bool,
     /// Controller period of the last trajectory, for re-engaging on Reset.
     pub cycle_s: Option<f64>,
+    /// The sheet on the board was drawn on by this job ("": not confirmed since start) and is
+    /// not known to be changed (only with [`SheetChange::Operator`]).
+    pub sheet_used_by: Option<String>,
 }
 
 /// How the planner runs of an agent ended, as counted so far.
@@ -154,6 +157,7 @@ pub(super) struct Agent {
     pub plan_ahead_points: usize,
     /// The highest fencing token a Draw was accepted with (0: none yet).
     fence: std::sync::atomic::AtomicU64,
+    sheet_change: SheetChange,
 }
 
 /// The arm, held by one job. Dropping it returns the driver first and then ends the job, so
@@ -208,7 +212,38 @@ impl Agent {
             pause: PauseSettings::default(),
             plan_ahead_points: super::config::PLAN_AHEAD_POINTS,
             fence: std::sync::atomic::AtomicU64::new(0),
+            sheet_change: SheetChange::Auto,
         }
+    }
+
+    /// With [`SheetChange::Operator`] the sheet on the board is not known to be fresh until the
+    /// operator says so, also right after start.
+    pub fn set_sheet_change(&mut self, policy: SheetChange) {
+        self.sheet_change = policy;
+        self.lock().sheet_used_by = (policy == SheetChange::Operator).then(String::new);
+    }
+
+    /// Whether `job_id` may be drawn from `first_stroke` on the sheet now on the board: not
+    /// when another drawing used it and nobody changed it since. A restart of that drawing
+    /// part-way belongs on it. Called while the Draw holds the arm, so no drawing can end (and
+    /// mark the sheet) in between.
+    pub fn check_sheet(&self, job_id: &str, first_stroke: u32) -> Result<(), AgentError> {
+        match &self.lock().sheet_used_by {
+            Some(by) if !(first_stroke > 0 && by == job_id) => {
+                Err(AgentError::SheetUsed { by: (!by.is_empty()).then(|| by.clone()) })
+            }
+            _ => Ok(()),
+        }
+    }
+
+    /// The operator put a fresh sheet on: returns the job whose drawing was taken off (`Some("")`
+    /// when the sheet was not confirmed since start, `None` when it was already fresh).
+    pub fn sheet_changed(self: &Arc<Self>) -> Result<Option<String>, AgentError> {
+        // Holding the arm: a drawing cannot be going on, nor end and mark the sheet meanwhile.
+        let claim = self.claim("", true)?;
+        let previous = self.lock().sheet_used_by.take();
+        drop(claim);
+        Ok(previous)
     }
 
     /// Accepts a Draw's fencing token, called while the Draw holds the arm (so two Draws
@@ -468,6 +503,7 @@ impl Claim {
         let mut offset = plan.first_stroke;
         let mut motion_s = 0.0;
         let mut setpoints = 0;
+        let mut inked = false;
         // With "drawing done/aborted/failed" below, one line per drawing begun and ended: the
         // record that no plan was drawn twice.
         info!(strokes = total - plan.first_stroke, detached, "drawing started");
@@ -481,7 +517,10 @@ impl Claim {
                     &traj,
                     &job.stop,
                     &sink,
-                    &mut |a, b| canvas.ink_segment(a, b),
+                    &mut |a, b| {
+                        inked = true;
+                        canvas.ink_segment(a, b)
+                    },
                     settings,
                 )
             }));
@@ -544,6 +583,10 @@ impl Claim {
         let complete = exec.outcome == Outcome::Done;
         {
             let mut inner = agent.lock();
+            // Still holding the arm: the next Draw sees the sheet used.
+            if agent.sheet_change == SheetChange::Operator && inked {
+                inner.sheet_used_by = Some(job.id.clone());
+            }
             inner.drawings.retain(|d| d.job_id != job.id);
             inner.drawings.push_back(StoredDrawing {
                 job_id: job.id.clone(),

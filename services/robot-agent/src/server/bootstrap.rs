@@ -16,6 +16,7 @@ use tonic_health::ServingStatus;
 use tracing::{info, warn};
 
 use super::agent::{Agent, PlanningStats};
+use super::config::SheetChange;
 use super::service::AgentService;
 use super::{BuildError, ServeConfig, ServeError};
 use crate::auth::BearerAuth;
@@ -119,6 +120,7 @@ impl App {
         agent.limits = cfg.limits;
         agent.pause = cfg.pause;
         agent.plan_ahead_points = cfg.plan_ahead_points;
+        agent.set_sheet_change(cfg.sheet_change.unwrap_or(SheetChange::for_driver(cfg.driver)));
         // A cap of 0 would refuse every caller, the service included.
         let conns = super::ConnLimits {
             max_total: cfg.conns.max_total.max(1),

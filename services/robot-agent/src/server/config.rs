@@ -41,6 +41,49 @@ pub struct ServeConfig {
     /// [`PLAN_AHEAD_HEAD_POINTS`]) are planned, the rest planned while the arm draws them; 0
     /// always plans the whole drawing first.
     pub plan_ahead_points: usize,
+    /// Who says a fresh sheet is on the board; `None`: [`SheetChange::for_driver`].
+    pub sheet_change: Option<SheetChange>,
+}
+
+/// Who says the sheet on the board is fresh before the next portrait is drawn on it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SheetChange {
+    /// Nobody: every drawing goes onto whatever is on the board (a simulated arm, a roll of
+    /// paper that feeds itself).
+    Auto,
+    /// The operator (the `SheetChanged` call, the operator page's "Fresh sheet"): after a
+    /// drawing that put ink on the sheet, and once at start, new jobs are refused until then.
+    Operator,
+}
+
+impl SheetChange {
+    pub const ALL: [SheetChange; 2] = [SheetChange::Auto, SheetChange::Operator];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SheetChange::Auto => "auto",
+            SheetChange::Operator => "operator",
+        }
+    }
+
+    /// One line for help texts.
+    pub fn description(self) -> &'static str {
+        match self {
+            SheetChange::Auto => "draw every job on whatever is on the board (default for sim)",
+            SheetChange::Operator => {
+                "after each drawing, wait until the operator confirms a fresh sheet (default for \
+                 a real arm)"
+            }
+        }
+    }
+
+    /// A real arm draws on real paper that somebody has to change; the simulated one does not.
+    pub fn for_driver(driver: DriverKind) -> SheetChange {
+        match driver {
+            DriverKind::Sim => SheetChange::Auto,
+            DriverKind::Motorcortex => SheetChange::Operator,
+        }
+    }
 }
 
 /// Points of the first part of a drawing planned ahead of the arm (whole strokes, at least
@@ -158,6 +201,7 @@ impl ServeConfig {
             pause: PauseSettings::default(),
             conns: ConnLimits::default(),
             plan_ahead_points: PLAN_AHEAD_POINTS,
+            sheet_change: None,
         }
     }
 }

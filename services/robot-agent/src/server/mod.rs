@@ -26,7 +26,9 @@ mod validation;
 
 pub use agent::PlanningStats;
 pub use bootstrap::{App, RunningAgent, serve, spawn};
-pub use config::{PLAN_AHEAD_POINTS, PlanLimits, ServeConfig, SimOptions, head_strokes};
+pub use config::{
+    PLAN_AHEAD_POINTS, PlanLimits, ServeConfig, SheetChange, SimOptions, head_strokes,
+};
 pub use conns::ConnLimits;
 pub use pause::PauseSettings;
 pub use service::AgentService;

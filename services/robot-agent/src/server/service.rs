@@ -180,6 +180,7 @@ impl RobotAgent for AgentService {
         let l = p.limits();
         let [w, h] = p.canvas_mm();
         let (state, current_job_id, fault) = a.state();
+        let sheet = a.lock().sheet_used_by.clone();
         Ok(Response::new(pb::InfoResponse {
             robot_id: a.robot_id.clone(),
             model: p.model_name().to_string(),
@@ -199,6 +200,8 @@ impl RobotAgent for AgentService {
             current_job_id,
             version: VERSION.to_string(),
             fault,
+            sheet_used: sheet.is_some(),
+            sheet_job_id: sheet.unwrap_or_default(),
         }))
     }
 
@@ -221,6 +224,7 @@ impl RobotAgent for AgentService {
         let claim = agent
             .claim(&job_id, false)
             .and_then(|c| agent.accept_fence(fence).map(|()| c))
+            .and_then(|c| agent.check_sheet(&job_id, first_stroke).map(|()| c))
             .map_err(Status::from)
             .inspect_err(|s| {
                 span.in_scope(|| info!(code = ?s.code(), message = s.message(), "draw refused"))
@@ -463,6 +467,18 @@ impl RobotAgent for AgentService {
             return Err(AgentError::StillDrawing(id).into());
         }
         Err(AgentError::NoDrawing { job: id, keep: self.agent.keep_drawings }.into())
+    }
+
+    async fn sheet_changed(
+        &self,
+        _req: Request<pb::SheetChangedRequest>,
+    ) -> Result<Response<pb::SheetChangedResponse>, Status> {
+        let previous = self.agent.sheet_changed()?;
+        info!(previous_job = previous.as_deref().unwrap_or(""), "fresh sheet confirmed");
+        Ok(Response::new(pb::SheetChangedResponse {
+            was_used: previous.is_some(),
+            previous_job_id: previous.unwrap_or_default(),
+        }))
     }
 
     async fn reset(

@@ -25,6 +25,11 @@ pub(super) enum AgentError {
         None => "agent is busy; one drawing at a time".to_string(),
     })]
     Busy { job: Option<String> },
+    #[error("{}", match by {
+        Some(job) => format!("the sheet on the board has job {job}'s drawing on it; put a fresh sheet on and confirm it (SheetChanged)"),
+        None => "no fresh sheet confirmed since the agent started; put one on and confirm it (SheetChanged)".to_string(),
+    })]
+    SheetUsed { by: Option<String> },
     #[error("agent is shutting down")]
     ShuttingDown,
     #[error("agent is in FAULT ({0}); call Reset once the arm is safe")]
@@ -74,6 +79,7 @@ impl From<AgentError> for Status {
                 Status::aborted(msg)
             }
             AgentError::Busy { .. }
+            | AgentError::SheetUsed { .. }
             | AgentError::Faulted(_)
             | AgentError::StillDrawing(_)
             | AgentError::NotDrawing(_)

@@ -15,5 +15,6 @@ mod motion;
 mod motorcortex;
 mod offline;
 mod pause;
+mod sheet;
 mod sim_abort;
 mod teach;

@@ -39,6 +39,8 @@ fn mcx(url: &str, dir: &Path, password: &str) -> McConfig {
 fn agent_config(m: McConfig) -> ServeConfig {
     let mut cfg = ServeConfig::new(MotionConfig::default());
     cfg.driver = DriverKind::Motorcortex;
+    // These tests are about the driver; the sheet gate of a real arm has its own.
+    cfg.sheet_change = Some(robot_agent::SheetChange::Auto);
     cfg.motorcortex = Some(m);
     cfg.robot_id = Some("mcx-arm".into());
     cfg.watchdog = Duration::from_millis(1000);
