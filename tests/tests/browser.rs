@@ -941,3 +941,55 @@ async fn operator_restarts_an_aborted_drawing_from_a_chosen_stroke() {
     no_console_errors(&b).await;
     b.close().await.unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_operator_confirms_a_fresh_sheet_before_each_portrait() {
+    let _lock = browser_lock().await;
+    let dir = tempfile::tempdir().unwrap();
+    // A simulated arm that waits for fresh paper, as a real one does by default.
+    let arm =
+        Agent::start_with(dir.path(), "arm-paper", 50.0, None, &["--sheet-change", "operator"])
+            .await
+            .unwrap();
+    let opts = ServiceOpts {
+        robots: vec![arm.robot_flag()],
+        args: vec!["--admin-key".into(), "root".into()],
+        ..Default::default()
+    };
+    let mut svc = Service::start(dir.path(), &dir.path().join("p.db"), &opts).await.unwrap();
+    svc.key = Some("root".into());
+    svc.wait_robots_in("needs_sheet", 1, T).await.unwrap();
+    let id = svc.submit(FACE_JPG).await.unwrap();
+    svc.wait_state(&id, "ready", T).await.unwrap();
+
+    let desk = operator_desk(dir.path(), &svc, "root").await;
+    let row = "#fleet tr[data-robot='arm-paper']";
+    desk.wait_js("the robot waiting for paper", &format!(
+        "(document.querySelector(\"{row}\")?.textContent || '').includes('sheet not confirmed since start')"
+    ), T)
+    .await
+    .unwrap();
+    assert!(desk.text(&format!("{row} .pill")).await.unwrap().contains("needs_sheet"));
+    assert_eq!(
+        svc.job(&id).await.unwrap()["state"],
+        "ready",
+        "nothing drawn before the paper is on"
+    );
+    desk.click(&format!("{row} button[aria-label='Fresh sheet on arm-paper']")).await.unwrap();
+    let done = svc.wait_final(&id, T).await.unwrap();
+    assert_eq!(done["state"], "done", "{done}");
+
+    // The portrait is on the board now: the button comes back, naming it.
+    desk.wait_js("the finished portrait's sheet", &format!(
+        "(document.querySelector(\"{row}\")?.textContent || '').includes(\"sheet holds {id}'s drawing\")"
+    ), T)
+    .await
+    .unwrap();
+    desk.screenshot(&shot("operator-sheet-desktop")).await.unwrap();
+    let next = svc.submit(FACE_JPG).await.unwrap();
+    svc.wait_state(&next, "ready", T).await.unwrap();
+    desk.click(&format!("{row} button[aria-label='Fresh sheet on arm-paper']")).await.unwrap();
+    assert_eq!(svc.wait_final(&next, T).await.unwrap()["state"], "done");
+    no_console_errors(&desk).await;
+    desk.close().await.unwrap();
+}
