@@ -516,4 +516,12 @@ async fn operator_queue_retry_stats_and_reset() {
     let (s, _, v) = t.json(post("/v1/robots/nope/reset")).await;
     assert_eq!(s, StatusCode::NOT_FOUND);
     assert_error(&v, "not_found");
+    let (s, _, v) = t.json(post("/v1/robots/nope/sheet")).await;
+    assert_eq!(s, StatusCode::NOT_FOUND);
+    assert_error(&v, "not_found");
+    // Confirming a sheet is the operator's, like a reset.
+    for path in ["/v1/robots/nope/sheet", "/v1/robots/nope/reset"] {
+        let (s, _, v) = t.json(Request::post(path).body(Body::empty()).unwrap()).await;
+        assert_eq!(s, StatusCode::UNAUTHORIZED, "{path}: {v}");
+    }
 }
