@@ -40,7 +40,16 @@ pub struct CalibrationFile {
     pub plane_tolerance_mm: f64,
     #[serde(default = "default_shape_tol")]
     pub shape_tolerance_mm: f64,
+    /// The pen length (mm) the corners were taught with (`robot-agent teach` writes it). An arm
+    /// running a pen of another length would put the tip that much deeper into the board or
+    /// short of it, so the planner refuses the file then; absent in files written by hand.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tool_offset_mm: Option<f64>,
 }
+
+/// How far (mm) the pen length may differ from the one the corners were taught with: well
+/// inside the press depth, far below the holder's spring travel.
+pub const TOOL_OFFSET_TOLERANCE_MM: f64 = 0.5;
 
 fn default_lift() -> f64 {
     25.0
@@ -76,6 +85,11 @@ pub enum CalibrationError {
         "calibration: taught {edge} is {taught_mm:.1} mm but the canvas says {stated_mm:.1} mm (more than {pct}% off)"
     )]
     Scale { edge: &'static str, taught_mm: f64, stated_mm: f64, pct: f64 },
+    #[error(
+        "calibration: the corners were taught with a {taught_mm} mm pen but the arm runs a {running_mm} mm one (--tool-offset-mm); the pen would meet the board {:.1} mm off: teach the board again with this pen, or set the pen length it was taught with",
+        (taught_mm - running_mm).abs()
+    )]
+    ToolOffset { taught_mm: f64, running_mm: f64 },
 }
 
 /// The calibrated board: an affine canvas map on a plane, plus pen offsets.
@@ -96,6 +110,8 @@ pub struct Board {
     pub plane_residual_mm: [f64; 4],
     /// Distance of the corners from the fitted affine map (mm; the same for all four).
     pub shape_residual_mm: f64,
+    /// The pen length the corners were taught with, when the file says.
+    pub taught_tool_offset_mm: Option<f64>,
     // Inverse of the 2×2 Gram matrix of (ex, ey), for board → canvas.
     gram_inv: [[f64; 2]; 2],
 }
@@ -207,7 +223,13 @@ impl Board {
             c.press_mm,
             plane_residual_mm,
             shape_residual_mm,
-        ))
+        )
+        .taught_with(c.tool_offset_mm))
+    }
+
+    /// The same board, taught with a pen `tool_offset_mm` long (when known).
+    fn taught_with(self, tool_offset_mm: Option<f64>) -> Board {
+        Board { taught_tool_offset_mm: tool_offset_mm, ..self }
     }
 
     fn from_parts(
@@ -236,6 +258,7 @@ impl Board {
             press_mm,
             plane_residual_mm,
             shape_residual_mm,
+            taught_tool_offset_mm: None,
             gram_inv,
         }
     }
@@ -314,7 +337,7 @@ impl std::fmt::Display for Corner {
 }
 
 /// Keys of the calibration file in the order a new one lists them.
-const FILE_KEYS: [&str; 10] = [
+const FILE_KEYS: [&str; 11] = [
     "top_left",
     "top_right",
     "bottom_right",
@@ -325,6 +348,7 @@ const FILE_KEYS: [&str; 10] = [
     "press_mm",
     "plane_tolerance_mm",
     "shape_tolerance_mm",
+    "tool_offset_mm",
 ];
 
 /// A calibration file with no corner taught yet, for a `width_mm` × `height_mm` sheet.
@@ -341,7 +365,9 @@ pub fn calibration_template(width_mm: f64, height_mm: f64) -> String {
          # Refuse a corner further than this from the best-fit plane, and corners further than\n\
          # this from a parallelogram (mm).\n\
          plane_tolerance_mm = {DEFAULT_PLANE_TOLERANCE_MM:?}\n\
-         shape_tolerance_mm = {DEFAULT_SHAPE_TOLERANCE_MM:?}\n",
+         shape_tolerance_mm = {DEFAULT_SHAPE_TOLERANCE_MM:?}\n\
+         # The pen length (mm) the corners were taught with: an agent running another pen\n\
+         # refuses this file, since its tip would meet the board that much off.\n",
         default_lift(),
         default_press(),
     )
@@ -382,37 +408,61 @@ fn toml_error(text: &str, e: &toml::de::Error) -> String {
     }
 }
 
-/// `text` with `corner` set to `xyz` (m, to the micrometre), everything else as it was: an
-/// existing line of the corner is replaced, a new one goes where a new file would list it, and
-/// comments stay. A value the line edit cannot replace cleanly (an array over several lines)
-/// is set by rewriting the file from its keys, without its comments.
+/// `text` with `corner` set to `xyz` (m, to the micrometre), everything else as it was (see
+/// [`with_entry`]).
 pub fn with_corner(text: &str, corner: Corner, xyz: [f64; 3]) -> Result<String, String> {
-    let before: toml::Table = toml::from_str(text).map_err(|e| toml_error(text, &e))?;
+    let rounded = |v: f64| (v * 1e6).round() / 1e6;
+    let value = toml::Value::Array(xyz.iter().map(|v| toml::Value::Float(rounded(*v))).collect());
     let line = format!("{} = [{:.6}, {:.6}, {:.6}]", corner.key(), xyz[0], xyz[1], xyz[2]);
+    with_entry(text, corner as usize, value, line)
+}
+
+/// `text` with the pen length the corners are taught with set to `mm` (to the micrometre).
+pub fn with_tool_offset(text: &str, mm: f64) -> Result<String, String> {
+    let mm = (mm * 1e3).round() / 1e3;
+    let at = FILE_KEYS.len() - 1;
+    with_entry(text, at, toml::Value::Float(mm), format!("{} = {mm:?}", FILE_KEYS[at]))
+}
+
+/// The pen length a calibration file's text says its corners were taught with.
+pub fn taught_tool_offset(text: &str) -> Result<Option<f64>, String> {
+    let table: toml::Table = toml::from_str(text).map_err(|e| toml_error(text, &e))?;
+    match table.get("tool_offset_mm") {
+        None => Ok(None),
+        Some(v) => v
+            .as_float()
+            .or_else(|| v.as_integer().map(|i| i as f64))
+            .filter(|x| x.is_finite())
+            .map(Some)
+            .ok_or_else(|| "tool_offset_mm must be a number (mm)".to_string()),
+    }
+}
+
+/// `text` with key `FILE_KEYS[key]` set to `value`, written as `line`: an existing line of the
+/// key is replaced, a new one goes where a new file would list it, and comments stay. A value
+/// the line edit cannot replace cleanly (an array over several lines) is set by rewriting the
+/// file from its keys, without its comments.
+fn with_entry(text: &str, key: usize, value: toml::Value, line: String) -> Result<String, String> {
+    let before: toml::Table = toml::from_str(text).map_err(|e| toml_error(text, &e))?;
     let key_of = |l: &str| {
         let t = l.trim_start();
         FILE_KEYS
             .iter()
             .position(|k| t.strip_prefix(k).is_some_and(|rest| rest.trim_start().starts_with('=')))
     };
-    let me = corner as usize;
     let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
-    if let Some(i) = lines.iter().position(|l| key_of(l) == Some(me)) {
+    if let Some(i) = lines.iter().position(|l| key_of(l) == Some(key)) {
         lines[i] = line;
     } else {
         let at =
-            lines.iter().position(|l| key_of(l).is_some_and(|k| k > me)).unwrap_or(lines.len());
+            lines.iter().position(|l| key_of(l).is_some_and(|k| k > key)).unwrap_or(lines.len());
         lines.insert(at, line);
     }
     let mut edited = lines.join("\n");
     edited.push('\n');
-    // The edit is right when the file still parses to the same keys with the new corner.
-    let rounded = |v: f64| (v * 1e6).round() / 1e6;
+    // The edit is right when the file still parses to the same keys with the new value.
     let mut want = before.clone();
-    want.insert(
-        corner.key().to_string(),
-        toml::Value::Array(xyz.iter().map(|v| toml::Value::Float(rounded(*v))).collect()),
-    );
+    want.insert(FILE_KEYS[key].to_string(), value);
     match toml::from_str::<toml::Table>(&edited) {
         Ok(got) if got == want => Ok(edited),
         _ => toml::to_string(&want).map_err(|e| e.to_string()),
@@ -435,6 +485,7 @@ mod tests {
             press_mm: 3.0,
             plane_tolerance_mm: 2.0,
             shape_tolerance_mm: 3.0,
+            tool_offset_mm: None,
         }
     }
 

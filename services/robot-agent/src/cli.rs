@@ -485,7 +485,7 @@ fn print_teach(r: &TeachReport, file: &std::path::Path) {
     let fmt = |v: &[f64]| v.iter().map(|x| format!("{x:+.5}")).collect::<Vec<_>>().join(" ");
     println!("corner       {}", r.corner.flag());
     println!("joints (rad) {}", fmt(&r.joints));
-    println!("pen tip (m)  {}   (robot base frame)", fmt(&r.tip));
+    println!("pen tip (m)  {}   (robot base frame, pen {} mm)", fmt(&r.tip), r.tool_offset_mm);
     println!("file         {}{}", file.display(), if r.created { " (created)" } else { "" });
     if !r.missing.is_empty() {
         let names: Vec<String> = r.missing.iter().map(|c| c.flag().to_string()).collect();

@@ -27,8 +27,8 @@ pub use model::{BoardFrame, Contact, JOINTS, JointLimits, Joints, Phase, Traject
 
 // The motion stack.
 pub use calibration::{
-    Board, CalibrationError, CalibrationFile, Corner, SPRING_TRAVEL_MM, calibration_template,
-    taught_corners, with_corner,
+    Board, CalibrationError, CalibrationFile, Corner, SPRING_TRAVEL_MM, TOOL_OFFSET_TOLERANCE_MM,
+    calibration_template, taught_corners, taught_tool_offset, with_corner, with_tool_offset,
 };
 pub use kinematics::{FK_CHECK_M, IkFailure, IkSolution, Pose, UrArm, joint_distance};
 pub use motion::{

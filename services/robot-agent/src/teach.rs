@@ -7,7 +7,10 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::calibration::{Corner, calibration_template, taught_corners, with_corner};
+use crate::calibration::{
+    Corner, TOOL_OFFSET_TOLERANCE_MM, calibration_template, taught_corners, taught_tool_offset,
+    with_corner, with_tool_offset,
+};
 use crate::drivers::motorcortex::McConfig;
 use crate::drivers::motorcortex::probe::{ReadJointsError, read_joints_at_rest};
 use crate::model::Joints;
@@ -36,6 +39,8 @@ pub struct TeachReport {
     pub joints: Joints,
     /// The pen tip, robot base frame (m).
     pub tip: [f64; 3],
+    /// The pen length it was computed with, written into the file (mm).
+    pub tool_offset_mm: f64,
     /// The file did not exist before.
     pub created: bool,
     /// Corners still to teach.
@@ -70,6 +75,11 @@ pub enum TeachError {
          {corner} corner first (the file is unchanged)"
     )]
     SamePose { corner: Corner, other: Corner, distance_mm: f64 },
+    #[error(
+        "the other corners in the file were taught with a {taught_mm} mm pen, this one with \
+         {running_mm} mm (--tool-offset-mm): teach them all with one pen (the file is unchanged)"
+    )]
+    OtherPen { taught_mm: f64, running_mm: f64 },
     #[error("writing {}", .0.display())]
     Write(PathBuf, #[source] std::io::Error),
     #[error(
@@ -107,7 +117,16 @@ pub fn teach(job: &TeachJob) -> Result<TeachReport, TeachError> {
             return Err(TeachError::SamePose { corner: job.corner, other: *other, distance_mm });
         }
     }
-    let edited = with_corner(&text, job.corner, tip).map_err(file_error)?;
+    let running_mm = job.motion.tool_offset_mm;
+    if let Some(taught_mm) = taught_tool_offset(&text).map_err(file_error)?
+        && before.iter().any(Option::is_some)
+        && (taught_mm - running_mm).abs() > TOOL_OFFSET_TOLERANCE_MM
+    {
+        return Err(TeachError::OtherPen { taught_mm, running_mm });
+    }
+    let edited = with_corner(&text, job.corner, tip)
+        .and_then(|t| with_tool_offset(&t, running_mm))
+        .map_err(file_error)?;
     write_atomically(path, &edited)?;
     let after = taught_corners(&edited).map_err(file_error)?;
     let missing: Vec<Corner> =
@@ -126,7 +145,15 @@ pub fn teach(job: &TeachJob) -> Result<TeachReport, TeachError> {
         None
     };
     tracing::debug!(corner = %job.corner, ?tip, missing = missing.len(), "corner taught");
-    Ok(TeachReport { corner: job.corner, joints, tip, created, missing, board })
+    Ok(TeachReport {
+        corner: job.corner,
+        joints,
+        tip,
+        tool_offset_mm: running_mm,
+        created,
+        missing,
+        board,
+    })
 }
 
 /// Replaces `path` with `text` in one step: a crash mid-write leaves the old file.

@@ -189,6 +189,7 @@ pub fn default_board(model: RobotModel) -> CalibrationFile {
         press_mm: 3.0,
         plane_tolerance_mm: DEFAULT_PLANE_TOLERANCE_MM,
         shape_tolerance_mm: DEFAULT_SHAPE_TOLERANCE_MM,
+        tool_offset_mm: None,
     }
 }
 

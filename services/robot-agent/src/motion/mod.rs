@@ -34,7 +34,7 @@ pub use planning::Hover;
 
 use nalgebra::{Matrix3, Vector3};
 
-use crate::calibration::Board;
+use crate::calibration::{Board, CalibrationError, TOOL_OFFSET_TOLERANCE_MM};
 use crate::kinematics::{IkFailure, IkSolution, Pose, UrArm};
 use crate::model::{BoardFrame, Contact, JOINTS, JointLimits, Joints, Phase};
 use crate::safety::SafetyThresholds;
@@ -96,6 +96,12 @@ impl MotionPlanner {
                 format!("built-in default board ({})", args.robot_model.name()),
             ),
         };
+        if let Some(taught_mm) = board.taught_tool_offset_mm
+            && (taught_mm - args.tool_offset_mm).abs() > TOOL_OFFSET_TOLERANCE_MM
+        {
+            let running_mm = args.tool_offset_mm;
+            return Err(CalibrationError::ToolOffset { taught_mm, running_mm }.into());
+        }
         let sc = args.limit_scale;
         let limits = JointLimits {
             position_min: arm.limits.position_min,

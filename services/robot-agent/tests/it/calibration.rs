@@ -37,6 +37,7 @@ fn tilted(
         press_mm: 3.0,
         plane_tolerance_mm: 2.0,
         shape_tolerance_mm: 3.0,
+        tool_offset_mm: None,
     }
 }
 

@@ -109,6 +109,17 @@ async fn an_operator_teaches_four_corners_from_the_arm_and_the_agent_loads_the_b
         let gap = (0..3).map(|i| (got[i] - want[i]).powi(2)).sum::<f64>().sqrt();
         assert!(gap < 2e-6, "{got:?} vs {want:?}");
     }
+    // It says which pen it was taught with, and an arm running another pen refuses it.
+    let text = std::fs::read_to_string(&file).unwrap();
+    assert_eq!(robot_agent::taught_tool_offset(&text).unwrap(), Some(150.0), "{text}");
+    let other = MotionPlanner::new(&MotionConfig {
+        calibration: Some(file.clone()),
+        tool_offset_mm: 130.0,
+        ..MotionConfig::default()
+    });
+    let Err(e) = other else { panic!("a 130 mm pen on a board taught with 150 mm") };
+    let e = e.to_string();
+    assert!(e.contains("taught with a 150 mm pen") && e.contains("20.0 mm off"), "{e}");
     // The agent loads it as the easel and draws on it.
     let board = planner_on(file.clone());
     assert!((board.board().normal - on_easel.board().normal).norm() < 1e-5);
@@ -129,7 +140,24 @@ async fn the_same_pose_twice_a_moving_arm_and_a_broken_file_are_refused_and_chan
     assert!(ok, "{out}");
     let before = std::fs::read(&file).unwrap();
 
+    // Another pen for the next corner: the board would not be one plane of tips.
+    m.jog_to(joints_at(&on_easel, Corner::TopRight));
+    let out = tokio::process::Command::new(BIN)
+        .args(["teach", "--corner", "top-right", "--tool-offset-mm", "120", "--config"])
+        .arg(&cfg)
+        .arg("--calibration")
+        .arg(&file)
+        .env("RUST_LOG", "off")
+        .output()
+        .await
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("taught with a 150 mm pen, this one with 120 mm"), "{err}");
+    assert_eq!(std::fs::read(&file).unwrap(), before);
+
     // Forgot to move the arm: the pen is still on top-left.
+    m.jog_to(joints_at(&on_easel, Corner::TopLeft));
     let (ok, out) = teach(&cfg, "top-right", &file).await;
     assert!(!ok);
     assert!(out.contains("mm from the taught top-left") && out.contains("unchanged"), "{out}");
