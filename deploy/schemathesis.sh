@@ -101,8 +101,8 @@ include-path-regex = "^/v1/robots/\\\\{id\\\\}"
 parameters = { id = "fuzz-arm" }
 TOML
 
-# The 5xx the document promises: a reset or a sheet confirmation of a robot whose agent does
-# not answer (the fuzzer registers robots at addresses where nothing listens) is 502
+# The 5xx the document promises: a reset, a sheet confirmation or a test drawing of a robot
+# whose agent does not answer (the fuzzer registers robots at addresses where nothing listens) is 502
 # robot_unreachable.
 cat > "$work/base.toml" <<'TOML'
 [[operations]]
@@ -110,6 +110,9 @@ include-name = "POST /v1/robots/{id}/reset"
 checks.not_a_server_error.expected-statuses = ["2xx", "3xx", "4xx", "502"]
 [[operations]]
 include-name = "POST /v1/robots/{id}/sheet"
+checks.not_a_server_error.expected-statuses = ["2xx", "3xx", "4xx", "502"]
+[[operations]]
+include-name = "GET /v1/robots/{id}/test.png"
 checks.not_a_server_error.expected-statuses = ["2xx", "3xx", "4xx", "502"]
 TOML
 cat "$work/base.toml" >> "$work/known-ids.toml"

@@ -943,7 +943,7 @@ async fn operator_restarts_an_aborted_drawing_from_a_chosen_stroke() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_operator_confirms_a_fresh_sheet_before_each_portrait() {
+async fn the_operator_draws_the_test_pattern_and_confirms_a_fresh_sheet_before_each_portrait() {
     let _lock = browser_lock().await;
     let dir = tempfile::tempdir().unwrap();
     // A simulated arm that waits for fresh paper, as a real one does by default.
@@ -959,36 +959,60 @@ async fn the_operator_confirms_a_fresh_sheet_before_each_portrait() {
     let mut svc = Service::start(dir.path(), &dir.path().join("p.db"), &opts).await.unwrap();
     svc.key = Some("root".into());
     svc.wait_robots_in("needs_sheet", 1, T).await.unwrap();
-    let id = svc.submit(FACE_JPG).await.unwrap();
-    svc.wait_state(&id, "ready", T).await.unwrap();
 
     let desk = operator_desk(dir.path(), &svc, "root").await;
     let row = "#fleet tr[data-robot='arm-paper']";
-    desk.wait_js("the robot waiting for paper", &format!(
-        "(document.querySelector(\"{row}\")?.textContent || '').includes('sheet not confirmed since start')"
-    ), T)
+    let row_says = |text: &str| {
+        format!("(document.querySelector(\"{row}\")?.textContent || '').includes({text:?})")
+    };
+    desk.wait_js("the robot waiting for paper", &row_says("sheet not confirmed since start"), T)
+        .await
+        .unwrap();
+    assert!(desk.text(&format!("{row} .pill")).await.unwrap().contains("needs_sheet"));
+    let fresh = format!("{row} button[aria-label='Fresh sheet on arm-paper']");
+    desk.click(&fresh).await.unwrap();
+
+    // Before the first visitor: the test pattern, and what the arm drew of it.
+    let test = format!("{row} button[aria-label='Test pattern on arm-paper']");
+    desk.wait_js("the test pattern button", &format!("!!document.querySelector(\"{test}\")"), T)
+        .await
+        .unwrap();
+    desk.click(&test).await.unwrap();
+    desk.wait_js("the test pattern drawn", &row_says("test pattern done"), T).await.unwrap();
+    desk.click(&format!("{row} button[aria-label='View the test pattern of arm-paper']"))
+        .await
+        .unwrap();
+    desk.wait_js(
+        "the test drawing shown",
+        &format!("document.querySelector(\"{row} img.test-drawing\")?.naturalWidth > 0"),
+        T,
+    )
     .await
     .unwrap();
-    assert!(desk.text(&format!("{row} .pill")).await.unwrap().contains("needs_sheet"));
-    assert_eq!(
-        svc.job(&id).await.unwrap()["state"],
-        "ready",
-        "nothing drawn before the paper is on"
-    );
-    desk.click(&format!("{row} button[aria-label='Fresh sheet on arm-paper']")).await.unwrap();
+    desk.wait_js("the test sheet to change", &row_says("sheet holds test-"), T).await.unwrap();
+    desk.screenshot(&shot("operator-test-pattern-desktop")).await.unwrap();
+
+    // A visitor's portrait waits until the test sheet is off the board.
+    let id = svc.submit(FACE_JPG).await.unwrap();
+    svc.wait_state(&id, "ready", T).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    assert_eq!(svc.job(&id).await.unwrap()["state"], "ready", "not drawn over the test pattern");
+    desk.click(&fresh).await.unwrap();
     let done = svc.wait_final(&id, T).await.unwrap();
     assert_eq!(done["state"], "done", "{done}");
 
     // The portrait is on the board now: the button comes back, naming it.
-    desk.wait_js("the finished portrait's sheet", &format!(
-        "(document.querySelector(\"{row}\")?.textContent || '').includes(\"sheet holds {id}'s drawing\")"
-    ), T)
+    desk.wait_js(
+        "the finished portrait's sheet",
+        &row_says(&format!("sheet holds {id}'s drawing")),
+        T,
+    )
     .await
     .unwrap();
     desk.screenshot(&shot("operator-sheet-desktop")).await.unwrap();
     let next = svc.submit(FACE_JPG).await.unwrap();
     svc.wait_state(&next, "ready", T).await.unwrap();
-    desk.click(&format!("{row} button[aria-label='Fresh sheet on arm-paper']")).await.unwrap();
+    desk.click(&fresh).await.unwrap();
     assert_eq!(svc.wait_final(&next, T).await.unwrap()["state"], "done");
     no_console_errors(&desk).await;
     desk.close().await.unwrap();

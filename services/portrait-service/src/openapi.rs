@@ -317,6 +317,24 @@ fn fleet_paths() -> Value {
                     }), &[ADMIN, PATH_ID, &[NotFound, RobotBusy, RobotUnreachable]])
                 }
             },
+            "/v1/robots/{id}/test": {
+                "post": {
+                    "summary": "Draw the calibration test pattern on a free robot with a fresh sheet: a frame 10 mm inside the canvas, a centre cross, a circle and a 100 mm scale bar (admin). Answers at once; the robot's `test` record follows the drawing", "tags": ["robots"], "parameters": [id_param()],
+                    "responses": responses(json!({
+                        "202": json_ok("Started", json!({
+                            "type": "object", "required": ["test"],
+                            "properties": { "test": { "$ref": "#/components/schemas/TestPattern" } } }))
+                    }), &[ADMIN, PATH_ID, &[NotFound, RobotBusy]])
+                }
+            },
+            "/v1/robots/{id}/test.png": {
+                "get": {
+                    "summary": "What the robot drew of its last test pattern (from its agent; admin)", "tags": ["robots"], "parameters": [id_param()],
+                    "responses": responses(json!({
+                        "200": { "description": "The drawing", "content": { "image/png": { "schema": { "type": "string", "format": "binary" } } } }
+                    }), &[ADMIN, PATH_ID, &[NotFound, RobotUnreachable]])
+                }
+            },
             "/v1/queue": {
                 "get": {
                     "summary": "Every job not yet final, oldest first, with its place in line (admin)", "tags": ["robots"],
@@ -487,6 +505,15 @@ fn components(state_enum: &Value) -> Value {
                 "Event": { "type": "object", "properties": {
                     "at": { "type": "string", "format": "date-time" }, "kind": { "type": "string" },
                     "robot_id": { "type": "string", "nullable": true }, "detail": { "type": "string", "nullable": true } } },
+                "TestPattern": {
+                    "type": "object", "required": ["id", "state", "strokes_done", "strokes_total", "started_at"],
+                    "properties": {
+                        "id": { "type": "string" },
+                        "state": { "type": "string", "enum": ["drawing", "done", "aborted", "failed"] },
+                        "strokes_done": { "type": "integer" }, "strokes_total": { "type": "integer" },
+                        "error": { "type": "string", "nullable": true }, "started_at": { "type": "string" }
+                    }
+                },
                 "Robot": {
                     "type": "object", "required": ["id", "address", "state", "healthy"],
                     "properties": {
@@ -500,6 +527,7 @@ fn components(state_enum: &Value) -> Value {
                         "fault": { "type": "string", "nullable": true }, "last_seen_at": { "type": "string", "nullable": true },
                         "sheet_used": { "type": "boolean", "description": "The sheet on the board was drawn on and not changed yet (agents started with --sheet-change operator, the default for a real arm)" },
                         "sheet_job": { "type": "string", "nullable": true, "description": "The job whose drawing is on that sheet; null when the sheet was not confirmed since the agent started" },
+                        "test": { "allOf": [{ "$ref": "#/components/schemas/TestPattern" }], "nullable": true, "description": "The last test pattern this instance drew on it (POST /v1/robots/{id}/test)" },
                         "last_error": { "type": "string", "nullable": true }, "consecutive_failures": { "type": "integer" },
                         "source": { "type": "string", "enum": ["flag", "api"] }, "has_token": { "type": "boolean" },
                         "calibration_source": { "type": "string", "nullable": true, "description": "The agent's board calibration (a file, or the built-in default)" },

@@ -1,12 +1,17 @@
-//! Use cases on robots: register one (over the API or from `--robot` flags).
+//! Use cases on robots: register one (over the API or from `--robot` flags), and draw the
+//! calibration test pattern on one.
 
 use std::sync::Arc;
 use std::time::Duration;
 
 use tokio::sync::Notify;
 
+use painter_proto::v1::DrawRequest;
+
 use crate::config::RobotSpec;
-use crate::fleet::{Agent, AgentClient, AgentError, Fleet};
+use crate::fleet::{Agent, AgentClient, AgentError, Fleet, TestView};
+use crate::model::{MAX_FOREIGN_TEXT, clean_text, now_ms, rfc3339};
+use crate::pipeline::pattern::test_pattern;
 use crate::store::{Store, StoreError};
 
 /// Why a robot could not be registered.
@@ -148,5 +153,156 @@ impl Robots {
         }
         tracing::info!(robot = %row.id, address, source, "robot registered");
         Ok(row.id)
+    }
+}
+
+/// Why a test pattern was not started.
+#[derive(Debug, thiserror::Error)]
+pub enum TestError {
+    #[error("no such robot")]
+    NotFound,
+    /// Drawing, faulted, unchecked, driven by another instance, or waiting for a fresh sheet.
+    #[error("{0}")]
+    NotFree(String),
+}
+
+impl Robots {
+    /// Draws the calibration test pattern on robot `id` (idle, its sheet fresh), in the
+    /// background: returns at once with the record [`Fleet::view`] then follows. The robot
+    /// is reserved as for a job, so the dispatcher gives it none meanwhile; the agent's own
+    /// checks (busy, the sheet, limits) still decide.
+    pub fn start_test_pattern(&self, id: &str, stall: Duration) -> Result<TestView, TestError> {
+        let view = self.fleet.view(id).ok_or(TestError::NotFound)?;
+        if view.sheet_used {
+            return Err(TestError::NotFree(format!(
+                "Robot {id} waits for a fresh sheet; confirm it first."
+            )));
+        }
+        let Some(canvas) = self.fleet.candidates().into_iter().find(|c| c.id == id) else {
+            return Err(TestError::NotFree(format!(
+                "Robot {id} is not free to draw (it is {}).",
+                view.state
+            )));
+        };
+        let strokes = test_pattern(canvas.canvas.width_mm, canvas.canvas.height_mm);
+        if strokes.is_empty() {
+            return Err(TestError::NotFree(format!("Robot {id}'s canvas is too small.")));
+        }
+        let client = self.fleet.client(id).ok_or(TestError::NotFound)?;
+        let test_id = format!("test-{}", uuid::Uuid::new_v4());
+        if !self.fleet.reserve(id, &test_id) {
+            return Err(TestError::NotFree(format!("Robot {id} was just given other work.")));
+        }
+        let test = TestView {
+            id: test_id.clone(),
+            state: "drawing".into(),
+            strokes_done: 0,
+            strokes_total: strokes.len() as u32,
+            error: None,
+            started_at: rfc3339(now_ms()),
+        };
+        self.fleet.set_test(id, test.clone());
+        let req = DrawRequest {
+            job_id: test_id.clone(),
+            plan: Some(painter_proto::v1::CanvasPlan {
+                width_mm: canvas.canvas.width_mm,
+                height_mm: canvas.canvas.height_mm,
+                strokes: strokes
+                    .iter()
+                    .map(|s| painter_proto::v1::Stroke {
+                        xy_mm: s.iter().flat_map(|p| [p[0], p[1]]).collect(),
+                    })
+                    .collect(),
+                home_x_mm: 0.0,
+                home_y_mm: 0.0,
+            }),
+            pen: None,
+            first_stroke: 0,
+            fence_token: canvas.fence,
+        };
+        let (fleet, robot, wake) = (self.fleet.clone(), id.to_string(), self.wake_dispatch.clone());
+        let started = test.clone();
+        let span = tracing::info_span!("test_pattern", robot = %id, test = %test_id);
+        let run = async move {
+            let mut update = |t: &mut TestView| fleet.set_test(&robot, t.clone());
+            let ended = follow_test(&*client, req, stall, &mut update, started.clone()).await;
+            tracing::info!(state = %ended.state, strokes = ended.strokes_done, "test pattern ended");
+            fleet.set_test(&robot, ended);
+            fleet.release(&robot, &started.id);
+            match client.info().await {
+                Ok(info) => {
+                    fleet.record_ok(&robot, &info);
+                }
+                Err(e) => {
+                    fleet.record_failure(&robot, &e.to_string());
+                }
+            }
+            wake.notify_one();
+        };
+        tokio::spawn(tracing::Instrument::instrument(run, span));
+        Ok(test)
+    }
+}
+
+/// Reads a test pattern's Draw stream to its end, reporting progress through `update`; no
+/// event for `stall` ends it as failed (dropping the stream stops the arm).
+async fn follow_test(
+    client: &dyn Agent,
+    req: DrawRequest,
+    stall: Duration,
+    update: &mut (dyn FnMut(&mut TestView) + Send),
+    mut t: TestView,
+) -> TestView {
+    use futures::StreamExt as _;
+    use painter_proto::v1::draw_event::Event;
+    let clean = |s: &str| Some(clean_text(s, MAX_FOREIGN_TEXT));
+    let mut stream = match client.draw(req, stall).await {
+        Ok(s) => s,
+        Err(e) => {
+            t.state = "failed".into();
+            t.error = clean(&format!("The robot refused the test pattern: {e}"));
+            return t;
+        }
+    };
+    loop {
+        match tokio::time::timeout(stall, stream.next()).await {
+            Ok(Some(Ok(ev))) => match ev.event {
+                Some(Event::StrokeFinished(f)) => {
+                    t.strokes_done = (f.index + 1).min(t.strokes_total);
+                    update(&mut t);
+                }
+                Some(Event::Done(_)) => {
+                    t.state = "done".into();
+                    t.strokes_done = t.strokes_total;
+                    return t;
+                }
+                Some(Event::Aborted(a)) => {
+                    t.state = "aborted".into();
+                    t.error = clean(&a.reason);
+                    return t;
+                }
+                Some(Event::Failed(f)) => {
+                    t.state = "failed".into();
+                    t.error = clean(&format!("{}: {}", f.code, f.message));
+                    return t;
+                }
+                _ => {}
+            },
+            Ok(Some(Err(e))) => {
+                t.state = "failed".into();
+                t.error = clean(&format!("The robot's stream failed: {e}"));
+                return t;
+            }
+            Ok(None) => {
+                t.state = "failed".into();
+                t.error = clean("The robot ended the stream without finishing.");
+                return t;
+            }
+            Err(_) => {
+                t.state = "failed".into();
+                t.error = clean(&format!("No word from the robot for {} s.", stall.as_secs()));
+                return t;
+            }
+        }
     }
 }

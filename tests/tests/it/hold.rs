@@ -142,3 +142,90 @@ async fn a_stopped_drawing_restarts_on_its_robot_from_a_chosen_stroke() {
     let (s, v) = svc.post_json(&restart, Some(json!({ "from_stroke": 0 }))).await.unwrap();
     assert_eq!((s, v["error"]["code"].as_str()), (409, Some("job_not_restartable")), "{v}");
 }
+
+/// The robot's record as the service shows it.
+async fn robot(svc: &Service, id: &str) -> Value {
+    svc.get_json(&format!("/v1/robots/{id}")).await.unwrap().1
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_test_pattern_is_drawn_on_a_free_robot_before_any_portrait() {
+    let dir = tempfile::tempdir().unwrap();
+    let arm =
+        Agent::start_with(dir.path(), "arm-test", 20.0, None, &["--sheet-change", "operator"])
+            .await
+            .unwrap();
+    let opts = ServiceOpts {
+        robots: vec![arm.robot_flag()],
+        args: vec!["--admin-key".into(), "root".into()],
+        ..Default::default()
+    };
+    let mut svc = Service::start(dir.path(), &dir.path().join("p.db"), &opts).await.unwrap();
+    svc.key = Some("root".into());
+    svc.wait_robots_in("needs_sheet", 1, T).await.unwrap();
+    // Not on a sheet nobody confirmed.
+    let (s, v) = svc.post_json("/v1/robots/arm-test/test", None).await.unwrap();
+    assert_eq!((s, v["error"]["code"].as_str()), (409, Some("robot_busy")), "{v}");
+    assert!(v["error"]["message"].as_str().unwrap().contains("fresh sheet"), "{v}");
+    assert_eq!(svc.post_json("/v1/robots/arm-test/sheet", None).await.unwrap().0, 200);
+    svc.wait_robots_idle(1, T).await.unwrap();
+
+    let (s, v) = svc.post_json("/v1/robots/arm-test/test", None).await.unwrap();
+    assert_eq!(s, 202, "{v}");
+    let test_id = v["test"]["id"].as_str().unwrap().to_string();
+    assert!(test_id.starts_with("test-"), "{v}");
+    assert!(v["test"]["strokes_total"].as_u64() > Some(6), "{v}");
+    // The arm is taken: a portrait waits, a second test is refused.
+    let job = svc.submit(FACE_JPG).await.unwrap();
+    let (s, v) = svc.post_json("/v1/robots/arm-test/test", None).await.unwrap();
+    assert_eq!(s, 409, "{v}");
+    let start = std::time::Instant::now();
+    let r = loop {
+        let r = robot(&svc, "arm-test").await;
+        if r["test"]["state"] != "drawing" {
+            break r;
+        }
+        assert_ne!(
+            svc.job(&job).await.unwrap()["state"],
+            "drawing",
+            "nothing else draws meanwhile"
+        );
+        assert!(start.elapsed() < T, "{r}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    assert_eq!(r["test"]["state"], "done", "{r}");
+    assert_eq!(r["test"]["strokes_done"], r["test"]["strokes_total"], "{r}");
+
+    // The agent's rendering: ink along the frame 10 mm inside the A4 canvas, none outside it.
+    let (s, png) = svc.get_bytes("/v1/robots/arm-test/test.png").await.unwrap();
+    assert_eq!(s, 200);
+    let img = image::load_from_memory(&png).unwrap().to_luma8();
+    let px_per_mm = img.width() as f64 / 210.0;
+    let dark = |x_mm: f64, y_mm: f64| {
+        let (cx, cy) = ((x_mm * px_per_mm) as i64, (y_mm * px_per_mm) as i64);
+        (-3..=3).any(|dx| {
+            (-3..=3).any(|dy| {
+                let (x, y) = (cx + dx, cy + dy);
+                x >= 0
+                    && y >= 0
+                    && (x as u32) < img.width()
+                    && (y as u32) < img.height()
+                    && img.get_pixel(x as u32, y as u32)[0] < 128
+            })
+        })
+    };
+    for (x, y) in
+        [(10.0, 10.0), (200.0, 10.0), (200.0, 287.0), (10.0, 287.0), (105.0, 10.0), (10.0, 150.0)]
+    {
+        assert!(dark(x, y), "no ink at ({x}, {y}) mm");
+    }
+    assert!(!dark(3.0, 3.0) && !dark(105.0, 4.0), "ink outside the frame");
+    // The test used the sheet: the visitor's portrait waits for a fresh one, then is drawn.
+    svc.wait_robots_in("needs_sheet", 1, T).await.unwrap();
+    assert_eq!(robot(&svc, "arm-test").await["sheet_job"], test_id.as_str());
+    svc.wait_state(&job, "ready", T).await.unwrap();
+    assert_eq!(svc.post_json("/v1/robots/arm-test/sheet", None).await.unwrap().0, 200);
+    assert_eq!(svc.wait_final(&job, T).await.unwrap()["state"], "done");
+    let (s, v) = svc.get_json("/v1/robots/nope/test.png").await.unwrap();
+    assert_eq!((s, v["error"]["code"].as_str()), (404, Some("not_found")), "{v}");
+}

@@ -247,6 +247,8 @@ pub fn router(state: ApiState) -> Router {
         .route("/v1/robots/{id}", delete(robots::remove).get(robots::get))
         .route("/v1/robots/{id}/reset", post(operator::reset_robot))
         .route("/v1/robots/{id}/sheet", post(operator::sheet_changed))
+        .route("/v1/robots/{id}/test", post(operator::start_test))
+        .route("/v1/robots/{id}/test.png", get(operator::test_png))
         .route("/v1/queue", get(operator::queue))
         .route("/v1/stats", get(operator::stats))
         .route("/v1/jobs/{id}/retry", post(operator::retry))

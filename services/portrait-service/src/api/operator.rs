@@ -1,6 +1,6 @@
 //! Admin endpoints behind the operator page: the live queue, retrying a failed job, pausing,
-//! resuming and restarting a drawing from a stroke, the day's numbers, and acknowledging a
-//! robot's fault.
+//! resuming and restarting a drawing from a stroke, the day's numbers, acknowledging a
+//! robot's fault, confirming a fresh sheet and the calibration test pattern.
 
 use axum::extract::State;
 use axum::response::{IntoResponse, Response};
@@ -11,6 +11,7 @@ use super::{ApiError, ApiPath, ApiQuery, job_view};
 use crate::fleet::{Fleet, check_one};
 use crate::jobs::{HoldError, Jobs};
 use crate::model::{ErrorCode, JobState, rfc3339};
+use crate::robots::{Robots, TestError};
 use crate::store::{RestartOutcome, RetryOutcome, Store};
 
 /// At most this many jobs are listed in the queue (the page shows the head of it).
@@ -201,6 +202,52 @@ pub async fn sheet_changed(
             Err(ApiError::new(code, format!("Robot {id}'s sheet was not confirmed: {e}")))
         }
     }
+}
+
+/// `POST /v1/robots/{id}/test`: draws the calibration test pattern on a free robot with a
+/// fresh sheet; answers at once, the robot's `test` record follows the drawing.
+pub async fn start_test(
+    State(robots): State<Robots>,
+    State(config): State<std::sync::Arc<crate::config::Config>>,
+    ApiPath(id): ApiPath<String>,
+) -> Result<Response, ApiError> {
+    match robots.start_test_pattern(&id, config.draw_stall_timeout) {
+        Ok(test) => {
+            tracing::info!(robot = %id, test = %test.id, "test pattern started");
+            Ok((axum::http::StatusCode::ACCEPTED, axum::Json(json!({ "test": test })))
+                .into_response())
+        }
+        Err(TestError::NotFound) => Err(ApiError::not_found("No such robot.")),
+        Err(TestError::NotFree(why)) => Err(ApiError::new(ErrorCode::RobotBusy, why)),
+    }
+}
+
+/// `GET /v1/robots/{id}/test.png`: the robot's rendering of its last test pattern.
+pub async fn test_png(
+    State(fleet): State<Fleet>,
+    ApiPath(id): ApiPath<String>,
+) -> Result<Response, ApiError> {
+    let view = fleet.view(&id).ok_or_else(|| ApiError::not_found("No such robot."))?;
+    let test = view.test.ok_or_else(|| ApiError::not_found("This robot drew no test pattern."))?;
+    let client = fleet.client(&id).ok_or_else(|| ApiError::not_found("No such robot."))?;
+    let drawing =
+        client.get_drawing(&test.id).await.map_err(|e| match e.status().map(|s| s.code()) {
+            Some(tonic::Code::NotFound) => {
+                ApiError::not_found("The robot has no drawing of it (yet).")
+            }
+            _ => ApiError::new(ErrorCode::RobotUnreachable, format!("Robot {id}: {e}")),
+        })?;
+    crate::fleet::check_drawing_png(&drawing.png).map_err(|why| {
+        ApiError::new(ErrorCode::RobotUnreachable, format!("Robot {id} sent no PNG: {why}"))
+    })?;
+    Ok((
+        [
+            (axum::http::header::CONTENT_TYPE, "image/png"),
+            (axum::http::header::CACHE_CONTROL, "no-store"),
+        ],
+        drawing.png,
+    )
+        .into_response())
 }
 
 /// `POST /v1/robots/{id}/reset`: acknowledges a robot's fault and re-engages its arm.

@@ -70,6 +70,9 @@ pub struct RobotView {
     /// The job whose drawing is on that sheet (absent: not confirmed since the agent started).
     #[serde(default)]
     pub sheet_job: Option<String>,
+    /// The last test pattern this instance drew on it.
+    #[serde(default)]
+    pub test: Option<TestView>,
     pub last_seen_at: Option<String>,
     pub last_error: Option<String>,
     pub consecutive_failures: u32,
@@ -79,6 +82,20 @@ pub struct RobotView {
     /// nor use it, and show the holder's last record of it). Absent on one instance.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub driven_here: Option<bool>,
+}
+
+/// The last calibration test pattern drawn on a robot by this instance (`POST
+/// /v1/robots/{id}/test`); not stored, so it goes with a restart.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct TestView {
+    /// The Draw's job id at the agent (`test-…`), for its drawing.
+    pub id: String,
+    /// `drawing`, `done`, `aborted` or `failed`.
+    pub state: String,
+    pub strokes_done: u32,
+    pub strokes_total: u32,
+    pub error: Option<String>,
+    pub started_at: String,
 }
 
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
@@ -126,6 +143,7 @@ struct Robot {
     calibration_source: Option<String>,
     fault: Option<String>,
     sheet_used_by: Option<String>,
+    test: Option<TestView>,
     last_seen_ms: Option<i64>,
     last_error: Option<String>,
     failures: u32,
@@ -181,6 +199,7 @@ impl Robot {
             fault: self.fault.clone(),
             sheet_used: self.sheet_used_by.is_some(),
             sheet_job: self.sheet_used_by.clone().filter(|j| !j.is_empty()),
+            test: self.test.clone(),
             last_seen_at: self.last_seen_ms.map(rfc3339),
             last_error: self.last_error.clone(),
             consecutive_failures: self.failures,
@@ -417,6 +436,7 @@ impl Fleet {
             calibrated: None,
             calibration_source: None,
             sheet_used_by: None,
+            test: None,
             fault: None,
             last_seen_ms: None,
             last_error: None,
@@ -509,6 +529,13 @@ impl Fleet {
         {
             r.local_job = None;
             r.agent_state = AgentState::Unknown;
+        }
+    }
+
+    /// Records how the robot's test pattern is going.
+    pub fn set_test(&self, id: &str, test: TestView) {
+        if let Some(r) = self.write().get_mut(id) {
+            r.test = Some(test);
         }
     }
 

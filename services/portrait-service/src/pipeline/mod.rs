@@ -11,6 +11,7 @@ pub mod face;
 pub mod jpeg;
 pub mod landmarks;
 pub mod order;
+pub mod pattern;
 pub mod segment;
 pub mod sketch;
 pub mod strokes;

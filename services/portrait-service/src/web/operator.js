@@ -97,6 +97,38 @@
     }
   }
 
+  // The robot's last test pattern: its progress, and once ended a button that fetches the
+  // drawing with the key (an <img src> could not send it).
+  const testImages = new Map(); // test id → object URL, kept across the table's refreshes
+  function testCell(r) {
+    const t = r.test;
+    if (!t) return null;
+    const shown = testImages.get(t.id);
+    const line = t.state === "drawing"
+      ? "test pattern: " + t.strokes_done + "/" + t.strokes_total + " strokes"
+      : "test pattern " + t.state + (t.error ? ": " + t.error : "");
+    const box = el("div", { class: "muted test-pattern", text: line });
+    const picture = (url) => el("img", { class: "test-drawing", alt: "What " + r.id + " drew of the test pattern", src: url });
+    if (shown) {
+      box.append(" ", picture(shown));
+    } else if (t.state !== "drawing") {
+      const view = el("button", { type: "button", class: "small", text: "View", "aria-label": "View the test pattern of " + r.id });
+      view.addEventListener("click", async () => {
+        try {
+          const resp = await fetch("/v1/robots/" + encodeURIComponent(r.id) + "/test.png", { headers: headers() });
+          if (!resp.ok) throw new Error("The service answered " + resp.status + ".");
+          const url = URL.createObjectURL(await resp.blob());
+          testImages.set(t.id, url);
+          box.replaceChildren(line, " ", picture(url));
+        } catch (e) {
+          banner("Test pattern of " + r.id + ": " + e.message);
+        }
+      });
+      box.append(" ", view);
+    }
+    return box;
+  }
+
   function renderFleet(robots, byRobot, paused) {
     const body = $("fleet").querySelector("tbody");
     body.replaceChildren(...robots.map((r) => {
@@ -106,6 +138,11 @@
         // on whatever is there.
         const b = el("button", { type: "button", class: "small", text: "Fresh sheet on", "aria-label": "Fresh sheet on " + r.id });
         b.addEventListener("click", () => act(b, "Fresh sheet on " + r.id, () => api("POST", "/v1/robots/" + encodeURIComponent(r.id) + "/sheet")));
+        actions.append(b, " ");
+      }
+      if (r.state === "idle") {
+        const b = el("button", { type: "button", class: "small", text: "Test pattern", "aria-label": "Test pattern on " + r.id });
+        b.addEventListener("click", () => act(b, "Test pattern on " + r.id, () => api("POST", "/v1/robots/" + encodeURIComponent(r.id) + "/test")));
         actions.append(b, " ");
       }
       if (r.state === "fault" || r.state === "unhealthy") {
@@ -128,7 +165,7 @@
         el("td", {}, el("b", { text: r.id }), el("br"), el("span", { class: "muted", text: r.address })),
         el("td", {}, pill(r.state), r.sheet_used
           ? el("div", { class: "muted", text: r.sheet_job ? "sheet holds " + r.sheet_job + "'s drawing" : "sheet not confirmed since start" })
-          : null),
+          : null, testCell(r)),
         el("td", { text: health + (r.consecutive_failures ? " (" + r.consecutive_failures + " failed checks)" : "") }),
         el("td", { text: r.driver || "—" }),
         el("td", { text: r.model || "—" }),
