@@ -179,10 +179,11 @@ impl Robots {
             )));
         }
         let Some(canvas) = self.fleet.candidates().into_iter().find(|c| c.id == id) else {
-            return Err(TestError::NotFree(format!(
-                "Robot {id} is not free to draw (it is {}).",
-                view.state
-            )));
+            return Err(TestError::NotFree(if view.driven_here == Some(false) {
+                format!("Robot {id} is driven by another service instance; ask that one.")
+            } else {
+                format!("Robot {id} is not free to draw (it is {}).", view.state)
+            }));
         };
         let strokes = test_pattern(canvas.canvas.width_mm, canvas.canvas.height_mm);
         if strokes.is_empty() {
