@@ -183,10 +183,22 @@ impl Browser {
         Ok(self.client.execute(script, vec![]).await?)
     }
 
+    /// Clicks the element `css` finds. A page that re-renders a table on its own (the
+    /// operator page refreshes every few seconds) can replace the element between the find and
+    /// the click: then it is found again, a few times.
     pub async fn click(&self, css: &str) -> anyhow::Result<()> {
-        let el = self.client.find(Locator::Css(css)).await.with_context(|| css.to_string())?;
-        el.click().await.with_context(|| format!("click {css}"))?;
-        Ok(())
+        let mut tries = 0;
+        loop {
+            let el = self.client.find(Locator::Css(css)).await.with_context(|| css.to_string())?;
+            match el.click().await {
+                Ok(()) => return Ok(()),
+                Err(e) if tries < 5 && e.to_string().contains("stale element") => {
+                    tries += 1;
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                }
+                Err(e) => return Err(e).with_context(|| format!("click {css}")),
+            }
+        }
     }
 
     pub async fn text(&self, css: &str) -> anyhow::Result<String> {

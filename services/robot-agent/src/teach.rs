@@ -119,7 +119,7 @@ pub fn teach(job: &TeachJob) -> Result<TeachReport, TeachError> {
     }
     let running_mm = job.motion.tool_offset_mm;
     if let Some(taught_mm) = taught_tool_offset(&text).map_err(file_error)?
-        && before.iter().any(Option::is_some)
+        && Corner::ALL.iter().zip(before).any(|(c, xyz)| *c != job.corner && xyz.is_some())
         && (taught_mm - running_mm).abs() > TOOL_OFFSET_TOLERANCE_MM
     {
         return Err(TeachError::OtherPen { taught_mm, running_mm });
