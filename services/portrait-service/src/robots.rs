@@ -9,7 +9,7 @@ use tokio::sync::Notify;
 use painter_proto::v1::DrawRequest;
 
 use crate::config::RobotSpec;
-use crate::fleet::{Agent, AgentClient, AgentError, Fleet, TestView};
+use crate::fleet::{Agent, AgentClient, AgentError, Fleet, TestView, check_one};
 use crate::model::{MAX_FOREIGN_TEXT, clean_text, now_ms, rfc3339};
 use crate::pipeline::pattern::test_pattern;
 use crate::store::{Store, StoreError};
@@ -230,14 +230,8 @@ impl Robots {
             tracing::info!(state = %ended.state, strokes = ended.strokes_done, "test pattern ended");
             fleet.set_test(&robot, ended);
             fleet.release(&robot, &started.id);
-            match client.info().await {
-                Ok(info) => {
-                    fleet.record_ok(&robot, &info);
-                }
-                Err(e) => {
-                    fleet.record_failure(&robot, &e.to_string());
-                }
-            }
+            // Look at the robot now, so a job waiting for it goes as soon as it is free.
+            check_one(&fleet, &robot).await;
             wake.notify_one();
         };
         tokio::spawn(tracing::Instrument::instrument(run, span));
