@@ -398,6 +398,27 @@ impl Service {
         self.wait_robots_in("idle", n, timeout).await
     }
 
+    /// A simulated arm `id` at `sim_speed` that waits for fresh paper (`--sheet-change
+    /// operator`, a real arm's default) and the service driving it with the admin key `root`,
+    /// once the service shows the arm waiting for its first sheet.
+    pub async fn with_paper_arm(
+        dir: &Path,
+        id: &str,
+        sim_speed: f64,
+    ) -> anyhow::Result<(Agent, Service)> {
+        let arm =
+            Agent::start_with(dir, id, sim_speed, None, &["--sheet-change", "operator"]).await?;
+        let opts = ServiceOpts {
+            robots: vec![arm.robot_flag()],
+            args: vec!["--admin-key".into(), "root".into()],
+            ..Default::default()
+        };
+        let mut svc = Service::start(dir, &dir.join("p.db"), &opts).await?;
+        svc.key = Some("root".into());
+        svc.wait_robots_in("needs_sheet", 1, Duration::from_secs(120)).await?;
+        Ok((arm, svc))
+    }
+
     /// Waits until at least `n` robots show `state` in `GET /v1/robots`.
     pub async fn wait_robots_in(
         &self,

@@ -946,19 +946,7 @@ async fn operator_restarts_an_aborted_drawing_from_a_chosen_stroke() {
 async fn the_operator_draws_the_test_pattern_and_confirms_a_fresh_sheet_before_each_portrait() {
     let _lock = browser_lock().await;
     let dir = tempfile::tempdir().unwrap();
-    // A simulated arm that waits for fresh paper, as a real one does by default.
-    let arm =
-        Agent::start_with(dir.path(), "arm-paper", 50.0, None, &["--sheet-change", "operator"])
-            .await
-            .unwrap();
-    let opts = ServiceOpts {
-        robots: vec![arm.robot_flag()],
-        args: vec!["--admin-key".into(), "root".into()],
-        ..Default::default()
-    };
-    let mut svc = Service::start(dir.path(), &dir.path().join("p.db"), &opts).await.unwrap();
-    svc.key = Some("root".into());
-    svc.wait_robots_in("needs_sheet", 1, T).await.unwrap();
+    let (_arm, svc) = Service::with_paper_arm(dir.path(), "arm-paper", 50.0).await.unwrap();
 
     let desk = operator_desk(dir.path(), &svc, "root").await;
     let row = "#fleet tr[data-robot='arm-paper']";

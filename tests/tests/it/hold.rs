@@ -151,18 +151,7 @@ async fn robot(svc: &Service, id: &str) -> Value {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_test_pattern_is_drawn_on_a_free_robot_before_any_portrait() {
     let dir = tempfile::tempdir().unwrap();
-    let arm =
-        Agent::start_with(dir.path(), "arm-test", 20.0, None, &["--sheet-change", "operator"])
-            .await
-            .unwrap();
-    let opts = ServiceOpts {
-        robots: vec![arm.robot_flag()],
-        args: vec!["--admin-key".into(), "root".into()],
-        ..Default::default()
-    };
-    let mut svc = Service::start(dir.path(), &dir.path().join("p.db"), &opts).await.unwrap();
-    svc.key = Some("root".into());
-    svc.wait_robots_in("needs_sheet", 1, T).await.unwrap();
+    let (_arm, svc) = Service::with_paper_arm(dir.path(), "arm-test", 20.0).await.unwrap();
     // Not on a sheet nobody confirmed.
     let (s, v) = svc.post_json("/v1/robots/arm-test/test", None).await.unwrap();
     assert_eq!((s, v["error"]["code"].as_str()), (409, Some("robot_busy")), "{v}");

@@ -15,7 +15,7 @@ use tokio_util::task::TaskTracker;
 use tracing::Instrument;
 
 use super::WorkerState;
-use crate::fleet::{Agent, AgentError};
+use crate::fleet::{Agent, AgentError, check_one};
 use crate::metrics::OutcomeLabel;
 use crate::model::{Attempt, ErrorCode, MAX_FOREIGN_TEXT, clean_text};
 use crate::store::{DrawRetry, JobRow, Lease, Requeue, kind};
@@ -83,16 +83,7 @@ pub async fn dispatch_once(state: &WorkerState, tracker: &TaskTracker) -> anyhow
                         st.fleet.release(&robot_id, &lease.job_id);
                         // Look at the robot now rather than at the next health check, so
                         // the next job starts as soon as the arm is idle.
-                        if let Some(c) = st.fleet.client(&robot_id) {
-                            match c.info().await {
-                                Ok(info) => {
-                                    st.fleet.record_ok(&robot_id, &info);
-                                }
-                                Err(e) => {
-                                    st.fleet.record_failure(&robot_id, &e.to_string());
-                                }
-                            }
-                        }
+                        check_one(&st.fleet, &robot_id).await;
                         st.wake.dispatch.notify_one();
                     }
                     .instrument(span),

@@ -126,18 +126,6 @@ fn the_motorcortex_driver_without_a_config_is_refused_at_start() {
     assert_eq!(err.lines().count(), 1, "one clear error line: {err}");
 }
 
-/// A `[motorcortex]` config for the mock at `url`, the password in a file beside it.
-fn mcx_config(dir: &std::path::Path, url: &str, password: &str) -> std::path::PathBuf {
-    std::fs::write(dir.join("pw"), format!("{password}\n")).unwrap();
-    let cfg = dir.join("agent.toml");
-    let text = format!(
-        "[motorcortex]\nurl = \"{url}\"\nlogin = \"operator\"\npassword_file = \"{}\"\n",
-        dir.join("pw").display()
-    );
-    std::fs::write(&cfg, text).unwrap();
-    cfg
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn serve_with_a_refused_login_exits_with_one_clear_line_and_probe_reports() {
     let mock =

@@ -6,6 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+use crate::support::mcx_config;
 use motorcortex_mock::{MockConfig, MockHandle};
 use robot_agent::{Corner, MotionConfig, MotionPlanner, PenOverrides, taught_corners};
 
@@ -35,21 +36,16 @@ fn joints_at(p: &MotionPlanner, corner: Corner) -> [f64; 6] {
     arm.ik_branch(&target, p.branch(), &p.home_joints()).unwrap().q
 }
 
-/// An agent config for the mock at `url`, its password in a file beside it.
-fn agent_toml(dir: &Path, url: &str) -> PathBuf {
-    std::fs::write(dir.join("pw"), "mock-password\n").unwrap();
-    let cfg = dir.join("agent.toml");
-    let text = format!(
-        "[motorcortex]\nurl = \"{url}\"\nlogin = \"operator\"\npassword_file = \"{}\"\n",
-        dir.join("pw").display()
-    );
-    std::fs::write(&cfg, text).unwrap();
-    cfg
+async fn teach(cfg: &Path, corner: &str, file: &Path) -> (bool, String) {
+    teach_with(cfg, corner, file, &[]).await
 }
 
-async fn teach(cfg: &Path, corner: &str, file: &Path) -> (bool, String) {
+/// `robot-agent teach` with more flags; whether it succeeded, and stdout then stderr.
+async fn teach_with(cfg: &Path, corner: &str, file: &Path, extra: &[&str]) -> (bool, String) {
     let out = tokio::process::Command::new(BIN)
-        .args(["teach", "--corner", corner, "--config"])
+        .args(["teach", "--corner", corner])
+        .args(extra)
+        .arg("--config")
         .arg(cfg)
         .arg("--calibration")
         .arg(file)
@@ -71,7 +67,7 @@ async fn mock() -> MockHandle {
 async fn an_operator_teaches_four_corners_from_the_arm_and_the_agent_loads_the_board() {
     let m = mock().await;
     let dir = tempfile::tempdir().unwrap();
-    let cfg = agent_toml(dir.path(), &m.url());
+    let cfg = mcx_config(dir.path(), &m.url(), "mock-password");
     let file = dir.path().join("board.toml");
     let on_easel = planner_on(easel());
     // Out of order, and the first corner taught again after a jog that missed it.
@@ -132,7 +128,7 @@ async fn an_operator_teaches_four_corners_from_the_arm_and_the_agent_loads_the_b
 async fn the_same_pose_twice_a_moving_arm_and_a_broken_file_are_refused_and_change_nothing() {
     let m = mock().await;
     let dir = tempfile::tempdir().unwrap();
-    let cfg = agent_toml(dir.path(), &m.url());
+    let cfg = mcx_config(dir.path(), &m.url(), "mock-password");
     let file = dir.path().join("board.toml");
     let on_easel = planner_on(easel());
     m.jog_to(joints_at(&on_easel, Corner::TopLeft));
@@ -142,17 +138,8 @@ async fn the_same_pose_twice_a_moving_arm_and_a_broken_file_are_refused_and_chan
 
     // Another pen for the next corner: the board would not be one plane of tips.
     m.jog_to(joints_at(&on_easel, Corner::TopRight));
-    let out = tokio::process::Command::new(BIN)
-        .args(["teach", "--corner", "top-right", "--tool-offset-mm", "120", "--config"])
-        .arg(&cfg)
-        .arg("--calibration")
-        .arg(&file)
-        .env("RUST_LOG", "off")
-        .output()
-        .await
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let (ok, err) = teach_with(&cfg, "top-right", &file, &["--tool-offset-mm", "120"]).await;
+    assert!(!ok);
     assert!(err.contains("taught with a 150 mm pen, this one with 120 mm"), "{err}");
     assert_eq!(std::fs::read(&file).unwrap(), before);
 

@@ -40,6 +40,19 @@ pub fn sim_config(speed: f64, robot_id: &str) -> robot_agent::ServeConfig {
     cfg
 }
 
+/// A `[motorcortex]` agent config for the mock at `url`, the password in a file beside it,
+/// for the real binary's `--config`.
+pub fn mcx_config(dir: &std::path::Path, url: &str, password: &str) -> std::path::PathBuf {
+    std::fs::write(dir.join("pw"), format!("{password}\n")).unwrap();
+    let cfg = dir.join("agent.toml");
+    let text = format!(
+        "[motorcortex]\nurl = \"{url}\"\nlogin = \"operator\"\npassword_file = \"{}\"\n",
+        dir.join("pw").display()
+    );
+    std::fs::write(&cfg, text).unwrap();
+    cfg
+}
+
 /// The agent in this process on 127.0.0.1:0, and a client of it without a token.
 pub async fn start(cfg: robot_agent::ServeConfig) -> (robot_agent::RunningAgent, Client) {
     let agent = robot_agent::spawn(cfg).await.expect("agent starts");
