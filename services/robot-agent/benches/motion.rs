@@ -46,17 +46,34 @@ fn bench(c: &mut Criterion) {
             .parse()
             .ok()
     };
-    if let Some(before) = cpu_ns() {
+    // The whole process's CPU (ms; utime + stime at USER_HZ = 100): the timing pass may use a
+    // second thread, whose time the planning thread's own count leaves out.
+    let process_cpu_ms = || -> Option<f64> {
+        let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+        let rest = stat.rsplit_once(')')?.1;
+        let f: Vec<&str> = rest.split_whitespace().collect();
+        Some((f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?) * 10.0)
+    };
+    if let (Some(before), Some(proc_before)) = (cpu_ns(), process_cpu_ms()) {
         let runs = 20;
-        let wall = std::time::Instant::now();
+        // Each plan's wall time too: on a shared machine the least and the median are
+        // steadier than the mean, which a neighbour's burst drags up.
+        let mut each = Vec::with_capacity(runs);
         for _ in 0..runs {
+            let t = std::time::Instant::now();
             black_box(planner.plan(&plan, [0.0, 0.0], &PenOverrides::default()).unwrap());
+            each.push(t.elapsed().as_secs_f64() * 1e3);
         }
-        let wall = wall.elapsed().as_secs_f64() * 1e3 / runs as f64;
-        if let Some(after) = cpu_ns() {
+        let mean_wall = each.iter().sum::<f64>() / runs as f64;
+        each.sort_by(f64::total_cmp);
+        if let (Some(after), Some(proc_after)) = (cpu_ns(), process_cpu_ms()) {
             eprintln!(
-                "plan: {:.2} ms CPU per plan ({wall:.2} ms wall) over {runs} runs",
-                (after - before) as f64 / 1e6 / runs as f64
+                "plan: {:.2} ms wall per plan (median {:.2}, least {:.2}); CPU {:.2} ms on the planning thread, {:.1} ms on all threads; over {runs} runs",
+                mean_wall,
+                each[runs / 2],
+                each[0],
+                (after - before) as f64 / 1e6 / runs as f64,
+                (proc_after - proc_before) / runs as f64
             );
         }
     }

@@ -360,8 +360,8 @@ fn controllable_exact(
     n: usize,
     hi: f64,
 ) -> f64 {
-    let mut c = [0.0; 4 * JOINTS];
-    let mut w = [0.0; 4 * JOINTS];
+    let mut c = [0.0; 4 * JOINTS + 1];
+    let mut w = [0.0; 4 * JOINTS + 1];
     let mut nr = 0;
     let mut x = hi;
     let mut row = |a: f64, d: f64, acc: f64, x: &mut f64| {
@@ -387,14 +387,53 @@ fn controllable_exact(
             row(sp.m_mid[k - 1][j], sp.dd_mid[k - 1][j], acc, &mut x);
         }
     }
-    for i in 0..nr {
-        let (ci, wi) = (c[i], w[i]);
-        if ci.abs() * x > wi + a_tan {
-            x = (wi + a_tan) / ci.abs();
+    // The tangential band is one more strip, s̈ ∈ [−a_tan, a_tan].
+    c[nr] = 0.0;
+    w[nr] = a_tan;
+    let (c, w) = (&c[..=nr], &w[..=nr]);
+    strips_bound(c, w, x)
+}
+
+/// The largest ṡ² ≤ `x` at which the strips s̈ ∈ [cᵢ·ṡ² − wᵢ, cᵢ·ṡ² + wᵢ] (all wᵢ > 0) share a
+/// point.
+fn strips_bound(c: &[f64], w: &[f64], mut x: f64) -> f64 {
+    // Some s̈ lies in every strip at x exactly when the highest lower edge is below the lowest
+    // upper edge. That gap is convex in x and negative at 0, so Newton's steps from above land
+    // on its root, one linear piece at a time: each step is the bound of the pair of strips
+    // that is furthest apart at the current x, and the root is where that pair's bound is the
+    // least of all pairs' (what checking every pair finds, in a few passes over the rows
+    // instead of one per pair).
+    for _ in 0..4 * c.len() {
+        let (mut lo_i, mut lo_v, mut up_i, mut up_v) = (0, f64::NEG_INFINITY, 0, f64::INFINITY);
+        for i in 0..c.len() {
+            let (l, u) = (c[i] * x - w[i], c[i] * x + w[i]);
+            if l > lo_v {
+                (lo_i, lo_v) = (i, l);
+            }
+            if u < up_v {
+                (up_i, up_v) = (i, u);
+            }
         }
-        for jj in 0..i {
-            let dc = (ci - c[jj]).abs();
-            let ww = wi + w[jj];
+        if lo_v <= up_v {
+            return x;
+        }
+        let dc = c[lo_i] - c[up_i];
+        let next = (w[lo_i] + w[up_i]) / dc;
+        if next >= x || next.is_nan() {
+            return x;
+        }
+        x = next;
+    }
+    pairwise_bound(c, w, x)
+}
+
+/// The least bound of every pair of strips `(c, w)`, at most `x`: what
+/// [`strips_bound`]'s steps converge to, should they ever not have in their step budget.
+fn pairwise_bound(c: &[f64], w: &[f64], mut x: f64) -> f64 {
+    for i in 0..c.len() {
+        for j in 0..i {
+            let dc = (c[i] - c[j]).abs();
+            let ww = w[i] + w[j];
             if dc * x > ww {
                 x = ww / dc;
             }
@@ -821,6 +860,28 @@ mod tests {
             (lo.max(u1.min(u2)), hi.min(u1.max(u2)))
         });
         lo <= hi
+    }
+
+    #[test]
+    fn the_strips_bound_is_the_least_pairwise_bound() {
+        // Scattered strips (a cheap LCG, fixed seed), many of which cross below `hi` and some
+        // not at all: Newton's steps must find what checking every pair finds.
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut binding = 0;
+        for _ in 0..2000 {
+            let n = 1 + (next() * 24.0) as usize;
+            let c: Vec<f64> = (0..n).map(|_| (next() - 0.5) * 40.0).collect();
+            let w: Vec<f64> = (0..n).map(|_| 0.01 + next() * 5.0).collect();
+            let hi = 0.1 + next() * 3.0;
+            let (newton, pairs) = (strips_bound(&c, &w, hi), pairwise_bound(&c, &w, hi));
+            assert!((newton - pairs).abs() <= 1e-12 * pairs.max(1e-300), "{newton} vs {pairs}");
+            binding += usize::from(pairs < hi);
+        }
+        assert!(binding > 500, "too few strips bind ({binding})");
     }
 
     #[test]

@@ -12,6 +12,7 @@
 //! together and the stop-and-go baseline.
 
 mod path;
+mod pieces;
 
 use std::time::Instant;
 
@@ -170,6 +171,10 @@ struct Buffers {
     spline: SplineData,
     m: Vec<Joints>,
     profile: Profile,
+    /// The timing pass's working memory on the planning thread.
+    scratch: pieces::Scratch,
+    /// The maximum velocity curve of each grid point (ṡ²).
+    mvc: Vec<f64>,
     t: Vec<f64>,
     x: Vec<f64>,
 }
@@ -397,9 +402,20 @@ impl MotionPlanner {
                 }
             }
         };
-        traj.stop_and_go_s =
-            self.stop_and_go(&raw, &settings, &q_ref, timing, &mut b, &mut est, budget)?;
-        (traj.deviation_max_mm, traj.deviation_rms_mm) = self.deviation(strokes, &traj);
+        // The baseline and the deviation need nothing from each other.
+        let (stop_and_go, deviation) = if pieces::two_threads(b.s.len()) {
+            std::thread::scope(|sc| {
+                let deviation = sc.spawn(|| self.deviation(strokes, &traj));
+                let sng =
+                    self.stop_and_go(&raw, &settings, &q_ref, timing, &mut b, &mut est, budget);
+                (sng, deviation.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+            })
+        } else {
+            let sng = self.stop_and_go(&raw, &settings, &q_ref, timing, &mut b, &mut est, budget);
+            (sng, self.deviation(strokes, &traj))
+        };
+        traj.stop_and_go_s = stop_and_go?;
+        (traj.deviation_max_mm, traj.deviation_rms_mm) = deviation;
         traj.ik_ms = est.ik_s * 1e3;
         traj.planning_ms = t0.elapsed().as_secs_f64() * 1e3;
         tracing::debug!(
@@ -614,49 +630,54 @@ impl MotionPlanner {
         b.x.resize(total_grid, 0.0);
         b.m.clear();
         b.m.resize(total_grid, [0.0; JOINTS]);
+        b.mvc.clear();
+        b.mvc.resize(total_grid, 0.0);
         b.pt.clear();
         b.pt.resize(total_grid, Vector3::zeros());
+        let grid = pieces::Grid { s: &b.s, q: &b.q, kappa: &b.kappa, cap: &b.cap, p: &b.p };
+        let out = pieces::Out {
+            offset: 0,
+            t: &mut b.t,
+            x: &mut b.x,
+            m: &mut b.m,
+            mvc: &mut b.mvc,
+            pt: &mut b.pt,
+        };
+        // Each piece's times start at 0 here; the clock at a piece's start is the sum of the
+        // pieces before it, in order.
+        let piece_len = |t: &[f64], pc: &Piece| if pc.end > pc.start { t[pc.end - 1] } else { 0.0 };
+        let two = pieces::two_threads(total_grid);
+        if let Err(e) = pieces::time_all(&b.pieces, &grid, out, timing, budget, &mut b.scratch, two)
+        {
+            let pieces::PiecesError::Stuck { piece, stuck: st } = e else {
+                return Err(MotionError::Cancelled);
+            };
+            let clock = b.pieces[..piece].iter().fold(0.0, |c, pc| c + piece_len(&b.t, pc));
+            let gi = b.pieces[piece].start + st.grid_index;
+            return Err(MotionError::VelocityLimit {
+                stroke: b.stroke[gi] as usize,
+                phase: b.phase[gi],
+                quantity: "joint velocity",
+                what: match st.joint {
+                    Some(j) => {
+                        format!("admissible path speed near point {} (J{})", b.source[gi], j + 1)
+                    }
+                    None => format!("admissible path speed near point {}", b.source[gi]),
+                },
+                value: 0.0,
+                limit: 0.0,
+                time_s: clock,
+            });
+        }
         let mut piece_t0 = Vec::with_capacity(b.pieces.len() + 1);
         let mut clock = 0.0;
         let mut pen_down_s = 0.0;
         let mut breakdown = Breakdown::default();
         for pc in &b.pieces {
-            budget.check_cancelled()?;
-            let r = pc.start..pc.end;
-            timing::spline(&b.s[r.clone()], &b.q[r.clone()], &mut b.spline);
-            timing::time_piece(
-                &b.s[r.clone()],
-                &b.kappa[r.clone()],
-                &b.spline,
-                timing,
-                &b.cap[r.clone()],
-                &mut b.profile,
-            )
-            .map_err(|st| {
-                let gi = pc.start + st.grid_index;
-                MotionError::VelocityLimit {
-                    stroke: b.stroke[gi] as usize,
-                    phase: b.phase[gi],
-                    quantity: "joint velocity",
-                    what: match st.joint {
-                        Some(j) => format!(
-                            "admissible path speed near point {} (J{})",
-                            b.source[gi],
-                            j + 1
-                        ),
-                        None => format!("admissible path speed near point {}", b.source[gi]),
-                    },
-                    value: 0.0,
-                    limit: 0.0,
-                    time_s: clock,
-                }
-            })?;
             piece_t0.push(clock);
-            path_tangents(&b.s[r.clone()], &b.p[r.clone()], &mut b.pt[r.clone()]);
-            for (k, i) in r.clone().enumerate() {
-                b.t[i] = clock + b.profile.t[k];
-                b.x[i] = b.profile.x[k];
-                b.m[i] = b.spline.m[k];
+            let len = piece_len(&b.t, pc);
+            for i in pc.start..pc.end {
+                b.t[i] += clock;
             }
             // An interval belongs to the phase of the grid point it ends at.
             for i in pc.start + 1..pc.end {
@@ -664,8 +685,7 @@ impl MotionPlanner {
                 if b.phase[i] == Phase::Trace {
                     pen_down_s += dt;
                 }
-                let k = i - pc.start;
-                let (m0, m1) = (b.profile.mvc[k - 1].sqrt(), b.profile.mvc[k].sqrt());
+                let (m0, m1) = (b.mvc[i - 1].sqrt(), b.mvc[i].sqrt());
                 let at_mvc =
                     if m0 > 0.0 && m1 > 0.0 { 2.0 * (b.s[i] - b.s[i - 1]) / (m0 + m1) } else { dt };
                 breakdown.add(b.phase[i], dt, at_mvc.min(dt));
@@ -675,7 +695,7 @@ impl MotionPlanner {
                 let depth = self.board.depth(&b.p[pc.end - 1]);
                 breakdown.stops_down += usize::from(depth > 0.0);
             }
-            clock += *b.profile.t.last().unwrap_or(&0.0);
+            clock += len;
         }
         piece_t0.push(clock);
         Ok(Timeline { piece_t0, duration_s: clock, pen_down_s, breakdown })

@@ -1,0 +1,270 @@
+//! Timing the drawing's stop-to-stop pieces. Each piece is timed from rest to rest and needs
+//! nothing from any other, so a long drawing's pieces are timed on two threads, each piece into
+//! its own part of the grid. The result is the same to the bit as timing them one after the
+//! other. (The planner
+//! also measures the drawn deviation beside the stop-and-go baseline on such a drawing.)
+
+use std::sync::{Mutex, OnceLock, PoisonError};
+
+use nalgebra::Vector3;
+
+use super::{Piece, path_tangents};
+use crate::model::Joints;
+use crate::motion::budget::PlanBudget;
+use crate::timing::{self, Profile, SplineData, Stuck, TimingLimits};
+
+/// Grid points from which a drawing is planned on two threads. Below it a second thread would
+/// save little: a portrait has 2,000–4,300 grid points and is planned in a few milliseconds.
+pub(super) const PARALLEL_GRID: usize = 8_000;
+
+/// What timing reads, grid-wide.
+pub(super) struct Grid<'a> {
+    pub s: &'a [f64],
+    pub q: &'a [Joints],
+    pub kappa: &'a [f64],
+    pub cap: &'a [f64],
+    pub p: &'a [Vector3<f64>],
+}
+
+/// What timing writes, over the same grid points as [`Grid`] from `offset` on: the time of
+/// each point from its piece's start, ṡ², dq/ds, the maximum velocity curve and dp/ds.
+pub(super) struct Out<'a> {
+    pub offset: usize,
+    pub t: &'a mut [f64],
+    pub x: &'a mut [f64],
+    pub m: &'a mut [Joints],
+    pub mvc: &'a mut [f64],
+    pub pt: &'a mut [Vector3<f64>],
+}
+
+impl<'a> Out<'a> {
+    /// The grid points from `at` (absolute) on, leaving `self` the ones before.
+    fn split_off(&mut self, at: usize) -> Out<'a> {
+        let k = at - self.offset;
+        let (t, t2) = std::mem::take(&mut self.t).split_at_mut(k);
+        let (x, x2) = std::mem::take(&mut self.x).split_at_mut(k);
+        let (m, m2) = std::mem::take(&mut self.m).split_at_mut(k);
+        let (mvc, mvc2) = std::mem::take(&mut self.mvc).split_at_mut(k);
+        let (pt, pt2) = std::mem::take(&mut self.pt).split_at_mut(k);
+        (self.t, self.x, self.m, self.mvc, self.pt) = (t, x, m, mvc, pt);
+        Out { offset: at, t: t2, x: x2, m: m2, mvc: mvc2, pt: pt2 }
+    }
+}
+
+/// Why the pieces could not all be timed: the first piece, in drawing order, that could not.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) enum PiecesError {
+    Stuck { piece: usize, stuck: Stuck },
+    Cancelled,
+}
+
+/// Per-thread working memory of the timing pass.
+#[derive(Debug, Default)]
+pub(super) struct Scratch {
+    pub spline: SplineData,
+    pub profile: Profile,
+}
+
+/// Times every piece into `out`, on two threads if `two` ([`two_threads`] says when that
+/// pays). `scratch` is the calling thread's working memory.
+pub(super) fn time_all(
+    pieces: &[Piece],
+    grid: &Grid<'_>,
+    mut out: Out<'_>,
+    lim: &TimingLimits,
+    budget: &PlanBudget<'_>,
+    scratch: &mut Scratch,
+    two: bool,
+) -> Result<(), PiecesError> {
+    if !two {
+        for (i, pc) in pieces.iter().enumerate() {
+            if budget.check_cancelled().is_err() {
+                return Err(PiecesError::Cancelled);
+            }
+            time_one(i, pc, grid, &mut out, lim, scratch)?;
+        }
+        return Ok(());
+    }
+    // Each piece with its own part of the output, longest first, so that the two threads end
+    // together whatever the mix of long and short pieces (one piece can hold a third of a
+    // drawing's grid).
+    let mut jobs = Vec::with_capacity(pieces.len());
+    for (i, pc) in pieces.iter().enumerate().rev() {
+        jobs.push((i, *pc, out.split_off(pc.start)));
+    }
+    jobs.sort_by_key(|(_, pc, _)| std::cmp::Reverse(pc.end - pc.start));
+    let queue = Mutex::new(jobs.into_iter());
+    let worker = |scratch: &mut Scratch| -> Result<(), PiecesError> {
+        let mut first_stuck: Result<(), PiecesError> = Ok(());
+        loop {
+            let Some((i, pc, mut part)) =
+                queue.lock().unwrap_or_else(PoisonError::into_inner).next()
+            else {
+                return first_stuck;
+            };
+            if budget.check_cancelled().is_err() {
+                return Err(PiecesError::Cancelled);
+            }
+            // The error to report is the first piece's in drawing order, so the rest are
+            // still timed.
+            if let Err(e) = time_one(i, &pc, grid, &mut part, lim, scratch) {
+                first_stuck = Err(match first_stuck {
+                    Ok(()) => e,
+                    Err(old) => earlier(old, e),
+                });
+            }
+        }
+    };
+    let (mine, theirs) = std::thread::scope(|sc| {
+        let theirs = sc.spawn(|| worker(&mut Scratch::default()));
+        let mine = worker(scratch);
+        // A panic on the second thread is a bug in the timing pass, not bad input: pass it on.
+        (mine, theirs.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+    });
+    match (mine, theirs) {
+        (Err(PiecesError::Cancelled), _) | (_, Err(PiecesError::Cancelled)) => {
+            Err(PiecesError::Cancelled)
+        }
+        (Err(a), Err(b)) => Err(earlier(a, b)),
+        (r, Ok(())) | (Ok(()), r) => r,
+    }
+}
+
+/// Of two pieces that could not be timed, the one drawn first.
+fn earlier(a: PiecesError, b: PiecesError) -> PiecesError {
+    match (a, b) {
+        (PiecesError::Stuck { piece: pa, .. }, PiecesError::Stuck { piece: pb, .. }) if pb < pa => {
+            b
+        }
+        _ => a,
+    }
+}
+
+/// Whether a drawing of `grid_len` grid points is worth a second thread.
+pub(super) fn two_threads(grid_len: usize) -> bool {
+    grid_len >= PARALLEL_GRID && threads() >= 2
+}
+
+/// Cores this process may use, looked up once (the lookup reads cgroup files).
+fn threads() -> usize {
+    static N: OnceLock<usize> = OnceLock::new();
+    *N.get_or_init(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+}
+
+/// Times piece `i`, `pc`, into `out` (which holds at least its grid points).
+fn time_one(
+    i: usize,
+    pc: &Piece,
+    grid: &Grid<'_>,
+    out: &mut Out<'_>,
+    lim: &TimingLimits,
+    scratch: &mut Scratch,
+) -> Result<(), PiecesError> {
+    let Scratch { spline, profile } = scratch;
+    let r = pc.start..pc.end;
+    timing::spline(&grid.s[r.clone()], &grid.q[r.clone()], spline);
+    timing::time_piece(
+        &grid.s[r.clone()],
+        &grid.kappa[r.clone()],
+        spline,
+        lim,
+        &grid.cap[r.clone()],
+        profile,
+    )
+    .map_err(|stuck| PiecesError::Stuck { piece: i, stuck })?;
+    let o = pc.start - out.offset..pc.end - out.offset;
+    path_tangents(&grid.s[r.clone()], &grid.p[r], &mut out.pt[o.clone()]);
+    out.t[o.clone()].copy_from_slice(&profile.t);
+    out.x[o.clone()].copy_from_slice(&profile.x);
+    out.m[o.clone()].copy_from_slice(&spline.m);
+    // A piece of one point has no curve (and no interval to count it in).
+    if profile.mvc.len() == o.len() {
+        out.mvc[o].copy_from_slice(&profile.mvc);
+    } else {
+        out.mvc[o].fill(0.0);
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::JOINTS;
+
+    /// Pieces of 3 to 3,000 points along curved joint paths; the ones in `stuck` jump in q
+    /// halfway, which no speed above zero can pass.
+    fn drawing(stuck: &[usize]) -> (Vec<Piece>, Vec<f64>, Vec<Joints>, Vec<Vector3<f64>>) {
+        let (mut pieces, mut s, mut q, mut p) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for (i, n) in [3000, 3, 700, 1, 2500, 40, 1800, 900].into_iter().enumerate() {
+            let start = s.len();
+            for k in 0..n {
+                let v = k as f64 * 0.002;
+                s.push(v);
+                let jump = if stuck.contains(&i) && k >= n / 2 { 1e10 } else { 0.0 };
+                q.push(std::array::from_fn(|j| {
+                    (v * (9.0 + j as f64 + i as f64)).sin() * 0.3 + v * 0.1 * j as f64 + jump
+                }));
+                p.push(Vector3::new(v.cos() * 0.1, v.sin() * 0.1, 0.0));
+            }
+            pieces.push(Piece { start, end: s.len() });
+        }
+        (pieces, s, q, p)
+    }
+
+    type Timed = (Vec<f64>, Vec<f64>, Vec<Joints>, Vec<f64>, Vec<Vector3<f64>>);
+
+    fn time(two: bool, stuck: &[usize]) -> (Result<(), PiecesError>, Timed) {
+        let (pieces, s, q, p) = drawing(stuck);
+        let n = s.len();
+        let (kappa, cap) = (vec![5.0; n], vec![0.25; n]);
+        let lim = TimingLimits {
+            velocity: [1.0; JOINTS],
+            acceleration: [2.0; JOINTS],
+            speed: 0.25,
+            tool_accel: 2.0,
+        };
+        let mut o: Timed = (
+            vec![0.0; n],
+            vec![0.0; n],
+            vec![[0.0; JOINTS]; n],
+            vec![0.0; n],
+            vec![Vector3::zeros(); n],
+        );
+        let grid = Grid { s: &s, q: &q, kappa: &kappa, cap: &cap, p: &p };
+        let out =
+            Out { offset: 0, t: &mut o.0, x: &mut o.1, m: &mut o.2, mvc: &mut o.3, pt: &mut o.4 };
+        let r = time_all(
+            &pieces,
+            &grid,
+            out,
+            &lim,
+            &PlanBudget::UNLIMITED,
+            &mut Scratch::default(),
+            two,
+        );
+        (r, o)
+    }
+
+    #[test]
+    fn two_threads_time_every_piece_as_one_does_to_the_bit() {
+        let (one, a) = time(false, &[]);
+        let (two, b) = time(true, &[]);
+        assert_eq!((one, two), (Ok(()), Ok(())));
+        assert!(a.0.iter().zip(&b.0).all(|(x, y)| x.to_bits() == y.to_bits()), "times differ");
+        assert!(a.1.iter().zip(&b.1).all(|(x, y)| x.to_bits() == y.to_bits()), "speeds differ");
+        assert_eq!((a.2, a.3, a.4), (b.2, b.3, b.4));
+        // Every piece was timed: each of more than one point ends after its start.
+        let (pieces, ..) = drawing(&[]);
+        assert!(pieces.iter().filter(|pc| pc.end - pc.start > 1).all(|pc| b.0[pc.end - 1] > 0.0));
+    }
+
+    #[test]
+    fn the_first_piece_in_drawing_order_that_cannot_be_timed_is_the_one_reported() {
+        // Piece 6 is long and is timed first on two threads; piece 2 is drawn before it.
+        for two in [false, true] {
+            let (r, _) = time(two, &[6, 2]);
+            let Err(PiecesError::Stuck { piece, .. }) = r else { panic!("{r:?}") };
+            assert_eq!(piece, 2, "two threads: {two}");
+        }
+    }
+}
