@@ -111,20 +111,23 @@ fn bench(c: &mut Criterion) {
     let full = MotionPlanner::new(&MotionConfig { limit_scale: 1.0, ..MotionConfig::default() })
         .expect("planner");
     let tf = full.plan(&plan, [0.0, 0.0], &PenOverrides::default()).expect("plan at full limits");
-    if let Some(before) = cpu_ns() {
+    if let (Some(before), Some(proc_before)) = (cpu_ns(), process_cpu_ms()) {
         let runs = 20;
+        let wall = std::time::Instant::now();
         for _ in 0..runs {
             black_box(full.plan(&plan, [0.0, 0.0], &PenOverrides::default()).unwrap());
         }
-        if let Some(after) = cpu_ns() {
+        let wall = wall.elapsed().as_secs_f64() * 1e3 / runs as f64;
+        if let (Some(after), Some(proc_after)) = (cpu_ns(), process_cpu_ms()) {
             eprintln!(
-                "limit-scale 1: {} samples, duration {:.1} s (lower bound {:.1} s, stop-and-go {:.1} s, ratio {:.2}); {:.2} ms CPU per plan",
+                "limit-scale 1: {} samples, duration {:.1} s (lower bound {:.1} s, stop-and-go {:.1} s, ratio {:.2}); {wall:.2} ms wall per plan, CPU {:.2} ms on the planning thread, {:.1} ms on all threads",
                 tf.joints.len(),
                 tf.duration_s,
                 tf.lower_bound_s,
                 tf.stop_and_go_s,
                 tf.stop_and_go_s / tf.duration_s,
-                (after - before) as f64 / 1e6 / runs as f64
+                (after - before) as f64 / 1e6 / runs as f64,
+                (proc_after - proc_before) / runs as f64
             );
         }
     }
