@@ -713,38 +713,66 @@ impl MotionPlanner {
         let clock = timeline.duration_s;
         let piece_t0 = &timeline.piece_t0;
         let n_samples = (clock / self.dt).ceil() as usize + 1;
-        let mut joints = Vec::with_capacity(n_samples);
-        let mut tcp = Vec::with_capacity(n_samples);
-        let mut pen_down = Vec::with_capacity(n_samples);
-        let mut pi = 0usize;
-        let mut k = b.pieces.first().map(|p| p.start).unwrap_or(0);
-        for n in 0..n_samples {
-            if n % CANCEL_EVERY_SAMPLES == 0 {
-                budget.check_cancelled()?;
-            }
-            let t = n as f64 * self.dt;
-            while pi + 1 < b.pieces.len() && t >= piece_t0[pi + 1] {
-                pi += 1;
-                k = b.pieces[pi].start;
-            }
+        let mut joints = vec![[0.0; JOINTS]; n_samples];
+        let mut tcp = vec![[0.0; 3]; n_samples];
+        let mut pen_down = vec![false; n_samples];
+        // Samples `from..` into the slices. Each sample depends only on its time, so two
+        // halves of the drawing can be sampled at once; the walk over pieces and grid intervals
+        // only moves forwards, so it starts where it would stand at sample `from`.
+        let fill = |from: usize,
+                    joints: &mut [Joints],
+                    tcp: &mut [[f64; 3]],
+                    pen_down: &mut [bool]|
+         -> Result<(), MotionError> {
+            let t_from = from as f64 * self.dt;
+            let mut pi = piece_t0[1..b.pieces.len()].partition_point(|&t0| t_from >= t0);
+            let mut k = b.pieces[pi].start;
             let pc = b.pieces[pi];
-            while k + 2 < pc.end && t >= b.t[k + 1] {
-                k += 1;
+            if pc.end >= pc.start + 3 {
+                k += b.t[pc.start + 1..pc.end - 1].partition_point(|&tg| t_from >= tg);
             }
-            // The tip follows the commanded path: cubic Hermite of the grid positions in s (the
-            // FK of the sampled joints agrees to micrometres; the tests check it).
-            let (q, p) = if t >= clock {
-                (b.q[pc.end - 1], b.p[pc.end - 1])
-            } else {
-                let tau = (t - b.t[k]).max(0.0);
-                let s = timing::s_at(&b.s, &b.x, k, tau);
-                let w = timing::HermiteBasis::new(&b.s, k, s);
-                (w.joints(&b.q, &b.m, k), w.point(&b.p, &b.pt, k))
-            };
-            let depth = self.board.depth(&p);
-            joints.push(q);
-            tcp.push([p.x, p.y, p.z]);
-            pen_down.push(depth > 0.0);
+            for (i, n) in (from..from + joints.len()).enumerate() {
+                if n % CANCEL_EVERY_SAMPLES == 0 {
+                    budget.check_cancelled()?;
+                }
+                let t = n as f64 * self.dt;
+                while pi + 1 < b.pieces.len() && t >= piece_t0[pi + 1] {
+                    pi += 1;
+                    k = b.pieces[pi].start;
+                }
+                let pc = b.pieces[pi];
+                while k + 2 < pc.end && t >= b.t[k + 1] {
+                    k += 1;
+                }
+                // The tip follows the commanded path: cubic Hermite of the grid positions in s
+                // (the FK of the sampled joints agrees to micrometres; the tests check it).
+                let (q, p) = if t >= clock {
+                    (b.q[pc.end - 1], b.p[pc.end - 1])
+                } else {
+                    let tau = (t - b.t[k]).max(0.0);
+                    let s = timing::s_at(&b.s, &b.x, k, tau);
+                    let w = timing::HermiteBasis::new(&b.s, k, s);
+                    (w.joints(&b.q, &b.m, k), w.point(&b.p, &b.pt, k))
+                };
+                joints[i] = q;
+                tcp[i] = [p.x, p.y, p.z];
+                pen_down[i] = self.board.depth(&p) > 0.0;
+            }
+            Ok(())
+        };
+        if pieces::two_threads(b.s.len()) {
+            let half = n_samples / 2;
+            let (j0, j1) = joints.split_at_mut(half);
+            let (t0, t1) = tcp.split_at_mut(half);
+            let (p0, p1) = pen_down.split_at_mut(half);
+            let (first, second) = std::thread::scope(|sc| {
+                let second = sc.spawn(|| fill(half, j1, t1, p1));
+                let first = fill(0, j0, t0, p0);
+                (first, second.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+            });
+            first.and(second)?;
+        } else {
+            fill(0, &mut joints, &mut tcp, &mut pen_down)?;
         }
         let sample_at = |gi: usize| ((b.t[gi] / self.dt).round() as usize).min(n_samples);
         let stroke_spans: Vec<(usize, usize)> = (0..marks.touch.len())
@@ -939,6 +967,49 @@ mod tests {
     use super::*;
     use crate::kinematics::joint_distance;
     use crate::motion::MotionConfig;
+
+    #[test]
+    fn a_long_drawing_planned_on_two_threads_is_the_one_planned_on_one() {
+        // 40 wavy strokes across the canvas: tens of thousands of grid points, hundreds of
+        // thousands of samples, many pieces of every length.
+        let p = MotionPlanner::new(&MotionConfig::default()).unwrap();
+        let [w, h] = p.canvas_mm();
+        let strokes: Vec<Vec<[f64; 2]>> = (0..40)
+            .map(|i| {
+                let y = 12.0 + (h - 24.0) * i as f64 / 39.0;
+                (0..=160)
+                    .map(|k| {
+                        let x = 10.0 + (w - 20.0) * k as f64 / 160.0;
+                        [x, y + 2.5 * (x * (0.05 + 0.01 * (i % 5) as f64)).sin()]
+                    })
+                    .collect()
+            })
+            .collect();
+        let pen = PenOverrides::default();
+        let two = p.plan(&strokes, [0.0, 0.0], &pen).unwrap();
+        let used_two = pieces::USED_TWO.with(std::cell::Cell::get);
+        pieces::ONE_THREAD.with(|c| c.set(true));
+        let one = p.plan(&strokes, [0.0, 0.0], &pen).unwrap();
+        pieces::ONE_THREAD.with(|c| c.set(false));
+        assert!(
+            pieces::threads() < 2 || used_two,
+            "the drawing must be long enough for two threads"
+        );
+        assert!(two.joints.len() > 10_000, "{} samples", two.joints.len());
+        assert_eq!(one.joints, two.joints);
+        assert_eq!(one.tcp, two.tcp);
+        assert_eq!(one.pen_down, two.pen_down);
+        assert_eq!(one.stroke_spans, two.stroke_spans);
+        for (a, b) in [
+            (one.duration_s, two.duration_s),
+            (one.pen_down_s, two.pen_down_s),
+            (one.stop_and_go_s, two.stop_and_go_s),
+            (one.deviation_max_mm, two.deviation_max_mm),
+            (one.deviation_rms_mm, two.deviation_rms_mm),
+        ] {
+            assert_eq!(a.to_bits(), b.to_bits());
+        }
+    }
 
     #[test]
     fn tangents_of_a_straight_line_are_its_direction() {

@@ -1,8 +1,8 @@
 //! Timing the drawing's stop-to-stop pieces. Each piece is timed from rest to rest and needs
 //! nothing from any other, so a long drawing's pieces are timed on two threads, each piece into
 //! its own part of the grid. The result is the same to the bit as timing them one after the
-//! other. (The planner
-//! also measures the drawn deviation beside the stop-and-go baseline on such a drawing.)
+//! other. [`two_threads`] also decides when the planner samples a drawing in two halves at
+//! once and measures its deviation beside the stop-and-go baseline.
 
 use std::sync::{Mutex, OnceLock, PoisonError};
 
@@ -142,11 +142,26 @@ fn earlier(a: PiecesError, b: PiecesError) -> PiecesError {
 
 /// Whether a drawing of `grid_len` grid points is worth a second thread.
 pub(super) fn two_threads(grid_len: usize) -> bool {
-    grid_len >= PARALLEL_GRID && threads() >= 2
+    #[cfg(test)]
+    if ONE_THREAD.with(std::cell::Cell::get) {
+        return false;
+    }
+    let two = grid_len >= PARALLEL_GRID && threads() >= 2;
+    #[cfg(test)]
+    USED_TWO.with(|c| c.set(c.get() || two));
+    two
+}
+
+#[cfg(test)]
+thread_local! {
+    /// Plans made on this thread use one thread throughout (what the tests compare with).
+    pub(super) static ONE_THREAD: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+    /// Whether a plan made on this thread has used a second thread.
+    pub(super) static USED_TWO: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
 }
 
 /// Cores this process may use, looked up once (the lookup reads cgroup files).
-fn threads() -> usize {
+pub(super) fn threads() -> usize {
     static N: OnceLock<usize> = OnceLock::new();
     *N.get_or_init(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
 }
