@@ -409,7 +409,7 @@ fn toml_error(text: &str, e: &toml::de::Error) -> String {
 }
 
 /// `text` with `corner` set to `xyz` (m, to the micrometre), everything else as it was (see
-/// [`with_entry`]).
+/// `with_entry`).
 pub fn with_corner(text: &str, corner: Corner, xyz: [f64; 3]) -> Result<String, String> {
     let rounded = |v: f64| (v * 1e6).round() / 1e6;
     let value = toml::Value::Array(xyz.iter().map(|v| toml::Value::Float(rounded(*v))).collect());

@@ -44,7 +44,7 @@ pub const STRAIGHT_RAD: f64 = 1e-3;
 
 /// Checks radii (mm, one per point): r ≥ 0, r = 0 at both ends and r_i + r_{i+1} ≤ segment
 /// length, so neighbouring blends never overlap (the Pilz/UR rule also asks r ≤ half of each
-/// segment, which is stricter than the geometry needs: [`share_segments`] gives a sharp corner
+/// segment, which is stricter than the geometry needs: `share_segments` gives a sharp corner
 /// more of a segment its gentler neighbour does not need).
 pub fn validate_radii(points_m: &[Vector3<f64>], radii_mm: &[f64]) -> Result<(), BlendError> {
     let n = points_m.len();

@@ -90,7 +90,7 @@ pub(super) fn select_jobs() -> String {
 /// The states that have a queue position (see [`JobState::is_waiting`]).
 pub(super) const WAITING: &str = "'queued', 'sketching', 'planning', 'ready'";
 
-/// A row of [`Store::list_jobs`]: the job and its 1-based place in the queue while waiting.
+/// A row of [`Store::list_jobs`](super::Store::list_jobs): the job and its 1-based place in the queue while waiting.
 #[derive(Debug, Clone, sqlx::FromRow)]
 pub struct ListedJob {
     #[sqlx(flatten)]
@@ -105,7 +105,7 @@ impl std::ops::Deref for ListedJob {
     }
 }
 
-/// A drawing that did not finish, as [`Store::requeue_drawing`] writes it down.
+/// A drawing that did not finish, as [`Store::requeue_drawing`](super::Store::requeue_drawing) writes it down.
 #[derive(Debug, Clone)]
 pub struct DrawRetry<'a> {
     pub robot_id: &'a str,
@@ -130,7 +130,7 @@ pub struct NewJob {
     pub face_png: Vec<u8>,
 }
 
-/// Outcome of [`Store::insert_job`].
+/// Outcome of [`Store::insert_job`](super::Store::insert_job).
 #[derive(Debug, Clone)]
 pub enum Inserted {
     Created(JobRow),

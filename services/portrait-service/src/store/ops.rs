@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 
 use super::{JobRow, JobState};
 
-/// Outcome of [`Store::retry`].
+/// Outcome of [`Store::retry`](super::Store::retry).
 #[derive(Debug)]
 pub enum RetryOutcome {
     NotFound,
@@ -19,7 +19,7 @@ pub enum RetryOutcome {
     },
 }
 
-/// Outcome of [`Store::restart`].
+/// Outcome of [`Store::restart`](super::Store::restart).
 #[derive(Debug)]
 pub enum RestartOutcome {
     NotFound,

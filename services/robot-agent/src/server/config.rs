@@ -38,7 +38,7 @@ pub struct ServeConfig {
     /// TCP connections held at once, in all and per peer, and the preface deadline.
     pub conns: ConnLimits,
     /// A plan with more points than this starts drawing once its first strokes (about
-    /// [`PLAN_AHEAD_HEAD_POINTS`]) are planned, the rest planned while the arm draws them; 0
+    /// `PLAN_AHEAD_HEAD_POINTS`) are planned, the rest planned while the arm draws them; 0
     /// always plans the whole drawing first.
     pub plan_ahead_points: usize,
     /// Who says a fresh sheet is on the board; `None`: [`SheetChange::for_driver`].
@@ -92,7 +92,7 @@ pub const PLAN_AHEAD_HEAD_POINTS: usize = 1_000;
 
 /// How many of `strokes` to plan before the arm starts when the rest is planned while it
 /// draws them: none (plan whole) unless the plan has more than `ahead_points` points (0:
-/// never), else whole strokes up to [`PLAN_AHEAD_HEAD_POINTS`], at least one and not all.
+/// never), else whole strokes up to `PLAN_AHEAD_HEAD_POINTS`, at least one and not all.
 pub fn head_strokes(strokes: &[Vec<[f64; 2]>], ahead_points: usize) -> Option<usize> {
     let total: usize = strokes.iter().map(Vec::len).sum();
     if ahead_points == 0 || total <= ahead_points {
