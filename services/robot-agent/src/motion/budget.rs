@@ -13,6 +13,10 @@ pub struct PlanBudget<'a> {
     pub max_samples: usize,
     /// Polled between strokes and pieces; true stops planning with [`MotionError::Cancelled`].
     pub cancelled: &'a (dyn Fn() -> bool + Sync),
+    /// Plan on the calling thread only. A long drawing is otherwise planned on two threads
+    /// where there are two cores. Use it for what is planned while the arm draws: nobody
+    /// waits for that answer, and a second busy core would compete with the set-point loop.
+    pub one_thread: bool,
 }
 
 impl std::fmt::Debug for PlanBudget<'_> {
@@ -20,6 +24,7 @@ impl std::fmt::Debug for PlanBudget<'_> {
         f.debug_struct("PlanBudget")
             .field("max_duration_s", &self.max_duration_s)
             .field("max_samples", &self.max_samples)
+            .field("one_thread", &self.one_thread)
             .finish_non_exhaustive()
     }
 }
@@ -30,8 +35,12 @@ fn never() -> bool {
 
 impl PlanBudget<'static> {
     /// No bounds and no cancellation (offline planning, tests).
-    pub const UNLIMITED: PlanBudget<'static> =
-        PlanBudget { max_duration_s: f64::INFINITY, max_samples: usize::MAX, cancelled: &never };
+    pub const UNLIMITED: PlanBudget<'static> = PlanBudget {
+        max_duration_s: f64::INFINITY,
+        max_samples: usize::MAX,
+        cancelled: &never,
+        one_thread: false,
+    };
 }
 
 impl PlanBudget<'_> {

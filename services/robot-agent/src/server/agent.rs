@@ -732,6 +732,7 @@ impl Claim {
                 max_duration_s: agent.limits.max_duration_s,
                 max_samples: agent.limits.max_samples,
                 cancelled: &cancelled,
+                one_thread: false,
             };
             let run = agent.planning.start();
             let t = planner.plan_from(

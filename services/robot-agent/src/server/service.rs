@@ -106,6 +106,7 @@ fn plan_rest(
                     max_duration_s: agent.limits.max_duration_s - head.duration_s,
                     max_samples: agent.limits.max_samples.saturating_sub(head.samples),
                     cancelled: &cancelled,
+                    one_thread: true,
                 };
                 let run = agent.planning.start();
                 let rest = agent.planner.plan_after(&rest, &hover, home, &pen, &budget);
@@ -246,6 +247,7 @@ impl RobotAgent for AgentService {
                         max_duration_s: agent.limits.max_duration_s,
                         max_samples: agent.limits.max_samples,
                         cancelled: &cancelled,
+                        one_thread: false,
                     };
                     let run = agent.planning.start();
                     let todo = &strokes[first_stroke as usize..];

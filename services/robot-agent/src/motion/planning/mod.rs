@@ -403,7 +403,7 @@ impl MotionPlanner {
             }
         };
         // The baseline and the deviation need nothing from each other.
-        let (stop_and_go, deviation) = if pieces::two_threads(b.s.len()) {
+        let (stop_and_go, deviation) = if pieces::two_threads(b.s.len(), budget) {
             std::thread::scope(|sc| {
                 let deviation = sc.spawn(|| self.deviation(strokes, &traj));
                 let sng =
@@ -646,7 +646,7 @@ impl MotionPlanner {
         // Each piece's times start at 0 here; the clock at a piece's start is the sum of the
         // pieces before it, in order.
         let piece_len = |t: &[f64], pc: &Piece| if pc.end > pc.start { t[pc.end - 1] } else { 0.0 };
-        let two = pieces::two_threads(total_grid);
+        let two = pieces::two_threads(total_grid, budget);
         if let Err(e) = pieces::time_all(&b.pieces, &grid, out, timing, budget, &mut b.scratch, two)
         {
             let pieces::PiecesError::Stuck { piece, stuck: st } = e else {
@@ -760,7 +760,7 @@ impl MotionPlanner {
             }
             Ok(())
         };
-        if pieces::two_threads(b.s.len()) {
+        if pieces::two_threads(b.s.len(), budget) {
             let half = n_samples / 2;
             let (j0, j1) = joints.split_at_mut(half);
             let (t0, t1) = tcp.split_at_mut(half);
@@ -986,13 +986,13 @@ mod tests {
             })
             .collect();
         let pen = PenOverrides::default();
+        // What is planned while the arm draws stays on one thread.
+        let alone = PlanBudget { one_thread: true, ..PlanBudget::UNLIMITED };
+        let one = p.plan_within(&strokes, [0.0, 0.0], &pen, &alone).unwrap();
+        assert!(!pieces::USED_TWO.with(std::cell::Cell::get), "a second thread was used");
         let two = p.plan(&strokes, [0.0, 0.0], &pen).unwrap();
-        let used_two = pieces::USED_TWO.with(std::cell::Cell::get);
-        pieces::ONE_THREAD.with(|c| c.set(true));
-        let one = p.plan(&strokes, [0.0, 0.0], &pen).unwrap();
-        pieces::ONE_THREAD.with(|c| c.set(false));
         assert!(
-            pieces::threads() < 2 || used_two,
+            pieces::threads() < 2 || pieces::USED_TWO.with(std::cell::Cell::get),
             "the drawing must be long enough for two threads"
         );
         assert!(two.joints.len() > 10_000, "{} samples", two.joints.len());

@@ -140,13 +140,10 @@ fn earlier(a: PiecesError, b: PiecesError) -> PiecesError {
     }
 }
 
-/// Whether a drawing of `grid_len` grid points is worth a second thread.
-pub(super) fn two_threads(grid_len: usize) -> bool {
-    #[cfg(test)]
-    if ONE_THREAD.with(std::cell::Cell::get) {
-        return false;
-    }
-    let two = grid_len >= PARALLEL_GRID && threads() >= 2;
+/// Whether a drawing of `grid_len` grid points is worth a second thread, and `budget` allows
+/// one.
+pub(super) fn two_threads(grid_len: usize, budget: &PlanBudget<'_>) -> bool {
+    let two = !budget.one_thread && grid_len >= PARALLEL_GRID && threads() >= 2;
     #[cfg(test)]
     USED_TWO.with(|c| c.set(c.get() || two));
     two
@@ -154,8 +151,6 @@ pub(super) fn two_threads(grid_len: usize) -> bool {
 
 #[cfg(test)]
 thread_local! {
-    /// Plans made on this thread use one thread throughout (what the tests compare with).
-    pub(super) static ONE_THREAD: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
     /// Whether a plan made on this thread has used a second thread.
     pub(super) static USED_TWO: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
 }
