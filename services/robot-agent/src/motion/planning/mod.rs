@@ -404,12 +404,10 @@ impl MotionPlanner {
         };
         // The baseline and the deviation need nothing from each other.
         let (stop_and_go, deviation) = if pieces::two_threads(b.s.len(), budget) {
-            std::thread::scope(|sc| {
-                let deviation = sc.spawn(|| self.deviation(strokes, &traj));
-                let sng =
-                    self.stop_and_go(&raw, &settings, &q_ref, timing, &mut b, &mut est, budget);
-                (sng, deviation.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
-            })
+            pieces::both(
+                || self.stop_and_go(&raw, &settings, &q_ref, timing, &mut b, &mut est, budget),
+                || self.deviation(strokes, &traj),
+            )
         } else {
             let sng = self.stop_and_go(&raw, &settings, &q_ref, timing, &mut b, &mut est, budget);
             (sng, self.deviation(strokes, &traj))
@@ -765,11 +763,7 @@ impl MotionPlanner {
             let (j0, j1) = joints.split_at_mut(half);
             let (t0, t1) = tcp.split_at_mut(half);
             let (p0, p1) = pen_down.split_at_mut(half);
-            let (first, second) = std::thread::scope(|sc| {
-                let second = sc.spawn(|| fill(half, j1, t1, p1));
-                let first = fill(0, j0, t0, p0);
-                (first, second.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
-            });
+            let (first, second) = pieces::both(|| fill(0, j0, t0, p0), || fill(half, j1, t1, p1));
             first.and(second)?;
         } else {
             fill(0, &mut joints, &mut tcp, &mut pen_down)?;
@@ -970,8 +964,8 @@ mod tests {
 
     #[test]
     fn a_long_drawing_planned_on_two_threads_is_the_one_planned_on_one() {
-        // 40 wavy strokes across the canvas: tens of thousands of grid points, hundreds of
-        // thousands of samples, many pieces of every length.
+        // 40 wavy strokes across the canvas: enough grid points for two threads, and pieces of
+        // many lengths.
         let p = MotionPlanner::new(&MotionConfig::default()).unwrap();
         let [w, h] = p.canvas_mm();
         let strokes: Vec<Vec<[f64; 2]>> = (0..40)

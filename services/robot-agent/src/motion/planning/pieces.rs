@@ -115,12 +115,7 @@ pub(super) fn time_all(
             }
         }
     };
-    let (mine, theirs) = std::thread::scope(|sc| {
-        let theirs = sc.spawn(|| worker(&mut Scratch::default()));
-        let mine = worker(scratch);
-        // A panic on the second thread is a bug in the timing pass, not bad input: pass it on.
-        (mine, theirs.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
-    });
+    let (mine, theirs) = both(|| worker(scratch), || worker(&mut Scratch::default()));
     match (mine, theirs) {
         (Err(PiecesError::Cancelled), _) | (_, Err(PiecesError::Cancelled)) => {
             Err(PiecesError::Cancelled)
@@ -128,6 +123,29 @@ pub(super) fn time_all(
         (Err(a), Err(b)) => Err(earlier(a, b)),
         (r, Ok(())) | (Ok(()), r) => r,
     }
+}
+
+/// Runs `here` on this thread and `there` on a second one at the same time, and returns both
+/// answers. Should no thread start (the process is at its limit), `there` runs here after
+/// `here`: planning is slower then, never refused.
+pub(super) fn both<A, B: Send>(
+    here: impl FnOnce() -> A,
+    there: impl FnOnce() -> B + Send,
+) -> (A, B) {
+    let slot = Mutex::new(Some(there));
+    // Borrows `slot` only, so it is `Copy`: one copy goes to the thread, the other is kept for
+    // the fallback, and whichever runs first takes `there`.
+    let run = || slot.lock().unwrap_or_else(PoisonError::into_inner).take().map(|f| f());
+    std::thread::scope(|sc| {
+        let spawned = std::thread::Builder::new().name("plan-2".into()).spawn_scoped(sc, run);
+        let a = here();
+        let b = match spawned {
+            // A panic on the second thread is a bug in the planner, not bad input: pass it on.
+            Ok(h) => h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)),
+            Err(_) => run(),
+        };
+        (a, b.expect("`there` runs exactly once"))
+    })
 }
 
 /// Of two pieces that could not be timed, the one drawn first.
