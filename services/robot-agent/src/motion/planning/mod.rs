@@ -179,6 +179,26 @@ struct Buffers {
     x: Vec<f64>,
 }
 
+/// Wall time of each planning stage (ms), for the `motion planned` event; a stage run twice
+/// (timed again with the safe margin) counts both runs.
+#[derive(Default)]
+struct Stages {
+    polylines_ms: f64,
+    grid_ms: f64,
+    timing_ms: f64,
+    sampling_ms: f64,
+    check_ms: f64,
+    baseline_ms: f64,
+}
+
+/// Milliseconds since the last call (or `since`, the first time).
+fn lap(since: &mut Instant) -> f64 {
+    let now = Instant::now();
+    let ms = (now - *since).as_secs_f64() * 1e3;
+    *since = now;
+    ms
+}
+
 /// Grid indices where lowering onto each stroke starts and lifting off it ends.
 struct StrokeMarks {
     touch: Vec<usize>,
@@ -359,13 +379,17 @@ impl MotionPlanner {
             Start::Hover { q, .. } => q,
             _ => self.home_q,
         };
+        let (mut stages, mut last) = (Stages::default(), t0);
+        stages.polylines_ms = lap(&mut last);
         let marks =
             self.build_path(&path, strokes.len(), &settings, &q_ref, &mut b, &mut est, budget)?;
+        stages.grid_ms = lap(&mut last);
         // Timed with the planning margin, and once more with the safe one if the samples
         // still break a joint limit (what the margin is there to absorb).
         let mut timing = &self.timing;
         let mut traj = loop {
             let timeline = self.time_pieces(&mut b, timing, budget)?;
+            stages.timing_ms += lap(&mut last);
             budget.check_timed(timeline.duration_s, self.dt)?;
             let bd = &timeline.breakdown;
             tracing::debug!(
@@ -384,8 +408,11 @@ impl MotionPlanner {
                 "time breakdown"
             );
             let traj = self.sample(&b, &marks, &timeline, &est, budget)?;
+            stages.sampling_ms += lap(&mut last);
             budget.check_cancelled()?;
-            match safety::check_samples(&self.arm, &self.limits, &traj) {
+            let checked = safety::check_samples(&self.arm, &self.limits, &traj);
+            stages.check_ms += lap(&mut last);
+            match checked {
                 Ok(()) => break traj,
                 Err(v @ (Violation::Velocity { .. } | Violation::Acceleration { .. }))
                     if !std::ptr::eq(timing, &self.timing_safe) =>
@@ -414,6 +441,7 @@ impl MotionPlanner {
         };
         traj.stop_and_go_s = stop_and_go?;
         (traj.deviation_max_mm, traj.deviation_rms_mm) = deviation;
+        stages.baseline_ms = lap(&mut last);
         traj.ik_ms = est.ik_s * 1e3;
         traj.planning_ms = t0.elapsed().as_secs_f64() * 1e3;
         tracing::debug!(
@@ -426,6 +454,13 @@ impl MotionPlanner {
             deviation_max_mm = traj.deviation_max_mm,
             planning_ms = traj.planning_ms,
             ik_ms = traj.ik_ms,
+            polylines_ms = stages.polylines_ms,
+            grid_ms = stages.grid_ms,
+            timing_ms = stages.timing_ms,
+            sampling_ms = stages.sampling_ms,
+            check_ms = stages.check_ms,
+            baseline_and_deviation_ms = stages.baseline_ms,
+            two_threads = pieces::two_threads(b.s.len(), budget),
             "motion planned"
         );
         Ok(traj)
