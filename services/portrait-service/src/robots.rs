@@ -205,18 +205,11 @@ impl Robots {
         self.fleet.set_test(id, test.clone());
         let req = DrawRequest {
             job_id: test_id.clone(),
-            plan: Some(painter_proto::v1::CanvasPlan {
-                width_mm: canvas.canvas.width_mm,
-                height_mm: canvas.canvas.height_mm,
-                strokes: strokes
-                    .iter()
-                    .map(|s| painter_proto::v1::Stroke {
-                        xy_mm: s.iter().flat_map(|p| [p[0], p[1]]).collect(),
-                    })
-                    .collect(),
-                home_x_mm: 0.0,
-                home_y_mm: 0.0,
-            }),
+            plan: Some(painter_proto::v1::CanvasPlan::from_points(
+                [canvas.canvas.width_mm, canvas.canvas.height_mm],
+                [0.0, 0.0],
+                &strokes,
+            )),
             pen: None,
             first_stroke: 0,
             fence_token: canvas.fence,
@@ -250,14 +243,15 @@ async fn follow_test(
 ) -> TestView {
     use futures::StreamExt as _;
     use painter_proto::v1::draw_event::Event;
-    let clean = |s: &str| Some(clean_text(s, MAX_FOREIGN_TEXT));
+    // How it ended, and why in the robot's words (bounded, control characters removed).
+    let end = |mut t: TestView, state: &str, why: &str| {
+        t.state = state.into();
+        t.error = Some(clean_text(why, MAX_FOREIGN_TEXT));
+        t
+    };
     let mut stream = match client.draw(req, stall).await {
         Ok(s) => s,
-        Err(e) => {
-            t.state = "failed".into();
-            t.error = clean(&format!("The robot refused the test pattern: {e}"));
-            return t;
-        }
+        Err(e) => return end(t, "failed", &format!("The robot refused the test pattern: {e}")),
     };
     loop {
         match tokio::time::timeout(stall, stream.next()).await {
@@ -271,32 +265,19 @@ async fn follow_test(
                     t.strokes_done = t.strokes_total;
                     return t;
                 }
-                Some(Event::Aborted(a)) => {
-                    t.state = "aborted".into();
-                    t.error = clean(&a.reason);
-                    return t;
-                }
+                Some(Event::Aborted(a)) => return end(t, "aborted", &a.reason),
                 Some(Event::Failed(f)) => {
-                    t.state = "failed".into();
-                    t.error = clean(&format!("{}: {}", f.code, f.message));
-                    return t;
+                    return end(t, "failed", &format!("{}: {}", f.code, f.message));
                 }
                 _ => {}
             },
             Ok(Some(Err(e))) => {
-                t.state = "failed".into();
-                t.error = clean(&format!("The robot's stream failed: {e}"));
-                return t;
+                return end(t, "failed", &format!("The robot's stream failed: {e}"));
             }
-            Ok(None) => {
-                t.state = "failed".into();
-                t.error = clean("The robot ended the stream without finishing.");
-                return t;
-            }
+            Ok(None) => return end(t, "failed", "The robot ended the stream without finishing."),
             Err(_) => {
-                t.state = "failed".into();
-                t.error = clean(&format!("No word from the robot for {} s.", stall.as_secs()));
-                return t;
+                let why = format!("No word from the robot for {} s.", stall.as_secs());
+                return end(t, "failed", &why);
             }
         }
     }
