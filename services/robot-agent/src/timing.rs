@@ -1,8 +1,9 @@
 //! Time parameterisation along a fixed path: a TOPP-style backward/forward pass over the path
 //! grid in x = ṡ² under joint velocity/acceleration limits (through dq/ds and d²q/ds² of the
-//! joint-space Hermite spline the trajectory is sampled from), a tool-speed cap and a Cartesian
-//! acceleration limit (tangential and centripetal), from rest to rest; plus the closed-form
-//! trapezoid the tests compare a straight line with.
+//! joint-space Hermite spline the trajectory is sampled from, whose tangents are the joint
+//! path's own dq/ds), a tool-speed cap and a Cartesian acceleration limit (tangential and
+//! centripetal), from rest to rest; plus the closed-form trapezoid the tests compare a
+//! straight line with.
 
 // Joint loops index several parallel arrays at once; iterator zips would hide that.
 #![allow(clippy::needless_range_loop)]
@@ -35,39 +36,17 @@ pub struct SplineData {
     pub dd_mid: Vec<Joints>,
 }
 
-/// Fills Hermite tangents (non-uniform three-point derivative; one-sided at the ends) and the
-/// cubic's second derivatives at both ends of each interval.
-pub fn spline(s: &[f64], q: &[Joints], out: &mut SplineData) {
+/// The Hermite spline through `q` whose tangents are already in `out.m`, one per grid point:
+/// the joint path's own dq/ds, from the tool path's geometry. Fills the cubic's second
+/// derivatives at both ends and the middle of each interval, and its dq/ds at the middle.
+pub fn spline_with_tangents(s: &[f64], q: &[Joints], out: &mut SplineData) {
     let n = s.len();
-    out.m.clear();
-    out.dd_start.clear();
-    out.dd_end.clear();
-    out.m_mid.clear();
-    out.dd_mid.clear();
-    out.m_mid.resize(n, [0.0; JOINTS]);
-    out.dd_mid.resize(n, [0.0; JOINTS]);
-    out.m.resize(n, [0.0; JOINTS]);
-    out.dd_start.resize(n, [0.0; JOINTS]);
-    out.dd_end.resize(n, [0.0; JOINTS]);
-    if n < 2 {
-        return;
+    debug_assert_eq!(out.m.len(), n);
+    for v in [&mut out.dd_start, &mut out.dd_end, &mut out.m_mid, &mut out.dd_mid] {
+        v.clear();
+        v.resize(n, [0.0; JOINTS]);
     }
-    for k in 0..n {
-        for j in 0..JOINTS {
-            out.m[k][j] = if k == 0 {
-                (q[1][j] - q[0][j]) / (s[1] - s[0])
-            } else if k == n - 1 {
-                (q[k][j] - q[k - 1][j]) / (s[k] - s[k - 1])
-            } else {
-                let h0 = s[k] - s[k - 1];
-                let h1 = s[k + 1] - s[k];
-                let d0 = (q[k][j] - q[k - 1][j]) / h0;
-                let d1 = (q[k + 1][j] - q[k][j]) / h1;
-                (h1 * d0 + h0 * d1) / (h0 + h1)
-            };
-        }
-    }
-    for k in 0..n - 1 {
+    for k in 0..n.saturating_sub(1) {
         let h = s[k + 1] - s[k];
         for j in 0..JOINTS {
             let d = (q[k + 1][j] - q[k][j]) / h;
@@ -77,6 +56,33 @@ pub fn spline(s: &[f64], q: &[Joints], out: &mut SplineData) {
             out.dd_mid[k][j] = (out.m[k + 1][j] - out.m[k][j]) / h;
         }
     }
+}
+
+/// [`spline_with_tangents`] with tangents estimated from neighbouring points (non-uniform
+/// three-point, one-sided at the ends), for joint paths with no tool path behind them.
+#[cfg(test)]
+pub fn spline(s: &[f64], q: &[Joints], out: &mut SplineData) {
+    let n = s.len();
+    out.m.clear();
+    out.m.resize(n, [0.0; JOINTS]);
+    if n >= 2 {
+        for k in 0..n {
+            for j in 0..JOINTS {
+                out.m[k][j] = if k == 0 {
+                    (q[1][j] - q[0][j]) / (s[1] - s[0])
+                } else if k == n - 1 {
+                    (q[k][j] - q[k - 1][j]) / (s[k] - s[k - 1])
+                } else {
+                    let h0 = s[k] - s[k - 1];
+                    let h1 = s[k + 1] - s[k];
+                    let d0 = (q[k][j] - q[k - 1][j]) / h0;
+                    let d1 = (q[k + 1][j] - q[k][j]) / h1;
+                    (h1 * d0 + h0 * d1) / (h0 + h1)
+                };
+            }
+        }
+    }
+    spline_with_tangents(s, q, out);
 }
 
 /// Cubic Hermite weights at arc length `s` in interval k, shared by joints and tip position.
@@ -757,6 +763,37 @@ pub fn trapezoid_time(len: f64, v: f64, a: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn exact_tangents_keep_a_curvature_jump_to_its_own_side() {
+        // A joint path that is straight up to s = 0 and bends after it, on a grid that is finer
+        // before the bend than after it (an arc's steps next to a line's).
+        let mut s: Vec<f64> = (0..=40).map(|k| -0.010 + k as f64 * 0.00025).collect();
+        s.extend((1..=10).map(|k| k as f64 * 0.001));
+        let (a, c) = (0.7, 30.0);
+        let q: Vec<Joints> =
+            s.iter().map(|&v| [a * v + if v > 0.0 { c * v * v } else { 0.0 }; JOINTS]).collect();
+        let mut exact = SplineData::default();
+        exact.m =
+            s.iter().map(|&v| [a + if v > 0.0 { 2.0 * c * v } else { 0.0 }; JOINTS]).collect();
+        spline_with_tangents(&s, &q, &mut exact);
+        let mut estimated = SplineData::default();
+        spline(&s, &q, &mut estimated);
+        let bend = 40;
+        for k in 0..s.len() - 1 {
+            let want = if k < bend { 0.0 } else { 2.0 * c };
+            for dd in [exact.dd_start[k][0], exact.dd_end[k + 1][0], exact.dd_mid[k][0]] {
+                assert!((dd - want).abs() < 1e-6, "interval {k}: {dd} for {want}");
+            }
+        }
+        // Estimated from the neighbours, the tangent at the bend mixes both sides, and the
+        // cubics on either side of it bend by more than the path does.
+        let worst = (bend - 1..=bend)
+            .flat_map(|k| [estimated.dd_start[k][0], estimated.dd_end[k + 1][0]])
+            .map(f64::abs)
+            .fold(0.0, f64::max);
+        assert!(worst > 1.5 * 2.0 * c, "{worst}");
+    }
 
     #[test]
     fn straight_line_reaches_cap_and_matches_trapezoid() {

@@ -142,6 +142,8 @@ pub struct PathGrid {
     pub s: Vec<f64>,
     pub kappa: Vec<f64>,
     pub source: Vec<u32>,
+    /// Unit tangent of the path at each grid point (a line's direction, an arc's tangent).
+    pub tangent: Vec<Vector3<f64>>,
 }
 
 impl PathGrid {
@@ -150,6 +152,7 @@ impl PathGrid {
         self.s.clear();
         self.kappa.clear();
         self.source.clear();
+        self.tangent.clear();
     }
     pub fn len(&self) -> usize {
         self.p.len()
@@ -161,7 +164,7 @@ impl PathGrid {
         self.s.last().copied().unwrap_or(0.0)
     }
 
-    fn push(&mut self, p: Vector3<f64>, kappa: f64, source: usize) {
+    fn push(&mut self, p: Vector3<f64>, kappa: f64, source: usize, tangent: Vector3<f64>) {
         if let Some(last) = self.p.last() {
             let d = (p - last).norm();
             if d < 1e-9 {
@@ -177,14 +180,16 @@ impl PathGrid {
         self.p.push(p);
         self.kappa.push(kappa);
         self.source.push(source as u32);
+        self.tangent.push(tangent);
     }
 
     fn line_to(&mut self, to: Vector3<f64>, ds_max: f64, source: usize, min_intervals: usize) {
         let from = *self.p.last().expect("line_to needs a start point");
         let len = (to - from).norm();
         let n = ((len / ds_max).ceil() as usize).max(min_intervals).max(1);
+        let dir = if len > 0.0 { (to - from) / len } else { *self.tangent.last().expect("start") };
         for k in 1..=n {
-            self.push(from + (to - from) * (k as f64 / n as f64), 0.0, source);
+            self.push(from + (to - from) * (k as f64 / n as f64), 0.0, source, dir);
         }
     }
 }
@@ -443,7 +448,9 @@ pub fn blended_grid_spaced(
     out: &mut PathGrid,
 ) {
     out.clear();
-    out.push(points_m[first], 0.0, first);
+    let d0 = if last > first { points_m[first + 1] - points_m[first] } else { Vector3::zeros() };
+    let t0 = if d0.norm() > 0.0 { d0.normalize() } else { Vector3::zeros() };
+    out.push(points_m[first], 0.0, first, t0);
     if last == first {
         return;
     }
@@ -475,8 +482,9 @@ pub fn blended_grid_spaced(
             .max(1);
         for s in 1..=steps {
             let th = phi * s as f64 / steps as f64;
-            let p = centre + (e1 * th.cos() + ua * th.sin()) * rho;
-            out.push(p, 1.0 / rho, i);
+            let (sn, cs) = th.sin_cos();
+            let p = centre + (e1 * cs + ua * sn) * rho;
+            out.push(p, 1.0 / rho, i, ua * cs - e1 * sn);
         }
     }
     out.line_to(points_m[last], ds_of(last - 1), last - 1, min_int);
@@ -669,6 +677,40 @@ mod tests {
         auto_radii(&pts, 5.0, 0.1, &mut r);
         // 90° turn: deviation r·tan(22.5°) ≤ 0.1 mm.
         assert!((r[1] - 0.1 / (std::f64::consts::FRAC_PI_8).tan()).abs() < 1e-9);
+    }
+
+    #[test]
+    fn grid_tangents_are_the_lines_directions_and_the_arcs_tangents() {
+        // Corners of every size, some blended, one a stop (r = 0), and one out of the plane.
+        let pts = [
+            v(0.0, 0.0),
+            v(10.0, 0.0),
+            v(14.0, 6.0),
+            v(14.5, 20.0),
+            v(3.0, 21.0),
+            Vector3::new(2.0e-3, 30.0e-3, 4.0e-3),
+        ];
+        let r = [0.0, 3.0, 0.8, 0.0, 5.0, 0.0];
+        let mut g = PathGrid::default();
+        blended_grid(&pts, &r, 0, 5, 1e-3, &mut g);
+        assert_eq!(g.tangent.len(), g.len());
+        let stop = (pts[3] - pts[2]).normalize();
+        for k in 0..g.len() - 1 {
+            let (a, b) = (g.tangent[k], g.tangent[k + 1]);
+            assert!((a.norm() - 1.0).abs() < 1e-12, "{k}: {a:?}");
+            let chord = (g.p[k + 1] - g.p[k]).normalize();
+            if (g.p[k] - pts[3]).norm() < 1e-12 {
+                // A stop corner ends one segment and starts the next: its tangent is the
+                // incoming line's.
+                assert!((a - stop).norm() < 1e-12);
+                continue;
+            }
+            // On a line the chord is the tangent; on a circle it bisects the tangents at its
+            // ends: either way, every interval lies on one line or one arc.
+            assert!(((a + b).normalize() - chord).norm() < 1e-9, "{k}: {a:?} {b:?} {chord:?}");
+        }
+        assert!((g.tangent[0] - v(1.0, 0.0) * 1e3).norm() < 1e-12);
+        assert!((g.tangent[g.len() - 1] - (pts[5] - pts[4]).normalize()).norm() < 1e-12);
     }
 
     #[test]

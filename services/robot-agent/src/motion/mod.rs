@@ -265,6 +265,15 @@ impl MotionPlanner {
         self.arm.ik_branch(&self.dh_target(tip), self.branch, q_ref)
     }
 
+    /// dq/ds at joints `q` when the pen tip moves along the unit tangent `t` with the tool's
+    /// orientation held: J⁻¹ · (t, 0). The timing pass's Hermite spline takes these as its
+    /// tangents: estimated from neighbouring grid points instead, they mix the curvature of an
+    /// arc into the line after it, and the spline's second derivative overshoots both.
+    fn joint_tangent(&self, q: &Joints, t: &Vector3<f64>) -> Joints {
+        let v = nalgebra::Vector6::new(t.x, t.y, t.z, 0.0, 0.0, 0.0);
+        self.arm.jacobian(q).lu().solve(&v).map_or([0.0; JOINTS], |m| std::array::from_fn(|j| m[j]))
+    }
+
     /// [`Self::solve`] without the FK check, for the stop-and-go estimate.
     #[inline]
     fn solve_estimate(&self, tip: &Vector3<f64>, q_ref: &Joints) -> Result<IkSolution, IkFailure> {

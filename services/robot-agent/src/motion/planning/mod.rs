@@ -148,6 +148,8 @@ struct Buffers {
     p: Vec<Vector3<f64>>,
     /// dp/ds at each grid point (Hermite tangents of the tip path).
     pt: Vec<Vector3<f64>>,
+    /// The path's unit tangent at each grid point.
+    tan: Vec<Vector3<f64>>,
     cap: Vec<f64>,
     kappa: Vec<f64>,
     /// Plan point, phase and stroke of each grid point (for errors and the stroke spans).
@@ -667,7 +669,14 @@ impl MotionPlanner {
         b.mvc.resize(total_grid, 0.0);
         b.pt.clear();
         b.pt.resize(total_grid, Vector3::zeros());
-        let grid = pieces::Grid { s: &b.s, q: &b.q, kappa: &b.kappa, cap: &b.cap, p: &b.p };
+        let grid = pieces::Grid {
+            s: &b.s,
+            q: &b.q,
+            joint_tangent: &|k| self.joint_tangent(&b.q[k], &b.tan[k]),
+            kappa: &b.kappa,
+            cap: &b.cap,
+            tan: &b.tan,
+        };
         let out = pieces::Out {
             offset: 0,
             t: &mut b.t,
@@ -975,22 +984,6 @@ fn dist_mm(a: [f64; 2], b: [f64; 2]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
 }
 
-/// Non-uniform three-point tangents of a path (one-sided at the ends).
-fn path_tangents(s: &[f64], p: &[Vector3<f64>], out: &mut [Vector3<f64>]) {
-    let n = s.len();
-    if n < 2 {
-        return;
-    }
-    out[0] = (p[1] - p[0]) / (s[1] - s[0]);
-    out[n - 1] = (p[n - 1] - p[n - 2]) / (s[n - 1] - s[n - 2]);
-    for k in 1..n - 1 {
-        let (h0, h1) = (s[k] - s[k - 1], s[k + 1] - s[k]);
-        let d0 = (p[k] - p[k - 1]) / h0;
-        let d1 = (p[k + 1] - p[k]) / h1;
-        out[k] = (d0 * h1 + d1 * h0) / (h0 + h1);
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1041,14 +1034,23 @@ mod tests {
     }
 
     #[test]
-    fn tangents_of_a_straight_line_are_its_direction() {
-        let s = [0.0, 1.0, 3.0, 6.0];
-        let dir = Vector3::new(0.6, 0.8, 0.0);
-        let p: Vec<Vector3<f64>> = s.iter().map(|&si| dir * si).collect();
-        let mut out = vec![Vector3::zeros(); 4];
-        path_tangents(&s, &p, &mut out);
-        for t in out {
-            assert!((t - dir).norm() < 1e-12, "{t:?}");
+    fn joint_tangents_are_the_derivative_of_the_ik_along_the_tip_path() {
+        let p = MotionPlanner::new(&MotionConfig::default()).unwrap();
+        let q_ref = p.home_joints();
+        let b = &p.board;
+        for (mm, depth) in [([30.0, 40.0], 3.0), ([105.0, 150.0], -4.0), ([180.0, 260.0], 0.0)] {
+            let at = b.point(mm, depth);
+            for t in [b.ex.normalize(), (b.ex + b.ey).normalize(), b.normal] {
+                let q = p.solve(&at, &q_ref).unwrap().q;
+                let m = p.joint_tangent(&q, &t);
+                let eps = 1e-6;
+                let ahead = p.solve(&(at + t * eps), &q).unwrap().q;
+                let behind = p.solve(&(at - t * eps), &q).unwrap().q;
+                for j in 0..JOINTS {
+                    let fd = (ahead[j] - behind[j]) / (2.0 * eps);
+                    assert!((fd - m[j]).abs() < 1e-5 * (1.0 + fd.abs()), "J{j}: {fd} {}", m[j]);
+                }
+            }
         }
     }
 
@@ -1094,11 +1096,11 @@ mod tests {
         let tight = timed(super::super::ACC_MARGIN).unwrap();
         let safe = timed(super::super::ACC_MARGIN_SAFE).unwrap();
         assert!(tight.duration_s < safe.duration_s, "{} {}", tight.duration_s, safe.duration_s);
-        // With no margin the samples break a limit, so the plan is the safe margin's.
-        let none = timed(1.0).unwrap();
-        assert_eq!(none.duration_s, safe.duration_s);
-        assert_eq!(none.joints, safe.joints);
-        assert!(safety::check_samples(&p.arm, &p.limits, &none).is_ok());
+        // Timed above the limit, the samples break it, so the plan is the safe margin's.
+        let over = timed(1.15).unwrap();
+        assert_eq!(over.duration_s, safe.duration_s);
+        assert_eq!(over.joints, safe.joints);
+        assert!(safety::check_samples(&p.arm, &p.limits, &over).is_ok());
     }
 
     #[test]

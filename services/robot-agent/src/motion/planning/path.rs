@@ -262,7 +262,10 @@ impl MotionPlanner {
                 });
             }
             ik_s += t.elapsed().as_secs_f64();
-            timing::spline(&s, &q, &mut b.spline);
+            let dir = (z - a) / len;
+            b.spline.m.clear();
+            b.spline.m.extend(q.iter().map(|qk| self.joint_tangent(qk, &dir)));
+            timing::spline_with_tangents(&s, &q, &mut b.spline);
             match timing::time_piece(&s, &kappa, &b.spline, lim, &cap, &mut b.profile) {
                 Ok(()) => total += b.profile.t.last().copied().unwrap_or(0.0),
                 Err(_) => return Ok(f64::NAN),
@@ -335,6 +338,7 @@ impl MotionPlanner {
                 }
             }
             *q_prev = sol.q;
+            b.tan.push(grid.tangent[k]);
             b.q.push(sol.q);
             b.s.push(grid.s[k]);
             b.kappa.push(grid.kappa[k]);

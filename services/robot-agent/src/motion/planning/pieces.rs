@@ -8,7 +8,7 @@ use std::sync::{Mutex, OnceLock, PoisonError};
 
 use nalgebra::Vector3;
 
-use super::{Piece, path_tangents};
+use super::Piece;
 use crate::model::Joints;
 use crate::motion::budget::PlanBudget;
 use crate::timing::{self, Profile, SplineData, Stuck, TimingLimits};
@@ -21,9 +21,12 @@ pub(super) const PARALLEL_GRID: usize = 8_000;
 pub(super) struct Grid<'a> {
     pub s: &'a [f64],
     pub q: &'a [Joints],
+    /// dq/ds at grid point k, from the path's own tangent there (worked out while timing, so
+    /// on both threads when there are two).
+    pub joint_tangent: &'a (dyn Fn(usize) -> Joints + Sync),
     pub kappa: &'a [f64],
     pub cap: &'a [f64],
-    pub p: &'a [Vector3<f64>],
+    pub tan: &'a [Vector3<f64>],
 }
 
 /// What timing writes, over the same grid points as [`Grid`] from `offset` on: the time of
@@ -190,7 +193,9 @@ fn time_one(
 ) -> Result<(), PiecesError> {
     let Scratch { spline, profile } = scratch;
     let r = pc.start..pc.end;
-    timing::spline(&grid.s[r.clone()], &grid.q[r.clone()], spline);
+    spline.m.clear();
+    spline.m.extend(r.clone().map(grid.joint_tangent));
+    timing::spline_with_tangents(&grid.s[r.clone()], &grid.q[r.clone()], spline);
     timing::time_piece(
         &grid.s[r.clone()],
         &grid.kappa[r.clone()],
@@ -201,7 +206,7 @@ fn time_one(
     )
     .map_err(|stuck| PiecesError::Stuck { piece: i, stuck })?;
     let o = pc.start - out.offset..pc.end - out.offset;
-    path_tangents(&grid.s[r.clone()], &grid.p[r], &mut out.pt[o.clone()]);
+    out.pt[o.clone()].copy_from_slice(&grid.tan[r]);
     out.t[o.clone()].copy_from_slice(&profile.t);
     out.x[o.clone()].copy_from_slice(&profile.x);
     out.m[o.clone()].copy_from_slice(&spline.m);
@@ -219,30 +224,33 @@ mod tests {
     use super::*;
     use crate::model::JOINTS;
 
-    /// Pieces of 3 to 3,000 points along curved joint paths; the ones in `stuck` jump in q
-    /// halfway, which no speed above zero can pass.
-    fn drawing(stuck: &[usize]) -> (Vec<Piece>, Vec<f64>, Vec<Joints>, Vec<Vector3<f64>>) {
-        let (mut pieces, mut s, mut q, mut p) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    type Drawing = (Vec<Piece>, Vec<f64>, Vec<Joints>, Vec<Joints>, Vec<Vector3<f64>>);
+
+    /// Pieces of 3 to 3,000 points along curved joint paths, with their tangents; the ones in
+    /// `stuck` jump in q halfway, which no speed above zero can pass.
+    fn drawing(stuck: &[usize]) -> Drawing {
+        let (mut pieces, mut s, mut q, mut mq, mut p) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for (i, n) in [3000, 3, 700, 1, 2500, 40, 1800, 900].into_iter().enumerate() {
             let start = s.len();
             for k in 0..n {
                 let v = k as f64 * 0.002;
                 s.push(v);
                 let jump = if stuck.contains(&i) && k >= n / 2 { 1e10 } else { 0.0 };
-                q.push(std::array::from_fn(|j| {
-                    (v * (9.0 + j as f64 + i as f64)).sin() * 0.3 + v * 0.1 * j as f64 + jump
-                }));
-                p.push(Vector3::new(v.cos() * 0.1, v.sin() * 0.1, 0.0));
+                let c = |j: usize| 9.0 + j as f64 + i as f64;
+                q.push(std::array::from_fn(|j| (v * c(j)).sin() * 0.3 + v * 0.1 * j as f64 + jump));
+                mq.push(std::array::from_fn(|j| (v * c(j)).cos() * 0.3 * c(j) + 0.1 * j as f64));
+                p.push(Vector3::new(-v.sin(), v.cos(), 0.0));
             }
             pieces.push(Piece { start, end: s.len() });
         }
-        (pieces, s, q, p)
+        (pieces, s, q, mq, p)
     }
 
     type Timed = (Vec<f64>, Vec<f64>, Vec<Joints>, Vec<f64>, Vec<Vector3<f64>>);
 
     fn time(two: bool, stuck: &[usize]) -> (Result<(), PiecesError>, Timed) {
-        let (pieces, s, q, p) = drawing(stuck);
+        let (pieces, s, q, mq, tan) = drawing(stuck);
         let n = s.len();
         let (kappa, cap) = (vec![5.0; n], vec![0.25; n]);
         let lim = TimingLimits {
@@ -258,7 +266,15 @@ mod tests {
             vec![0.0; n],
             vec![Vector3::zeros(); n],
         );
-        let grid = Grid { s: &s, q: &q, kappa: &kappa, cap: &cap, p: &p };
+        let joint_tangent = |k: usize| mq[k];
+        let grid = Grid {
+            s: &s,
+            q: &q,
+            joint_tangent: &joint_tangent,
+            kappa: &kappa,
+            cap: &cap,
+            tan: &tan,
+        };
         let out =
             Out { offset: 0, t: &mut o.0, x: &mut o.1, m: &mut o.2, mvc: &mut o.3, pt: &mut o.4 };
         let r = time_all(
