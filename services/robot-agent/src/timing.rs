@@ -773,9 +773,10 @@ mod tests {
         let (a, c) = (0.7, 30.0);
         let q: Vec<Joints> =
             s.iter().map(|&v| [a * v + if v > 0.0 { c * v * v } else { 0.0 }; JOINTS]).collect();
-        let mut exact = SplineData::default();
-        exact.m =
-            s.iter().map(|&v| [a + if v > 0.0 { 2.0 * c * v } else { 0.0 }; JOINTS]).collect();
+        let mut exact = SplineData {
+            m: s.iter().map(|&v| [a + if v > 0.0 { 2.0 * c * v } else { 0.0 }; JOINTS]).collect(),
+            ..SplineData::default()
+        };
         spline_with_tangents(&s, &q, &mut exact);
         let mut estimated = SplineData::default();
         spline(&s, &q, &mut estimated);
