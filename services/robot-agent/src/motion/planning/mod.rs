@@ -146,9 +146,7 @@ struct Estimates {
 struct Buffers {
     s: Vec<f64>,
     p: Vec<Vector3<f64>>,
-    /// dp/ds at each grid point (Hermite tangents of the tip path).
-    pt: Vec<Vector3<f64>>,
-    /// The path's unit tangent at each grid point.
+    /// The path's unit tangent at each grid point: dp/ds of the tip's Hermite path.
     tan: Vec<Vector3<f64>>,
     cap: Vec<f64>,
     kappa: Vec<f64>,
@@ -667,24 +665,14 @@ impl MotionPlanner {
         b.m.resize(total_grid, [0.0; JOINTS]);
         b.mvc.clear();
         b.mvc.resize(total_grid, 0.0);
-        b.pt.clear();
-        b.pt.resize(total_grid, Vector3::zeros());
         let grid = pieces::Grid {
             s: &b.s,
             q: &b.q,
             joint_tangent: &|k| self.joint_tangent(&b.q[k], &b.tan[k]),
             kappa: &b.kappa,
             cap: &b.cap,
-            tan: &b.tan,
         };
-        let out = pieces::Out {
-            offset: 0,
-            t: &mut b.t,
-            x: &mut b.x,
-            m: &mut b.m,
-            mvc: &mut b.mvc,
-            pt: &mut b.pt,
-        };
+        let out = pieces::Out { offset: 0, t: &mut b.t, x: &mut b.x, m: &mut b.m, mvc: &mut b.mvc };
         // Each piece's times start at 0 here; the clock at a piece's start is the sum of the
         // pieces before it, in order.
         let piece_len = |t: &[f64], pc: &Piece| if pc.end > pc.start { t[pc.end - 1] } else { 0.0 };
@@ -794,7 +782,7 @@ impl MotionPlanner {
                     let tau = (t - b.t[k]).max(0.0);
                     let s = timing::s_at(&b.s, &b.x, k, tau);
                     let w = timing::HermiteBasis::new(&b.s, k, s);
-                    (w.joints(&b.q, &b.m, k), w.point(&b.p, &b.pt, k))
+                    (w.joints(&b.q, &b.m, k), w.point(&b.p, &b.tan, k))
                 };
                 joints[i] = q;
                 tcp[i] = [p.x, p.y, p.z];

@@ -6,8 +6,6 @@
 
 use std::sync::{Mutex, OnceLock, PoisonError};
 
-use nalgebra::Vector3;
-
 use super::Piece;
 use crate::model::Joints;
 use crate::motion::budget::PlanBudget;
@@ -26,18 +24,16 @@ pub(super) struct Grid<'a> {
     pub joint_tangent: &'a (dyn Fn(usize) -> Joints + Sync),
     pub kappa: &'a [f64],
     pub cap: &'a [f64],
-    pub tan: &'a [Vector3<f64>],
 }
 
 /// What timing writes, over the same grid points as [`Grid`] from `offset` on: the time of
-/// each point from its piece's start, ṡ², dq/ds, the maximum velocity curve and dp/ds.
+/// each point from its piece's start, ṡ², dq/ds and the maximum velocity curve.
 pub(super) struct Out<'a> {
     pub offset: usize,
     pub t: &'a mut [f64],
     pub x: &'a mut [f64],
     pub m: &'a mut [Joints],
     pub mvc: &'a mut [f64],
-    pub pt: &'a mut [Vector3<f64>],
 }
 
 impl<'a> Out<'a> {
@@ -48,9 +44,8 @@ impl<'a> Out<'a> {
         let (x, x2) = std::mem::take(&mut self.x).split_at_mut(k);
         let (m, m2) = std::mem::take(&mut self.m).split_at_mut(k);
         let (mvc, mvc2) = std::mem::take(&mut self.mvc).split_at_mut(k);
-        let (pt, pt2) = std::mem::take(&mut self.pt).split_at_mut(k);
-        (self.t, self.x, self.m, self.mvc, self.pt) = (t, x, m, mvc, pt);
-        Out { offset: at, t: t2, x: x2, m: m2, mvc: mvc2, pt: pt2 }
+        (self.t, self.x, self.m, self.mvc) = (t, x, m, mvc);
+        Out { offset: at, t: t2, x: x2, m: m2, mvc: mvc2 }
     }
 }
 
@@ -206,7 +201,6 @@ fn time_one(
     )
     .map_err(|stuck| PiecesError::Stuck { piece: i, stuck })?;
     let o = pc.start - out.offset..pc.end - out.offset;
-    out.pt[o.clone()].copy_from_slice(&grid.tan[r]);
     out.t[o.clone()].copy_from_slice(&profile.t);
     out.x[o.clone()].copy_from_slice(&profile.x);
     out.m[o.clone()].copy_from_slice(&spline.m);
@@ -224,13 +218,12 @@ mod tests {
     use super::*;
     use crate::model::JOINTS;
 
-    type Drawing = (Vec<Piece>, Vec<f64>, Vec<Joints>, Vec<Joints>, Vec<Vector3<f64>>);
+    type Drawing = (Vec<Piece>, Vec<f64>, Vec<Joints>, Vec<Joints>);
 
     /// Pieces of 3 to 3,000 points along curved joint paths, with their tangents; the ones in
     /// `stuck` jump in q halfway, which no speed above zero can pass.
     fn drawing(stuck: &[usize]) -> Drawing {
-        let (mut pieces, mut s, mut q, mut mq, mut p) =
-            (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut pieces, mut s, mut q, mut mq) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for (i, n) in [3000, 3, 700, 1, 2500, 40, 1800, 900].into_iter().enumerate() {
             let start = s.len();
             for k in 0..n {
@@ -240,17 +233,16 @@ mod tests {
                 let c = |j: usize| 9.0 + j as f64 + i as f64;
                 q.push(std::array::from_fn(|j| (v * c(j)).sin() * 0.3 + v * 0.1 * j as f64 + jump));
                 mq.push(std::array::from_fn(|j| (v * c(j)).cos() * 0.3 * c(j) + 0.1 * j as f64));
-                p.push(Vector3::new(-v.sin(), v.cos(), 0.0));
             }
             pieces.push(Piece { start, end: s.len() });
         }
-        (pieces, s, q, mq, p)
+        (pieces, s, q, mq)
     }
 
-    type Timed = (Vec<f64>, Vec<f64>, Vec<Joints>, Vec<f64>, Vec<Vector3<f64>>);
+    type Timed = (Vec<f64>, Vec<f64>, Vec<Joints>, Vec<f64>);
 
     fn time(two: bool, stuck: &[usize]) -> (Result<(), PiecesError>, Timed) {
-        let (pieces, s, q, mq, tan) = drawing(stuck);
+        let (pieces, s, q, mq) = drawing(stuck);
         let n = s.len();
         let (kappa, cap) = (vec![5.0; n], vec![0.25; n]);
         let lim = TimingLimits {
@@ -259,24 +251,10 @@ mod tests {
             speed: 0.25,
             tool_accel: 2.0,
         };
-        let mut o: Timed = (
-            vec![0.0; n],
-            vec![0.0; n],
-            vec![[0.0; JOINTS]; n],
-            vec![0.0; n],
-            vec![Vector3::zeros(); n],
-        );
+        let mut o: Timed = (vec![0.0; n], vec![0.0; n], vec![[0.0; JOINTS]; n], vec![0.0; n]);
         let joint_tangent = |k: usize| mq[k];
-        let grid = Grid {
-            s: &s,
-            q: &q,
-            joint_tangent: &joint_tangent,
-            kappa: &kappa,
-            cap: &cap,
-            tan: &tan,
-        };
-        let out =
-            Out { offset: 0, t: &mut o.0, x: &mut o.1, m: &mut o.2, mvc: &mut o.3, pt: &mut o.4 };
+        let grid = Grid { s: &s, q: &q, joint_tangent: &joint_tangent, kappa: &kappa, cap: &cap };
+        let out = Out { offset: 0, t: &mut o.0, x: &mut o.1, m: &mut o.2, mvc: &mut o.3 };
         let r = time_all(
             &pieces,
             &grid,
@@ -296,7 +274,7 @@ mod tests {
         assert_eq!((one, two), (Ok(()), Ok(())));
         assert!(a.0.iter().zip(&b.0).all(|(x, y)| x.to_bits() == y.to_bits()), "times differ");
         assert!(a.1.iter().zip(&b.1).all(|(x, y)| x.to_bits() == y.to_bits()), "speeds differ");
-        assert_eq!((a.2, a.3, a.4), (b.2, b.3, b.4));
+        assert_eq!((a.2, a.3), (b.2, b.3));
         // Every piece was timed: each of more than one point ends after its start.
         let (pieces, ..) = drawing(&[]);
         assert!(pieces.iter().filter(|pc| pc.end - pc.start > 1).all(|pc| b.0[pc.end - 1] > 0.0));
