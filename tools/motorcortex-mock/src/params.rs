@@ -85,7 +85,10 @@ impl Tree {
         t.add(JOINTS_ACTUAL, DataType::F64, 6, OUTPUT, Unit::Rad, f64s(&start));
         t.add(JOINT_VELOCITIES_ACTUAL, DataType::F64, 6, OUTPUT, Unit::RadSec, six.clone());
         t.add(JOINTS_TARGET, DataType::F64, 6, OUTPUT, Unit::Rad, f64s(&start));
-        t.add(TOOL_POSE_ACTUAL, DataType::F64, 6, OUTPUT, Unit::Undefined, six.clone());
+        // A controller publishes the pose of the joints it starts at, not zeros until its first
+        // cycle: a client that reads it at once must get the same answer as one that waits.
+        let pose = f64s(&arm95_flange_pose(&start));
+        t.add(TOOL_POSE_ACTUAL, DataType::F64, 6, OUTPUT, Unit::Undefined, pose);
         t.add(HOST_JOINT_VELOCITY, DataType::F64, 6, INPUT, Unit::RadSec, six.clone());
         t.add(HOST_JOINT_POSITION, DataType::F64, 6, INPUT, Unit::Rad, f64s(&start));
         t.add(TT_OFFSET, DataType::F64, 6, PARAM, Unit::Undefined, six.clone());
@@ -230,6 +233,13 @@ pub fn arm95_flange_pose(q: &[f64]) -> [f64; 6] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_tool_pose_is_the_start_joints_pose_before_the_first_cycle() {
+        let start = [0.3, -1.2, 1.4, -1.6, 1.5708, 0.2];
+        let t = Tree::arm95(start);
+        assert_eq!(t.f64s(TOOL_POSE_ACTUAL), arm95_flange_pose(&start).to_vec());
+    }
 
     #[test]
     fn fk_matches_published_vectors() {
