@@ -41,13 +41,15 @@ use crate::safety::SafetyThresholds;
 use crate::timing::TimingLimits;
 
 /// Planning margins: the timing pass aims this far inside the limits the samples are checked
-/// against, absorbing the discretisation of the path grid. The samples' joint accelerations
-/// overshoot the timed grid's by up to ≈ 7 % (measured: peaks at 0.981 of the limit over 229
-/// plans with 0.92, at 0.906 with 0.85); a plan whose samples still break a limit is timed
-/// again once with [`ACC_MARGIN_SAFE`] before it is refused, so the tighter margin costs a
-/// rare second timing pass, never a drawing.
+/// against, absorbing the discretisation of the path grid. With the spline's tangents taken
+/// from the path itself, the samples' joint accelerations overshoot the timed grid's by at
+/// most 0.3 % (`examples/margin_probe`: peaks at 0.9225 of the limit over 220 plans with 0.92,
+/// at 0.9726 with 0.97; with tangents estimated from neighbouring grid points they reached
+/// 0.988 with 0.92). A plan whose samples still break a limit is timed again once with
+/// [`ACC_MARGIN_SAFE`] before it is refused, so the tighter margin costs a rare second timing
+/// pass, never a drawing.
 const VEL_MARGIN: f64 = 0.95;
-const ACC_MARGIN: f64 = 0.92;
+const ACC_MARGIN: f64 = 0.97;
 const ACC_MARGIN_SAFE: f64 = 0.85;
 const SPEED_MARGIN: f64 = 0.98;
 
