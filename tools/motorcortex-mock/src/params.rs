@@ -236,7 +236,7 @@ mod tests {
 
     #[test]
     fn the_tool_pose_is_the_start_joints_pose_before_the_first_cycle() {
-        let start = [0.3, -1.2, 1.4, -1.6, 1.5708, 0.2];
+        let start = [0.3, -1.2, 1.4, -1.6, 1.5, 0.2];
         let t = Tree::arm95(start);
         assert_eq!(t.f64s(TOOL_POSE_ACTUAL), arm95_flange_pose(&start).to_vec());
     }
