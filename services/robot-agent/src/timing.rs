@@ -36,11 +36,18 @@ pub struct SplineData {
     pub dd_mid: Vec<Joints>,
 }
 
-/// The Hermite spline through `q` whose tangents are already in `out.m`, one per grid point:
-/// the joint path's own dq/ds, from the tool path's geometry. Fills the cubic's second
-/// derivatives at both ends and the middle of each interval, and its dq/ds at the middle.
-pub fn spline_with_tangents(s: &[f64], q: &[Joints], out: &mut SplineData) {
+/// The Hermite spline through `q` with `tangents`, one per grid point: the joint path's own
+/// dq/ds, from the tool path's geometry. Fills the tangents, the cubic's second derivatives at
+/// both ends and the middle of each interval, and its dq/ds at the middle.
+pub fn spline_with_tangents(
+    s: &[f64],
+    q: &[Joints],
+    tangents: impl IntoIterator<Item = Joints>,
+    out: &mut SplineData,
+) {
     let n = s.len();
+    out.m.clear();
+    out.m.extend(tangents);
     debug_assert_eq!(out.m.len(), n);
     for v in [&mut out.dd_start, &mut out.dd_end, &mut out.m_mid, &mut out.dd_mid] {
         v.clear();
@@ -63,26 +70,24 @@ pub fn spline_with_tangents(s: &[f64], q: &[Joints], out: &mut SplineData) {
 #[cfg(test)]
 pub fn spline(s: &[f64], q: &[Joints], out: &mut SplineData) {
     let n = s.len();
-    out.m.clear();
-    out.m.resize(n, [0.0; JOINTS]);
-    if n >= 2 {
-        for k in 0..n {
-            for j in 0..JOINTS {
-                out.m[k][j] = if k == 0 {
-                    (q[1][j] - q[0][j]) / (s[1] - s[0])
-                } else if k == n - 1 {
-                    (q[k][j] - q[k - 1][j]) / (s[k] - s[k - 1])
-                } else {
-                    let h0 = s[k] - s[k - 1];
-                    let h1 = s[k + 1] - s[k];
-                    let d0 = (q[k][j] - q[k - 1][j]) / h0;
-                    let d1 = (q[k + 1][j] - q[k][j]) / h1;
-                    (h1 * d0 + h0 * d1) / (h0 + h1)
-                };
+    let tangent = |k: usize| -> Joints {
+        std::array::from_fn(|j| {
+            if k == 0 {
+                (q[1][j] - q[0][j]) / (s[1] - s[0])
+            } else if k == n - 1 {
+                (q[k][j] - q[k - 1][j]) / (s[k] - s[k - 1])
+            } else {
+                let h0 = s[k] - s[k - 1];
+                let h1 = s[k + 1] - s[k];
+                let d0 = (q[k][j] - q[k - 1][j]) / h0;
+                let d1 = (q[k + 1][j] - q[k][j]) / h1;
+                (h1 * d0 + h0 * d1) / (h0 + h1)
             }
-        }
-    }
-    spline_with_tangents(s, q, out);
+        })
+    };
+    let tangents: Vec<Joints> =
+        if n >= 2 { (0..n).map(tangent).collect() } else { vec![[0.0; JOINTS]; n] };
+    spline_with_tangents(s, q, tangents, out);
 }
 
 /// Cubic Hermite weights at arc length `s` in interval k, shared by joints and tip position.
@@ -773,11 +778,9 @@ mod tests {
         let (a, c) = (0.7, 30.0);
         let q: Vec<Joints> =
             s.iter().map(|&v| [a * v + if v > 0.0 { c * v * v } else { 0.0 }; JOINTS]).collect();
-        let mut exact = SplineData {
-            m: s.iter().map(|&v| [a + if v > 0.0 { 2.0 * c * v } else { 0.0 }; JOINTS]).collect(),
-            ..SplineData::default()
-        };
-        spline_with_tangents(&s, &q, &mut exact);
+        let mut exact = SplineData::default();
+        let tangents = s.iter().map(|&v| [a + if v > 0.0 { 2.0 * c * v } else { 0.0 }; JOINTS]);
+        spline_with_tangents(&s, &q, tangents, &mut exact);
         let mut estimated = SplineData::default();
         spline(&s, &q, &mut estimated);
         let bend = 40;

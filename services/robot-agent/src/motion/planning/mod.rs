@@ -25,7 +25,7 @@ use super::input::Settings;
 use super::{MotionError, MotionPlanner, PenOverrides};
 use crate::model::{JOINTS, Joints, Phase, Trajectory};
 use crate::safety::{self, Violation};
-use crate::timing::{self, Profile, SplineData, TimingLimits};
+use crate::timing::{self, TimingLimits};
 use crate::toolpath::{self, PathGrid, PolylineIndex};
 
 /// Grid spacing of pen-down, travel and approach paths (m).
@@ -168,9 +168,7 @@ struct Buffers {
     wanted: Vec<f64>,
     half_tan: Vec<f64>,
     runs: Vec<(usize, usize)>,
-    spline: SplineData,
     m: Vec<Joints>,
-    profile: Profile,
     /// The timing pass's working memory on the planning thread.
     scratch: pieces::Scratch,
     /// The maximum velocity curve of each grid point (ṡ²).
@@ -384,11 +382,14 @@ impl MotionPlanner {
         let marks =
             self.build_path(&path, strokes.len(), &settings, &q_ref, &mut b, &mut est, budget)?;
         stages.grid_ms = lap(&mut last);
+        // Whether this drawing is long enough for a second thread: timing, sampling, and the
+        // baseline beside the deviation all go by the same answer.
+        let two = pieces::two_threads(b.s.len(), budget);
         // Timed with the planning margin, and once more with the safe one if the samples
         // still break a joint limit (what the margin is there to absorb).
         let mut timing = &self.timing;
         let mut traj = loop {
-            let timeline = self.time_pieces(&mut b, timing, budget)?;
+            let timeline = self.time_pieces(&mut b, timing, budget, two)?;
             stages.timing_ms += lap(&mut last);
             budget.check_timed(timeline.duration_s, self.dt)?;
             let bd = &timeline.breakdown;
@@ -407,7 +408,7 @@ impl MotionPlanner {
                 accel_bound_moves_s = est.accel_bound_moves,
                 "time breakdown"
             );
-            let traj = self.sample(&b, &marks, &timeline, &est, budget)?;
+            let traj = self.sample(&b, &marks, &timeline, &est, budget, two)?;
             stages.sampling_ms += lap(&mut last);
             budget.check_cancelled()?;
             let checked = safety::check_samples(&self.arm, &self.limits, &traj);
@@ -430,7 +431,7 @@ impl MotionPlanner {
             }
         };
         // The baseline and the deviation need nothing from each other.
-        let (stop_and_go, deviation) = if pieces::two_threads(b.s.len(), budget) {
+        let (stop_and_go, deviation) = if two {
             pieces::both(
                 || self.stop_and_go(&raw, &settings, &q_ref, timing, &mut b, &mut est, budget),
                 || self.deviation(strokes, &traj),
@@ -460,7 +461,7 @@ impl MotionPlanner {
             sampling_ms = stages.sampling_ms,
             check_ms = stages.check_ms,
             baseline_and_deviation_ms = stages.baseline_ms,
-            two_threads = pieces::two_threads(b.s.len(), budget),
+            two_threads = two,
             "motion planned"
         );
         Ok(traj)
@@ -655,6 +656,7 @@ impl MotionPlanner {
         b: &mut Buffers,
         timing: &TimingLimits,
         budget: &PlanBudget<'_>,
+        two: bool,
     ) -> Result<Timeline, MotionError> {
         let total_grid = b.s.len();
         b.t.clear();
@@ -676,7 +678,6 @@ impl MotionPlanner {
         // Each piece's times start at 0 here; the clock at a piece's start is the sum of the
         // pieces before it, in order.
         let piece_len = |t: &[f64], pc: &Piece| if pc.end > pc.start { t[pc.end - 1] } else { 0.0 };
-        let two = pieces::two_threads(total_grid, budget);
         if let Err(e) = pieces::time_all(&b.pieces, &grid, out, timing, budget, &mut b.scratch, two)
         {
             let pieces::PiecesError::Stuck { piece, stuck: st } = e else {
@@ -739,6 +740,7 @@ impl MotionPlanner {
         timeline: &Timeline,
         est: &Estimates,
         budget: &PlanBudget<'_>,
+        two: bool,
     ) -> Result<Trajectory, MotionError> {
         let clock = timeline.duration_s;
         let piece_t0 = &timeline.piece_t0;
@@ -790,7 +792,7 @@ impl MotionPlanner {
             }
             Ok(())
         };
-        if pieces::two_threads(b.s.len(), budget) {
+        if two {
             let half = n_samples / 2;
             let (j0, j1) = joints.split_at_mut(half);
             let (t0, t1) = tcp.split_at_mut(half);

@@ -10,6 +10,7 @@ use nalgebra::Vector3;
 use super::{
     AIR_BLEND_MM, APPROACH_ZONE_MM, BLEND_BUDGET_MM, Buffers, DS_APPROACH, DS_HOP, DS_TRACE,
     DS_TRAVEL, Estimates, MAX_GRID_STEP_RAD, Piece, Polyline, Seg, StrokeMarks, TOUCH_BLEND_SHARE,
+    pieces,
 };
 use crate::kinematics::joint_distance;
 use crate::model::{Joints, Phase};
@@ -263,11 +264,11 @@ impl MotionPlanner {
             }
             ik_s += t.elapsed().as_secs_f64();
             let dir = (z - a) / len;
-            b.spline.m.clear();
-            b.spline.m.extend(q.iter().map(|qk| self.joint_tangent(qk, &dir)));
-            timing::spline_with_tangents(&s, &q, &mut b.spline);
-            match timing::time_piece(&s, &kappa, &b.spline, lim, &cap, &mut b.profile) {
-                Ok(()) => total += b.profile.t.last().copied().unwrap_or(0.0),
+            let pieces::Scratch { spline, profile } = &mut b.scratch;
+            let tangents = q.iter().map(|qk| self.joint_tangent(qk, &dir));
+            timing::spline_with_tangents(&s, &q, tangents, spline);
+            match timing::time_piece(&s, &kappa, spline, lim, &cap, profile) {
+                Ok(()) => total += profile.t.last().copied().unwrap_or(0.0),
                 Err(_) => return Ok(f64::NAN),
             }
         }

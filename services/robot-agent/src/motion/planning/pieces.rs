@@ -188,9 +188,8 @@ fn time_one(
 ) -> Result<(), PiecesError> {
     let Scratch { spline, profile } = scratch;
     let r = pc.start..pc.end;
-    spline.m.clear();
-    spline.m.extend(r.clone().map(grid.joint_tangent));
-    timing::spline_with_tangents(&grid.s[r.clone()], &grid.q[r.clone()], spline);
+    let tangents = r.clone().map(grid.joint_tangent);
+    timing::spline_with_tangents(&grid.s[r.clone()], &grid.q[r.clone()], tangents, spline);
     timing::time_piece(
         &grid.s[r.clone()],
         &grid.kappa[r.clone()],
