@@ -33,7 +33,9 @@ def main() -> None:
         ax.axhline(250, color="k", lw=0.6, ls="--", label="tool-speed cap")
         pd = sorted(x for x, d in zip(v, down) if d)
         med = pd[len(pd) // 2] if pd else 0.0
-        ax.set_title(f"{label}: {t['duration_s']:.1f} s (lower bound {t['lower_bound_s']:.1f} s), "
+        # The bound (every lift full); newer binaries also report it as planned.
+        bound = t.get("lower_bound_full_lift_s", t["lower_bound_s"])
+        ax.set_title(f"{label}: {t['duration_s']:.1f} s (lower bound {bound:.1f} s), "
                      f"pen-down median {med:.0f} mm/s", fontsize=9)
         ax.set_ylabel("pen speed (mm/s)")
         ax.set_ylim(0, 270)
