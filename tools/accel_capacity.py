@@ -75,11 +75,9 @@ def main() -> None:
     mismatch = max(np.linalg.norm(fk(q[k], tool_m)[0] - tcp[k]) for k in poses)
     print(f"{len(poses)} pen-down poses; FK against the drawing's tip: {mismatch * 1e3:.2e} mm")
     limit = NOMINAL_ACCEL * scale
+    jacobians = [jacobian(q[k], tool_m) for k in poses]
     for mode in ("held", "yaw free", "tilt free"):
-        caps = []
-        for k in poses:
-            j, rot = jacobian(q[k], tool_m)
-            caps.append(capacity(j, rot, limit, mode))
+        caps = [capacity(j, rot, limit, mode) for j, rot in jacobians]
         print(f"orientation {mode}: worst-direction capacity median {np.median(caps):.3f}, "
               f"least {min(caps):.3f} m/s²")
 

@@ -85,8 +85,7 @@ pub fn spline(s: &[f64], q: &[Joints], out: &mut SplineData) {
             }
         })
     };
-    let tangents: Vec<Joints> =
-        if n >= 2 { (0..n).map(tangent).collect() } else { vec![[0.0; JOINTS]; n] };
+    let tangents = (0..n).map(|k| if n >= 2 { tangent(k) } else { [0.0; JOINTS] });
     spline_with_tangents(s, q, tangents, out);
 }
 

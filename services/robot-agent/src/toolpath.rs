@@ -448,8 +448,10 @@ pub fn blended_grid_spaced(
     out: &mut PathGrid,
 ) {
     out.clear();
-    let d0 = if last > first { points_m[first + 1] - points_m[first] } else { Vector3::zeros() };
-    let t0 = if d0.norm() > 0.0 { d0.normalize() } else { Vector3::zeros() };
+    let t0 = (last > first)
+        .then(|| (points_m[first + 1] - points_m[first]).try_normalize(0.0))
+        .flatten()
+        .unwrap_or_else(Vector3::zeros);
     out.push(points_m[first], 0.0, first, t0);
     if last == first {
         return;
