@@ -168,6 +168,7 @@ fn job_paths(state_enum: &Value) -> Value {
         RequestTimeout,
         IdempotencyConflict,
         ImageTooLarge,
+        ImageTooSmall,
         NotAnImage,
         UnsupportedImage,
         CorruptImage,

@@ -71,6 +71,8 @@ error_codes! {
     ShuttingDown,
     // The upload itself (decoding, face detection)
     ImageTooLarge,
+    /// A photo with a side too short to hold a face the sketch can be drawn from.
+    ImageTooSmall,
     NotAnImage,
     UnsupportedImage,
     CorruptImage,
@@ -149,6 +151,7 @@ impl ErrorCode {
             ErrorCode::NoCapacity => "no_capacity",
             ErrorCode::ShuttingDown => "shutting_down",
             ErrorCode::ImageTooLarge => "image_too_large",
+            ErrorCode::ImageTooSmall => "image_too_small",
             ErrorCode::NotAnImage => "not_an_image",
             ErrorCode::UnsupportedImage => "unsupported_image",
             ErrorCode::CorruptImage => "corrupt_image",
@@ -207,7 +210,7 @@ impl ErrorCode {
             ImageTooLarge | BodyTooLarge => 413,
             MethodNotAllowed => 405,
             NotAnImage | UnsupportedImage => 415,
-            CorruptImage | NoFace | FaceTooSmall => 422,
+            ImageTooSmall | CorruptImage | NoFace | FaceTooSmall => 422,
             RateLimited => 429,
             NoCapacity | ShuttingDown => 503,
             _ => 500,

@@ -29,6 +29,9 @@ pub struct DecodeLimits {
     /// coefficient buffer, so thousands of them are a CPU bomb in a small file. Encoders
     /// write 1 (baseline) or about 10 (progressive).
     pub max_scans: usize,
+    /// Shortest side accepted (oriented pixels): below the face stage's least face, nothing
+    /// in the photo could be drawn, and a reduced decode of a sliver would have no pixels.
+    pub min_side: u32,
 }
 
 impl Default for DecodeLimits {
@@ -38,6 +41,7 @@ impl Default for DecodeLimits {
             max_bytes: 32 * 1024 * 1024,
             work_max_side: 640,
             max_scans: 32,
+            min_side: crate::pipeline::face::MIN_FACE_PX,
         }
     }
 }
@@ -81,6 +85,10 @@ pub enum ImageError {
     )]
     TooManyBytes { bytes: usize, max_bytes: usize },
     #[error(
+        "This photo is too small ({width}×{height} pixels; a face needs at least {min_side} pixels each way). Please upload the photo at full size."
+    )]
+    TooSmall { width: u32, height: u32, min_side: u32 },
+    #[error(
         "This photo looks damaged or incomplete and could not be read ({0}). Please upload it again."
     )]
     Corrupt(String),
@@ -100,6 +108,7 @@ impl ImageError {
             ImageError::TooLarge { .. } | ImageError::TooManyBytes { .. } => {
                 ErrorCode::ImageTooLarge
             }
+            ImageError::TooSmall { .. } => ErrorCode::ImageTooSmall,
             ImageError::Corrupt(_) => ErrorCode::CorruptImage,
         }
     }
@@ -178,7 +187,10 @@ pub fn decode_image(bytes: &[u8], limits: &DecodeLimits) -> Result<DecodedImage,
     } else {
         (header.width, header.height)
     };
-    let factor = reduction_factor(ow.max(oh), limits.work_max_side);
+    if ow.min(oh) < limits.min_side {
+        return Err(ImageError::TooSmall { width: ow, height: oh, min_side: limits.min_side });
+    }
+    let factor = reduction_factor(ow.max(oh), ow.min(oh), limits);
     let flags = match factor {
         8 => imgcodecs::IMREAD_REDUCED_GRAYSCALE_8,
         4 => imgcodecs::IMREAD_REDUCED_GRAYSCALE_4,
@@ -199,9 +211,17 @@ pub fn decode_image(bytes: &[u8], limits: &DecodeLimits) -> Result<DecodedImage,
     Ok(DecodedImage { gray, original_width: ow, original_height: oh, scale, format })
 }
 
-/// Largest libjpeg DCT reduction (1, 2, 4, 8) that keeps the longer side ≥ `work_max_side`.
-fn reduction_factor(longer_side: u32, work_max_side: u32) -> u32 {
-    [8u32, 4, 2].into_iter().find(|f| longer_side / f >= work_max_side.max(1)).unwrap_or(1)
+/// Largest libjpeg DCT reduction (1, 2, 4, 8) that keeps the longer side ≥ `work_max_side`
+/// and the shorter side ≥ `min_side`: reduced by the longer side alone, a long sliver would
+/// decode to no pixels across.
+fn reduction_factor(longer_side: u32, shorter_side: u32, limits: &DecodeLimits) -> u32 {
+    [8u32, 4, 2]
+        .into_iter()
+        .find(|f| {
+            longer_side / f >= limits.work_max_side.max(1)
+                && shorter_side / f >= limits.min_side.max(1)
+        })
+        .unwrap_or(1)
 }
 
 struct Header {
@@ -282,12 +302,17 @@ mod tests {
     }
 
     #[test]
-    fn reduction_keeps_work_side() {
-        assert_eq!(reduction_factor(640, 640), 1);
-        assert_eq!(reduction_factor(1279, 640), 1);
-        assert_eq!(reduction_factor(1280, 640), 2);
-        assert_eq!(reduction_factor(4032, 640), 4);
-        assert_eq!(reduction_factor(8000, 640), 8);
+    fn reduction_keeps_work_side_and_the_least_side() {
+        let l = DecodeLimits { work_max_side: 640, min_side: 32, ..DecodeLimits::default() };
+        assert_eq!(reduction_factor(640, 640, &l), 1);
+        assert_eq!(reduction_factor(1279, 640, &l), 1);
+        assert_eq!(reduction_factor(1280, 640, &l), 2);
+        assert_eq!(reduction_factor(4032, 3024, &l), 4);
+        assert_eq!(reduction_factor(8000, 6000, &l), 8);
+        // A sliver is reduced only as far as its shorter side allows.
+        assert_eq!(reduction_factor(20_000, 40, &l), 1);
+        assert_eq!(reduction_factor(20_000, 64, &l), 2);
+        assert_eq!(reduction_factor(20_000, 255, &l), 4);
     }
 
     #[test]

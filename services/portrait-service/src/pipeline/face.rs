@@ -30,6 +30,10 @@ use super::landmarks::{
     mesh, search,
 };
 
+/// The least face side accepted by default (original pixels); uploads with a shorter side than
+/// this are refused before decoding.
+pub const MIN_FACE_PX: u32 = 32;
+
 /// Tuning of the face stage.
 #[derive(Debug, Clone)]
 pub struct FaceConfig {
@@ -39,6 +43,9 @@ pub struct FaceConfig {
     pub margin: f64,
     /// A face whose box is smaller than this fraction of the image's shorter side is refused.
     pub min_face_fraction: f64,
+    /// And one smaller than this many original pixels, whatever the photo's size: from a
+    /// thumbnail's face of 19 px the sketch is noise (a 23 px face already loses the glasses).
+    pub min_face_px: u32,
     /// Largest face box searched, as a fraction of the shorter side.
     pub max_face_fraction: f64,
     /// Side of the square output crop in pixels.
@@ -67,6 +74,14 @@ pub struct FaceConfig {
     pub learned_lift: f64,
 }
 
+impl FaceConfig {
+    /// The least face side (original pixels) accepted in a photo whose shorter side is
+    /// `short_side`.
+    pub fn min_face_px_for(&self, short_side: u32) -> u32 {
+        ((self.min_face_fraction * f64::from(short_side)).ceil() as u32).max(self.min_face_px)
+    }
+}
+
 impl Default for FaceConfig {
     fn default() -> Self {
         Self {
@@ -75,6 +90,7 @@ impl Default for FaceConfig {
             ),
             margin: 0.3,
             min_face_fraction: 0.15,
+            min_face_px: MIN_FACE_PX,
             max_face_fraction: 1.0,
             crop_size: 512,
             clahe_clip: 2.0,
@@ -158,7 +174,7 @@ pub enum FaceError {
     )]
     NoFace,
     #[error(
-        "Your face is too small in this photo (about {face_px} px, we need at least {min_px} px). Move closer to the camera so your face fills more of the picture."
+        "Your face is too small in this photo (about {face_px} px, we need at least {min_px} px). Move closer to the camera so your face fills more of the picture, and send the photo at full size."
     )]
     FaceTooSmall { face_px: u32, min_px: u32 },
     #[error("The face detector is not available: {0}")]
@@ -454,7 +470,7 @@ impl FaceDetector for HaarFaceDetector {
         let faces_found = found.boxes.len() + found.unverified;
         let boxes = found.boxes;
         let short_orig = image.original_width.min(image.original_height);
-        let min_px = (self.cfg.min_face_fraction * f64::from(short_orig)).ceil() as u32;
+        let min_px = self.cfg.min_face_px_for(short_orig);
         let Some(best) = boxes.first().copied() else {
             // Failure path only: look for faces below the bound so the visitor is told to move
             // closer instead of "no face". Bounded to ≥ 24 px on a frame of at most ~480 px.
@@ -582,7 +598,7 @@ impl FaceDetector for LearnedFaceDetector {
             return Err(FaceError::NoFace);
         }
         let short_orig = image.original_width.min(image.original_height);
-        let min_px = (self.cfg.min_face_fraction * f64::from(short_orig)).ceil() as u32;
+        let min_px = self.cfg.min_face_px_for(short_orig);
         let to_orig = |d: &Detection| (HAAR_EQUIVALENT * d.side() / image.scale).round() as u32;
         let faces = self.detect_faces(image)?;
         let Some(best) = faces.first().copied() else {

@@ -333,6 +333,7 @@
         document.querySelector("footer details").open = true;
         return ["This service needs an API key.", "Ask the organisers for one and enter it under Settings below.", true];
       case "image_too_large":
+      case "image_too_small":
       case "not_an_image":
       case "unsupported_image":
       case "corrupt_image":

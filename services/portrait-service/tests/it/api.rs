@@ -172,6 +172,11 @@ async fn bad_uploads_get_clear_errors_and_create_nothing() {
     assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
     assert_error(&v, "no_face");
     assert!(v["error"]["message"].as_str().unwrap().contains("face"));
+    // A sliver: too thin to hold a face, and reduced by its long side it would have no pixels.
+    let (s, _, v) = t.upload(blank_png(1, 20_000), &[]).await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+    assert_error(&v, "image_too_small");
+    assert!(v["error"]["message"].as_str().unwrap().contains("1×20000"), "{v}");
     let (s, _, v) = t.upload(b"hello, this is not a picture at all".to_vec(), &[]).await;
     assert_eq!(s, StatusCode::UNSUPPORTED_MEDIA_TYPE, "{v}");
     assert_error(&v, "not_an_image");

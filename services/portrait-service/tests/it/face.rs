@@ -163,6 +163,64 @@ fn crowd_of_small_faces_is_too_small() {
     }
 }
 
+/// Grace Hopper's portrait (512×600) scaled to `width` px wide, as a PNG.
+fn grace_hopper_at(width: u32) -> Vec<u8> {
+    let img = image::load_from_memory(&read("matplotlib_grace_hopper.jpg")).unwrap();
+    let h = (f64::from(img.height()) * f64::from(width) / f64::from(img.width())).round() as u32;
+    let small = img.resize_exact(width, h, image::imageops::FilterType::Lanczos3);
+    let mut out = Vec::new();
+    small.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png).unwrap();
+    out
+}
+
+#[test]
+fn a_thumbnail_face_is_too_small_however_much_of_the_photo_it_fills() {
+    // 40 px wide, her face is about 19 px: 47 % of the shorter side, far above the share bound,
+    // but a sketch of 19 px of face is noise. The learned detector finds it and names its size;
+    // the cascade's 24 px window cannot see it at all.
+    for (name, det) in detectors() {
+        let err = detect_face(&grace_hopper_at(40), &DecodeLimits::default(), det.as_ref())
+            .expect_err("a 19 px face is not drawn");
+        match err {
+            FaceError::FaceTooSmall { face_px, min_px } => {
+                assert_eq!(min_px, 32, "{name}");
+                assert!(face_px < 32, "{name}: {face_px} px");
+                assert!(err.to_string().contains("full size"), "{err}");
+            }
+            FaceError::NoFace if name == "haar" => {}
+            other => panic!("{name}: {other:?}"),
+        }
+    }
+    // 130 px wide the face is about 64 px: drawn.
+    let det = LearnedFaceDetector::new(FaceConfig::default()).expect("models");
+    let face = detect_face(&grace_hopper_at(130), &DecodeLimits::default(), &det).unwrap();
+    assert!(face.face_box.width >= 32, "{:?}", face.face_box);
+}
+
+#[test]
+fn photos_with_a_side_under_the_least_face_are_refused_before_decoding() {
+    let png = |w: u32, h: u32| {
+        let mut out = Vec::new();
+        GrayImage::from_pixel(w, h, Luma([128]))
+            .write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
+            .unwrap();
+        out
+    };
+    let limits = DecodeLimits::default();
+    for (w, h) in [(1, 20_000), (20_000, 1), (31, 31), (31, 4000)] {
+        let err = decode_image(&png(w, h), &limits).unwrap_err();
+        assert!(matches!(err, ImageError::TooSmall { min_side: 32, .. }), "{w}×{h}: {err:?}");
+        assert_eq!(err.code(), "image_too_small");
+        assert!(err.to_string().contains(&format!("{w}×{h}")), "{err}");
+    }
+    // A long sliver at the least side decodes (reduced only as far as its short side allows)
+    // instead of failing inside the decoder.
+    for (w, h) in [(32, 32), (32, 20_000), (20_000, 40)] {
+        let img = decode_image(&png(w, h), &limits).unwrap_or_else(|e| panic!("{w}×{h}: {e}"));
+        assert!(img.gray.width().min(img.gray.height()) >= 32, "{w}×{h}");
+    }
+}
+
 #[test]
 fn dogs_are_never_a_portrait_for_the_learned_detector() {
     // Its small-face tiles may still see a dog's face below the bound ("move closer"), which is
