@@ -34,6 +34,10 @@ pub struct DecodeLimits {
     pub min_side: u32,
 }
 
+/// The least face side the face stage accepts by default (original pixels): a photo with a
+/// shorter side cannot hold one, so it is refused before decoding.
+pub const MIN_FACE_PX: u32 = 32;
+
 impl Default for DecodeLimits {
     fn default() -> Self {
         Self {
@@ -41,7 +45,7 @@ impl Default for DecodeLimits {
             max_bytes: 32 * 1024 * 1024,
             work_max_side: 640,
             max_scans: 32,
-            min_side: crate::pipeline::face::MIN_FACE_PX,
+            min_side: MIN_FACE_PX,
         }
     }
 }

@@ -20,6 +20,7 @@ use opencv::{
     prelude::{CLAHETrait, FileStorageTraitConst},
 };
 
+pub use super::decode::MIN_FACE_PX;
 use super::decode::{
     DecodeLimits, DecodedImage, ImageError, decode_image, gray_as_mat, mat_to_gray,
 };
@@ -29,10 +30,6 @@ use super::landmarks::{
     blazeface::{merge, search_tiles},
     mesh, search,
 };
-
-/// The least face side accepted by default (original pixels); uploads with a shorter side than
-/// this are refused before decoding.
-pub const MIN_FACE_PX: u32 = 32;
 
 /// Tuning of the face stage.
 #[derive(Debug, Clone)]
