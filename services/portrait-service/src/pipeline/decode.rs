@@ -191,10 +191,11 @@ pub fn decode_image(bytes: &[u8], limits: &DecodeLimits) -> Result<DecodedImage,
     } else {
         (header.width, header.height)
     };
-    if ow.min(oh) < limits.min_side {
+    let (longer, shorter) = (ow.max(oh), ow.min(oh));
+    if shorter < limits.min_side {
         return Err(ImageError::TooSmall { width: ow, height: oh, min_side: limits.min_side });
     }
-    let factor = reduction_factor(ow.max(oh), ow.min(oh), limits);
+    let factor = reduction_factor(longer, shorter, limits);
     let flags = match factor {
         8 => imgcodecs::IMREAD_REDUCED_GRAYSCALE_8,
         4 => imgcodecs::IMREAD_REDUCED_GRAYSCALE_4,

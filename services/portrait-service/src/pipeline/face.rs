@@ -20,9 +20,8 @@ use opencv::{
     prelude::{CLAHETrait, FileStorageTraitConst},
 };
 
-pub use super::decode::MIN_FACE_PX;
 use super::decode::{
-    DecodeLimits, DecodedImage, ImageError, decode_image, gray_as_mat, mat_to_gray,
+    DecodeLimits, DecodedImage, ImageError, MIN_FACE_PX, decode_image, gray_as_mat, mat_to_gray,
 };
 use super::dnn::{Models, models};
 use super::landmarks::{
