@@ -31,7 +31,7 @@ trap cleanup EXIT
 start_service() {
   local db="$1"; shift
   GEMINI_API_KEY="" RUST_LOG=warn "$BIN" serve --listen 127.0.0.1:0 --database "sqlite://$db" \
-    --sketch-backend local --upload-rate 0 --read-rate 0 --max-backlog 100000 "$@" \
+    --sketch-backend local --upload-rate 0 --read-rate 0 --max-backlog 100000 --max-uploads-per-ip 1000 "$@" \
     >"$WORK/stdout" 2>"$WORK/service.log" &
   SVC_PID=$!
   for _ in $(seq 1 1200); do

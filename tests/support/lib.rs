@@ -263,6 +263,7 @@ impl Service {
             ("--rpc-timeout", "2"),
             ("--lease-secs", "3"),
             ("--upload-rate", "0"),
+            ("--max-uploads-per-ip", "64"),
         ] {
             if !opts.args.iter().any(|a| a == flag) {
                 args.push(flag.into());

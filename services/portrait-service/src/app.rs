@@ -52,7 +52,11 @@ impl App {
                 std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2),
             )),
             face_wait: config.face_wait,
-            admission: Admission::new(config.max_backlog, config.max_uploads_in_flight),
+            admission: Admission::new(
+                config.max_backlog,
+                config.max_uploads_in_flight,
+                config.max_uploads_per_ip,
+            ),
         };
         let robots = Robots {
             store: store.clone(),
@@ -133,6 +137,13 @@ impl Service {
     /// [`Service::build`] with given stages (tests plug their own).
     pub async fn build_with(config: Config, stages: Stages) -> anyhow::Result<Service> {
         config.check_secure().map_err(anyhow::Error::msg)?;
+        for flag in config.weak_keys() {
+            tracing::warn!(
+                "{flag} is shorter than {} characters: a key that short can be guessed; use a \
+                 long random one",
+                crate::config::MIN_STRONG_KEY
+            );
+        }
         let store = Store::open(&config.database).await.with_context(|| {
             format!("opening the job database {}", crate::store::redacted_url(&config.database))
         })?;
@@ -293,7 +304,8 @@ async fn serve_http(
             },
             _ = stop.cancelled() => break,
         };
-        let Some(slot) = per_ip.take(peer.ip(), cfg.max_conns_per_ip) else {
+        let Some(slot) = per_ip.take(crate::api::client_net(peer.ip()), cfg.max_conns_per_ip)
+        else {
             tracing::debug!(peer = %peer.ip(), "too many connections from one address");
             drop(stream);
             continue;

@@ -112,6 +112,9 @@ pub struct ServeArgs {
     /// Uploads read and checked at once (each up to --max-upload-bytes); more get 503.
     #[arg(long, env = "PAINTER_MAX_UPLOADS_IN_FLIGHT", default_value_t = 32)]
     pub max_uploads_in_flight: usize,
+    /// Of those, uploads from one address at once (an IPv6 client by its /64); more get 429.
+    #[arg(long, env = "PAINTER_MAX_UPLOADS_PER_IP", default_value_t = 4)]
+    pub max_uploads_per_ip: usize,
     /// Width of the canvas plans are fitted to, in mm (default: A4 portrait, 210).
     #[arg(long, env = "PAINTER_CANVAS_WIDTH_MM", requires = "canvas_height_mm")]
     pub canvas_width_mm: Option<f64>,
@@ -188,6 +191,7 @@ impl ServeArgs {
             artifact_retention: self.artifact_retention_secs.map(Duration::from_secs),
             max_backlog: self.max_backlog,
             max_uploads_in_flight: self.max_uploads_in_flight.max(1),
+            max_uploads_per_ip: self.max_uploads_per_ip.max(1),
             canvas_mm: self.canvas_width_mm.zip(self.canvas_height_mm),
             shutdown_grace: secs("shutdown-grace", self.shutdown_grace)?,
             face_wait: secs("face-wait-secs", self.face_wait_secs)?,

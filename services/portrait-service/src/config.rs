@@ -151,6 +151,9 @@ pub struct Config {
     pub max_backlog: i64,
     /// Uploads read and checked at once (each holds up to `max_upload_bytes`); more get 503.
     pub max_uploads_in_flight: usize,
+    /// Of those, uploads from one address (an IPv6 client by its /64) at once: a client
+    /// trickling bodies in slowly holds only these, not every place.
+    pub max_uploads_per_ip: usize,
     /// Canvas the plans are fitted to (mm); None: the planner's default (A4 portrait).
     /// Only robots whose canvas is at least this large get the job.
     pub canvas_mm: Option<(f64, f64)>,
@@ -163,7 +166,7 @@ pub struct Config {
     pub header_timeout: Duration,
     /// Time a client has to send a request's whole body (uploads).
     pub body_timeout: Duration,
-    /// Open connections one client IP may hold.
+    /// Open connections one client address may hold (an IPv6 client counted by its /64).
     pub max_conns_per_ip: usize,
 }
 
@@ -179,9 +182,44 @@ impl Config {
                 self.listen
             ));
         }
+        let keys = self.api_keys.iter().map(|k| ("--api-key", k));
+        for (flag, key) in self.admin_key.iter().map(|k| ("--admin-key", k)).chain(keys) {
+            // A client sends the key in a header, after `Bearer ` and trimmed: a key with
+            // spaces or other invisible bytes could never be presented.
+            if key.is_empty() || !key.bytes().all(|b| b.is_ascii_graphic()) {
+                return Err(format!(
+                    "{flag} must be printable ASCII without spaces (it is sent as \
+                     `Authorization: Bearer <key>`), got {} bytes that are not",
+                    key.len()
+                ));
+            }
+        }
+        if let Some(admin) = &self.admin_key
+            && self.api_keys.contains(admin)
+        {
+            return Err("an --api-key equals the --admin-key: every holder of that client key \
+                        would be the admin"
+                .into());
+        }
         Ok(())
     }
+
+    /// Keys short enough to guess, as a warning for the log (the service still starts).
+    pub fn weak_keys(&self) -> Vec<&'static str> {
+        let mut weak = Vec::new();
+        if self.admin_key.as_ref().is_some_and(|k| k.len() < MIN_STRONG_KEY) {
+            weak.push("--admin-key");
+        }
+        if self.api_keys.iter().any(|k| k.len() < MIN_STRONG_KEY) {
+            weak.push("--api-key");
+        }
+        weak
+    }
 }
+
+/// Keys shorter than this are warned about: 16 random characters are beyond guessing at the
+/// wrong-key allowance.
+pub const MIN_STRONG_KEY: usize = 16;
 
 /// How often leases are swept for a given lease length: a few times per lease, at most every 5 s.
 pub fn sweep_interval_for(lease: Duration) -> Duration {
@@ -218,6 +256,7 @@ impl Default for Config {
             artifact_retention: None,
             max_backlog: 1000,
             max_uploads_in_flight: 32,
+            max_uploads_per_ip: 4,
             canvas_mm: None,
             shutdown_grace: Duration::from_secs(10),
             face_wait: Duration::from_secs(20),

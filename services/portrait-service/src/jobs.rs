@@ -48,12 +48,31 @@ pub struct Wakers {
 }
 
 /// Drawings in progress in this process, by job id: cancelling one's token stops its robot.
+/// Also the jobs whose robot was lost mid-drawing, held back until that arm has surely
+/// stopped.
 #[derive(Debug, Clone, Default)]
-pub struct Draws(Arc<Mutex<HashMap<String, CancellationToken>>>);
+pub struct Draws {
+    running: Arc<Mutex<HashMap<String, CancellationToken>>>,
+    held: Arc<Mutex<HashMap<String, Instant>>>,
+}
 
 impl Draws {
     fn map(&self) -> std::sync::MutexGuard<'_, HashMap<String, CancellationToken>> {
-        self.0.lock().unwrap_or_else(|e| e.into_inner())
+        self.running.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Keeps `job_id` from being dispatched again before `until`.
+    pub fn hold(&self, job_id: &str, until: Instant) {
+        let mut held = self.held.lock().unwrap_or_else(|e| e.into_inner());
+        let now = Instant::now();
+        held.retain(|_, t| *t > now);
+        held.insert(job_id.to_string(), until);
+    }
+
+    /// Whether `job_id` is held back now.
+    pub fn held(&self, job_id: &str) -> bool {
+        let held = self.held.lock().unwrap_or_else(|e| e.into_inner());
+        held.get(job_id).is_some_and(|t| *t > Instant::now())
     }
 
     pub fn insert(&self, job_id: &str, token: CancellationToken) {
@@ -109,15 +128,31 @@ pub struct Jobs {
 
 /// The backlog limit, reserved *before* a photo is read: a counter of uploads in progress
 /// checked together with the store's backlog under one lock, so parallel uploads cannot all
-/// pass the check and then all be queued, and memory is bounded by the reservations.
+/// pass the check and then all be queued, and memory is bounded by the reservations. Uploads
+/// in progress are also counted per client address, so that one client sending its bodies
+/// slowly cannot hold every place while other visitors are turned away.
 #[derive(Debug, Clone)]
 pub struct Admission {
     /// Held while one reservation is decided, so two cannot both take the last place.
     deciding: Arc<tokio::sync::Mutex<()>>,
     in_flight: Arc<AtomicI64>,
+    per_address: Arc<Mutex<HashMap<String, usize>>>,
     max_backlog: i64,
     /// Photos being read at once, whatever the backlog (each may be `max_upload_bytes`).
     max_in_flight: i64,
+    max_per_address: usize,
+}
+
+/// What [`Admission::reserve`] decided.
+#[derive(Debug)]
+pub enum Admitted {
+    Yes(Reservation),
+    /// The backlog (jobs waiting plus uploads in progress) is at its limit.
+    Full,
+    /// Uploads in progress are at their limit, whatever the backlog.
+    Busy,
+    /// This address already has its share of the uploads in progress.
+    AddressBusy,
 }
 
 /// One reserved place in the backlog; handed back when dropped, which happens after the job
@@ -125,36 +160,68 @@ pub struct Admission {
 #[derive(Debug)]
 pub struct Reservation {
     in_flight: Arc<AtomicI64>,
+    per_address: Arc<Mutex<HashMap<String, usize>>>,
+    address: String,
 }
 
 impl Drop for Reservation {
     fn drop(&mut self) {
         self.in_flight.fetch_sub(1, Ordering::AcqRel);
+        let mut m = self.per_address.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(n) = m.get_mut(&self.address) {
+            *n -= 1;
+            if *n == 0 {
+                m.remove(&self.address);
+            }
+        }
     }
 }
 
 impl Admission {
-    pub fn new(max_backlog: i64, max_in_flight: usize) -> Admission {
+    pub fn new(max_backlog: i64, max_in_flight: usize, max_per_address: usize) -> Admission {
         Admission {
             deciding: Arc::new(tokio::sync::Mutex::new(())),
             in_flight: Arc::new(AtomicI64::new(0)),
+            per_address: Arc::new(Mutex::new(HashMap::new())),
             max_backlog,
             max_in_flight: max_in_flight.max(1) as i64,
+            max_per_address: max_per_address.max(1),
         }
     }
 
-    /// A place for one more upload, or `None` when the backlog (jobs waiting plus uploads
-    /// in progress) is full.
-    pub async fn reserve(&self, store: &Store) -> Result<Option<Reservation>, StoreError> {
+    /// A place for one more upload from `address`, unless the backlog (jobs waiting plus
+    /// uploads in progress) is full or the address already sends its share.
+    pub async fn reserve(&self, store: &Store, address: &str) -> Result<Admitted, StoreError> {
         let _deciding = self.deciding.lock().await;
+        if self.uploads_from(address) >= self.max_per_address {
+            return Ok(Admitted::AddressBusy);
+        }
         // Read the counter before the store: a reservation released in between was
         // committed first, so it is counted once or twice, never zero times.
         let n = self.in_flight.load(Ordering::Acquire);
-        if n >= self.max_in_flight || store.backlog().await? + n >= self.max_backlog {
-            return Ok(None);
+        if n >= self.max_in_flight {
+            return Ok(Admitted::Busy);
+        }
+        if store.backlog().await? + n >= self.max_backlog {
+            return Ok(Admitted::Full);
         }
         self.in_flight.fetch_add(1, Ordering::AcqRel);
-        Ok(Some(Reservation { in_flight: self.in_flight.clone() }))
+        *self
+            .per_address
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .entry(address.to_string())
+            .or_insert(0) += 1;
+        Ok(Admitted::Yes(Reservation {
+            in_flight: self.in_flight.clone(),
+            per_address: self.per_address.clone(),
+            address: address.to_string(),
+        }))
+    }
+
+    fn uploads_from(&self, address: &str) -> usize {
+        let m = self.per_address.lock().unwrap_or_else(|e| e.into_inner());
+        m.get(address).copied().unwrap_or(0)
     }
 }
 

@@ -16,7 +16,7 @@ const ANY: &[ErrorCode] = &[HeadersTooLarge];
 /// The client endpoints' auth and rate-limit layer, and the database behind them.
 const CLIENT: &[ErrorCode] = &[Unauthorized, RateLimited, Internal];
 /// The fleet endpoints' auth layer.
-const ADMIN: &[ErrorCode] = &[Unauthorized, Forbidden];
+const ADMIN: &[ErrorCode] = &[Unauthorized, Forbidden, RateLimited];
 /// An `{id}` path segment that is not UTF-8 once percent-decoded.
 const PATH_ID: &[ErrorCode] = &[BadRequest];
 
@@ -281,7 +281,7 @@ fn fleet_paths() -> Value {
                     "responses": responses(json!({
                         "201": robot_ok("Registered"),
                         "200": robot_ok("Already registered at this address (token updated)")
-                    }), &[ADMIN, &[BadRequest, BadAddress, BadRobotId, RobotExists, BodyTooLarge, RequestTimeout, Internal]])
+                    }), &[ADMIN, &[BadRequest, BadAddress, BadRobotId, RobotExists, BodyTooLarge, NotJson, RequestTimeout, Internal]])
                 }
             },
             "/v1/robots/{id}": {
@@ -389,7 +389,7 @@ fn hold_paths() -> Value {
                         "type": "object", "required": ["from_stroke"], "additionalProperties": false,
                         "properties": { "from_stroke": { "type": "integer", "minimum": 0, "description": "0-based stroke of the plan to draw first" } } } } } },
                     "responses": responses(json!({ "200": job_ok("Back in the queue for its robot") }),
-                        &[ADMIN, PATH_ID, &[BadRequest, BadStroke, NotFound, JobNotRestartable, InputsGone, BodyTooLarge, RequestTimeout, Internal]])
+                        &[ADMIN, PATH_ID, &[BadRequest, BadStroke, NotFound, JobNotRestartable, InputsGone, BodyTooLarge, NotJson, RequestTimeout, Internal]])
                 }
             }
     })
@@ -442,8 +442,11 @@ fn components(state_enum: &Value) -> Value {
                     "properties": {
                         "status": { "type": "string", "enum": ["ok", "degraded"] },
                         "database": { "type": "string", "enum": ["ok", "unavailable"] },
-                        "robots": { "type": "object", "required": ["total", "healthy"], "properties": {
-                            "total": { "type": "integer" }, "healthy": { "type": "integer" } } },
+                        "robots": { "type": "object", "required": ["total", "healthy", "idle", "drawing"], "properties": {
+                            "total": { "type": "integer" },
+                            "healthy": { "type": "integer", "description": "answering health checks (also a faulted robot, or one waiting for fresh paper)" },
+                            "idle": { "type": "integer", "description": "able to take a job now" },
+                            "drawing": { "type": "integer" } } },
                         "accepting_jobs": { "type": "boolean" }
                     }
                 },

@@ -1,11 +1,11 @@
 //! Bearer API keys for clients, an admin key for the fleet, and per-client rate limits.
 
-use std::net::SocketAddr;
+use std::net::{IpAddr, Ipv6Addr, SocketAddr};
 
 use axum::extract::{ConnectInfo, Request, State};
 use axum::middleware::Next;
 use axum::response::Response;
-use http::header::AUTHORIZATION;
+use http::header::{AUTHORIZATION, HOST, ORIGIN};
 
 use super::ApiError;
 use super::ApiState;
@@ -58,14 +58,117 @@ fn from_loopback(req: &Request) -> bool {
     req.extensions().get::<ConnectInfo<SocketAddr>>().is_none_or(|c| c.0.ip().is_loopback())
 }
 
-fn peer(req: &Request) -> String {
+/// Whether a host name or address (a `Host` header's, without the port) may name this
+/// machine: a loopback address, `localhost`, or a name without a dot (an alias in the hosts
+/// file). A name with a dot may be a public one that its owner points at 127.0.0.1.
+fn loopback_host(host: &str) -> bool {
+    let host = host.trim_start_matches('[').trim_end_matches(']').to_ascii_lowercase();
+    match host.parse::<IpAddr>() {
+        Ok(ip) => ip.is_loopback(),
+        Err(_) => host == "localhost" || host.ends_with(".localhost") || !host.contains('.'),
+    }
+}
+
+/// `host[:port]` without the port (an IPv6 literal keeps its brackets off).
+fn host_of(authority: &str) -> &str {
+    match authority.strip_prefix('[') {
+        Some(rest) => rest.split(']').next().unwrap_or(rest),
+        None => authority.rsplit_once(':').map_or(authority, |(h, _)| h),
+    }
+}
+
+/// Why a request from a loopback address is not one of this machine's own tools or the
+/// service's own pages, if it is not. A browser on this machine showing another site's page
+/// sends that page's requests from 127.0.0.1 too: it names the page in `Origin` (on every
+/// request that is not a plain navigation) and in `Sec-Fetch-Site`; and a site that points
+/// its own host name at 127.0.0.1 (DNS rebinding) has its name in `Host`.
+fn foreign_caller(req: &Request) -> Option<String> {
+    let host = req
+        .headers()
+        .get(HOST)
+        .and_then(|v| v.to_str().ok())
+        .map(str::to_string)
+        .or_else(|| req.uri().authority().map(|a| a.to_string()));
+    if let Some(h) = &host
+        && !loopback_host(host_of(h))
+    {
+        return Some(format!("it was addressed to {h}, not to this machine by name"));
+    }
+    if let Some(origin) = req.headers().get(ORIGIN) {
+        let origin = origin.to_str().unwrap_or("");
+        let own = host.as_deref().is_some_and(|h| {
+            origin.split_once("://").is_some_and(|(scheme, authority)| {
+                matches!(scheme, "http" | "https") && authority.eq_ignore_ascii_case(h)
+            })
+        });
+        if !own {
+            return Some(format!("it came from a page of {origin}"));
+        }
+    }
+    match req.headers().get("sec-fetch-site").and_then(|v| v.to_str().ok()) {
+        Some(site @ ("cross-site" | "same-site")) => {
+            Some(format!("it came from another site's page (Sec-Fetch-Site: {site})"))
+        }
+        _ => None,
+    }
+}
+
+/// The address a client is counted by: IPv4 as it is (also when mapped into IPv6), IPv6 by
+/// its /64, since one host is given a whole /64 and may send from any address in it.
+pub fn client_net(ip: IpAddr) -> IpAddr {
+    match ip {
+        IpAddr::V4(v4) => IpAddr::V4(v4),
+        IpAddr::V6(v6) => match v6.to_ipv4_mapped() {
+            Some(v4) => IpAddr::V4(v4),
+            None => {
+                let s = v6.segments();
+                IpAddr::V6(Ipv6Addr::new(s[0], s[1], s[2], s[3], 0, 0, 0, 0))
+            }
+        },
+    }
+}
+
+/// The caller's address as the rate limits count it (`ip:…`).
+pub fn peer(req: &Request) -> String {
     req.extensions()
         .get::<ConnectInfo<SocketAddr>>()
-        .map(|c| format!("ip:{}", c.0.ip()))
+        .map(|c| format!("ip:{}", client_net(c.0.ip())))
         .unwrap_or_else(|| "ip:local".to_string())
 }
 
+/// Who presents which key, with wrong keys counted per address: once an address has used up
+/// its allowance of wrong keys it is answered 429 whatever key it sends, so that a right guess
+/// cannot be told from a wrong one until the allowance refills.
 fn identify(state: &ApiState, req: &Request) -> Result<Option<Client>, ApiError> {
+    let failures = &state.limits.auth_failures;
+    let net = peer(req);
+    if let Err(wait) = failures.peek(&net) {
+        return Err(wrong_keys(wait));
+    }
+    let found = identify_key(state, req);
+    if found.is_err() {
+        match failures.check(&net) {
+            Ok(()) if failures.peek(&net).is_err() => tracing::warn!(
+                peer = %net,
+                "wrong API keys from one address: its further keys are refused for a while"
+            ),
+            Ok(()) => tracing::debug!(peer = %net, "wrong API key"),
+            Err(wait) => return Err(wrong_keys(wait)),
+        }
+    }
+    found
+}
+
+fn wrong_keys(wait_s: u64) -> ApiError {
+    let mut e = ApiError::new(
+        crate::model::ErrorCode::RateLimited,
+        format!("Too many wrong API keys from your address; please try again in {wait_s} s."),
+    );
+    e.retry_after = Some(wait_s);
+    e
+}
+
+fn identify_key(state: &ApiState, req: &Request) -> Result<Option<Client>, ApiError> {
     let cfg = &state.config;
     let Some(token) = bearer(req) else {
         return Ok(None);
@@ -120,7 +223,18 @@ pub async fn admin_auth(
     next: Next,
 ) -> Result<Response, ApiError> {
     if state.config.admin_key.is_none() {
-        if state.config.insecure_open_fleet || from_loopback(&req) {
+        if state.config.insecure_open_fleet {
+            return Ok(next.run(req).await);
+        }
+        if from_loopback(&req) {
+            if let Some(why) = foreign_caller(&req) {
+                tracing::warn!(%why, "keyless fleet call from this machine refused");
+                return Err(ApiError::forbidden(format!(
+                    "Without an admin key the fleet endpoints answer only this machine's own \
+                     tools and this service's own pages, and {why}. Set --admin-key to use \
+                     them from elsewhere."
+                )));
+            }
             return Ok(next.run(req).await);
         }
         return Err(ApiError::forbidden(

@@ -15,7 +15,7 @@ use tokio_util::sync::CancellationToken;
 use super::auth::Client;
 use super::{ApiError, ApiPath, ApiQuery, JobCache, job_view};
 use crate::config::Config;
-use crate::jobs::Jobs;
+use crate::jobs::{Admitted, Jobs};
 use crate::model::{ArtifactKind, ErrorCode, JobState, rfc3339};
 use crate::store::{CancelOutcome, Inserted, JobRow, Store};
 
@@ -137,6 +137,27 @@ fn no_capacity() -> ApiError {
     e
 }
 
+fn busy() -> ApiError {
+    let mut e = ApiError::new(
+        ErrorCode::NoCapacity,
+        "Many photos are arriving at once; please try again in a few seconds.",
+    );
+    e.retry_after = Some(5);
+    e
+}
+
+fn address_busy(max: usize) -> ApiError {
+    let mut e = ApiError::new(
+        ErrorCode::RateLimited,
+        format!(
+            "Your address is already sending {max} photos; please wait until one has arrived \
+             and try again."
+        ),
+    );
+    e.retry_after = Some(10);
+    e
+}
+
 fn key_reused() -> ApiError {
     ApiError::new(
         ErrorCode::IdempotencyConflict,
@@ -171,8 +192,11 @@ pub async fn create(
     let key = idempotency_key(&headers)?;
     // The place in the backlog is taken before a byte of the photo is read, and handed back
     // (dropped) on every refusal below.
-    let Some(reservation) = jobs.admission.reserve(store).await? else {
-        return Err(no_capacity());
+    let reservation = match jobs.admission.reserve(store, &super::auth::peer(&req)).await? {
+        Admitted::Yes(r) => r,
+        Admitted::Full => return Err(no_capacity()),
+        Admitted::Busy => return Err(busy()),
+        Admitted::AddressBusy => return Err(address_busy(config.max_uploads_per_ip)),
     };
     let photo =
         match tokio::time::timeout(config.body_timeout, read_photo(req, config.max_upload_bytes))

@@ -8,6 +8,7 @@ mod robots;
 mod view;
 mod web;
 
+pub use auth::client_net;
 pub use ratelimit::RateLimiter;
 pub use view::{JobCache, job_view};
 
@@ -55,12 +56,19 @@ pub struct ApiState {
     pub gemini: Option<Arc<GeminiStats>>,
 }
 
-/// The per-client rate limits (uploads, other requests).
+/// The per-client rate limits (uploads, other requests) and the per-address allowance of
+/// wrong API keys.
 #[derive(Debug, Clone)]
 pub struct Limits {
     pub upload: Arc<RateLimiter>,
     pub read: Arc<RateLimiter>,
+    pub auth_failures: Arc<RateLimiter>,
 }
+
+/// Wrong keys one address may send at once, and then per minute: enough for an operator who
+/// mistypes, and at most 14,400 guesses a day at a key.
+const WRONG_KEYS_BURST: u32 = 10;
+const WRONG_KEYS_PER_MIN: u32 = 10;
 
 impl Limits {
     pub fn from_config(config: &Config) -> Limits {
@@ -70,6 +78,7 @@ impl Limits {
                 config.upload_burst,
             )),
             read: Arc::new(RateLimiter::per_second(config.read_rate_per_sec)),
+            auth_failures: Arc::new(RateLimiter::per_minute(WRONG_KEYS_PER_MIN, WRONG_KEYS_BURST)),
         }
     }
 }
@@ -170,15 +179,41 @@ impl From<JsonRejection> for ApiError {
     }
 }
 
-/// A small request body, whole, within `limit`: JSON errors for too large (413), too slow
-/// (408, the body timeout) and cut off (400), where axum's extractors answer plain text.
+/// Largest JSON request body (a robot's registration, a restart): a few hundred bytes each.
+pub const MAX_JSON_BODY: usize = 64 * 1024;
+
+/// A small JSON request body, whole, within `limit` and `deadline`: JSON errors for another
+/// content type (415), too large (413), too slow (408) and cut off (400), where axum's
+/// extractors answer plain text. The content type is required so that a page on another site
+/// cannot send these bodies as a form or `text/plain`, which browsers do without asking the
+/// service first. The deadline is for the whole body: the router's body timeout restarts at
+/// every chunk, so a body trickled a byte at a time would otherwise hold its connection.
 pub async fn read_json_body(
+    headers: &http::HeaderMap,
     body: axum::body::Body,
     limit: usize,
+    deadline: Duration,
 ) -> Result<bytes::Bytes, ApiError> {
-    match axum::body::to_bytes(body, limit).await {
-        Ok(b) => Ok(b),
-        Err(e) => {
+    let json = headers
+        .get(http::header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.split(';').next())
+        .map(|m| m.trim().to_ascii_lowercase())
+        .is_some_and(|m| {
+            m == "application/json" || (m.starts_with("application/") && m.ends_with("+json"))
+        });
+    if !json {
+        return Err(ApiError::new(
+            ErrorCode::NotJson,
+            "Send the body as JSON, with Content-Type: application/json.",
+        ));
+    }
+    let slow =
+        || ApiError::new(ErrorCode::RequestTimeout, "The request body took too long to arrive.");
+    match tokio::time::timeout(deadline, axum::body::to_bytes(body, limit)).await {
+        Err(_) => Err(slow()),
+        Ok(Ok(b)) => Ok(b),
+        Ok(Err(e)) => {
             let mut cur: Option<&(dyn std::error::Error + 'static)> = Some(&e);
             while let Some(err) = cur {
                 if err.is::<http_body_util::LengthLimitError>() {
@@ -188,10 +223,7 @@ pub async fn read_json_body(
                     ));
                 }
                 if err.is::<tower_http::timeout::TimeoutError>() {
-                    return Err(ApiError::new(
-                        ErrorCode::RequestTimeout,
-                        "The request body took too long to arrive.",
-                    ));
+                    return Err(slow());
                 }
                 cur = err.source();
             }
@@ -226,6 +258,23 @@ impl IntoResponse for ApiError {
             resp.headers_mut().insert(http::header::CONNECTION, HeaderValue::from_static("close"));
         }
         resp
+    }
+}
+
+/// A 5xx answer in the log: a 503 is the service shedding load as it should (the count is in
+/// `/metrics`), so it is not logged as an error the way a 500 is.
+fn log_failure(
+    class: tower_http::classify::ServerErrorsFailureClass,
+    latency: Duration,
+    _span: &tracing::Span,
+) {
+    use tower_http::classify::ServerErrorsFailureClass::StatusCode as Status;
+    let ms = latency.as_secs_f64() * 1e3;
+    match class {
+        Status(s) if s == StatusCode::SERVICE_UNAVAILABLE => {
+            tracing::info!(latency_ms = ms, "answered 503: the service is busy or stopping")
+        }
+        other => tracing::error!(latency_ms = ms, classification = %other, "response failed"),
     }
 }
 
@@ -283,14 +332,18 @@ pub fn router(state: ApiState) -> Router {
         .layer(tower_http::timeout::RequestBodyTimeoutLayer::new(cfg.body_timeout))
         .layer(middleware::from_fn_with_state(state.clone(), http_metrics))
         .layer(middleware::from_fn(security_headers))
-        .layer(TraceLayer::new_for_http().make_span_with(|req: &Request| {
-            let route = req
-                .extensions()
-                .get::<MatchedPath>()
-                .map(|m| m.as_str().to_string())
-                .unwrap_or_else(|| req.uri().path().to_string());
-            tracing::info_span!("http", method = %req.method(), route = %route)
-        }));
+        .layer(
+            TraceLayer::new_for_http()
+                .make_span_with(|req: &Request| {
+                    let route = req
+                        .extensions()
+                        .get::<MatchedPath>()
+                        .map(|m| m.as_str().to_string())
+                        .unwrap_or_else(|| req.uri().path().to_string());
+                    tracing::info_span!("http", method = %req.method(), route = %route)
+                })
+                .on_failure(log_failure),
+        );
     if !cfg.cors_origins.is_empty() {
         let origin = if cfg.cors_origins.iter().any(|o| o == "*") {
             AllowOrigin::any()
@@ -381,10 +434,14 @@ async fn healthz(State(state): State<ApiState>) -> Response {
     let db_ok = state.store.ping().await;
     let robots = state.fleet.views();
     let healthy = robots.iter().filter(|r| r.healthy).count();
+    // Answering is not drawing: a faulted arm or one waiting for fresh paper answers health
+    // checks, but takes no job until the operator sees to it.
+    let idle = robots.iter().filter(|r| r.state == "idle").count();
+    let drawing = robots.iter().filter(|r| r.state == "drawing").count();
     let body = json!({
         "status": if db_ok { "ok" } else { "degraded" },
         "database": if db_ok { "ok" } else { "unavailable" },
-        "robots": { "total": robots.len(), "healthy": healthy },
+        "robots": { "total": robots.len(), "healthy": healthy, "idle": idle, "drawing": drawing },
         "accepting_jobs": !state.shutdown.is_cancelled(),
     });
     let status = if db_ok { StatusCode::OK } else { StatusCode::SERVICE_UNAVAILABLE };

@@ -2,12 +2,17 @@
 //! resuming and restarting a drawing from a stroke, the day's numbers, acknowledging a
 //! robot's fault, confirming a fresh sheet and the calibration test pattern.
 
+use std::sync::Arc;
+
+use axum::body::Body;
 use axum::extract::State;
+use axum::http::HeaderMap;
 use axum::response::{IntoResponse, Response};
 use serde::Deserialize;
 use serde_json::json;
 
 use super::{ApiError, ApiPath, ApiQuery, job_view};
+use crate::config::Config;
 use crate::fleet::{Fleet, check_one};
 use crate::jobs::{HoldError, Jobs};
 use crate::model::{ErrorCode, JobState, rfc3339};
@@ -104,9 +109,13 @@ struct RestartBody {
 pub async fn restart(
     State(jobs): State<Jobs>,
     State(store): State<Store>,
+    State(config): State<Arc<Config>>,
     ApiPath(id): ApiPath<String>,
-    body: axum::body::Bytes,
+    headers: HeaderMap,
+    body: Body,
 ) -> Result<Response, ApiError> {
+    let body =
+        super::read_json_body(&headers, body, super::MAX_JSON_BODY, config.body_timeout).await?;
     let RestartBody { from_stroke } = serde_json::from_slice(&body).map_err(|e| {
         ApiError::new(ErrorCode::BadRequest, format!("Expected JSON {{\"from_stroke\": N}}: {e}"))
     })?;

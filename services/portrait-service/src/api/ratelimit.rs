@@ -41,6 +41,21 @@ impl RateLimiter {
         self.rate > 0.0
     }
 
+    /// Whether `client` has a token, without taking it; Err(seconds to wait) when not.
+    pub fn peek(&self, client: &str) -> Result<(), u64> {
+        if !self.enabled() {
+            return Ok(());
+        }
+        let map = self.buckets.lock().unwrap_or_else(|e| e.into_inner());
+        let Some(b) = map.get(client) else { return Ok(()) };
+        let tokens = (b.tokens + b.last.elapsed().as_secs_f64() * self.rate).min(self.capacity);
+        if tokens >= 1.0 {
+            Ok(())
+        } else {
+            Err(((1.0 - tokens) / self.rate).ceil().max(1.0) as u64)
+        }
+    }
+
     /// Takes one token for `client`; Err(seconds to wait) when the bucket is empty.
     pub fn check(&self, client: &str) -> Result<(), u64> {
         if !self.enabled() {
@@ -80,6 +95,20 @@ mod tests {
         let wait = l.check("a").unwrap_err();
         assert!((1..=10).contains(&wait), "{wait}");
         assert!(l.check("b").is_ok(), "clients are independent");
+    }
+
+    #[test]
+    fn peek_tells_without_taking() {
+        let l = RateLimiter::per_minute(6, 2);
+        assert!(l.peek("a").is_ok(), "an unknown client has its whole burst");
+        assert!(l.check("a").is_ok());
+        for _ in 0..5 {
+            assert!(l.peek("a").is_ok(), "peeking takes nothing");
+        }
+        assert!(l.check("a").is_ok());
+        let wait = l.peek("a").unwrap_err();
+        assert!((1..=10).contains(&wait), "{wait}");
+        assert!(l.check("a").is_err());
     }
 
     #[test]

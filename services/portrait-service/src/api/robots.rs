@@ -1,14 +1,16 @@
 //! `/v1/robots`: the fleet (admin key when one is configured).
 
+use std::sync::Arc;
+
 use axum::body::Body;
 use axum::extract::State;
-use axum::http::{StatusCode, header};
+use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde::Deserialize;
 use serde_json::json;
 
 use super::{ApiError, ApiPath};
-use crate::config::normalize_address;
+use crate::config::{Config, normalize_address};
 use crate::fleet::Fleet;
 use crate::model::ErrorCode;
 use crate::model::clean_text;
@@ -40,11 +42,14 @@ struct AddRobot {
     id: Option<String>,
 }
 
-/// Largest `POST /v1/robots` body: a registration is a few hundred bytes.
-pub const MAX_JSON_BODY: usize = 64 * 1024;
-
-pub async fn add(State(robots): State<Robots>, body: Body) -> Result<Response, ApiError> {
-    let body = super::read_json_body(body, MAX_JSON_BODY).await?;
+pub async fn add(
+    State(robots): State<Robots>,
+    State(config): State<Arc<Config>>,
+    headers: HeaderMap,
+    body: Body,
+) -> Result<Response, ApiError> {
+    let body =
+        super::read_json_body(&headers, body, super::MAX_JSON_BODY, config.body_timeout).await?;
     let req: AddRobot = serde_json::from_slice(&body).map_err(|e| {
         ApiError::new(
             ErrorCode::BadRequest,

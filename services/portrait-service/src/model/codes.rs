@@ -63,6 +63,8 @@ error_codes! {
     RequestTimeout,
     /// A request body over the endpoint's limit (uploads have `image_too_large`).
     BodyTooLarge,
+    /// A JSON endpoint sent a body that does not say `Content-Type: application/json`.
+    NotJson,
     /// A route that exists, asked with a method it does not have.
     MethodNotAllowed,
     RateLimited,
@@ -146,6 +148,7 @@ impl ErrorCode {
             ErrorCode::HeadersTooLarge => "headers_too_large",
             ErrorCode::RequestTimeout => "request_timeout",
             ErrorCode::BodyTooLarge => "body_too_large",
+            ErrorCode::NotJson => "not_json",
             ErrorCode::MethodNotAllowed => "method_not_allowed",
             ErrorCode::RateLimited => "rate_limited",
             ErrorCode::NoCapacity => "no_capacity",
@@ -209,7 +212,7 @@ impl ErrorCode {
             RequestTimeout => 408,
             ImageTooLarge | BodyTooLarge => 413,
             MethodNotAllowed => 405,
-            NotAnImage | UnsupportedImage => 415,
+            NotAnImage | UnsupportedImage | NotJson => 415,
             ImageTooSmall | CorruptImage | NoFace | FaceTooSmall => 422,
             RateLimited => 429,
             NoCapacity | ShuttingDown => 503,

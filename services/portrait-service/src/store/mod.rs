@@ -29,6 +29,15 @@ pub enum StoreError {
     /// A uniqueness rule refused the write (a robot id already in use, …).
     #[error("already exists")]
     Conflict,
+    /// Another process holds the SQLite file's lock: one service per database file.
+    #[error(
+        "another portrait-service is using {} (it holds {}); stop it first, or give this one \
+         its own --database (several instances share a PostgreSQL database instead)",
+        .database.display(), .lock.display()
+    )]
+    InUse { database: std::path::PathBuf, lock: std::path::PathBuf },
+    #[error("locking {}: {source}", .lock.display())]
+    Lock { lock: std::path::PathBuf, source: std::io::Error },
 }
 
 /// Which database engine a [`Store`] runs on.
@@ -246,6 +255,10 @@ forward! {
     /// Sends a failed or canceled drawing back to its robot to continue from stroke
     /// `from_stroke` (the strokes before it stay on the sheet): `ready`, attempts from zero,
     /// the partial drawing kept to be completed.
+    /// A drawing waiting to be restarted part-way, whose sheet is gone with its robot: drawn
+    /// again from the first stroke on whichever robot comes next, with `reason` as its
+    /// event. False when the job is no longer such a drawing.
+    pub async fn draw_from_start(&self, id: &str, reason: &str) -> Result<bool, StoreError>;
     pub async fn restart(&self, id: &str, from_stroke: i64) -> Result<RestartOutcome, StoreError>;
     /// Deletes every artifact (sketch, plan, drawing, and any photo left) of the final jobs
     /// last changed before `cutoff_ms`, and marks them expired. The jobs themselves stay.

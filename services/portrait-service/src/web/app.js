@@ -301,6 +301,14 @@
         if (!(await countdown(wait, "Lots of photos from here right now.", (s) => "We will send yours again in " + s + "."))) return;
         continue;
       }
+      // A short wait means the service is busy this moment (photos arriving together), not
+      // that the queue is full: it is worth sending again by itself.
+      const busyFor = Number(resp.headers.get("Retry-After"));
+      if (resp.status === 503 && err.code === "no_capacity" && busyFor > 0 && busyFor <= 10) {
+        markState("busy");
+        if (!(await countdown(busyFor, "Many photos are arriving at once.", (s) => "We will send yours again in " + s + "."))) return;
+        continue;
+      }
       const [title, detail, resend] = uploadWords(resp.status, err);
       uploadFailed(err.code, title, detail, resend);
       return;
@@ -331,6 +339,9 @@
         return ["The service is restarting.", "Please try again in a moment.", true];
       case "unauthorized":
         document.querySelector("footer details").open = true;
+        if (keyInput.value.trim()) {
+          return ["This API key is not accepted.", "Check it with the organisers and correct it under Settings below.", true];
+        }
         return ["This service needs an API key.", "Ask the organisers for one and enter it under Settings below.", true];
       case "image_too_large":
       case "image_too_small":
@@ -402,7 +413,15 @@
           next = 1000 * Math.max(1, Number(resp.headers.get("Retry-After")) || 2);
         } else {
           const err = await errorOf(resp);
-          if (resp.status === 401) document.querySelector("footer details").open = true;
+          if (resp.status === 401) {
+            document.querySelector("footer details").open = true;
+            // Nothing of the job can be shown without the key; say so instead of "looking up".
+            if (!job.state) {
+              markState("error:unauthorized");
+              setStatus("error", keyInput.value.trim() ? "This API key is not accepted." : "This portrait needs the organisers' API key.",
+                "Enter it under Settings below; the page looks again by itself.");
+            }
+          }
           setNote(err.message);
           next = 3000;
         }

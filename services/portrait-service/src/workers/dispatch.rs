@@ -22,12 +22,26 @@ use crate::store::{DrawRetry, JobRow, Lease, Requeue, kind};
 
 const FIT_TOLERANCE_MM: f64 = 0.01;
 
+/// How soon an agent whose service can no longer reach it has stopped its arm: it pings the
+/// service's call every 2 s and gives up after 5 s without an answer, and the controlled stop
+/// follows at once. A lost drawing starts on another arm only after this, so that one sheet is
+/// never drawn on two arms at once during a network partition.
+pub const LOST_ARM_STOPS_WITHIN: std::time::Duration = std::time::Duration::from_secs(8);
+
+/// Whether robot `id`, with the sheet `sheet` names, holds the start of `job`'s drawing.
+fn on_its_sheet(job: &JobRow, id: &str, sheet: Option<&str>) -> bool {
+    job.robot_id.as_deref() == Some(id) || sheet == Some(job.id.as_str())
+}
+
 /// One matching round: starts as many drawings as there are free robots for ready jobs.
 /// Returns the drawings started (each runs as a task on `tracker`).
 pub async fn dispatch_once(state: &WorkerState, tracker: &TaskTracker) -> anyhow::Result<usize> {
     let mut started = 0;
     let ready = state.store.ready_jobs(64).await?;
     for job in ready {
+        if state.draws.held(&job.id) {
+            continue;
+        }
         let mut candidates = state.fleet.candidates();
         if candidates.is_empty() {
             break;
@@ -36,26 +50,46 @@ pub async fn dispatch_once(state: &WorkerState, tracker: &TaskTracker) -> anyhow
         candidates.retain(|c| {
             c.canvas.width_mm + FIT_TOLERANCE_MM >= w && c.canvas.height_mm + FIT_TOLERANCE_MM >= h
         });
-        // A sheet drawn on takes nothing new until the operator changes it; the drawing on it
-        // may still be restarted part-way there.
-        candidates.retain(|c| match c.sheet_used_by.as_deref() {
-            None => true,
-            Some(by) => job.first_stroke > 0 && by == job.id,
-        });
-        if candidates.is_empty() {
-            continue;
-        }
-        // A drawing restarted part-way continues on the sheet it began on.
+        // A drawing restarted part-way is finished on the sheet it began on: its robot's,
+        // or the one an agent reports this job's ink on. When no robot in the fleet can be
+        // that one any more (removed with its sheet), it is drawn whole, since another robot
+        // would ink only the rest on fresh paper.
+        let mut job = job;
         if job.first_stroke > 0
-            && let Some(robot) = job.robot_id.as_deref()
-            && candidates.iter().any(|c| c.id == robot)
+            && !state
+                .fleet
+                .views()
+                .iter()
+                .any(|v| on_its_sheet(&job, &v.id, v.sheet_job.as_deref()))
         {
-            candidates.retain(|c| c.id == robot);
-        } else if job.first_stroke > 0
-            && let Some(robot) = job.robot_id.as_deref()
-            && state.fleet.contains(robot)
-        {
-            // Its robot is busy or unhealthy: wait for it rather than draw half a portrait.
+            let robot = job.robot_id.clone().unwrap_or_else(|| "its robot".into());
+            let reason = format!(
+                "{robot} was removed with the sheet that had strokes 1–{} on it; drawn again \
+                 from the first stroke",
+                job.first_stroke
+            );
+            match state.store.draw_from_start(&job.id, &reason).await {
+                Ok(true) => {
+                    tracing::info!(job_id = %job.id, %robot, "restart's sheet gone: drawn whole");
+                    job.first_stroke = 0;
+                    job.strokes_done = 0;
+                    job.robot_id = None;
+                }
+                Ok(false) => continue,
+                Err(e) => {
+                    tracing::warn!(job_id = %job.id, error = %e, "could not restart the drawing whole");
+                    continue;
+                }
+            }
+        }
+        // A sheet drawn on takes nothing new until the operator changes it.
+        if job.first_stroke > 0 {
+            candidates.retain(|c| on_its_sheet(&job, &c.id, c.sheet_used_by.as_deref()));
+        } else {
+            candidates.retain(|c| c.sheet_used_by.is_none());
+        }
+        if candidates.is_empty() {
+            // For a restart: its robot is busy or unhealthy; wait for it.
             continue;
         }
         // A robot that just lost this job is only used when no other one fits.
@@ -99,7 +133,17 @@ pub async fn dispatch_once(state: &WorkerState, tracker: &TaskTracker) -> anyhow
     Ok(started)
 }
 
-pub(super) async fn dispatch_loop(state: WorkerState, tracker: TaskTracker) {
+/// Starts once `recovered` is cancelled: a drawing the previous process left is put back in
+/// the queue first, so that it keeps its place ahead of the jobs that came after it.
+pub(super) async fn dispatch_loop(
+    state: WorkerState,
+    tracker: TaskTracker,
+    recovered: tokio_util::sync::CancellationToken,
+) {
+    tokio::select! {
+        _ = state.shutdown.cancelled() => return,
+        _ = recovered.cancelled() => {}
+    }
     loop {
         if let Err(e) = dispatch_once(&state, &tracker).await {
             tracing::error!(error = %e, "dispatch round failed");
@@ -225,8 +269,13 @@ async fn draw(
             ("done", r.map(|_| ()))
         }
         End::Retry { code, reason, attempt, robot } => {
-            if robot == Robot::Lost && state.fleet.record_failure(robot_id, &reason) {
-                tracing::warn!(robot = %robot_id, %reason, "robot lost; unhealthy until it answers again");
+            if robot == Robot::Lost {
+                // An arm cut off by the network draws on until its agent notices the call is
+                // gone; the job waits that long before another arm starts it.
+                state.draws.hold(&job.id, std::time::Instant::now() + LOST_ARM_STOPS_WITHIN);
+                if state.fleet.record_failure(robot_id, &reason) {
+                    tracing::warn!(robot = %robot_id, %reason, "robot lost; unhealthy until it answers again");
+                }
             }
             let retry = DrawRetry { robot_id, code, reason: &reason, max_attempts: max, attempt };
             let r = state.store.requeue_drawing(&lease, &retry).await;

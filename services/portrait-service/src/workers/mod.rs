@@ -67,8 +67,9 @@ impl WorkerState {
 pub fn spawn_all(state: &WorkerState, tracker: &TaskTracker) {
     tracker.spawn(stage_loop(state.clone(), tracker.clone(), Stage::Sketch));
     tracker.spawn(stage_loop(state.clone(), tracker.clone(), Stage::Plan));
-    tracker.spawn(dispatch::dispatch_loop(state.clone(), tracker.clone()));
-    tracker.spawn(recover::recover_loop(state.clone()));
+    let recovered = CancellationToken::new();
+    tracker.spawn(dispatch::dispatch_loop(state.clone(), tracker.clone(), recovered.clone()));
+    tracker.spawn(recover::recover_loop(state.clone(), recovered));
     if state.store.is_shared() {
         // Other instances drive the same fleet: robots are checked and driven under leases.
         state.fleet.use_leases();

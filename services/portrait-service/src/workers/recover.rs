@@ -22,6 +22,7 @@
 use std::sync::Arc;
 use std::time::Duration;
 
+use tokio_util::sync::CancellationToken;
 use tracing::Instrument;
 
 use super::WorkerState;
@@ -305,7 +306,9 @@ async fn finish_orphan(
     Ok(())
 }
 
-pub(super) async fn recover_loop(state: WorkerState) {
+/// Sweeps and reconciles every `sweep_interval`; `first_pass` is cancelled once the first
+/// round has ended (well or not), which the dispatcher waits for.
+pub(super) async fn recover_loop(state: WorkerState, first_pass: CancellationToken) {
     loop {
         if let Err(e) = sweep_once(&state).await {
             tracing::error!(error = %e, "lease sweep failed");
@@ -313,6 +316,7 @@ pub(super) async fn recover_loop(state: WorkerState) {
         if let Err(e) = reconcile_orphans(&state).await {
             tracing::error!(error = %e, "reconciling orphaned drawings failed");
         }
+        first_pass.cancel();
         tokio::select! {
             _ = state.shutdown.cancelled() => return,
             _ = tokio::time::sleep(state.config.sweep_interval) => {}

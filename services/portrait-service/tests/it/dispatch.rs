@@ -46,6 +46,8 @@ struct FakeAgent {
     /// What `Info` says of the sheet on the board (see `InfoSummary::sheet_used_by`).
     sheet: Mutex<Option<String>>,
     draws: AtomicUsize,
+    /// The `first_stroke` of every Draw, in order.
+    first_strokes: Mutex<Vec<u32>>,
 }
 
 impl FakeAgent {
@@ -59,6 +61,7 @@ impl FakeAgent {
             infos: AtomicUsize::new(0),
             sheet: Mutex::new(None),
             draws: AtomicUsize::new(0),
+            first_strokes: Mutex::new(Vec::new()),
         })
     }
 }
@@ -117,6 +120,7 @@ impl Agent for FakeAgent {
 
     async fn draw(&self, req: DrawRequest, _first: Duration) -> Result<DrawStream, AgentError> {
         self.draws.fetch_add(1, Ordering::SeqCst);
+        self.first_strokes.lock().unwrap().push(req.first_stroke);
         let plan = req.plan.expect("a plan");
         let n = plan.strokes.len() as u32;
         let ev = |e| Ok(DrawEvent { event: Some(e) });
@@ -301,6 +305,18 @@ async fn a_robot_whose_sheet_holds_a_drawing_gets_no_new_job_until_it_is_changed
     t.robot("r1", agent.clone()).await;
     let view = t.app.workers().fleet.view("r1").unwrap();
     assert_eq!((view.state.as_str(), view.sheet_job.as_deref()), ("needs_sheet", Some("j0")));
+    // It answers, but it cannot take the job: health says both.
+    let health = |t: &T| {
+        let req = http::Request::get("/healthz").body(axum::body::Body::empty()).unwrap();
+        let app = t.app.clone();
+        async move { crate::support::send_json(&app, req).await.2 }
+    };
+    let h = health(&t).await;
+    assert_eq!(
+        (h["robots"]["healthy"].as_u64(), h["robots"]["idle"].as_u64()),
+        (Some(1), Some(0)),
+        "{h}"
+    );
     assert_eq!(t.dispatch().await, 0);
     assert_eq!(agent.draws.load(Ordering::SeqCst), 0, "no Draw was even tried");
     assert_eq!(t.job("j1").await.state(), JobState::Ready);
@@ -313,6 +329,7 @@ async fn a_robot_whose_sheet_holds_a_drawing_gets_no_new_job_until_it_is_changed
     *agent.sheet.lock().unwrap() = None;
     t.robot("r1", agent.clone()).await;
     assert_eq!(t.app.workers().fleet.view("r1").unwrap().state, "idle");
+    assert_eq!(health(&t).await["robots"]["idle"], 1);
     assert_eq!(t.dispatch().await, 1);
     assert_eq!(t.job("j1").await.state(), JobState::Done);
 }
@@ -335,9 +352,34 @@ async fn a_drawing_restarted_part_way_goes_back_onto_its_own_used_sheet() {
     assert_eq!(t.dispatch().await, 0);
     let _ = s.cancel("j1").await.unwrap();
     s.restart("j1", 1).await.unwrap();
+    t.app.workers().draws.hold("j1", std::time::Instant::now());
     assert_eq!(t.dispatch().await, 1, "the restart of j1 goes onto j1's sheet");
     assert_eq!(agent.draws.load(Ordering::SeqCst), 2);
     assert_eq!(t.job("j2").await.state(), JobState::Ready, "j2 still waits for a fresh sheet");
+}
+
+#[tokio::test]
+async fn a_restart_whose_robot_was_removed_is_drawn_whole_on_a_fresh_sheet() {
+    let t = setup().await;
+    ready_job(t.app.store(), "j1").await;
+    t.robot("r1", FakeAgent::new(Script::CloseEarly)).await;
+    assert_eq!(t.dispatch().await, 1);
+    let s = t.app.store();
+    let _ = s.cancel("j1").await.unwrap();
+    s.restart("j1", 1).await.unwrap();
+    // Its robot, with the sheet the first stroke is on, is removed; another one is free
+    // (and the lost arm has surely stopped by now).
+    assert!(t.app.workers().fleet.remove("r1"));
+    let other = FakeAgent::new(Script::Finish);
+    t.robot("r2", other.clone()).await;
+    t.app.workers().draws.hold("j1", std::time::Instant::now());
+    assert_eq!(t.dispatch().await, 1);
+    assert_eq!(*other.first_strokes.lock().unwrap(), [0], "drawn from the first stroke");
+    let job = t.job("j1").await;
+    assert_eq!((job.state(), job.first_stroke, job.strokes_done), (JobState::Done, 0, 2));
+    let events = s.events("j1").await.unwrap();
+    let again = events.iter().rev().find(|e| e.kind == "requeued").unwrap();
+    assert!(again.detail.as_deref().unwrap().contains("was removed with the sheet"), "{again:?}");
 }
 
 #[tokio::test]
@@ -354,6 +396,25 @@ async fn a_stream_that_ends_early_requeues_the_job_and_marks_the_robot_lost() {
     let last = requeued.last().unwrap();
     assert_eq!(last.kind, "requeued");
     assert!(last.detail.as_deref().unwrap().starts_with("robot_lost:"), "{last:?}");
+}
+
+#[tokio::test]
+async fn a_job_lost_with_its_robot_waits_until_that_arm_has_surely_stopped() {
+    let t = setup().await;
+    ready_job(t.app.store(), "j1").await;
+    t.robot("r1", FakeAgent::new(Script::CloseEarly)).await;
+    assert_eq!(t.dispatch().await, 1);
+    // Another arm is free at once, but the lost one may still be drawing the sheet.
+    let other = FakeAgent::new(Script::Finish);
+    t.robot("r2", other.clone()).await;
+    assert_eq!(t.dispatch().await, 0, "not while the lost arm may still draw");
+    assert_eq!(t.job("j1").await.state(), JobState::Ready);
+    assert!(t.app.workers().draws.held("j1"));
+    // Once the agent has surely stopped, the job goes to the free arm.
+    t.app.workers().draws.hold("j1", std::time::Instant::now());
+    assert_eq!(t.dispatch().await, 1);
+    assert_eq!(other.draws.load(Ordering::SeqCst), 1);
+    assert_eq!(t.job("j1").await.state(), JobState::Done);
 }
 
 #[tokio::test]

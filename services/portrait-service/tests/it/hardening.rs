@@ -172,9 +172,11 @@ async fn a_reachable_listen_address_needs_an_admin_key_to_start() {
     let stages = real_stages(&cfg).unwrap();
     let err = portrait_service::Service::build_with(cfg.clone(), stages.clone()).await.unwrap_err();
     assert!(format!("{err:#}").contains("admin key"), "{err:#}");
-    let open = Config { insecure_open_fleet: true, ..cfg.clone() };
+    // Each on its own file: a service holds its database's lock while its workers run.
+    let db = |name: &str| format!("sqlite://{}", dir.path().join(name).display());
+    let open = Config { insecure_open_fleet: true, database: db("open.db"), ..cfg.clone() };
     assert!(portrait_service::Service::build_with(open, stages.clone()).await.is_ok());
-    let keyed = Config { admin_key: Some(ADMIN.into()), ..cfg };
+    let keyed = Config { admin_key: Some(ADMIN.into()), database: db("keyed.db"), ..cfg };
     assert!(portrait_service::Service::build_with(keyed, stages).await.is_ok());
 }
 
@@ -419,4 +421,213 @@ async fn reqwest_like_get(addr: SocketAddr) -> bool {
         Ok(Ok(_)) => out.starts_with(b"HTTP/1.1 200"),
         _ => false,
     }
+}
+
+/// A keyless fleet trusts callers on this machine; a browser here showing another site's page
+/// is on this machine too, and must not be taken for the operator.
+#[tokio::test]
+async fn a_page_of_another_site_cannot_use_the_keyless_fleet() {
+    let t = setup(|_| {}).await;
+    let add = |id: &str, headers: &[(&str, &str)], content_type: &str| {
+        let mut b = req("POST", "/v1/robots", None).header(header::CONTENT_TYPE, content_type);
+        for (k, v) in headers {
+            b = b.header(*k, *v);
+        }
+        let port = 9000 + id.bytes().map(u16::from).sum::<u16>();
+        let body = format!(r#"{{"address": "127.0.0.1:{port}", "id": "{id}"}}"#);
+        from_peer(b.body(Body::from(body)).unwrap(), [127, 0, 0, 1])
+    };
+    let json = "application/json";
+    let refused: &[(&str, &[(&str, &str)])] = &[
+        ("origin", &[("host", "127.0.0.1:8080"), ("origin", "http://evil.example")]),
+        ("port", &[("host", "127.0.0.1:8080"), ("origin", "http://127.0.0.1:8081")]),
+        ("null", &[("host", "127.0.0.1:8080"), ("origin", "null")]),
+        ("rebound", &[("host", "evil.example:8080"), ("origin", "http://evil.example:8080")]),
+        ("rebound-ip", &[("host", "192.0.2.7:8080")]),
+        ("fetch-site", &[("host", "localhost:8080"), ("sec-fetch-site", "cross-site")]),
+    ];
+    for (id, headers) in refused {
+        let (s, _, v) = t.json(add(id, headers, json)).await;
+        assert_eq!(s, StatusCode::FORBIDDEN, "{id}: {v}");
+        assert_eq!(v["error"]["code"], "forbidden", "{id}");
+        assert!(v["error"]["message"].as_str().unwrap().contains("--admin-key"), "{v}");
+    }
+    // Reading the fleet through a rebound name is refused as well, and so is a body-less POST.
+    let get = req("GET", "/v1/robots", None).header("host", "evil.example").body(Body::empty());
+    let (s, _, _) = t.json(from_peer(get.unwrap(), [127, 0, 0, 1])).await;
+    assert_eq!(s, StatusCode::FORBIDDEN);
+    let reset = req("POST", "/v1/robots/x/reset", None)
+        .header("host", "127.0.0.1:8080")
+        .header("origin", "http://evil.example")
+        .body(Body::empty());
+    let (s, _, _) = t.json(from_peer(reset.unwrap(), [127, 0, 0, 1])).await;
+    assert_eq!(s, StatusCode::FORBIDDEN);
+    assert_eq!(t.get("/v1/robots", None).await.1["robots"].as_array().unwrap().len(), 0);
+    // A JSON body that says it is something else is refused even from the service's page:
+    // a form or `text/plain` is what another site's page can send without asking.
+    let own = [("host", "127.0.0.1:8080"), ("origin", "http://127.0.0.1:8080")];
+    for ct in ["text/plain", "application/x-www-form-urlencoded", "multipart/form-data; boundary=x"]
+    {
+        let (s, _, v) = t.json(add("plain", &own, ct)).await;
+        assert_eq!(s, StatusCode::UNSUPPORTED_MEDIA_TYPE, "{ct}: {v}");
+        assert_eq!(v["error"]["code"], "not_json");
+    }
+    // The service's own page, a local tool by name or by address, and curl all may.
+    let allowed: &[(&str, &[(&str, &str)], &str)] = &[
+        ("page", &own, "application/json; charset=utf-8"),
+        ("by-name", &[("host", "localhost:8080"), ("origin", "http://localhost:8080")], json),
+        ("v6", &[("host", "[::1]:8080"), ("sec-fetch-site", "same-origin")], json),
+        ("curl", &[("host", "127.0.0.1:8080")], json),
+        ("alias", &[("host", "painter:8080"), ("origin", "http://painter:8080")], json),
+        ("in-process", &[], json),
+    ];
+    for (id, headers, ct) in allowed {
+        let (s, _, v) = t.json(add(id, headers, ct)).await;
+        assert_eq!(s, StatusCode::CREATED, "{id}: {v}");
+    }
+}
+
+#[tokio::test]
+async fn wrong_keys_are_limited_per_address_and_a_right_one_cannot_be_told_apart() {
+    let t = setup(|c| {
+        c.api_keys = vec!["client-key-0123456789".into()];
+        c.admin_key = Some(ADMIN.into());
+    })
+    .await;
+    let robots = |key: &str, ip: [u8; 4]| {
+        from_peer(req("GET", "/v1/robots", Some(key)).body(Body::empty()).unwrap(), ip)
+    };
+    let mut refused = 0;
+    let mut first_429 = None;
+    for i in 0..30 {
+        let (s, h, v) = t.json(robots(&format!("guess-{i}"), [192, 168, 1, 50])).await;
+        match s {
+            StatusCode::UNAUTHORIZED => refused += 1,
+            StatusCode::TOO_MANY_REQUESTS => {
+                assert!(h.contains_key(header::RETRY_AFTER), "{v}");
+                assert!(v["error"]["message"].as_str().unwrap().contains("wrong API keys"), "{v}");
+                first_429.get_or_insert(i);
+            }
+            other => panic!("guess {i}: {other} {v}"),
+        }
+    }
+    assert_eq!(first_429, Some(10), "ten wrong keys are answered 401 first");
+    assert_eq!(refused, 10);
+    // The right key from that address is answered the same as a wrong one now.
+    let (s, _, _) = t.json(robots(ADMIN, [192, 168, 1, 50])).await;
+    assert_eq!(s, StatusCode::TOO_MANY_REQUESTS);
+    // Another address is not held back, and a client endpoint counts wrong keys the same way.
+    let (s, _, v) = t.json(robots(ADMIN, [192, 168, 1, 51])).await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    let job = |key: &str| {
+        from_peer(req("GET", "/v1/jobs/x", Some(key)).body(Body::empty()).unwrap(), [10, 0, 0, 9])
+    };
+    for _ in 0..10 {
+        assert_eq!(t.json(job("nope")).await.0, StatusCode::UNAUTHORIZED);
+    }
+    assert_eq!(t.json(job("client-key-0123456789")).await.0, StatusCode::TOO_MANY_REQUESTS);
+    // No key at all is not a guess.
+    for _ in 0..20 {
+        let r =
+            from_peer(req("GET", "/v1/jobs/x", None).body(Body::empty()).unwrap(), [10, 0, 0, 8]);
+        assert_eq!(t.json(r).await.0, StatusCode::UNAUTHORIZED);
+    }
+}
+
+#[test]
+fn keys_that_cannot_be_sent_are_refused_at_start_and_short_ones_warned_of() {
+    let with = |admin: Option<&str>, clients: &[&str]| Config {
+        admin_key: admin.map(str::to_string),
+        api_keys: clients.iter().map(|k| k.to_string()).collect(),
+        ..Config::default()
+    };
+    for (admin, clients) in [
+        (Some(" "), &[][..]),
+        (Some(""), &[]),
+        (Some("admin key with spaces"), &[]),
+        (None, &["caf\u{e9}-key-0123456789"]),
+        (Some("same-key-0123456789"), &["same-key-0123456789"]),
+    ] {
+        assert!(with(admin, clients).check_secure().is_err(), "{admin:?} {clients:?}");
+    }
+    let ok = with(Some("a-long-random-admin-key"), &["client-key-0123456789"]);
+    assert!(ok.check_secure().is_ok());
+    assert!(ok.weak_keys().is_empty());
+    assert_eq!(with(Some("short"), &["tiny"]).weak_keys(), ["--admin-key", "--api-key"]);
+}
+
+/// A request body that never ends: one byte, then nothing.
+fn stalled_body(first: &'static [u8]) -> Body {
+    let once =
+        futures::stream::once(async move { Ok::<_, std::io::Error>(bytes::Bytes::from(first)) });
+    Body::from_stream(futures::StreamExt::chain(once, futures::stream::pending()))
+}
+
+#[tokio::test]
+async fn one_address_holds_only_its_share_of_the_uploads_in_progress() {
+    let t = setup(|c| c.max_uploads_per_ip = 2).await;
+    let router = t.app.router();
+    let upload = |body: Body, ip: [u8; 4]| {
+        from_peer(
+            Request::post("/v1/jobs")
+                .header(header::CONTENT_TYPE, "image/jpeg")
+                .body(body)
+                .unwrap(),
+            ip,
+        )
+    };
+    // Two uploads from one address whose bodies stall hold their two places.
+    let stalled: Vec<_> = (0..2)
+        .map(|_| {
+            let r = router.clone();
+            let req = upload(stalled_body(b"\xff"), [192, 168, 7, 7]);
+            tokio::spawn(async move { r.oneshot(req).await })
+        })
+        .collect();
+    // The stalled uploads take their places while this task sleeps; a probe from the same
+    // address that came first is accepted and gives its place back.
+    let mut tries = 0;
+    let v = loop {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        let (s, h, v) = t.json(upload(Body::from(FACE.to_vec()), [192, 168, 7, 7])).await;
+        if s == StatusCode::TOO_MANY_REQUESTS {
+            assert!(h.contains_key(header::RETRY_AFTER));
+            break v;
+        }
+        assert_eq!(s, StatusCode::ACCEPTED, "{v}");
+        tries += 1;
+        assert!(tries < 200, "the stalled uploads never took their places");
+    };
+    assert!(stalled.iter().all(|h| !h.is_finished()), "both stalled uploads still wait");
+    assert_eq!(v["error"]["code"], "rate_limited");
+    assert!(v["error"]["message"].as_str().unwrap().contains("already sending 2 photos"), "{v}");
+    // Another visitor is not turned away.
+    let (s, _, v) = t.json(upload(Body::from(FACE.to_vec()), [192, 168, 7, 8])).await;
+    assert_eq!(s, StatusCode::ACCEPTED, "{v}");
+    // Once the stalled uploads end, their address may send again.
+    for h in stalled {
+        h.abort();
+        let _ = h.await;
+    }
+    let (s, _, v) = t.json(upload(Body::from(FACE.to_vec()), [192, 168, 7, 7])).await;
+    assert_eq!(s, StatusCode::ACCEPTED, "{v}");
+}
+
+#[tokio::test]
+async fn a_json_body_trickled_in_is_cut_off_at_the_body_deadline() {
+    let t = setup(|c| c.body_timeout = Duration::from_millis(600)).await;
+    // A byte every 100 ms: each chunk would restart a per-chunk timer.
+    let drip = futures::stream::unfold((), |()| async {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        Some((Ok::<_, std::io::Error>(bytes::Bytes::from_static(b" ")), ()))
+    });
+    let r = req("POST", "/v1/robots", None)
+        .header(header::CONTENT_TYPE, "application/json")
+        .body(Body::from_stream(drip))
+        .unwrap();
+    let (s, _, v) = tokio::time::timeout(Duration::from_secs(30), t.json(r))
+        .await
+        .expect("the body deadline ends the request");
+    assert_eq!(s, StatusCode::REQUEST_TIMEOUT, "{v}");
+    assert_eq!(v["error"]["code"], "request_timeout");
 }

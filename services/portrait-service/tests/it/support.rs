@@ -43,6 +43,8 @@ pub async fn app_with(tweak: impl FnOnce(&mut Config)) -> (tempfile::TempDir, Ap
         database: format!("sqlite://{}", dir.path().join("t.db").display()),
         sketch_backend: SketchBackendChoice::Local,
         upload_rate_per_min: 0,
+        // In-process requests all come from one address; the tests of that cap set it.
+        max_uploads_per_ip: 1000,
         ..Config::default()
     };
     tweak(&mut cfg);

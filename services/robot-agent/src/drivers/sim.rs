@@ -77,6 +77,10 @@ struct LinkState {
     closed: bool,
     /// Injected: the controller no longer consumes or reports (host-invisible).
     hung: bool,
+    /// A new motion starts from rest where the arm stands (set on engage): the controller
+    /// forgets the last stream's set-point and velocity, which a stream cut off mid-motion
+    /// (a host timeout, an abort) left behind.
+    from_rest: bool,
 }
 
 #[derive(Debug)]
@@ -112,6 +116,7 @@ impl Link {
                 actual: q0,
                 closed: false,
                 hung: false,
+                from_rest: false,
             }),
             to_controller: Condvar::new(),
             to_host: Condvar::new(),
@@ -160,6 +165,7 @@ fn controller(shared: &Shared, cfg: &SimConfig, dt: f64, q0: Joints) {
     let mut idle_from = Instant::now();
     loop {
         let mut nudged_to = None;
+        let mut rest_at = None;
         let (seq, sp) = {
             let mut st = shared.lock();
             loop {
@@ -169,6 +175,9 @@ fn controller(shared: &Shared, cfg: &SimConfig, dt: f64, q0: Joints) {
                 if !st.hung
                     && let Some(x) = st.setpoints.pop_front()
                 {
+                    if std::mem::take(&mut st.from_rest) {
+                        rest_at = Some(st.actual);
+                    }
                     break x;
                 }
                 let Some(after) = nudge else {
@@ -191,6 +200,11 @@ fn controller(shared: &Shared, cfg: &SimConfig, dt: f64, q0: Joints) {
                 tracing::warn!(rad = cfg.nudge_rad, "sim controller: injected nudge of joint 1");
             }
         };
+        if let Some(q) = rest_at {
+            actual = q;
+            prev_sp = q;
+            prev_v = [0.0; JOINTS];
+        }
         if let Some(q) = nudged_to {
             // The arm was moved, not commanded: the controller holds it where it now is.
             actual = q;
@@ -337,7 +351,11 @@ impl Driver for SimDriver {
             }
             self.link = Some(Link::start(&self.cfg, cycle_s, self.parked)?);
         }
-        Ok(self.link()?.shared.lock().actual)
+        let mut st = self.link()?.shared.lock();
+        st.setpoints.clear();
+        st.feedback.clear();
+        st.from_rest = true;
+        Ok(st.actual)
     }
 
     fn command(&mut self, seq: u64, q: &Joints, deadline: Instant) -> Result<(), DriverError> {
@@ -501,6 +519,24 @@ mod tests {
             matches!(&err, DriverError::Fault(f) if f.message.contains("acceleration")),
             "{err}"
         );
+    }
+
+    #[test]
+    fn a_motion_cut_off_mid_stream_leaves_no_velocity_for_the_next_one() {
+        let mut d = SimDriver::new(fast(SimConfig::default()), [0.0; JOINTS]);
+        d.engage(DT, Instant::now()).unwrap();
+        // Half of a move, at full speed when the host stops sending (a timeout, an abort).
+        let traj = move_j1(0.5, 1.0);
+        stream(&mut d, &traj[..traj.len() / 2]).unwrap();
+        d.stop();
+        // The next drawing starts at rest where the arm stands; its first set-point is there.
+        let q = d.engage(DT, Instant::now()).unwrap();
+        let from: Vec<Joints> = move_j1(0.1, 0.5)
+            .into_iter()
+            .map(|p| [q[0] + p[0], q[1], q[2], q[3], q[4], q[5]])
+            .collect();
+        let fb = stream(&mut d, &from).expect("a move from rest after a cut-off one is legal");
+        assert_eq!(fb.len(), from.len());
     }
 
     #[test]

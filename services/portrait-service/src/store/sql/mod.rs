@@ -27,6 +27,9 @@ pub struct Backend {
     generation: Arc<AtomicU64>,
     /// Bumped when a final job changes after all (retry, restart, artifact expiry).
     final_epoch: Arc<AtomicU64>,
+    /// SQLite: the file lock that keeps a second service off this database, held as long as
+    /// any handle to the store lives.
+    _lock: Option<Arc<std::fs::File>>,
 }
 
 /// `sql` for this backend, interned: every query text is built from constants, so the set is
@@ -90,7 +93,13 @@ impl Backend {
             read,
             generation: Arc::new(AtomicU64::new(0)),
             final_epoch: Arc::new(AtomicU64::new(0)),
+            _lock: None,
         }
+    }
+
+    #[allow(dead_code, reason = "only the SQLite backend has a file to lock")]
+    pub(in crate::store) fn holding(self, lock: std::fs::File) -> Backend {
+        Backend { _lock: Some(Arc::new(lock)), ..self }
     }
 
     pub(in crate::store) async fn begin(&self) -> Result<Transaction<'static, Db>, sqlx::Error> {

@@ -148,6 +148,34 @@ impl Backend {
     /// Sends a failed or canceled drawing back to its robot to continue from stroke
     /// `from_stroke` (the strokes before it stay on the sheet): `ready`, attempts from zero,
     /// the partial drawing kept to be completed.
+    pub async fn draw_from_start(&self, id: &str, reason: &str) -> Result<bool, StoreError> {
+        let mut tx = self.begin().await?;
+        let now = now_ms();
+        let r = sqlx::query(q(
+            "UPDATE jobs SET first_stroke = 0, strokes_done = 0, robot_id = NULL, updated_at = ? \
+             WHERE id = ? AND state = 'ready' AND first_stroke > 0",
+        ))
+        .bind(now)
+        .bind(id)
+        .execute(&mut *tx)
+        .await?;
+        if r.rows_affected() != 1 {
+            tx.rollback().await?;
+            return Ok(false);
+        }
+        sqlx::query(q(
+            "INSERT INTO events (job_id, at, kind, robot_id, detail) VALUES (?, ?, 'requeued', NULL, ?)",
+        ))
+        .bind(id)
+        .bind(now)
+        .bind(reason)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        self.bump();
+        Ok(true)
+    }
+
     pub async fn restart(&self, id: &str, from_stroke: i64) -> Result<RestartOutcome, StoreError> {
         let Some(job) = self.get_job_writer(id).await? else {
             return Ok(RestartOutcome::NotFound);
