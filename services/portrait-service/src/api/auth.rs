@@ -250,3 +250,45 @@ pub async fn admin_auth(
         None => Err(ApiError::unauthorized("The admin key is required (Authorization: Bearer …).")),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_ipv6_client_is_counted_by_its_64_and_a_mapped_ipv4_as_itself() {
+        let a: IpAddr = "2001:db8:1:2:aaaa::1".parse().unwrap();
+        let b: IpAddr = "2001:db8:1:2:ffff:1:2:3".parse().unwrap();
+        let other: IpAddr = "2001:db8:1:3::1".parse().unwrap();
+        assert_eq!(client_net(a), client_net(b), "one host's /64");
+        assert_ne!(client_net(a), client_net(other));
+        let mapped: IpAddr = "::ffff:192.0.2.7".parse().unwrap();
+        assert_eq!(client_net(mapped), "192.0.2.7".parse::<IpAddr>().unwrap());
+        assert_eq!(
+            client_net("192.0.2.7".parse().unwrap()),
+            "192.0.2.7".parse::<IpAddr>().unwrap()
+        );
+    }
+
+    #[test]
+    fn names_of_this_machine_and_names_that_may_be_someone_elses() {
+        for local in [
+            "localhost",
+            "LOCALHOST",
+            "painter",
+            "kiosk.localhost",
+            "127.0.0.1",
+            "127.1.2.3",
+            "[::1]",
+            "::1",
+        ] {
+            assert!(loopback_host(local), "{local}");
+        }
+        for far in ["evil.example", "192.0.2.7", "[2001:db8::1]", "localhost.evil.example"] {
+            assert!(!loopback_host(far), "{far}");
+        }
+        assert_eq!(host_of("[::1]:8080"), "::1");
+        assert_eq!(host_of("localhost:8080"), "localhost");
+        assert_eq!(host_of("painter"), "painter");
+    }
+}

@@ -25,8 +25,27 @@ pub enum AgentError {
     Address(String),
     #[error("robot did not answer within {0:?}")]
     Timeout(Duration),
-    #[error("robot answered {}: {}", .0.code(), .0.message())]
+    #[error("{}", describe_status(.0))]
     Status(tonic::Status),
+}
+
+/// A status in words that say who failed: tonic reports a broken connection as a status of
+/// its own (`Unknown` "transport error", `Unavailable`, `Cancelled`), which is not something
+/// the agent answered.
+fn describe_status(s: &tonic::Status) -> String {
+    use tonic::Code;
+    let msg = s.message();
+    let transport = msg.contains("transport error")
+        || msg.contains("h2 protocol error")
+        || msg.contains("connection")
+        || msg.contains("operation was canceled");
+    match s.code() {
+        Code::Unavailable => format!("the robot could not be reached ({msg})"),
+        Code::Cancelled | Code::Unknown if transport => {
+            format!("the connection to the robot broke ({msg})")
+        }
+        code => format!("robot answered {code}: {msg}"),
+    }
 }
 
 impl AgentError {
@@ -256,5 +275,21 @@ impl Agent for AgentClient {
             Ok(Err(s)) => Err(AgentError::Status(s)),
             Err(_) => Err(AgentError::Timeout(first_answer)),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_broken_connection_is_not_told_as_the_robots_answer() {
+        let said = |s: tonic::Status| AgentError::Status(s).to_string();
+        let broke = said(tonic::Status::unknown("h2 protocol error: error reading a body"));
+        assert!(broke.starts_with("the connection to the robot broke"), "{broke}");
+        let gone = said(tonic::Status::unavailable("tcp connect error"));
+        assert!(gone.starts_with("the robot could not be reached"), "{gone}");
+        let answer = said(tonic::Status::invalid_argument("stroke 3 has no points"));
+        assert!(answer.starts_with("robot answered") && answer.contains("stroke 3"), "{answer}");
     }
 }

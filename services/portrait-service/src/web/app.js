@@ -435,6 +435,19 @@
     }, delay);
   }
 
+  // What went wrong at a robot, in a visitor's words; the job's own message is for operators.
+  const ROBOT_WORDS = {
+    robot_lost: "We lost contact with the robot.",
+    robot_stalled: "The robot stopped answering.",
+    robot_auth: "The robot refused our connection.",
+    drawing_aborted: "The drawing was stopped at the robot.",
+    robot_failed: "The robot reported a problem.",
+    plan_out_of_reach: "The drawing did not fit that robot's paper.",
+    robot_busy: "The robot was busy.",
+    robot_removed: "The robot was taken out of service.",
+    interrupted: "The drawing was interrupted.",
+  };
+
   const WORDS = {
     queued: "Waiting for the artist…",
     sketching: "Drawing a sketch of you…",
@@ -476,7 +489,8 @@
     if (j.state === "done") kind = "ok";
     if (j.state === "failed") {
       kind = "error";
-      detail = (j.error && j.error.message) || "Something went wrong.";
+      const why = j.error && ROBOT_WORDS[j.error.code];
+      detail = why ? why + " Please ask the organisers to draw it again." : (j.error && j.error.message) || "Something went wrong.";
     }
     if (j.state === "canceled") kind = "warn";
     setStatus(kind, title, detail);
@@ -528,15 +542,7 @@
       const last = ev.filter((e) => e.kind === "requeued").pop();
       if (!last || !last.detail) return;
       const code = last.detail.split(":")[0];
-      retryWhy = {
-        robot_lost: "We lost contact with the robot.",
-        robot_stalled: "The robot stopped answering.",
-        robot_auth: "The robot refused our connection.",
-        drawing_aborted: "The drawing was stopped at the robot.",
-        robot_failed: "The robot reported a problem.",
-        plan_out_of_reach: "The drawing did not fit that robot's paper.",
-        robot_busy: "The robot was busy.",
-      }[code] || "The robot stopped before finishing.";
+      retryWhy = ROBOT_WORDS[code] || "The robot stopped before finishing.";
       if (job.state === "ready") setStatus("warn", retryWhy, attemptText);
     } catch (_) { /* the generic words stay */ }
   }
