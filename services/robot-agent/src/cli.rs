@@ -16,7 +16,9 @@ use crate::drivers::motorcortex::McConfig;
 use crate::drivers::motorcortex::probe::{ProbeReport, probe};
 use crate::motion::{InvalidSetting, MotionConfig, RobotModel};
 use crate::offline::PlanJob;
-use crate::server::{ConnLimits, PauseSettings, PlanLimits, ServeConfig, SheetChange, SimOptions};
+use crate::server::{
+    ConnLimits, PauseSettings, PeerNet, PlanLimits, ServeConfig, SheetChange, SimOptions,
+};
 use crate::teach::{TeachJob, TeachReport, teach};
 
 /// Flag names follow the [`MotionConfig`] fields; this names the flag of a refused setting.
@@ -278,6 +280,12 @@ pub struct ServeArgs {
     /// A new connection that has not sent its HTTP/2 preface after this long is closed (s).
     #[arg(long, env = "AGENT_HANDSHAKE_TIMEOUT_SECS", default_value_t = ConnLimits::default().handshake.as_secs_f64(), value_parser = positive)]
     pub handshake_timeout_secs: f64,
+    /// Networks a connection may come from (`10.0.0.5`, `192.168.10.0/24`; repeatable; env:
+    /// comma-separated); others are closed as soon as they are accepted, before they take a
+    /// place. Default: any. Name the service's address, so nobody else on the arm's network
+    /// can fill the agent's connections.
+    #[arg(long = "allow-peer", env = "AGENT_ALLOW_PEERS", value_delimiter = ',')]
+    pub allow_peers: Vec<PeerNet>,
 }
 
 /// Bounds of one Draw; defaults are [`PlanLimits`]'s.
@@ -363,6 +371,7 @@ impl ServeArgs {
                 max_total: self.max_connections as usize,
                 max_per_ip: self.max_connections_per_ip as usize,
                 handshake: Duration::from_secs_f64(self.handshake_timeout_secs),
+                allow: self.allow_peers.clone(),
             },
             ..ServeConfig::new(motion)
         })

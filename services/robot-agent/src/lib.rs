@@ -56,8 +56,8 @@ pub use render::{InkCanvas, render_trajectory};
 pub use cli::main;
 pub use offline::{OfflineError, PlanJob, TrajectoryJson, plan_command};
 pub use server::{
-    AgentService, App, BuildError, ConnLimits, PLAN_AHEAD_POINTS, PauseSettings, PlanLimits,
-    PlanningStats, RunningAgent, ServeConfig, ServeError, SheetChange, SimOptions, head_strokes,
-    serve, spawn,
+    AgentService, App, BuildError, ConnLimits, PLAN_AHEAD_POINTS, PauseSettings, PeerNet,
+    PlanLimits, PlanningStats, RunningAgent, ServeConfig, ServeError, SheetChange, SimOptions,
+    head_strokes, serve, spawn,
 };
 pub use teach::{BoardCheck, MIN_CORNER_GAP_MM, TeachError, TeachJob, TeachReport, teach};

@@ -125,7 +125,7 @@ impl App {
         let conns = super::ConnLimits {
             max_total: cfg.conns.max_total.max(1),
             max_per_ip: cfg.conns.max_per_ip.max(1),
-            ..cfg.conns
+            ..cfg.conns.clone()
         };
         Ok(App { agent: Arc::new(agent), auth, addr, open: insecure, conns })
     }
@@ -189,7 +189,7 @@ impl App {
             auth = self.auth.enabled(),
             "robot agent serving"
         );
-        let incoming = super::conns::incoming(listener, self.conns);
+        let incoming = super::conns::incoming(listener, self.conns.clone());
         let served = tonic::transport::Server::builder()
             // Detects a client whose host vanished without closing the connection.
             .http2_keepalive_interval(Some(Duration::from_secs(2)))

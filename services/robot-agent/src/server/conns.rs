@@ -23,18 +23,87 @@ use tracing::{debug, warn};
 /// this many within the deadline is closed.
 const PREFACE_BYTES: usize = 24;
 
-/// The bounds (`--max-connections`, `--max-connections-per-ip`, `--handshake-timeout-secs`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// The bounds (`--max-connections`, `--max-connections-per-ip`, `--handshake-timeout-secs`,
+/// `--allow-peer`).
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ConnLimits {
     pub max_total: usize,
     pub max_per_ip: usize,
     pub handshake: Duration,
+    /// Peer networks a connection may come from; empty: any. Checked before a connection
+    /// takes a place, so peers outside cannot fill the places the service needs.
+    pub allow: Vec<PeerNet>,
 }
 
 impl Default for ConnLimits {
     fn default() -> Self {
         // One service holds one connection per agent; tools (grpcurl, the CLI) a few more.
-        ConnLimits { max_total: 64, max_per_ip: 16, handshake: Duration::from_secs(10) }
+        ConnLimits {
+            max_total: 64,
+            max_per_ip: 16,
+            handshake: Duration::from_secs(10),
+            allow: Vec::new(),
+        }
+    }
+}
+
+impl ConnLimits {
+    fn allows(&self, ip: IpAddr) -> bool {
+        let ip = ip.to_canonical();
+        self.allow.is_empty() || self.allow.iter().any(|n| n.contains(ip))
+    }
+}
+
+/// A network as `address/prefix` (`10.0.0.5/32`, `192.168.1.0/24`, `fd00::/64`), or one address.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PeerNet {
+    addr: IpAddr,
+    prefix: u8,
+}
+
+impl PeerNet {
+    pub fn contains(&self, ip: IpAddr) -> bool {
+        let keep = |bits: u32, width: u32| {
+            if self.prefix == 0 { 0 } else { bits & (u32::MAX << (width - u32::from(self.prefix))) }
+        };
+        match (self.addr, ip) {
+            (IpAddr::V4(net), IpAddr::V4(ip)) => {
+                keep(u32::from(net), 32) == keep(u32::from(ip), 32)
+            }
+            (IpAddr::V6(net), IpAddr::V6(ip)) => {
+                let mask =
+                    if self.prefix == 0 { 0 } else { u128::MAX << (128 - u32::from(self.prefix)) };
+                u128::from(net) & mask == u128::from(ip) & mask
+            }
+            _ => false,
+        }
+    }
+}
+
+impl std::str::FromStr for PeerNet {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        let (addr, prefix) = match s.split_once('/') {
+            Some((a, p)) => (a, Some(p)),
+            None => (s, None),
+        };
+        let addr: IpAddr = addr
+            .trim()
+            .parse()
+            .map_err(|_| format!("{s:?} is not an address or address/prefix"))?;
+        let addr = addr.to_canonical();
+        let width = if addr.is_ipv4() { 32 } else { 128 };
+        let prefix = match prefix {
+            None => width,
+            Some(p) => p
+                .trim()
+                .parse::<u8>()
+                .ok()
+                .filter(|p| *p <= width)
+                .ok_or_else(|| format!("{s:?}: the prefix must be 0 to {width}"))?,
+        };
+        Ok(PeerNet { addr, prefix })
     }
 }
 
@@ -164,25 +233,33 @@ pub fn incoming(
     limits: ConnLimits,
 ) -> impl Stream<Item = Result<CappedStream, io::Error>> + Send + 'static {
     let counts = Arc::new(Mutex::new(Counts::default()));
-    futures::stream::unfold((listener, counts), move |(listener, counts)| async move {
-        loop {
-            let (stream, peer): (TcpStream, SocketAddr) = match listener.accept().await {
-                Ok(c) => c,
-                Err(e) => {
-                    warn!(error = %e, "accept failed");
-                    tokio::time::sleep(Duration::from_millis(50)).await;
+    futures::stream::unfold((listener, counts), move |(listener, counts)| {
+        let limits = limits.clone();
+        async move {
+            loop {
+                let (stream, peer): (TcpStream, SocketAddr) = match listener.accept().await {
+                    Ok(c) => c,
+                    Err(e) => {
+                        warn!(error = %e, "accept failed");
+                        tokio::time::sleep(Duration::from_millis(50)).await;
+                        continue;
+                    }
+                };
+                if !limits.allows(peer.ip()) {
+                    debug!(peer = %peer, "connection refused: not from an allowed network");
+                    drop(stream);
                     continue;
                 }
-            };
-            let Some(slot) = take(&counts, peer.ip(), &limits) else {
-                debug!(peer = %peer, "connection refused: too many open");
-                drop(stream);
-                continue;
-            };
-            let _ = stream.set_nodelay(true);
-            let handshake = Some((Box::pin(tokio::time::sleep(limits.handshake)), 0));
-            let conn = CappedStream { inner: stream, _slot: slot, handshake };
-            return Some((Ok(conn), (listener, counts)));
+                let Some(slot) = take(&counts, peer.ip(), &limits) else {
+                    debug!(peer = %peer, "connection refused: too many open");
+                    drop(stream);
+                    continue;
+                };
+                let _ = stream.set_nodelay(true);
+                let handshake = Some((Box::pin(tokio::time::sleep(limits.handshake)), 0));
+                let conn = CappedStream { inner: stream, _slot: slot, handshake };
+                return Some((Ok(conn), (listener, counts)));
+            }
         }
     })
 }
@@ -190,6 +267,26 @@ pub fn incoming(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn only_peers_of_the_allowed_networks_get_in() {
+        let net = |s: &str| s.parse::<PeerNet>().unwrap();
+        let limits = ConnLimits {
+            allow: vec![net("192.168.10.0/24"), net("10.0.0.5"), net("fd00:1::/64")],
+            ..ConnLimits::default()
+        };
+        for ok in ["192.168.10.1", "192.168.10.254", "10.0.0.5", "::ffff:10.0.0.5", "fd00:1::9"] {
+            assert!(limits.allows(ok.parse().unwrap()), "{ok}");
+        }
+        for no in ["192.168.11.1", "10.0.0.6", "127.0.0.1", "fd00:2::1", "::1"] {
+            assert!(!limits.allows(no.parse().unwrap()), "{no}");
+        }
+        assert!(ConnLimits::default().allows("203.0.113.9".parse().unwrap()), "empty: any");
+        assert!(net("0.0.0.0/0").contains("203.0.113.9".parse().unwrap()));
+        for bad in ["10.0.0.0/33", "fd00::/129", "host", "10.0.0.0/x", ""] {
+            assert!(bad.parse::<PeerNet>().is_err(), "{bad}");
+        }
+    }
 
     #[test]
     fn slots_count_in_all_and_per_address_and_come_back_on_drop() {

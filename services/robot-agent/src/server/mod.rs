@@ -29,7 +29,7 @@ pub use bootstrap::{App, RunningAgent, serve, spawn};
 pub use config::{
     PLAN_AHEAD_POINTS, PlanLimits, ServeConfig, SheetChange, SimOptions, head_strokes,
 };
-pub use conns::ConnLimits;
+pub use conns::{ConnLimits, PeerNet};
 pub use pause::PauseSettings;
 pub use service::AgentService;
 

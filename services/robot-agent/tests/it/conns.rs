@@ -80,8 +80,15 @@ const LO2: IpAddr = IpAddr::V4(std::net::Ipv4Addr::new(127, 0, 0, 2));
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn connections_over_the_cap_are_closed_and_silent_ones_give_their_place_back() {
-    let a =
-        agent(ConnLimits { max_total: 3, max_per_ip: 3, handshake: Duration::from_secs(1) }).await;
+    // Long enough that the silent connections still hold their places while the next steps
+    // run on a loaded machine; short enough to wait for their close.
+    let a = agent(ConnLimits {
+        max_total: 3,
+        max_per_ip: 3,
+        handshake: Duration::from_secs(3),
+        ..ConnLimits::default()
+    })
+    .await;
     assert!(info_from(LO, &a).await, "a call with room to spare");
     // Three silent connections fill the agent.
     let mut silent = Vec::new();
@@ -103,9 +110,13 @@ async fn connections_over_the_cap_are_closed_and_silent_ones_give_their_place_ba
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn one_address_cannot_take_every_place_and_live_clients_are_not_timed_out() {
-    let a =
-        agent(ConnLimits { max_total: 8, max_per_ip: 2, handshake: Duration::from_millis(300) })
-            .await;
+    let a = agent(ConnLimits {
+        max_total: 8,
+        max_per_ip: 2,
+        handshake: Duration::from_millis(300),
+        ..ConnLimits::default()
+    })
+    .await;
     // Two live gRPC connections from 127.0.0.1 (a preface sent: the deadline no longer applies),
     // each through a connector that counts its connects: a channel whose connection the agent
     // closed would quietly reconnect.
@@ -129,5 +140,28 @@ async fn one_address_cannot_take_every_place_and_live_clients_are_not_timed_out(
         c.info(pb::InfoRequest::default()).await.expect("a live connection outlives the deadline");
         assert_eq!(connects.load(Ordering::SeqCst), 1, "the channel had to reconnect");
     }
+    a.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn peers_outside_the_allowed_networks_cannot_take_a_place() {
+    // Only 127.0.0.1 (the service) is allowed, and the agent holds two connections in all.
+    let a = agent(ConnLimits {
+        max_total: 2,
+        max_per_ip: 2,
+        handshake: Duration::from_secs(30),
+        allow: vec!["127.0.0.1/32".parse().unwrap()],
+    })
+    .await;
+    // A flood from another address is closed at once and holds nothing…
+    let mut flood = Vec::new();
+    for _ in 0..6 {
+        let mut s = raw_from(LO2, a.addr).await;
+        closed_by_agent(&mut s).await;
+        flood.push(s);
+    }
+    assert!(!info_from(LO2, &a).await, "a call from outside the allowed network");
+    // …so the allowed peer still gets in.
+    assert!(info_from(LO, &a).await, "the service's address is answered");
     a.shutdown().await.unwrap();
 }
