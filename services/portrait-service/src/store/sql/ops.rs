@@ -127,27 +127,16 @@ impl Backend {
                 .await?
             }
         };
-        if r.rows_affected() != 1 {
-            tx.rollback().await?;
-            return Ok(false);
-        }
         let kind = if paused.is_some() { "paused" } else { "resumed" };
-        sqlx::query(q("INSERT INTO events (job_id, at, kind, robot_id, detail) \
+        let event = sqlx::query(q("INSERT INTO events (job_id, at, kind, robot_id, detail) \
              SELECT id, ?, ?, robot_id, ? FROM jobs WHERE id = ?"))
         .bind(now)
         .bind(kind)
         .bind(detail)
-        .bind(id)
-        .execute(&mut *tx)
-        .await?;
-        tx.commit().await?;
-        self.bump();
-        Ok(true)
+        .bind(id);
+        self.one_row_then(tx, r.rows_affected(), event).await
     }
 
-    /// Sends a failed or canceled drawing back to its robot to continue from stroke
-    /// `from_stroke` (the strokes before it stay on the sheet): `ready`, attempts from zero,
-    /// the partial drawing kept to be completed.
     pub async fn draw_from_start(&self, id: &str, reason: &str) -> Result<bool, StoreError> {
         let mut tx = self.begin().await?;
         let now = now_ms();
@@ -159,23 +148,36 @@ impl Backend {
         .bind(id)
         .execute(&mut *tx)
         .await?;
-        if r.rows_affected() != 1 {
-            tx.rollback().await?;
-            return Ok(false);
-        }
-        sqlx::query(q(
+        let event = sqlx::query(q(
             "INSERT INTO events (job_id, at, kind, robot_id, detail) VALUES (?, ?, 'requeued', NULL, ?)",
         ))
         .bind(id)
         .bind(now)
-        .bind(reason)
-        .execute(&mut *tx)
-        .await?;
+        .bind(reason);
+        self.one_row_then(tx, r.rows_affected(), event).await
+    }
+
+    /// Ends a transaction whose update changed `changed` rows: when that was the one row, with
+    /// `event` written and committed; otherwise rolled back. Whether it was.
+    async fn one_row_then<'q>(
+        &self,
+        mut tx: sqlx::Transaction<'static, super::Db>,
+        changed: u64,
+        event: sqlx::query::Query<'q, super::Db, <super::Db as sqlx::Database>::Arguments<'q>>,
+    ) -> Result<bool, StoreError> {
+        if changed != 1 {
+            tx.rollback().await?;
+            return Ok(false);
+        }
+        event.execute(&mut *tx).await?;
         tx.commit().await?;
         self.bump();
         Ok(true)
     }
 
+    /// Sends a failed or canceled drawing back to its robot to continue from stroke
+    /// `from_stroke` (the strokes before it stay on the sheet): `ready`, attempts from zero,
+    /// the partial drawing kept to be completed.
     pub async fn restart(&self, id: &str, from_stroke: i64) -> Result<RestartOutcome, StoreError> {
         let Some(job) = self.get_job_writer(id).await? else {
             return Ok(RestartOutcome::NotFound);
