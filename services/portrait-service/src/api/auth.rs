@@ -140,6 +140,10 @@ pub fn peer(req: &Request) -> String {
 /// its allowance of wrong keys it is answered 429 whatever key it sends, so that a right guess
 /// cannot be told from a wrong one until the allowance refills.
 fn identify(state: &ApiState, req: &Request) -> Result<Option<Client>, ApiError> {
+    if bearer(req).is_none() {
+        // No key, no guess: the public path costs nothing more.
+        return Ok(None);
+    }
     let failures = &state.limits.auth_failures;
     let net = peer(req);
     if let Err(wait) = failures.peek(&net) {
