@@ -231,39 +231,6 @@ impl Service {
     }
 }
 
-/// Open connections per client IP; a connection holds one place until it closes.
-#[derive(Debug, Clone, Default)]
-struct PerIp(Arc<std::sync::Mutex<std::collections::HashMap<std::net::IpAddr, usize>>>);
-
-struct IpSlot {
-    map: PerIp,
-    ip: std::net::IpAddr,
-}
-
-impl PerIp {
-    fn take(&self, ip: std::net::IpAddr, max: usize) -> Option<IpSlot> {
-        let mut m = self.0.lock().unwrap_or_else(|e| e.into_inner());
-        let n = m.entry(ip).or_insert(0);
-        if *n >= max {
-            return None;
-        }
-        *n += 1;
-        Some(IpSlot { map: self.clone(), ip })
-    }
-}
-
-impl Drop for IpSlot {
-    fn drop(&mut self) {
-        let mut m = self.map.0.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some(n) = m.get_mut(&self.ip) {
-            *n -= 1;
-            if *n == 0 {
-                m.remove(&self.ip);
-            }
-        }
-    }
-}
-
 /// The HTTP accept loop: hyper with a header read timeout (which also bounds how long an
 /// idle keep-alive connection waits for its next request), connections per IP capped, and
 /// graceful shutdown. Body reads are bounded by the router (`body_timeout`).
@@ -290,7 +257,8 @@ async fn serve_http(
         .keep_alive_timeout(cfg.header_timeout)
         .max_concurrent_streams(32);
     let graceful = hyper_util::server::graceful::GracefulShutdown::new();
-    let per_ip = PerIp::default();
+    // Open connections per client address; a connection holds one place until it closes.
+    let per_ip = crate::model::Places::<std::net::IpAddr>::default();
     loop {
         let (stream, peer) = tokio::select! {
             r = listener.accept() => match r {

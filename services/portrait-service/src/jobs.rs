@@ -13,7 +13,7 @@ use tracing::Instrument;
 
 use crate::fleet::Fleet;
 use crate::metrics::Metrics;
-use crate::model::JobState;
+use crate::model::{JobState, Place, Places};
 use crate::stages::{Rejection, Stages};
 use crate::store::{
     CancelOutcome, Inserted, JobRow, NewJob, RestartOutcome, RetryOutcome, Store, StoreError,
@@ -136,7 +136,7 @@ pub struct Admission {
     /// Held while one reservation is decided, so two cannot both take the last place.
     deciding: Arc<tokio::sync::Mutex<()>>,
     in_flight: Arc<AtomicI64>,
-    per_address: Arc<Mutex<HashMap<String, usize>>>,
+    per_address: Places<String>,
     max_backlog: i64,
     /// Photos being read at once, whatever the backlog (each may be `max_upload_bytes`).
     max_in_flight: i64,
@@ -160,20 +160,12 @@ pub enum Admitted {
 #[derive(Debug)]
 pub struct Reservation {
     in_flight: Arc<AtomicI64>,
-    per_address: Arc<Mutex<HashMap<String, usize>>>,
-    address: String,
+    _address: Place<String>,
 }
 
 impl Drop for Reservation {
     fn drop(&mut self) {
         self.in_flight.fetch_sub(1, Ordering::AcqRel);
-        let mut m = self.per_address.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some(n) = m.get_mut(&self.address) {
-            *n -= 1;
-            if *n == 0 {
-                m.remove(&self.address);
-            }
-        }
     }
 }
 
@@ -182,7 +174,7 @@ impl Admission {
         Admission {
             deciding: Arc::new(tokio::sync::Mutex::new(())),
             in_flight: Arc::new(AtomicI64::new(0)),
-            per_address: Arc::new(Mutex::new(HashMap::new())),
+            per_address: Places::default(),
             max_backlog,
             max_in_flight: max_in_flight.max(1) as i64,
             max_per_address: max_per_address.max(1),
@@ -193,9 +185,9 @@ impl Admission {
     /// uploads in progress) is full or the address already sends its share.
     pub async fn reserve(&self, store: &Store, address: &str) -> Result<Admitted, StoreError> {
         let _deciding = self.deciding.lock().await;
-        if self.uploads_from(address) >= self.max_per_address {
+        let Some(place) = self.per_address.take(address.to_string(), self.max_per_address) else {
             return Ok(Admitted::AddressBusy);
-        }
+        };
         // Read the counter before the store: a reservation released in between was
         // committed first, so it is counted once or twice, never zero times.
         let n = self.in_flight.load(Ordering::Acquire);
@@ -206,22 +198,7 @@ impl Admission {
             return Ok(Admitted::Full);
         }
         self.in_flight.fetch_add(1, Ordering::AcqRel);
-        *self
-            .per_address
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .entry(address.to_string())
-            .or_insert(0) += 1;
-        Ok(Admitted::Yes(Reservation {
-            in_flight: self.in_flight.clone(),
-            per_address: self.per_address.clone(),
-            address: address.to_string(),
-        }))
-    }
-
-    fn uploads_from(&self, address: &str) -> usize {
-        let m = self.per_address.lock().unwrap_or_else(|e| e.into_inner());
-        m.get(address).copied().unwrap_or(0)
+        Ok(Admitted::Yes(Reservation { in_flight: self.in_flight.clone(), _address: place }))
     }
 }
 

@@ -2,9 +2,11 @@
 //! the store clock and how timestamps are written. Plain data; imports nothing of the crate.
 
 mod codes;
+mod places;
 mod text;
 
 pub use codes::ErrorCode;
+pub use places::{Place, Places};
 pub use text::{MAX_FOREIGN_TEXT, clean_text, valid_robot_id};
 
 use serde::Serialize;
