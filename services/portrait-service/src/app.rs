@@ -259,6 +259,12 @@ async fn serve_http(
     let graceful = hyper_util::server::graceful::GracefulShutdown::new();
     // Open connections per client address; a connection holds one place until it closes.
     let per_ip = crate::model::Places::<std::net::IpAddr>::default();
+    let trusted: std::sync::Arc<[crate::config::Network]> = cfg.trusted_proxies.clone().into();
+    if !cfg.trusted_proxies.is_empty() {
+        let names: Vec<String> =
+            cfg.trusted_proxies.iter().map(|n| format!("{}/{}", n.addr, n.prefix)).collect();
+        tracing::info!(proxies = %names.join(","), "callers through these proxies are counted by X-Forwarded-For");
+    }
     loop {
         let (stream, peer) = tokio::select! {
             r = listener.accept() => match r {
@@ -272,17 +278,28 @@ async fn serve_http(
             },
             _ = stop.cancelled() => break,
         };
-        let Some(slot) = per_ip.take(crate::api::client_net(peer.ip()), cfg.max_conns_per_ip)
-        else {
-            tracing::debug!(peer = %peer.ip(), "too many connections from one address");
-            drop(stream);
-            continue;
+        // A trusted proxy carries every visitor's connections: it is not one client, and
+        // the per-address cap applies to the clients it names instead.
+        let proxy = cfg.trusted_proxies.iter().any(|n| n.contains(peer.ip()));
+        let slot = if proxy {
+            None
+        } else {
+            let Some(slot) = per_ip.take(crate::api::client_net(peer.ip()), cfg.max_conns_per_ip)
+            else {
+                tracing::debug!(peer = %peer.ip(), "too many connections from one address");
+                drop(stream);
+                continue;
+            };
+            Some(slot)
         };
         let _ = stream.set_nodelay(true);
         let router = router.clone();
+        let trusted = trusted.clone();
         let svc =
             hyper::service::service_fn(move |mut req: hyper::Request<hyper::body::Incoming>| {
+                let caller = crate::api::Caller::of(peer.ip(), req.headers(), &trusted);
                 req.extensions_mut().insert(axum::extract::ConnectInfo(peer));
+                req.extensions_mut().insert(caller);
                 router.clone().oneshot(req.map(axum::body::Body::new))
             });
         let conn = builder.serve_connection_with_upgrades(TokioIo::new(stream), svc).into_owned();

@@ -56,6 +56,10 @@ pub struct ServeArgs {
     /// loopback. Repeatable.
     #[arg(long = "robot-network", env = "PAINTER_ROBOT_NETWORKS", value_delimiter = ',')]
     pub robot_networks: Vec<String>,
+    /// A reverse proxy in front of the service, CIDR (`127.0.0.1/32`): its connections are
+    /// counted by the client its `X-Forwarded-For` names, not as one caller. Repeatable.
+    #[arg(long = "trusted-proxy", env = "PAINTER_TRUSTED_PROXIES", value_delimiter = ',')]
+    pub trusted_proxies: Vec<String>,
     /// Largest accepted upload, in bytes.
     #[arg(long, env = "PAINTER_MAX_UPLOAD_BYTES", default_value_t = 15 * 1024 * 1024)]
     pub max_upload_bytes: usize,
@@ -163,6 +167,12 @@ impl ServeArgs {
             robot_networks
                 .push(Network::parse(n).map_err(|e| anyhow::anyhow!("--robot-network {e}"))?);
         }
+        let trusted_proxies = self
+            .trusted_proxies
+            .iter()
+            .filter(|n| !n.trim().is_empty())
+            .map(|n| Network::parse(n).map_err(|e| anyhow::anyhow!("--trusted-proxy {e}")))
+            .collect::<anyhow::Result<Vec<_>>>()?;
         let lease = secs("lease-secs", self.lease_secs)?;
         Ok(Config {
             listen: self.listen,
@@ -172,6 +182,7 @@ impl ServeArgs {
             admin_key: self.admin_key.filter(|k| !k.is_empty()),
             insecure_open_fleet: self.insecure_open_fleet,
             robot_networks,
+            trusted_proxies,
             max_upload_bytes: self.max_upload_bytes,
             upload_rate_per_min: self.upload_rate,
             upload_burst: self.upload_burst,

@@ -116,6 +116,11 @@ pub struct Config {
     pub insecure_open_fleet: bool,
     /// Networks a robot registered over the API may be on (resolved addresses are checked).
     pub robot_networks: Vec<Network>,
+    /// Reverse proxies in front of the service: a connection from one of these networks is
+    /// counted by the client its `X-Forwarded-For` names (rate limits, uploads in progress,
+    /// wrong keys), is never taken for this machine's own tool, and takes no place of the
+    /// per-address connection cap. Empty: every caller is its connection's peer.
+    pub trusted_proxies: Vec<Network>,
     pub max_upload_bytes: usize,
     /// Uploads per minute per client (token bucket); 0 turns the limit off.
     pub upload_rate_per_min: u32,
@@ -237,6 +242,7 @@ impl Default for Config {
             admin_key: None,
             insecure_open_fleet: false,
             robot_networks: Network::loopback(),
+            trusted_proxies: Vec::new(),
             max_upload_bytes: 15 * 1024 * 1024,
             upload_rate_per_min: 30,
             upload_burst: 10,

@@ -9,6 +9,7 @@ use http::header::{AUTHORIZATION, HOST, ORIGIN};
 
 use super::ApiError;
 use super::ApiState;
+use crate::config::Network;
 
 /// Who is calling: the identity jobs, idempotency keys and rate limits are scoped to.
 #[derive(Debug, Clone)]
@@ -53,9 +54,64 @@ fn same(a: &str, b: &str) -> bool {
     a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
+/// The client a request is counted by: its connection's peer, or, when the peer is a
+/// trusted reverse proxy, the client that proxy names in `X-Forwarded-For`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Caller {
+    pub ip: IpAddr,
+    /// The request came through a trusted proxy, so it is never this machine's own tool,
+    /// even when the proxy runs here or names no client.
+    pub via_proxy: bool,
+}
+
+impl Caller {
+    /// Reads the client behind a trusted proxy from `X-Forwarded-For` (every such header, in
+    /// order): the right-most address that is not itself a trusted proxy, since each proxy
+    /// appends the peer it saw and only the entries the trusted ones appended can be believed.
+    /// An entry that is not an address ends the walk at the nearest proxy's.
+    pub fn of(peer: IpAddr, headers: &http::HeaderMap, trusted: &[Network]) -> Caller {
+        let is_trusted = |ip: IpAddr| trusted.iter().any(|n| n.contains(ip));
+        if !is_trusted(peer) {
+            return Caller { ip: peer, via_proxy: false };
+        }
+        let mut ip = peer;
+        let entries: Vec<&str> = headers
+            .get_all("x-forwarded-for")
+            .iter()
+            .filter_map(|v| v.to_str().ok())
+            .flat_map(|v| v.split(','))
+            .collect();
+        for entry in entries.iter().rev() {
+            // Some proxies write the port too (`192.0.2.7:5100`, `[2001:db8::7]:5100`).
+            let entry = entry.trim();
+            let hop =
+                entry.parse::<IpAddr>().or_else(|_| entry.parse::<SocketAddr>().map(|a| a.ip()));
+            match hop {
+                Ok(hop) => {
+                    ip = hop;
+                    if !is_trusted(hop) {
+                        break;
+                    }
+                }
+                Err(_) => break,
+            }
+        }
+        Caller { ip, via_proxy: true }
+    }
+}
+
+/// The caller of an HTTP request that came over a socket (in-process requests carry none).
+fn caller(req: &Request) -> Option<Caller> {
+    req.extensions().get::<Caller>().copied().or_else(|| {
+        req.extensions()
+            .get::<ConnectInfo<SocketAddr>>()
+            .map(|c| Caller { ip: c.0.ip(), via_proxy: false })
+    })
+}
+
 /// Whether the caller connects from this machine (in-process requests carry no peer).
 fn from_loopback(req: &Request) -> bool {
-    req.extensions().get::<ConnectInfo<SocketAddr>>().is_none_or(|c| c.0.ip().is_loopback())
+    caller(req).is_none_or(|c| c.ip.is_loopback() && !c.via_proxy)
 }
 
 /// Whether a host name or address (a `Host` header's, without the port) may name this
@@ -83,6 +139,15 @@ fn host_of(authority: &str) -> &str {
 /// request that is not a plain navigation) and in `Sec-Fetch-Site`; and a site that points
 /// its own host name at 127.0.0.1 (DNS rebinding) has its name in `Host`.
 fn foreign_caller(req: &Request) -> Option<String> {
+    // A reverse proxy on this machine that is not named by --trusted-proxy: its visitors
+    // would all look local. This machine's own tools send no forwarding headers.
+    for name in ["x-forwarded-for", "x-real-ip", "forwarded"] {
+        if req.headers().contains_key(name) {
+            return Some(format!(
+                "it came through a proxy ({name}); name the proxy with --trusted-proxy"
+            ));
+        }
+    }
     let host = req
         .headers()
         .get(HOST)
@@ -130,9 +195,8 @@ pub fn client_net(ip: IpAddr) -> IpAddr {
 
 /// The caller's address as the rate limits count it (`ip:…`).
 pub fn peer(req: &Request) -> String {
-    req.extensions()
-        .get::<ConnectInfo<SocketAddr>>()
-        .map(|c| format!("ip:{}", client_net(c.0.ip())))
+    caller(req)
+        .map(|c| format!("ip:{}", client_net(c.ip)))
         .unwrap_or_else(|| "ip:local".to_string())
 }
 
@@ -272,6 +336,72 @@ mod tests {
             client_net("192.0.2.7".parse().unwrap()),
             "192.0.2.7".parse::<IpAddr>().unwrap()
         );
+    }
+
+    fn forwarded(entries: &[&str]) -> http::HeaderMap {
+        let mut h = http::HeaderMap::new();
+        for e in entries {
+            h.append("x-forwarded-for", e.parse().unwrap());
+        }
+        h
+    }
+
+    fn ip(s: &str) -> IpAddr {
+        s.parse().unwrap()
+    }
+
+    #[test]
+    fn the_client_behind_a_trusted_proxy_is_the_right_most_untrusted_forwarded_address() {
+        let proxies =
+            vec![Network::parse("127.0.0.1/32").unwrap(), Network::parse("10.9.0.0/16").unwrap()];
+        let at = |peer: &str, h: &[&str]| Caller::of(ip(peer), &forwarded(h), &proxies);
+        // A peer that is not a trusted proxy is the caller, whatever it claims.
+        assert_eq!(
+            at("192.0.2.7", &["198.51.100.1"]),
+            Caller { ip: ip("192.0.2.7"), via_proxy: false }
+        );
+        // One proxy: the address it appended; what the client wrote before it is not believed.
+        assert_eq!(at("127.0.0.1", &["6.6.6.6, 192.0.2.7"]).ip, ip("192.0.2.7"));
+        assert!(at("127.0.0.1", &["192.0.2.7"]).via_proxy);
+        // Two trusted proxies in a row, in one header or in two.
+        assert_eq!(at("127.0.0.1", &["6.6.6.6, 192.0.2.8, 10.9.1.1"]).ip, ip("192.0.2.8"));
+        assert_eq!(at("127.0.0.1", &["6.6.6.6, 192.0.2.8", "10.9.1.1"]).ip, ip("192.0.2.8"));
+        // Ports and IPv6 are read as the address.
+        assert_eq!(at("127.0.0.1", &["192.0.2.9:5100"]).ip, ip("192.0.2.9"));
+        assert_eq!(at("127.0.0.1", &["[2001:db8::7]:5100"]).ip, ip("2001:db8::7"));
+        assert_eq!(at("127.0.0.1", &["2001:db8::8"]).ip, ip("2001:db8::8"));
+        // Garbage ends the walk at the nearest trusted hop, never past it.
+        assert_eq!(at("127.0.0.1", &["192.0.2.1, unknown"]).ip, ip("127.0.0.1"));
+        assert_eq!(at("127.0.0.1", &["192.0.2.1, bogus, 10.9.0.5"]).ip, ip("10.9.0.5"));
+        // No header: the proxy itself, still never taken for this machine's own tool.
+        assert_eq!(at("127.0.0.1", &[]), Caller { ip: ip("127.0.0.1"), via_proxy: true });
+        // Only trusted proxies everywhere: the left-most of them.
+        assert_eq!(at("127.0.0.1", &["10.9.0.1, 10.9.0.2"]).ip, ip("10.9.0.1"));
+        // No proxies configured: forwarding headers mean nothing.
+        assert_eq!(
+            Caller::of(ip("127.0.0.1"), &forwarded(&["192.0.2.7"]), &[]).ip,
+            ip("127.0.0.1")
+        );
+    }
+
+    #[test]
+    fn a_local_request_with_forwarding_headers_is_not_this_machines_own_tool() {
+        for name in ["x-forwarded-for", "x-real-ip", "forwarded"] {
+            let r = Request::builder()
+                .uri("/v1/robots")
+                .header(HOST, "127.0.0.1:8080")
+                .header(name, "for=192.0.2.7")
+                .body(axum::body::Body::empty())
+                .unwrap();
+            let why = foreign_caller(&r).expect(name);
+            assert!(why.contains("--trusted-proxy"), "{why}");
+        }
+        let plain = Request::builder()
+            .uri("/v1/robots")
+            .header(HOST, "127.0.0.1:8080")
+            .body(axum::body::Body::empty())
+            .unwrap();
+        assert_eq!(foreign_caller(&plain), None);
     }
 
     #[test]

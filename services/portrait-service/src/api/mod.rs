@@ -8,7 +8,7 @@ mod robots;
 mod view;
 mod web;
 
-pub use auth::client_net;
+pub use auth::{Caller, client_net};
 pub use ratelimit::RateLimiter;
 pub use view::{JobCache, job_view};
 

@@ -631,3 +631,83 @@ async fn a_json_body_trickled_in_is_cut_off_at_the_body_deadline() {
     assert_eq!(s, StatusCode::REQUEST_TIMEOUT, "{v}");
     assert_eq!(v["error"]["code"], "request_timeout");
 }
+
+/// Behind a reverse proxy named by `--trusted-proxy`, callers are told apart by the address
+/// the proxy forwards: one visitor guessing keys does not lock the operator out, and the
+/// proxy is never taken for this machine's own tool.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn behind_a_trusted_proxy_each_forwarded_client_is_its_own_caller() {
+    let (_dir, addr, stop) = serve(|c| {
+        c.admin_key = Some(ADMIN.into());
+        c.trusted_proxies = vec![portrait_service::config::Network::parse("127.0.0.1/32").unwrap()];
+        c.max_conns_per_ip = 2;
+    })
+    .await;
+    let http = reqwest::Client::builder().pool_max_idle_per_host(0).build().unwrap();
+    let robots = |key: &str, client: &str| {
+        http.get(format!("http://{addr}/v1/robots"))
+            .bearer_auth(key)
+            .header("x-forwarded-for", format!("6.6.6.6, {client}"))
+            .send()
+    };
+    for i in 0..12 {
+        let r = robots(&format!("guess-{i}"), "192.0.2.66").await.unwrap();
+        let want = if i < 10 { 401 } else { 429 };
+        assert_eq!(r.status().as_u16(), want, "guess {i}");
+    }
+    // The guesser is held back; the operator behind the same proxy is not.
+    assert_eq!(robots(ADMIN, "192.0.2.66").await.unwrap().status().as_u16(), 429);
+    assert_eq!(robots(ADMIN, "192.0.2.10").await.unwrap().status().as_u16(), 200);
+    // What a client writes before the proxy's entry is not believed: a new left-most
+    // address does not give the guesser a fresh allowance.
+    let spoof = http
+        .get(format!("http://{addr}/v1/robots"))
+        .bearer_auth(ADMIN)
+        .header("x-forwarded-for", "192.0.2.99, 192.0.2.66")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(spoof.status().as_u16(), 429);
+    // The proxy carries many visitors' connections: the per-address cap is not its to hold.
+    let mut held = Vec::new();
+    for _ in 0..4 {
+        held.push(tokio::net::TcpStream::connect(addr).await.unwrap());
+    }
+    assert!(reqwest_like_get(addr).await, "a trusted proxy's connections are not capped");
+    drop(held);
+    stop.cancel();
+
+    // Without an admin key, a proxied call is never this machine's own tool.
+    let (_dir, addr, stop) = serve(|c| {
+        c.trusted_proxies = vec![portrait_service::config::Network::parse("127.0.0.1/32").unwrap()];
+    })
+    .await;
+    let via = |fwd: Option<&str>| {
+        let mut b = http.get(format!("http://{addr}/v1/robots"));
+        if let Some(f) = fwd {
+            b = b.header("x-forwarded-for", f);
+        }
+        b.send()
+    };
+    let r = via(Some("192.0.2.7")).await.unwrap();
+    assert_eq!(r.status().as_u16(), 403);
+    let v: Value = r.json().await.unwrap();
+    assert!(v["error"]["message"].as_str().unwrap().contains("admin key"), "{v}");
+    assert_eq!(via(None).await.unwrap().status().as_u16(), 403, "a proxy naming nobody");
+    stop.cancel();
+
+    // A proxy on this machine that nobody named is refused the keyless fleet, with the fix.
+    let (_dir, addr, stop) = serve(|_| {}).await;
+    let r = http
+        .get(format!("http://{addr}/v1/robots"))
+        .header("x-real-ip", "192.0.2.7")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 403);
+    let v: Value = r.json().await.unwrap();
+    assert!(v["error"]["message"].as_str().unwrap().contains("--trusted-proxy"), "{v}");
+    let plain = http.get(format!("http://{addr}/v1/robots")).send().await.unwrap();
+    assert_eq!(plain.status().as_u16(), 200);
+    stop.cancel();
+}
