@@ -241,7 +241,6 @@ async fn serve_http(
     stop: CancellationToken,
 ) -> anyhow::Result<()> {
     use hyper_util::rt::{TokioExecutor, TokioIo, TokioTimer};
-    use tower::ServiceExt;
 
     let mut builder = hyper_util::server::conn::auto::Builder::new(TokioExecutor::new());
     builder
@@ -260,6 +259,7 @@ async fn serve_http(
     // Open connections per client address; a connection holds one place until it closes.
     let per_ip = crate::model::Places::<std::net::IpAddr>::default();
     let trusted: std::sync::Arc<[crate::config::Network]> = cfg.trusted_proxies.clone().into();
+    let linger = crate::api::Linger::new(cfg.max_upload_bytes, cfg.body_timeout);
     if !cfg.trusted_proxies.is_empty() {
         let names: Vec<String> =
             cfg.trusted_proxies.iter().map(|n| format!("{}/{}", n.addr, n.prefix)).collect();
@@ -295,12 +295,15 @@ async fn serve_http(
         let _ = stream.set_nodelay(true);
         let router = router.clone();
         let trusted = trusted.clone();
+        let linger = linger.clone();
         let svc =
             hyper::service::service_fn(move |mut req: hyper::Request<hyper::body::Incoming>| {
                 let caller = crate::api::Caller::of(peer.ip(), req.headers(), &trusted);
                 req.extensions_mut().insert(axum::extract::ConnectInfo(peer));
                 req.extensions_mut().insert(caller);
-                router.clone().oneshot(req.map(axum::body::Body::new))
+                let router = router.clone();
+                let linger = linger.clone();
+                async move { linger.serve(req, router).await }
             });
         let conn = builder.serve_connection_with_upgrades(TokioIo::new(stream), svc).into_owned();
         let conn = graceful.watch(conn);

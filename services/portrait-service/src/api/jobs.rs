@@ -22,8 +22,19 @@ use crate::store::{CancelOutcome, Inserted, JobRow, Store};
 fn too_large(limit: usize) -> ApiError {
     ApiError::new(
         ErrorCode::ImageTooLarge,
-        format!("The photo is too large; the limit is {} MB.", limit / (1024 * 1024)),
+        format!("The photo is too large; the limit is {}.", byte_size(limit)),
     )
+}
+
+/// `15 MiB`, `512 KiB`, `900 bytes`: a limit as an operator would have written it.
+fn byte_size(n: usize) -> String {
+    const MIB: usize = 1024 * 1024;
+    match n {
+        n if n >= MIB && n % MIB == 0 => format!("{} MiB", n / MIB),
+        n if n >= MIB => format!("{:.1} MiB", n as f64 / MIB as f64),
+        n if n >= 1024 => format!("{} KiB", n / 1024),
+        n => format!("{n} bytes"),
+    }
 }
 
 fn is_length_limit(e: &(dyn std::error::Error + 'static)) -> bool {

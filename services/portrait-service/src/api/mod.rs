@@ -2,6 +2,7 @@
 
 mod auth;
 mod jobs;
+mod linger;
 mod operator;
 mod ratelimit;
 mod robots;
@@ -9,6 +10,7 @@ mod view;
 mod web;
 
 pub use auth::{Caller, client_net};
+pub use linger::Linger;
 pub use ratelimit::RateLimiter;
 pub use view::{JobCache, job_view};
 

@@ -711,3 +711,83 @@ async fn behind_a_trusted_proxy_each_forwarded_client_is_its_own_caller() {
     assert_eq!(plain.status().as_u16(), 200);
     stop.cancel();
 }
+
+/// Writes a whole upload of `len` bytes on a new connection, then reads the answer: the way a
+/// reverse proxy that buffers the body sends it. `None` when the connection broke first.
+async fn upload_whole(addr: SocketAddr, len: usize, extra: &str) -> Option<String> {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut s = tokio::net::TcpStream::connect(addr).await.ok()?;
+    let head = format!(
+        "POST /v1/jobs HTTP/1.1\r\nHost: x\r\nContent-Type: image/jpeg\r\n\
+         Content-Length: {len}\r\n{extra}Connection: close\r\n\r\n"
+    );
+    s.write_all(head.as_bytes()).await.ok()?;
+    let body = vec![0xA5u8; len];
+    s.write_all(&body).await.ok()?;
+    let mut out = Vec::new();
+    tokio::time::timeout(Duration::from_secs(30), s.read_to_end(&mut out)).await.ok()?.ok()?;
+    Some(String::from_utf8_lossy(&out).into_owned())
+}
+
+/// A refusal decided before the photo is read (rate limit, backlog, wrong key) still reaches a
+/// client that sends the whole body before it reads: the service reads and drops the body,
+/// within the upload limit and the body deadline, instead of resetting the connection under
+/// the answer (which a proxy turns into its own 502 page).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_early_refusal_reaches_a_client_that_sends_the_whole_body_first() {
+    let (_dir, addr, stop) = serve(|c| {
+        c.upload_rate_per_min = 1;
+        c.upload_burst = 1;
+        c.max_upload_bytes = 4 * 1024 * 1024;
+    })
+    .await;
+    let first = upload_whole(addr, 1000, "").await.expect("first answer");
+    // Not a photo, but it takes the one upload the minute allows.
+    assert!(first.starts_with("HTTP/1.1 415"), "{first}");
+    for round in 0..3 {
+        let answer = upload_whole(addr, 3 * 1024 * 1024, "").await;
+        let answer = answer.unwrap_or_else(|| panic!("round {round}: the connection was reset"));
+        assert!(answer.starts_with("HTTP/1.1 429"), "{answer}");
+        assert!(answer.contains("\"rate_limited\""), "{answer}");
+    }
+    // Read to its end, the connection carries the next request as well.
+    {
+        use tokio::io::{AsyncReadExt, AsyncWriteExt};
+        let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+        let body = vec![0x5Au8; 512 * 1024];
+        for last in [false, true] {
+            let close = if last { "Connection: close\r\n" } else { "" };
+            let head = format!(
+                "POST /v1/jobs HTTP/1.1\r\nHost: x\r\nContent-Type: image/jpeg\r\n\
+                 Content-Length: {}\r\n{close}\r\n",
+                body.len()
+            );
+            s.write_all(head.as_bytes()).await.unwrap();
+            s.write_all(&body).await.unwrap();
+        }
+        let mut out = Vec::new();
+        tokio::time::timeout(Duration::from_secs(30), s.read_to_end(&mut out))
+            .await
+            .unwrap()
+            .unwrap();
+        let out = String::from_utf8_lossy(&out);
+        assert_eq!(out.matches("HTTP/1.1 429").count(), 2, "{out}");
+    }
+    // A client that waits for `100 Continue` is answered without sending the photo at all.
+    {
+        use tokio::io::{AsyncReadExt, AsyncWriteExt};
+        let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+        s.write_all(
+            b"POST /v1/jobs HTTP/1.1\r\nHost: x\r\nContent-Type: image/jpeg\r\n\
+              Content-Length: 3000000\r\nExpect: 100-continue\r\n\r\n",
+        )
+        .await
+        .unwrap();
+        let mut buf = vec![0u8; 4096];
+        let n =
+            tokio::time::timeout(Duration::from_secs(10), s.read(&mut buf)).await.unwrap().unwrap();
+        let head = String::from_utf8_lossy(&buf[..n]);
+        assert!(head.starts_with("HTTP/1.1 429"), "{head}");
+    }
+    stop.cancel();
+}
