@@ -183,12 +183,29 @@ pub fn now_ms() -> i64 {
 pub fn rfc3339(ms: i64) -> String {
     let t = time::OffsetDateTime::from_unix_timestamp_nanos(ms as i128 * 1_000_000)
         .unwrap_or(time::OffsetDateTime::UNIX_EPOCH);
-    t.format(&time::format_description::well_known::Rfc3339).unwrap_or_default()
+    // Always three fractional digits: a fixed width sorts as text in time order, which
+    // `.1Z` beside `.05Z` would not.
+    const MS: &[time::format_description::BorrowedFormatItem<'static>] = time::macros::format_description!(
+        "[year]-[month]-[day]T[hour]:[minute]:[second].[subsecond digits:3]Z"
+    );
+    t.format(MS).unwrap_or_default()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn timestamps_have_a_fixed_width_and_sort_as_text() {
+        assert_eq!(rfc3339(0), "1970-01-01T00:00:00.000Z");
+        assert_eq!(rfc3339(1_766_660_400_100), "2025-12-25T11:00:00.100Z");
+        let a = rfc3339(1_766_660_400_050);
+        let b = rfc3339(1_766_660_400_100);
+        assert!(a < b, "{a} < {b}");
+        let parsed =
+            time::OffsetDateTime::parse(&b, &time::format_description::well_known::Rfc3339);
+        assert_eq!(parsed.unwrap().unix_timestamp_nanos(), 1_766_660_400_100 * 1_000_000);
+    }
 
     #[test]
     fn states_round_trip_through_their_names() {
@@ -200,7 +217,6 @@ mod tests {
 
     #[test]
     fn rfc3339_is_utc() {
-        assert_eq!(rfc3339(0), "1970-01-01T00:00:00Z");
-        assert_eq!(rfc3339(1_500), "1970-01-01T00:00:01.5Z");
+        assert_eq!(rfc3339(1_500), "1970-01-01T00:00:01.500Z");
     }
 }
