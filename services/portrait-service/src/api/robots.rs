@@ -56,8 +56,8 @@ pub async fn add(
             format!("Expected JSON {{\"address\": \"host:port\", \"token\"?: \"…\"}}: {e}"),
         )
     })?;
-    let address =
-        normalize_address(&req.address).map_err(|m| ApiError::new(ErrorCode::BadAddress, m))?;
+    let address = normalize_address(&req.address)
+        .map_err(|m| ApiError::new(ErrorCode::BadAddress, sentence(&m)))?;
     // The token becomes an HTTP/2 header value of every call to the agent.
     if let Some(t) = &req.token
         && (t.len() > MAX_TOKEN_BYTES || !t.bytes().all(|b| b.is_ascii_graphic()))
@@ -126,4 +126,16 @@ pub async fn remove(
     store.delete_robot(&id).await?;
     tracing::info!(robot = %id, "robot removed");
     Ok(StatusCode::NO_CONTENT.into_response())
+}
+
+/// A command-line style message (`robot address "x" has no port`) as the API's sentences are
+/// written: capital first letter, full stop.
+fn sentence(m: &str) -> String {
+    let mut chars = m.trim().chars();
+    let mut out: String = chars.next().map(|c| c.to_uppercase().collect()).unwrap_or_default();
+    out.extend(chars);
+    if !out.ends_with(['.', '!', '?']) {
+        out.push('.');
+    }
+    out
 }

@@ -194,6 +194,8 @@ async fn robot_registration_is_restricted_and_duplicates_are_a_clean_409() {
         assert_eq!(s, StatusCode::BAD_REQUEST, "{addr}: {v}");
         assert_eq!(v["error"]["code"], "bad_address");
         assert!(!v.to_string().contains("pw"), "credentials are not echoed: {v}");
+        let msg = v["error"]["message"].as_str().unwrap();
+        assert!(msg.starts_with(char::is_uppercase) && msg.ends_with('.'), "a sentence: {msg}");
     }
     // Outside the allowed networks: refused before any connection, with a generic message.
     for addr in ["10.9.8.7:50051", "203.0.113.5:22", "[2001:db8::1]:80"] {
