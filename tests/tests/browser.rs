@@ -893,7 +893,24 @@ async fn operator_restarts_an_aborted_drawing_from_a_chosen_stroke() {
     // The last two strokes are drawn again on the straightened sheet: stroke N on screen is
     // index N - 1, so the drawing continues at index done_then - 2.
     let from = done_then - 2;
+    let before = b.text("#updated").await.unwrap();
     type_into(&b, &input, &(from + 1).to_string()).await;
+    // The page refreshes every 2 s; the number being typed survives it, and so does the focus.
+    b.wait_js(
+        "a refresh while typing",
+        &format!("document.getElementById('updated').textContent !== {}", json!(before)),
+        T,
+    )
+    .await
+    .unwrap();
+    let kept = b
+        .js(&format!(
+            "const i = document.querySelector({}); return [i.value, document.activeElement === i]",
+            serde_json::to_string(&input).unwrap()
+        ))
+        .await
+        .unwrap();
+    assert_eq!(kept, json!([(from + 1).to_string(), true]), "what the operator typed");
     b.click(&restart).await.unwrap();
     b.wait_js(
         "the stopped drawing gone from the list",
@@ -1004,4 +1021,25 @@ async fn the_operator_draws_the_test_pattern_and_confirms_a_fresh_sheet_before_e
     assert_eq!(svc.wait_final(&next, T).await.unwrap()["state"], "done");
     no_console_errors(&desk).await;
     desk.close().await.unwrap();
+}
+
+/// `make run`'s service has no admin key: the operator page on this machine opens without one
+/// (listing the failed drawings included) instead of asking for a key that does not exist.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn without_an_admin_key_the_operator_page_opens_on_this_machine() {
+    let _lock = browser_lock().await;
+    let dir = tempfile::tempdir().unwrap();
+    let arm = agent(dir.path(), "arm-local", 5.0).await;
+    let opts = ServiceOpts { robots: vec![arm.robot_flag()], ..Default::default() };
+    let svc = Service::start(dir.path(), &dir.path().join("p.db"), &opts).await.unwrap();
+    svc.wait_robots_idle(1, T).await.unwrap();
+    let b = Browser::start(dir.path(), "operator-local", &BrowserOpts::desktop()).await.unwrap();
+    b.goto(&svc.url("/operator")).await.unwrap();
+    b.wait_js("the operator data", "document.body.dataset.loaded === '1'", T).await.unwrap();
+    assert!(!b.is_displayed("#login").await.unwrap(), "no key asked for");
+    assert!(!b.is_displayed("#banner").await.unwrap(), "{}", b.text("#banner").await.unwrap());
+    let fleet = b.text("#fleet").await.unwrap();
+    assert!(fleet.contains("arm-local"), "{fleet}");
+    no_console_errors(&b).await;
+    b.close().await.unwrap();
 }

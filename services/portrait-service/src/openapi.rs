@@ -496,14 +496,15 @@ fn components(state_enum: &Value) -> Value {
                 },
                 "PublicConfig": {
                     "type": "object",
-                    "required": ["sketch_backend", "photo_retention_s", "artifact_retention_s", "max_upload_bytes", "max_draw_attempts", "api_key_required"],
+                    "required": ["sketch_backend", "photo_retention_s", "artifact_retention_s", "max_upload_bytes", "max_draw_attempts", "api_key_required", "admin_key_required"],
                     "properties": {
                         "sketch_backend": { "type": "string", "enum": ["gemini", "local"], "description": "gemini: face crops are sent to Google's Gemini API" },
                         "photo_retention_s": { "type": "integer", "description": "Seconds the photo and face crop are kept once the sketch exists (0: deleted at once)" },
                         "artifact_retention_s": { "type": "integer", "nullable": true, "description": "Seconds sketches, plans and drawings are kept; null: until an operator deletes them" },
                         "max_upload_bytes": { "type": "integer" },
                         "max_draw_attempts": { "type": "integer", "description": "Drawings started for one job before it fails" },
-                        "api_key_required": { "type": "boolean" }
+                        "api_key_required": { "type": "boolean" },
+                        "admin_key_required": { "type": "boolean", "description": "false: no admin key is configured, and the fleet endpoints answer this machine's own tools and pages without one" }
                     }
                 },
                 "Event": { "type": "object", "properties": {

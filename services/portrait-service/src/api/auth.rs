@@ -32,6 +32,12 @@ impl Client {
     }
 }
 
+/// Marks a request from this machine's own tools or pages when no admin key is configured:
+/// the operator the keyless fleet answers, who may also list every job (the operator page's
+/// failures), which a visitor with keys off may not.
+#[derive(Debug, Clone, Copy)]
+pub struct LocalOperator;
+
 fn key_identity(key: &str) -> String {
     use sha2::Digest;
     let d = sha2::Sha256::digest(key.as_bytes());
@@ -274,6 +280,9 @@ pub async fn client_auth(
             ));
         }
     };
+    if state.config.admin_key.is_none() && from_loopback(&req) && foreign_caller(&req).is_none() {
+        req.extensions_mut().insert(LocalOperator);
+    }
     let upload = req.method() == http::Method::POST && req.uri().path() == "/v1/jobs";
     let limiter = if upload { &state.limits.upload } else { &state.limits.read };
     if let Err(wait) = limiter.check(&client.bucket) {

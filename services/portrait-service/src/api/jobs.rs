@@ -12,7 +12,7 @@ use serde::Deserialize;
 use serde_json::json;
 use tokio_util::sync::CancellationToken;
 
-use super::auth::Client;
+use super::auth::{Client, LocalOperator};
 use super::{ApiError, ApiPath, ApiQuery, JobCache, job_view};
 use crate::config::Config;
 use crate::jobs::{Admitted, Jobs};
@@ -277,14 +277,17 @@ pub struct ListQuery {
 pub async fn list(
     State(store): State<Store>,
     Extension(client): Extension<Client>,
+    local: Option<Extension<LocalOperator>>,
     ApiQuery(q): ApiQuery<ListQuery>,
 ) -> Result<Response, ApiError> {
     // With keys off everybody is `public`: a shared listing would hand out everyone's ids.
-    let owner = if client.is_admin() {
+    // Without an admin key this machine is the operator, as for the fleet endpoints.
+    let owner = if client.is_admin() || (client.id == "public" && local.is_some()) {
         None
     } else if client.id == "public" {
         return Err(ApiError::forbidden(
-            "Listing jobs needs the admin key when clients have no API keys.",
+            "Listing jobs needs the admin key when clients have no API keys (without one, \
+             only from this machine).",
         ));
     } else {
         Some(client.id.as_str())

@@ -80,5 +80,7 @@ pub async fn config(State(state): State<ApiState>) -> axum::Json<serde_json::Val
         "max_upload_bytes": cfg.max_upload_bytes,
         "max_draw_attempts": cfg.max_draw_attempts,
         "api_key_required": !cfg.api_keys.is_empty(),
+        // Whether the operator page asks for a key (it cannot tell otherwise without a refusal).
+        "admin_key_required": cfg.admin_key.is_some(),
     }))
 }

@@ -7,8 +7,13 @@
   let timer = null;
   let busy = false;
 
+  // Stroke numbers the operator typed, by job: the table is rebuilt on every refresh.
+  const typed = new Map();
+
   function headers(extra) {
-    return Object.assign({ Authorization: "Bearer " + key }, extra || {});
+    // No key at all when none was given: a service without an admin key answers this
+    // machine's own page without one.
+    return Object.assign(key ? { Authorization: "Bearer " + key } : {}, extra || {});
   }
 
   async function api(method, path, body) {
@@ -21,7 +26,10 @@
     }
     if (resp.status === 401 || resp.status === 403) {
       const why = data && data.error && data.error.message;
-      const e = new Error("The admin key was refused." + (why ? " (" + why + ")" : ""));
+      // Without a key there was nothing to refuse: the service's reason is the message.
+      const e = new Error(key
+        ? "The admin key was refused." + (why ? " (" + why + ")" : "")
+        : (why || "The service asks for the admin key."));
       e.auth = true;
       throw e;
     }
@@ -222,6 +230,11 @@
 
   function renderFailures(jobs) {
     const body = $("failures").querySelector("tbody");
+    // Rebuilding the rows under the operator's cursor would take the focus and the number.
+    const at = document.activeElement;
+    if (at && at.tagName === "INPUT" && body.contains(at)) return;
+    const shown = new Set(jobs.map((j) => j.id));
+    for (const id of typed.keys()) if (!shown.has(id)) typed.delete(id);
     body.replaceChildren(...jobs.map((j) => {
       const retry = el("button", { type: "button", class: "small", text: "Retry", "aria-label": "Retry job " + j.id });
       retry.addEventListener("click", () => act(retry, "Retry", () => api("POST", "/v1/jobs/" + encodeURIComponent(j.id) + "/retry")));
@@ -231,9 +244,10 @@
         const total = j.progress.strokes_total;
         const from = el("input", {
           type: "number", min: "1", max: String(total), class: "stroke-input",
-          value: String(Math.min(j.progress.strokes_done + 1, total)),
+          value: typed.get(j.id) || String(Math.min(j.progress.strokes_done + 1, total)),
           "aria-label": "Stroke to restart job " + j.id + " from (1 to " + total + ")",
         });
+        from.addEventListener("input", () => typed.set(j.id, from.value));
         // The number says what it is on screen too, not only to a screen reader.
         const pick = el("label", { class: "stroke-pick" }, "From stroke ", from, " of " + total);
         const restart = el("button", { type: "button", class: "small", text: "Restart", "aria-label": "Restart job " + j.id + " from the stroke given" });
@@ -358,6 +372,20 @@
     }
   });
 
-  if (key) showDash();
-  else showLogin("");
+  // Without a stored key, ask whether one is needed: a service with no admin key answers its
+  // own page on this machine without one, and the key box is only shown when it is needed.
+  async function start() {
+    if (key) return showDash();
+    try {
+      const config = await api("GET", "/v1/config");
+      // A key typed while this was on its way decides instead.
+      if (key) return;
+      if (config.admin_key_required) showLogin("");
+      else showDash();
+    } catch (e) {
+      if (!key) showLogin("Could not reach the service: " + e.message);
+    }
+  }
+
+  start();
 })();

@@ -417,6 +417,7 @@ async fn service_endpoints_healthz_metrics_openapi_web() {
     assert_eq!(c["photo_retention_s"], 0);
     assert_eq!(c["sketch_backend"], "local", "{c}");
     assert!(c["max_draw_attempts"].as_i64().unwrap() >= 1, "{c}");
+    assert_eq!(c["admin_key_required"], t.state.config().admin_key.is_some(), "{c}");
     let (s, _, v) = t.get("/nope").await;
     assert_eq!(s, StatusCode::NOT_FOUND);
     assert_error(&v, "not_found");

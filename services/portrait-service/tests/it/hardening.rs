@@ -126,6 +126,35 @@ async fn with_keys_off_listing_is_for_the_admin_only() {
     assert_eq!(uuid.get_version_num(), 4, "random ids, not time-ordered ones");
 }
 
+/// Without an admin key this machine is the operator (as for the keyless fleet), so the
+/// operator page's list of failed drawings works here, and nowhere else.
+#[tokio::test]
+async fn with_no_admin_key_only_this_machine_lists_jobs() {
+    let t = setup(|_| {}).await;
+    let (s, a) = t.upload(None, None, FACE).await;
+    assert_eq!(s, StatusCode::ACCEPTED);
+    let here =
+        |r: http::request::Builder| from_peer(r.body(Body::empty()).unwrap(), [127, 0, 0, 1]);
+    let (s, _, v) = t.json(here(req("GET", "/v1/jobs?limit=5", None))).await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    assert_eq!(v["jobs"][0]["id"], a["id"]);
+    // The operator page sends whatever was typed into its key box: with keys off, no key.
+    let (s, _, _) = t.json(here(req("GET", "/v1/jobs", Some("anything")))).await;
+    assert_eq!(s, StatusCode::OK);
+    // Another machine, another site's page in a browser here, an unnamed proxy: refused.
+    let far = from_peer(req("GET", "/v1/jobs", None).body(Body::empty()).unwrap(), [192, 0, 2, 7]);
+    let (s, _, v) = t.json(far).await;
+    assert_eq!((s, v["error"]["code"].as_str()), (StatusCode::FORBIDDEN, Some("forbidden")));
+    for (name, value) in [
+        ("origin", "https://evil.example"),
+        ("host", "evil.example"),
+        ("x-forwarded-for", "1.2.3.4"),
+    ] {
+        let (s, _, v) = t.json(here(req("GET", "/v1/jobs", None).header(name, value))).await;
+        assert_eq!(s, StatusCode::FORBIDDEN, "{name}: {v}");
+    }
+}
+
 #[tokio::test]
 async fn an_idempotency_key_with_another_photo_is_a_conflict() {
     let t = setup(|_| {}).await;
