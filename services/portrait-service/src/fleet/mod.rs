@@ -576,6 +576,9 @@ impl Fleet {
         r.checked = true;
         r.healthy = false;
         r.agent_state = AgentState::Unknown;
+        // What the agent last said it was drawing is no longer known either: shown, it would
+        // put a job that is drawn elsewhere by now on two robots.
+        r.agent_job = None;
         r.last_error = Some(clean_text(error, MAX_FOREIGN_TEXT));
         r.failures = r.failures.saturating_add(1);
         was_healthy

@@ -236,22 +236,18 @@ async fn draw(
         }
     };
     let end = end.cleaned();
+    // What the pen drew before it stopped is kept with the job (before the job can start
+    // again), so that a restart on this sheet finishes with the whole sheet's drawing.
+    if matches!(end, End::Canceled | End::Retry { robot: Robot::Fine, .. }) {
+        keep_partial_drawing(state, robot_id, &job).await;
+    }
     let m = &state.metrics;
     let max = state.config.max_draw_attempts;
     let (label, result) = match end {
         End::Done { strokes } => {
             let mut png = fetch_drawing(state, robot_id, &job.id).await;
-            if job.first_stroke > 0
-                && let Some(new) = &png
-            {
-                // The agent rendered only the strokes since the restart; the sheet has both.
-                match state.store.artifact(&job.id, kind::DRAWING).await {
-                    Ok(Some((_, old))) => png = Some(overlay_drawings(&old, new)),
-                    Ok(None) => {}
-                    Err(e) => {
-                        tracing::warn!(error = %e, "reading the earlier partial drawing failed")
-                    }
-                }
+            if let Some(new) = &png {
+                png = Some(with_earlier_drawing(state, &job, new).await);
             }
             let r =
                 state.store.draw_done(&lease, strokes, png.as_deref(), robot_id).await.map(|ok| {
@@ -304,6 +300,45 @@ async fn draw(
     m.drawings.get_or_create(&OutcomeLabel { outcome: label.into() }).inc();
     if let Err(e) = result {
         tracing::error!(error = %e, "recording the drawing's end failed; the lease sweep will retry");
+    }
+}
+
+/// `new` over what the sheet already held when this drawing continued an earlier one: the
+/// agent renders only the strokes it drew since the restart.
+async fn with_earlier_drawing(state: &WorkerState, job: &JobRow, new: &[u8]) -> Vec<u8> {
+    if job.first_stroke == 0 {
+        return new.to_vec();
+    }
+    match state.store.artifact(&job.id, kind::DRAWING).await {
+        Ok(Some((_, old))) => overlay_drawings(&old, new),
+        Ok(None) => new.to_vec(),
+        Err(e) => {
+            tracing::warn!(error = %e, "reading the earlier partial drawing failed");
+            new.to_vec()
+        }
+    }
+}
+
+/// Stores what the agent drew of an unfinished drawing as the job's drawing: one try, since
+/// the robot answered a moment ago and the job's end is waiting for this.
+async fn keep_partial_drawing(state: &WorkerState, robot_id: &str, job: &JobRow) {
+    let Some(client) = state.fleet.client(robot_id) else { return };
+    let png = match client.get_drawing(&job.id).await {
+        Ok(d) if !d.png.is_empty() => d.png,
+        Ok(_) => return,
+        Err(e) => {
+            tracing::debug!(error = %e, "no partial drawing from the robot");
+            return;
+        }
+    };
+    if let Err(why) = crate::fleet::check_drawing_png(&png) {
+        tracing::warn!(why = %why, "robot returned something that is not a drawing");
+        return;
+    }
+    let png = with_earlier_drawing(state, job, &png).await;
+    match state.store.put_artifact(&job.id, kind::DRAWING, "image/png", &png).await {
+        Ok(()) => tracing::info!("partial drawing kept"),
+        Err(e) => tracing::warn!(error = %e, "storing the partial drawing failed"),
     }
 }
 

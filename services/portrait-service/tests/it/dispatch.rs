@@ -32,6 +32,9 @@ enum Script {
     HtmlDrawing,
     /// Aborts with a reason that tries to forge a log line and flood the visitor's error.
     ForgedAbort,
+    /// Draws the first stroke and aborts (the top-left pixel inked), then on the next draw
+    /// finishes (the bottom-right pixel inked).
+    AbortThenFinish,
 }
 
 #[derive(Debug)]
@@ -68,7 +71,15 @@ impl FakeAgent {
 
 /// A real (tiny) PNG: drawings that do not decode as one are not stored.
 fn drawing_png() -> Vec<u8> {
-    let img = image::GrayImage::from_pixel(4, 3, image::Luma([255]));
+    inked(&[])
+}
+
+/// A 4×3 white drawing with these pixels black.
+fn inked(pixels: &[(u32, u32)]) -> Vec<u8> {
+    let mut img = image::GrayImage::from_pixel(4, 3, image::Luma([255]));
+    for &(x, y) in pixels {
+        img.put_pixel(x, y, image::Luma([0]));
+    }
     let mut out = Vec::new();
     img.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png).unwrap();
     out
@@ -128,9 +139,45 @@ impl Agent for FakeAgent {
             strokes_total: n,
             estimated_duration_s: 1.0,
             ik_ms: 0.5,
+            first_stroke: req.first_stroke,
             ..Default::default()
         }));
+        let first_draw = self.draws.load(Ordering::SeqCst) == 1;
         match self.script {
+            Script::AbortThenFinish if first_draw => {
+                *self.drawing.lock().unwrap() = Some(GetDrawingResponse {
+                    job_id: req.job_id.clone(),
+                    png: inked(&[(0, 0)]),
+                    complete: false,
+                });
+                let stroke = ev(draw_event::Event::StrokeFinished(StrokeFinished {
+                    index: 0,
+                    total: n,
+                    elapsed_s: 0.0,
+                }));
+                let abort = ev(draw_event::Event::Aborted(painter_proto::v1::Aborted {
+                    reason: "the pen slipped".into(),
+                    ..Default::default()
+                }));
+                Ok(futures::stream::iter(vec![planned, stroke, abort]).boxed())
+            }
+            Script::AbortThenFinish => {
+                *self.drawing.lock().unwrap() = Some(GetDrawingResponse {
+                    job_id: req.job_id.clone(),
+                    png: inked(&[(3, 2)]),
+                    complete: true,
+                });
+                let mut events = vec![planned];
+                for i in req.first_stroke..n {
+                    events.push(ev(draw_event::Event::StrokeFinished(StrokeFinished {
+                        index: i,
+                        total: n,
+                        elapsed_s: 0.0,
+                    })));
+                }
+                events.push(ev(draw_event::Event::Done(Done { duration_s: 0.1, strokes_done: n })));
+                Ok(futures::stream::iter(events).boxed())
+            }
             Script::Refuse(code) => Err(AgentError::Status(tonic::Status::new(code, "no"))),
             Script::CloseEarly => Ok(futures::stream::iter(vec![planned]).boxed()),
             Script::Liar => {
@@ -356,6 +403,49 @@ async fn a_drawing_restarted_part_way_goes_back_onto_its_own_used_sheet() {
     assert_eq!(t.dispatch().await, 1, "the restart of j1 goes onto j1's sheet");
     assert_eq!(agent.draws.load(Ordering::SeqCst), 2);
     assert_eq!(t.job("j2").await.state(), JobState::Ready, "j2 still waits for a fresh sheet");
+}
+
+/// The sheet of a drawing that stopped, then continued from a stroke, holds both parts:
+/// so does the job's drawing.
+#[tokio::test]
+async fn a_stopped_drawing_keeps_what_was_drawn_and_its_restart_finishes_the_whole_sheet() {
+    let t = setup_with(|c| c.max_draw_attempts = 1).await;
+    ready_job(t.app.store(), "j1").await;
+    let agent = FakeAgent::new(Script::AbortThenFinish);
+    t.robot("r1", agent.clone()).await;
+    assert_eq!(t.dispatch().await, 1);
+    let s = t.app.store();
+    let job = t.job("j1").await;
+    assert_eq!(job.state(), JobState::Failed, "{job:?}");
+    let (_, partial) = s.artifact("j1", kind::DRAWING).await.unwrap().expect("the partial drawing");
+    assert_eq!(partial, inked(&[(0, 0)]), "what the pen drew before it stopped");
+    s.restart("j1", 1).await.unwrap();
+    t.app.workers().draws.hold("j1", std::time::Instant::now());
+    assert_eq!(t.dispatch().await, 1);
+    let job = t.job("j1").await;
+    assert_eq!((job.state(), job.first_stroke), (JobState::Done, 1), "{job:?}");
+    assert_eq!(*agent.first_strokes.lock().unwrap(), [0, 1]);
+    let (_, png) = s.artifact("j1", kind::DRAWING).await.unwrap().unwrap();
+    let img = image::load_from_memory(&png).unwrap().to_luma8();
+    let black: Vec<(u32, u32)> =
+        img.enumerate_pixels().filter(|(_, _, p)| p[0] == 0).map(|(x, y, _)| (x, y)).collect();
+    assert_eq!(black, [(0, 0), (3, 2)], "both parts of the sheet");
+}
+
+#[tokio::test]
+async fn a_robot_that_stops_answering_no_longer_shows_the_job_it_said_it_was_drawing() {
+    let t = setup().await;
+    let agent = FakeAgent::new(Script::Finish);
+    t.robot("r1", agent.clone()).await;
+    let fleet = &t.app.workers().fleet;
+    *agent.state.lock().unwrap() = (AgentState::Busy, Some("j1".into()));
+    assert!(portrait_service::fleet::check_one(fleet, "r1").await);
+    assert_eq!(fleet.view("r1").unwrap().current_job.as_deref(), Some("j1"));
+    // Killed mid-drawing: the job goes to another robot, and this one must not show it too.
+    agent.unreachable.store(true, Ordering::SeqCst);
+    assert!(!portrait_service::fleet::check_one(fleet, "r1").await);
+    let v = fleet.view("r1").unwrap();
+    assert_eq!((v.state.as_str(), v.current_job), ("unhealthy", None));
 }
 
 #[tokio::test]
