@@ -80,6 +80,15 @@ pub struct JobView {
     pub links: Links,
 }
 
+/// `x` to the nearest `1 / per` (0.1 s, 1 µs): a reader wants 28.8 s, not 28.796999999999997.
+fn round_to(x: f64, per: f64) -> f64 {
+    (x * per).round() / per
+}
+
+fn ms(x: f64) -> f64 {
+    round_to(x, 1000.0)
+}
+
 /// The JSON of `job`; `queue_position` comes from the store for waiting jobs.
 pub fn job_view(job: &JobRow, queue_position: Option<i64>) -> JobView {
     let state = job.state();
@@ -90,7 +99,7 @@ pub fn job_view(job: &JobRow, queue_position: Option<i64>) -> JobView {
         (JobState::Drawing, Some(est), Some(start)) => {
             // The clock stands still while the arm holds.
             let now = paused_at.unwrap_or_else(now_ms);
-            Some((est - (now - start) as f64 / 1000.0).max(0.0))
+            Some(round_to((est - (now - start) as f64 / 1000.0).max(0.0), 10.0))
         }
         _ => None,
     };
@@ -106,11 +115,11 @@ pub fn job_view(job: &JobRow, queue_position: Option<i64>) -> JobView {
         created_at: rfc3339(job.created_at),
         updated_at: rfc3339(job.updated_at),
         timings_ms: Timings {
-            face: job.face_ms,
-            sketch: job.sketch_ms,
-            strokes: job.strokes_ms,
-            planning: job.planning_ms,
-            ik: job.ik_ms,
+            face: job.face_ms.map(ms),
+            sketch: job.sketch_ms.map(ms),
+            strokes: job.strokes_ms.map(ms),
+            planning: job.planning_ms.map(ms),
+            ik: job.ik_ms.map(ms),
         },
         robot_id: job.robot_id.clone(),
         progress: Progress { strokes_done: job.strokes_done, strokes_total: job.strokes_total },
