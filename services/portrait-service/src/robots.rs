@@ -253,10 +253,16 @@ async fn follow_test(
         Ok(s) => s,
         Err(e) => return end(t, "failed", &format!("The robot refused the test pattern: {e}")),
     };
+    // A slow move to the start, announced, is waited out (up to ten minutes).
+    let mut wait = stall;
     loop {
-        match tokio::time::timeout(stall, stream.next()).await {
+        match tokio::time::timeout(wait, stream.next()).await {
             Ok(Some(Ok(ev))) => match ev.event {
+                Some(Event::Approaching(a)) if a.duration_s.is_finite() && a.duration_s >= 0.0 => {
+                    wait = stall + Duration::from_secs_f64(a.duration_s.min(600.0));
+                }
                 Some(Event::StrokeFinished(f)) => {
+                    wait = stall;
                     t.strokes_done = (f.index + 1).min(t.strokes_total);
                     update(&mut t);
                 }
@@ -276,7 +282,7 @@ async fn follow_test(
             }
             Ok(None) => return end(t, "failed", "The robot ended the stream without finishing."),
             Err(_) => {
-                let why = format!("No word from the robot for {} s.", stall.as_secs());
+                let why = format!("No word from the robot for {} s.", wait.as_secs());
                 return end(t, "failed", &why);
             }
         }

@@ -95,11 +95,28 @@ impl StopSignal {
     }
 }
 
+/// A move to the drawing's start at least this long (s) is announced with
+/// [`Progress::Approaching`].
+const APPROACH_EVENT_S: f64 = 0.5;
+
 /// Progress the executor reports while it draws.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Progress {
-    StrokeStarted { index: u32, total: u32, elapsed_s: f64 },
-    StrokeFinished { index: u32, total: u32, elapsed_s: f64 },
+    StrokeStarted {
+        index: u32,
+        total: u32,
+        elapsed_s: f64,
+    },
+    StrokeFinished {
+        index: u32,
+        total: u32,
+        elapsed_s: f64,
+    },
+    /// Moving to the drawing's start first, for `duration_s`, before any stroke.
+    Approaching {
+        duration_s: f64,
+        gap_rad: f64,
+    },
 }
 
 /// Where progress goes; `closed` tells the executor the client stopped listening.
@@ -368,6 +385,17 @@ pub fn execute(
             }
         };
 
+    // At a driver's slow start speed this can take longer than the service waits for news;
+    // a short settling move is not worth an event.
+    let approach_s = approach.len() as f64 * dt;
+    if approach_s >= APPROACH_EVENT_S {
+        tracing::info!(
+            duration_s = approach_s,
+            gap_rad = gap,
+            "moving the arm to the drawing's start"
+        );
+        sink.send(Progress::Approaching { duration_s: approach_s, gap_rad: gap });
+    }
     let mut run = Run {
         driver,
         arm,

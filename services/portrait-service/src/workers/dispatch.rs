@@ -213,6 +213,10 @@ enum Robot {
     Lost,
 }
 
+/// The longest move to a drawing's start the dispatcher waits for without news (s): an
+/// agent claiming more is waited for this long.
+const MAX_APPROACH_S: f64 = 600.0;
+
 async fn draw(
     state: &WorkerState,
     job: JobRow,
@@ -493,8 +497,11 @@ async fn follow(
     let mut done: i64 = first;
     let mut total: Option<i64> = None;
     let mut last_write = Instant::now();
-    // While the arm holds for a pause nothing arrives until the agent's own pause limit.
+    // While the arm holds for a pause nothing arrives until the agent's own pause limit, and
+    // while it moves to the start nothing arrives until the move is over.
     let mut stall = state.config.draw_stall_timeout;
+    let mut approaching = false;
+    let mut planned_s: Option<f64> = None;
     loop {
         let msg = tokio::select! {
             _ = stop.cancelled() => return stopped(state, client.as_ref(), job, stop).await,
@@ -541,6 +548,7 @@ async fn follow(
                     ));
                 }
                 total = Some(p.strokes_total as i64);
+                planned_s = Some(p.estimated_duration_s);
                 tracing::info!(
                     strokes = p.strokes_total,
                     estimated_s = p.estimated_duration_s,
@@ -557,6 +565,29 @@ async fn follow(
                     tracing::warn!(error = %e, "recording the robot's plan failed");
                 }
                 last_write = Instant::now();
+            }
+            Some(draw_event::Event::Approaching(a)) => {
+                if !(a.duration_s.is_finite() && a.duration_s >= 0.0) {
+                    let _ = client.abort(&job.id, "impossible progress").await;
+                    return impossible(format!("approaching for {} s", a.duration_s));
+                }
+                let approach_s = a.duration_s.min(MAX_APPROACH_S);
+                approaching = true;
+                stall = state.config.draw_stall_timeout + Duration::from_secs_f64(approach_s);
+                tracing::info!(
+                    approach_s,
+                    gap_rad = a.gap_rad,
+                    "the arm moves to the drawing's start"
+                );
+                // The estimate's clock starts again now, with the move counted.
+                let est = planned_s.map(|p| p + approach_s);
+                if let Err(e) = state.store.draw_progress(lease, done, total, est, None).await {
+                    tracing::warn!(error = %e, "recording the move to the start failed");
+                }
+                last_write = Instant::now();
+            }
+            Some(draw_event::Event::StrokeStarted(_)) if std::mem::take(&mut approaching) => {
+                stall = state.config.draw_stall_timeout;
             }
             Some(draw_event::Event::StrokeStarted(_)) => {}
             Some(draw_event::Event::Paused(p)) => {
@@ -589,6 +620,9 @@ async fn follow(
                 }
             }
             Some(draw_event::Event::StrokeFinished(f)) => {
+                if std::mem::take(&mut approaching) {
+                    stall = state.config.draw_stall_timeout;
+                }
                 if i64::from(f.index) >= expected || i64::from(f.total) != expected {
                     let _ = client.abort(&job.id, "impossible progress").await;
                     return impossible(format!("stroke {}/{} of {expected}", f.index, f.total));

@@ -7,7 +7,8 @@ use std::time::Duration;
 
 use futures::StreamExt;
 use painter_proto::v1::{
-    Done, DrawEvent, DrawRequest, GetDrawingResponse, Planned, StrokeFinished, draw_event,
+    Approaching, Done, DrawEvent, DrawRequest, GetDrawingResponse, Planned, StrokeFinished,
+    draw_event,
 };
 use portrait_service::config::{Config, SketchBackendChoice};
 use portrait_service::fleet::{Agent, AgentError, AgentState, CanvasView, DrawStream, InfoSummary};
@@ -32,6 +33,8 @@ enum Script {
     HtmlDrawing,
     /// Aborts with a reason that tries to forge a log line and flood the visitor's error.
     ForgedAbort,
+    /// Plans, announces a 0.5 s move to the start, sends nothing for 0.45 s, then draws.
+    SlowApproach,
     /// Draws the first stroke and aborts (the top-left pixel inked), then on the next draw
     /// finishes (the bottom-right pixel inked).
     AbortThenFinish,
@@ -51,6 +54,8 @@ struct FakeAgent {
     draws: AtomicUsize,
     /// The `first_stroke` of every Draw, in order.
     first_strokes: Mutex<Vec<u32>>,
+    /// [`Script::SlowApproach`] without announcing its move.
+    silent_approach: AtomicBool,
 }
 
 impl FakeAgent {
@@ -65,6 +70,7 @@ impl FakeAgent {
             sheet: Mutex::new(None),
             draws: AtomicUsize::new(0),
             first_strokes: Mutex::new(Vec::new()),
+            silent_approach: AtomicBool::new(false),
         })
     }
 }
@@ -144,6 +150,34 @@ impl Agent for FakeAgent {
         }));
         let first_draw = self.draws.load(Ordering::SeqCst) == 1;
         match self.script {
+            Script::SlowApproach => {
+                let approach = ev(draw_event::Event::Approaching(Approaching {
+                    duration_s: 0.5,
+                    gap_rad: 1.0,
+                }));
+                let mut events = vec![(0, planned)];
+                if !self.silent_approach.load(Ordering::SeqCst) {
+                    events.push((0, approach));
+                }
+                for i in 0..n {
+                    let e = ev(draw_event::Event::StrokeFinished(StrokeFinished {
+                        index: i,
+                        total: n,
+                        elapsed_s: 0.0,
+                    }));
+                    events.push((if i == 0 { 450 } else { 0 }, e));
+                }
+                events.push((
+                    0,
+                    ev(draw_event::Event::Done(Done { duration_s: 0.6, strokes_done: n })),
+                ));
+                Ok(futures::stream::iter(events)
+                    .then(|(ms, e)| async move {
+                        tokio::time::sleep(Duration::from_millis(ms)).await;
+                        e
+                    })
+                    .boxed())
+            }
             Script::AbortThenFinish if first_draw => {
                 *self.drawing.lock().unwrap() = Some(GetDrawingResponse {
                     job_id: req.job_id.clone(),
@@ -430,6 +464,29 @@ async fn a_stopped_drawing_keeps_what_was_drawn_and_its_restart_finishes_the_who
     let black: Vec<(u32, u32)> =
         img.enumerate_pixels().filter(|(_, _, p)| p[0] == 0).map(|(x, y, _)| (x, y)).collect();
     assert_eq!(black, [(0, 0), (3, 2)], "both parts of the sheet");
+}
+
+/// A driver that moves the arm to the start slowly says so; the dispatcher waits out the
+/// move instead of taking the quiet arm for lost.
+#[tokio::test]
+async fn a_slow_move_to_the_start_that_the_robot_announced_is_not_a_stall() {
+    let t = setup_with(|c| c.draw_stall_timeout = Duration::from_millis(200)).await;
+    ready_job(t.app.store(), "j1").await;
+    t.robot("r1", FakeAgent::new(Script::SlowApproach)).await;
+    assert_eq!(t.dispatch().await, 1);
+    let job = t.job("j1").await;
+    assert_eq!((job.state(), job.attempts), (JobState::Done, 1), "{job:?}");
+    assert!(!t.event_kinds("j1").await.iter().any(|k| k == "requeued"));
+    // An arm that said nothing of the kind is still taken for stalled after 200 ms.
+    let t = setup_with(|c| c.draw_stall_timeout = Duration::from_millis(200)).await;
+    ready_job(t.app.store(), "j1").await;
+    let quiet = FakeAgent::new(Script::SlowApproach);
+    t.robot("r1", quiet.clone()).await;
+    quiet.silent_approach.store(true, Ordering::SeqCst);
+    assert_eq!(t.dispatch().await, 1);
+    let events = t.app.store().events("j1").await.unwrap();
+    let last = events.iter().rev().find(|e| e.kind == "requeued").expect("requeued");
+    assert!(last.detail.as_deref().unwrap().starts_with("robot_stalled:"), "{last:?}");
 }
 
 #[tokio::test]

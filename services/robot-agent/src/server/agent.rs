@@ -370,6 +370,7 @@ impl ProgressSink for ChannelSink<'_> {
                 total: self.total,
                 elapsed_s,
             },
+            other @ Progress::Approaching { .. } => other,
         };
         let event = match p {
             Progress::StrokeStarted { index, total, elapsed_s } => {
@@ -381,6 +382,9 @@ impl ProgressSink for ChannelSink<'_> {
                     total,
                     elapsed_s,
                 })
+            }
+            Progress::Approaching { duration_s, gap_rad } => {
+                pb::draw_event::Event::Approaching(pb::Approaching { duration_s, gap_rad })
             }
         };
         self.tx.send(event);

@@ -47,7 +47,8 @@ async fn a_large_plan_starts_before_the_rest_is_planned_and_reads_like_one_drawi
         let stream = c.draw(draw_request("job-1", &strokes)).await.expect("accepted").into_inner();
         let events = collect(stream).await;
         let names: Vec<_> = events.iter().map(event_name).collect();
-        let mut expected = vec!["planned"];
+        // A fresh sim arm moves from its rest pose to the start first.
+        let mut expected = vec!["planned", "approaching"];
         for _ in 0..n {
             expected.extend(["started", "finished"]);
         }
@@ -98,7 +99,7 @@ async fn a_rest_that_cannot_be_planned_ends_the_drawing_after_the_head_with_the_
     let stream = c.draw(draw_request("job-2", &strokes)).await.expect("accepted").into_inner();
     let events = collect(stream).await;
     let names: Vec<_> = events.iter().map(event_name).collect();
-    assert_eq!(names, ["started", "finished", "failed"], "{events:?}");
+    assert_eq!(names, ["approaching", "started", "finished", "failed"], "{events:?}");
     let Some(Event::Failed(f)) = &events.last().unwrap().event else { unreachable!() };
     assert_eq!((f.code.as_str(), f.strokes_done), ("plan_refused", 1), "{f:?}");
     assert!(f.message.contains("rest of the drawing"), "{f:?}");

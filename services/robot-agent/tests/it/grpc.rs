@@ -22,7 +22,9 @@ async fn draws_a_small_plan_and_renders_ink_where_the_strokes_are() {
     let events = collect(stream).await;
     let names: Vec<_> = events.iter().map(event_name).collect();
     let n = strokes.len();
-    let mut expected = vec!["planned"];
+    // A fresh sim arm stands at its rest pose, away from the drawing's start: it moves there
+    // first, and says so.
+    let mut expected = vec!["planned", "approaching"];
     for _ in 0..n {
         expected.extend(["started", "finished"]);
     }
@@ -35,7 +37,9 @@ async fn draws_a_small_plan_and_renders_ink_where_the_strokes_are() {
     assert!(p.lower_bound_s > 0.0 && p.lower_bound_s <= p.estimated_duration_s + 1e-9);
     assert!(p.stop_and_go_s > 0.0, "{p:?}");
     assert!(p.planning_ms > 0.0);
-    for (k, pair) in events[1..1 + 2 * n].chunks(2).enumerate() {
+    let Some(Event::Approaching(a)) = &events[1].event else { unreachable!() };
+    assert!(a.duration_s > 0.0 && a.gap_rad > 0.0, "{a:?}");
+    for (k, pair) in events[2..2 + 2 * n].chunks(2).enumerate() {
         let (Some(Event::StrokeStarted(s)), Some(Event::StrokeFinished(f))) =
             (&pair[0].event, &pair[1].event)
         else {

@@ -246,6 +246,12 @@ async fn an_arm_away_from_the_start_is_refused_unless_moving_there_is_enabled() 
     let mut c = client(&agent.url(), None).await;
     let events = draw_and(&mut c, "moved", &small_strokes()[1..2], || {}).await;
     assert_eq!(events.last().map(event_name), Some("done"), "{events:?}");
+    // The slow move there is announced with its length, before the first stroke: the
+    // service waits that long for the next news instead of taking the arm for lost.
+    let names: Vec<&str> = events.iter().map(event_name).collect();
+    assert_eq!(names[..3], ["planned", "approaching", "started"], "{names:?}");
+    let Some(pb::draw_event::Event::Approaching(a)) = &events[1].event else { unreachable!() };
+    assert!(a.duration_s > 0.1 && a.gap_rad > 0.01, "{a:?}");
     agent.shutdown().await.unwrap();
 }
 

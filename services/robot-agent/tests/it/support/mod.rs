@@ -181,6 +181,7 @@ pub fn event_name(e: &pb::DrawEvent) -> &'static str {
         Some(Event::Failed(_)) => "failed",
         Some(Event::Paused(_)) => "paused",
         Some(Event::Resumed(_)) => "resumed",
+        Some(Event::Approaching(_)) => "approaching",
         None => "none",
     }
 }
