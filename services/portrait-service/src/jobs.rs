@@ -54,6 +54,8 @@ pub struct Wakers {
 pub struct Draws {
     running: Arc<Mutex<HashMap<String, CancellationToken>>>,
     held: Arc<Mutex<HashMap<String, Instant>>>,
+    /// Jobs already told that no robot's canvas holds them.
+    unfit: Arc<Mutex<std::collections::HashSet<String>>>,
 }
 
 impl Draws {
@@ -73,6 +75,16 @@ impl Draws {
     pub fn held(&self, job_id: &str) -> bool {
         let held = self.held.lock().unwrap_or_else(|e| e.into_inner());
         held.get(job_id).is_some_and(|t| *t > Instant::now())
+    }
+
+    /// Whether this is the first time `job_id` is found to fit no robot's canvas (so that
+    /// it is told once, not every dispatch round).
+    pub fn first_unfit(&self, job_id: &str) -> bool {
+        let mut told = self.unfit.lock().unwrap_or_else(|e| e.into_inner());
+        if told.len() >= 10_000 {
+            told.clear();
+        }
+        told.insert(job_id.to_string())
     }
 
     pub fn insert(&self, job_id: &str, token: CancellationToken) {

@@ -47,9 +47,13 @@ pub async fn dispatch_once(state: &WorkerState, tracker: &TaskTracker) -> anyhow
             break;
         }
         let (w, h) = (job.plan_width_mm.unwrap_or(0.0), job.plan_height_mm.unwrap_or(0.0));
-        candidates.retain(|c| {
-            c.canvas.width_mm + FIT_TOLERANCE_MM >= w && c.canvas.height_mm + FIT_TOLERANCE_MM >= h
-        });
+        let fits = |c: &crate::fleet::CanvasView| {
+            c.width_mm + FIT_TOLERANCE_MM >= w && c.height_mm + FIT_TOLERANCE_MM >= h
+        };
+        candidates.retain(|c| fits(&c.canvas));
+        if candidates.is_empty() {
+            no_robot_fits(state, &job.id, (w, h), &fits).await;
+        }
         // A drawing restarted part-way is finished on the sheet it began on: its robot's,
         // or the one an agent reports this job's ink on. When no robot in the fleet can be
         // that one any more (removed with its sheet), it is drawn whole, since another robot
@@ -304,6 +308,34 @@ async fn draw(
     m.drawings.get_or_create(&OutcomeLabel { outcome: label.into() }).inc();
     if let Err(e) = result {
         tracing::error!(error = %e, "recording the drawing's end failed; the lease sweep will retry");
+    }
+}
+
+/// Tells the operator, once per job, when no robot in the fleet (busy or not) has a canvas
+/// that holds the job's drawing: it would wait in `ready` for ever without a word.
+async fn no_robot_fits(
+    state: &WorkerState,
+    job_id: &str,
+    (w, h): (f64, f64),
+    fits: &(dyn Fn(&crate::fleet::CanvasView) -> bool + Sync),
+) {
+    let views = state.fleet.views();
+    let known: Vec<String> = views
+        .iter()
+        .filter_map(|v| v.canvas.as_ref().map(|c| (v, c)))
+        .map(|(v, c)| format!("{} {:.0} × {:.0} mm", v.id, c.width_mm, c.height_mm))
+        .collect();
+    let some_fits = views.iter().any(|v| v.canvas.as_ref().is_none_or(fits));
+    if some_fits || !state.draws.first_unfit(job_id) {
+        return;
+    }
+    let detail = format!(
+        "no robot's canvas holds this {w:.0} × {h:.0} mm drawing ({}); it waits for one that          does (the service's --canvas, or a robot with a larger board)",
+        known.join(", ")
+    );
+    tracing::warn!(job_id, %detail, "job fits no robot");
+    if let Err(e) = state.store.add_event(job_id, "no_robot_fits", None, Some(&detail)).await {
+        tracing::warn!(job_id, error = %e, "recording that no robot fits failed");
     }
 }
 

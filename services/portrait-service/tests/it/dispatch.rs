@@ -297,6 +297,11 @@ fn lease(job: &JobRow) -> Lease {
 
 /// A `ready` job with a drawable plan, through the store's own transitions.
 async fn ready_job(s: &Store, id: &str) {
+    ready_job_of(s, id, (200.0, 200.0)).await;
+}
+
+/// A ready job whose drawing is `width_mm × height_mm`.
+async fn ready_job_of(s: &Store, id: &str, (width_mm, height_mm): (f64, f64)) {
     s.insert_job(NewJob {
         id: id.into(),
         client: "c".into(),
@@ -324,8 +329,8 @@ async fn ready_job(s: &Store, id: &str) {
         plan_json: PLAN_JSON.into(),
         strokes_ms: 1.0,
         planning_ms: 1.0,
-        width_mm: 200.0,
-        height_mm: 200.0,
+        width_mm,
+        height_mm,
         strokes_total: 2,
     };
     assert!(s.plan_done(&lease(&j), &plan).await.unwrap());
@@ -464,6 +469,27 @@ async fn a_stopped_drawing_keeps_what_was_drawn_and_its_restart_finishes_the_who
     let black: Vec<(u32, u32)> =
         img.enumerate_pixels().filter(|(_, _, p)| p[0] == 0).map(|(x, y, _)| (x, y)).collect();
     assert_eq!(black, [(0, 0), (3, 2)], "both parts of the sheet");
+}
+
+/// A drawing no robot's board can hold waits, and the operator is told why, once.
+#[tokio::test]
+async fn a_job_that_fits_no_robot_says_so_once_and_waits() {
+    let t = setup().await;
+    ready_job_of(t.app.store(), "j1", (297.0, 210.0)).await;
+    t.robot("r1", FakeAgent::new(Script::Finish)).await;
+    for _ in 0..3 {
+        assert_eq!(t.dispatch().await, 0);
+    }
+    assert_eq!(t.job("j1").await.state(), JobState::Ready);
+    let events = t.app.store().events("j1").await.unwrap();
+    let told: Vec<_> = events.iter().filter(|e| e.kind == "no_robot_fits").collect();
+    assert_eq!(told.len(), 1, "{events:?}");
+    let detail = told[0].detail.as_deref().unwrap();
+    assert!(detail.contains("297 × 210 mm") && detail.contains("r1 210 × 297 mm"), "{detail}");
+    // A job that fits goes on as before, and says nothing of the kind.
+    ready_job(t.app.store(), "j2").await;
+    assert_eq!(t.dispatch().await, 1);
+    assert!(!t.event_kinds("j2").await.iter().any(|k| k == "no_robot_fits"));
 }
 
 /// A driver that moves the arm to the start slowly says so; the dispatcher waits out the
