@@ -133,6 +133,9 @@ pub struct PlanArgs {
     pub out: PathBuf,
     #[command(flatten)]
     pub motion: MotionArgs,
+    /// The same bounds as `serve`: a plan over them is refused here as it would be there.
+    #[command(flatten)]
+    pub limits: LimitArgs,
 }
 
 #[derive(Debug, Parser)]
@@ -526,6 +529,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 plan: args.plan,
                 out: args.out,
                 motion: args.motion.to_config().map_err(anyhow::Error::msg)?,
+                limits: args.limits.to_limits().map_err(anyhow::Error::msg)?,
             };
             Ok(crate::offline::plan_command(&job)?)
         }

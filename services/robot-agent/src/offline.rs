@@ -7,7 +7,9 @@ use painter_proto::plan::CanvasPlan;
 use serde::Serialize;
 
 use crate::model::{BoardFrame, Trajectory};
-use crate::motion::{MotionConfig, MotionError, MotionPlanner, PenOverrides};
+use crate::motion::{
+    MotionConfig, MotionError, MotionPlanner, PenOverrides, PlanBudget, PlanLimits,
+};
 use crate::render::render_trajectory;
 
 /// One offline planning run.
@@ -18,6 +20,8 @@ pub struct PlanJob {
     /// Output directory (created if missing).
     pub out: PathBuf,
     pub motion: MotionConfig,
+    /// The bounds `serve` holds a Draw to, so that a plan checked here is one it would take.
+    pub limits: PlanLimits,
 }
 
 /// Why an offline plan failed; each names the file or step.
@@ -34,6 +38,8 @@ pub enum OfflineError {
         plan_mm[0], plan_mm[1], board_mm[0], board_mm[1]
     )]
     CanvasTooBig { plan_mm: [f64; 2], board_mm: [f64; 2], board_source: String },
+    #[error("the plan has {what} {count}, more than the {limit} allowed (--{flag}, as for serve)")]
+    TooMany { what: &'static str, count: usize, limit: usize, flag: &'static str },
     #[error("planning {}", .0.display())]
     Plan(PathBuf, #[source] MotionError),
     #[error("creating {}", .0.display())]
@@ -117,8 +123,14 @@ pub fn plan_command(job: &PlanJob) -> Result<(), OfflineError> {
             board_source: planner.calibration_source(),
         });
     }
+    check_counts(&plan.strokes, &job.limits)?;
+    let budget = PlanBudget {
+        max_duration_s: job.limits.max_duration_s,
+        max_samples: job.limits.max_samples,
+        ..PlanBudget::UNLIMITED
+    };
     let traj = planner
-        .plan(&plan.strokes, plan.home_mm, &PenOverrides::default())
+        .plan_within(&plan.strokes, plan.home_mm, &PenOverrides::default(), &budget)
         .map_err(|e| OfflineError::Plan(job.plan.clone(), e))?;
     std::fs::create_dir_all(&job.out).map_err(|e| OfflineError::CreateDir(job.out.clone(), e))?;
     let canvas = render_trajectory(&planner, &traj);
@@ -138,6 +150,26 @@ pub fn plan_command(job: &PlanJob) -> Result<(), OfflineError> {
         "trajectory written"
     );
     Ok(())
+}
+
+/// The counts `serve` refuses a Draw over, before any planning work.
+fn check_counts(strokes: &[Vec<[f64; 2]>], limits: &PlanLimits) -> Result<(), OfflineError> {
+    let over = |what, count, limit, flag| {
+        (count > limit).then_some(OfflineError::TooMany { what, count, limit, flag })
+    };
+    let longest = strokes.iter().map(Vec::len).max().unwrap_or(0);
+    let points: usize = strokes.iter().map(Vec::len).sum();
+    let first = over("strokes:", strokes.len(), limits.max_strokes, "max-strokes")
+        .or_else(|| {
+            over(
+                "a stroke of points:",
+                longest,
+                limits.max_points_per_stroke,
+                "max-points-per-stroke",
+            )
+        })
+        .or_else(|| over("points:", points, limits.max_points, "max-points"));
+    first.map_or(Ok(()), Err)
 }
 
 fn write(path: &Path, bytes: &[u8]) -> Result<(), OfflineError> {

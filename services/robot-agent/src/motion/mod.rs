@@ -26,7 +26,7 @@ mod lifts;
 mod orientation;
 mod planning;
 
-pub use budget::PlanBudget;
+pub use budget::{PlanBudget, PlanLimits};
 pub use config::{InvalidSetting, MotionConfig, PenOverrides, RobotModel, default_board};
 pub use error::{MotionError, SingularityKind};
 pub use lifts::LiftError;

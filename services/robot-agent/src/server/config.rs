@@ -113,52 +113,7 @@ pub fn head_strokes(strokes: &[Vec<[f64; 2]>], ahead_points: usize) -> Option<us
 /// no stop at the top of a hop.
 pub const PLAN_AHEAD_POINTS: usize = 4_000;
 
-/// Bounds of one Draw, checked before any planning work (counts) or before any sampling
-/// (duration, samples). A portrait is 25–300 strokes, at most ~20k points and minutes of
-/// drawing; the defaults leave a wide margin above that and none for a plan meant to tie the
-/// arm up for hours.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct PlanLimits {
-    pub max_strokes: usize,
-    pub max_points_per_stroke: usize,
-    /// Points over all strokes.
-    pub max_points: usize,
-    /// Longest drawing (s), estimated from the path length first and then as timed.
-    pub max_duration_s: f64,
-    /// Most controller samples of one trajectory.
-    pub max_samples: usize,
-}
-
-impl Default for PlanLimits {
-    fn default() -> Self {
-        PlanLimits {
-            max_strokes: 2_000,
-            max_points_per_stroke: 10_000,
-            max_points: 50_000,
-            max_duration_s: 1_800.0,
-            max_samples: 1_000_000,
-        }
-    }
-}
-
-impl PlanLimits {
-    /// Every limit must be positive; returns the name of the first that is not.
-    pub fn validate(&self) -> Result<(), &'static str> {
-        let counts = [
-            ("max_strokes", self.max_strokes),
-            ("max_points_per_stroke", self.max_points_per_stroke),
-            ("max_points", self.max_points),
-            ("max_samples", self.max_samples),
-        ];
-        if let Some((name, _)) = counts.iter().find(|(_, v)| *v == 0) {
-            return Err(name);
-        }
-        if !(self.max_duration_s.is_finite() && self.max_duration_s > 0.0) {
-            return Err("max_duration_s");
-        }
-        Ok(())
-    }
-}
+pub use crate::motion::PlanLimits;
 
 /// The simulated arm's knobs (tests and demos).
 #[derive(Debug, Clone, PartialEq)]

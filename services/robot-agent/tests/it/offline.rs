@@ -3,7 +3,11 @@
 
 use painter_proto::plan::{Canvas, CanvasPlan, PlanStats, SketchFrame};
 use robot_agent::MotionConfig;
-use robot_agent::{PlanJob, plan_command};
+use robot_agent::{PlanJob, PlanLimits, plan_command};
+
+fn job(plan: std::path::PathBuf, out: std::path::PathBuf) -> PlanJob {
+    PlanJob { plan, out, motion: MotionConfig::default(), limits: PlanLimits::default() }
+}
 
 fn plan_json(strokes: Vec<Vec<[f64; 2]>>, w: f64, h: f64) -> String {
     let plan = CanvasPlan {
@@ -31,8 +35,7 @@ fn plan_command_writes_the_trajectory_contract_and_the_drawing() {
     ];
     std::fs::write(&input, plan_json(strokes, 210.0, 297.0)).unwrap();
     let out = dir.path().join("out");
-    plan_command(&PlanJob { plan: input, out: out.clone(), motion: MotionConfig::default() })
-        .unwrap();
+    plan_command(&job(input, out.clone())).unwrap();
     let png = std::fs::read(out.join("drawing.png")).unwrap();
     let img = image::load_from_memory(&png).unwrap().to_luma8();
     assert_eq!((img.width(), img.height()), (840, 1188));
@@ -74,6 +77,7 @@ fn undrawable_plans_fail_with_the_reason() {
         plan: input.clone(),
         out: dir.path().join("o"),
         motion: MotionConfig::default(),
+        limits: PlanLimits::default(),
     })
     .map_err(anyhow::Error::from)
     .unwrap_err();
@@ -86,6 +90,7 @@ fn undrawable_plans_fail_with_the_reason() {
         plan: input.clone(),
         out: dir.path().join("o"),
         motion: MotionConfig::default(),
+        limits: PlanLimits::default(),
     })
     .map_err(anyhow::Error::from)
     .unwrap_err();
@@ -96,8 +101,37 @@ fn undrawable_plans_fail_with_the_reason() {
         plan: input,
         out: dir.path().join("o"),
         motion: MotionConfig::default(),
+        limits: PlanLimits::default(),
     })
     .map_err(anyhow::Error::from)
     .unwrap_err();
     assert!(format!("{e:#}").contains("parsing"), "{e:#}");
+}
+
+/// A plan `serve` would refuse is refused here too, before any planning work or before any
+/// sample, naming the flag: checked offline, it is what the arm will take.
+#[test]
+fn plans_over_the_serve_limits_are_refused_with_the_flag() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("plan.json");
+    let out = dir.path().join("o");
+    let short = |i: usize| vec![[10.0 + i as f64 % 150.0, 10.0], [10.0 + i as f64 % 150.0, 20.0]];
+    std::fs::write(&input, plan_json((0..12).map(short).collect(), 210.0, 297.0)).unwrap();
+    let strict = |limits: PlanLimits| PlanJob { limits, ..job(input.clone(), out.clone()) };
+    let e = plan_command(&strict(PlanLimits { max_strokes: 10, ..PlanLimits::default() }))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("strokes: 12") && e.contains("--max-strokes"), "{e}");
+    let e = plan_command(&strict(PlanLimits { max_points: 20, ..PlanLimits::default() }))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("points: 24") && e.contains("--max-points"), "{e}");
+    let e = plan_command(&strict(PlanLimits { max_duration_s: 1.0, ..PlanLimits::default() }))
+        .map_err(anyhow::Error::from)
+        .unwrap_err();
+    assert!(format!("{e:#}").contains("too long"), "{e:#}");
+    assert!(!out.join("trajectory.json").exists(), "nothing written for a refused plan");
+    // Within the defaults, the same plan is planned.
+    plan_command(&job(input, out.clone())).unwrap();
+    assert!(out.join("trajectory.json").exists());
 }
