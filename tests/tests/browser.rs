@@ -858,6 +858,18 @@ async fn operator_restarts_an_aborted_drawing_from_a_chosen_stroke() {
     let done_then = stopped["progress"]["strokes_done"].as_i64().unwrap();
     assert!(done_then >= 3 && done_then < total, "{stopped}");
     phone.wait_state("canceled", T).await.unwrap();
+    // What the pen drew before the stop is kept with the job.
+    svc.wait_job(&id, T, "the partial drawing", |j| j["links"]["drawing"].is_string())
+        .await
+        .unwrap();
+    let ink = |png: &[u8]| {
+        let img = image::load_from_memory(png).unwrap().to_luma8();
+        img.pixels().filter(|p| p[0] < 128).count()
+    };
+    let (status, partial) = svc.get_bytes(&format!("/v1/jobs/{id}/drawing.png")).await.unwrap();
+    assert_eq!(status, 200);
+    let partial_ink = ink(&partial);
+    assert!(partial_ink > 0, "the partial drawing has ink");
     let text = b.text(&row).await.unwrap();
     assert!(text.contains(&format!("Canceled after {done_then} of {total} strokes")), "{text}");
     // The page proposes the stroke after the last one drawn (1-based on screen).
@@ -935,6 +947,14 @@ async fn operator_restarts_an_aborted_drawing_from_a_chosen_stroke() {
     assert_eq!(end["first_stroke"].as_i64(), Some(from), "{end}");
     assert_eq!(end["progress"]["strokes_done"].as_i64(), Some(total), "{end}");
     assert!(arm.drawing(&id).await.unwrap().complete, "the agent's drawing is complete");
+    // The job's drawing is the whole sheet: the strokes before the stop and those after.
+    let (_, whole) = svc.get_bytes(&format!("/v1/jobs/{id}/drawing.png")).await.unwrap();
+    let rest_ink = ink(&arm.drawing(&id).await.unwrap().png);
+    assert!(
+        ink(&whole) > partial_ink.max(rest_ink),
+        "{} vs {partial_ink} and {rest_ink}",
+        ink(&whole)
+    );
 
     // The restart is in the job's history, with the stroke chosen.
     let events = svc.events(&id).await.unwrap();

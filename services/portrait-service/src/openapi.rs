@@ -333,7 +333,7 @@ fn fleet_paths() -> Value {
                     "summary": "What the robot drew of its last test pattern (from its agent; admin)", "tags": ["robots"], "parameters": [id_param()],
                     "responses": responses(json!({
                         "200": { "description": "The drawing", "content": { "image/png": { "schema": { "type": "string", "format": "binary" } } } }
-                    }), &[ADMIN, PATH_ID, &[NotFound, RobotUnreachable]])
+                    }), &[ADMIN, PATH_ID, &[NotFound, RobotBusy, RobotUnreachable]])
                 }
             },
             "/v1/queue": {

@@ -244,6 +244,11 @@ pub async fn test_png(
             Some(tonic::Code::NotFound) => {
                 ApiError::not_found("The robot has no drawing of it (yet).")
             }
+            // The agent answered: the picture is ready once the pattern is drawn.
+            Some(tonic::Code::FailedPrecondition) => ApiError::new(
+                ErrorCode::RobotBusy,
+                format!("Robot {id} is still drawing the test pattern; its picture follows."),
+            ),
             _ => ApiError::new(ErrorCode::RobotUnreachable, format!("Robot {id}: {e}")),
         })?;
     crate::fleet::check_drawing_png(&drawing.png).map_err(|why| {

@@ -217,6 +217,9 @@ enum Robot {
     Lost,
 }
 
+/// How long a stopped drawing's partial picture is waited for while the arm comes to rest.
+const PARTIAL_DRAWING_WAIT: Duration = Duration::from_secs(5);
+
 /// The longest move to a drawing's start the dispatcher waits for without news (s): an
 /// agent claiming more is waited for this long.
 const MAX_APPROACH_S: f64 = 600.0;
@@ -355,16 +358,26 @@ async fn with_earlier_drawing(state: &WorkerState, job: &JobRow, new: &[u8]) -> 
     }
 }
 
-/// Stores what the agent drew of an unfinished drawing as the job's drawing: one try, since
-/// the robot answered a moment ago and the job's end is waiting for this.
+/// Stores what the agent drew of an unfinished drawing as the job's drawing. The robot
+/// answered a moment ago, so it is asked again only while the arm is still coming to its
+/// controlled stop (the agent hands out a drawing once it has ended), for a few seconds.
 async fn keep_partial_drawing(state: &WorkerState, robot_id: &str, job: &JobRow) {
     let Some(client) = state.fleet.client(robot_id) else { return };
-    let png = match client.get_drawing(&job.id).await {
-        Ok(d) if !d.png.is_empty() => d.png,
-        Ok(_) => return,
-        Err(e) => {
-            tracing::debug!(error = %e, "no partial drawing from the robot");
-            return;
+    let until = Instant::now() + PARTIAL_DRAWING_WAIT;
+    let png = loop {
+        match client.get_drawing(&job.id).await {
+            Ok(d) if !d.png.is_empty() => break d.png,
+            Ok(_) => return,
+            Err(e)
+                if e.status().is_some_and(|s| s.code() == tonic::Code::FailedPrecondition)
+                    && Instant::now() < until =>
+            {
+                tokio::time::sleep(Duration::from_millis(250)).await;
+            }
+            Err(e) => {
+                tracing::debug!(error = %e, "no partial drawing from the robot");
+                return;
+            }
         }
     };
     if let Err(why) = crate::fleet::check_drawing_png(&png) {
