@@ -148,6 +148,20 @@ impl Agent for FakeAgent {
             first_stroke: req.first_stroke,
             ..Default::default()
         }));
+        // Each stroke from `from` on finished, then Done.
+        let finish_from = |from: u32| {
+            let mut events: Vec<_> = (from..n)
+                .map(|i| {
+                    ev(draw_event::Event::StrokeFinished(StrokeFinished {
+                        index: i,
+                        total: n,
+                        elapsed_s: 0.0,
+                    }))
+                })
+                .collect();
+            events.push(ev(draw_event::Event::Done(Done { duration_s: 0.1, strokes_done: n })));
+            events
+        };
         let first_draw = self.draws.load(Ordering::SeqCst) == 1;
         match self.script {
             Script::SlowApproach => {
@@ -159,18 +173,13 @@ impl Agent for FakeAgent {
                 if !self.silent_approach.load(Ordering::SeqCst) {
                     events.push((0, approach));
                 }
-                for i in 0..n {
-                    let e = ev(draw_event::Event::StrokeFinished(StrokeFinished {
-                        index: i,
-                        total: n,
-                        elapsed_s: 0.0,
-                    }));
-                    events.push((if i == 0 { 450 } else { 0 }, e));
-                }
-                events.push((
-                    0,
-                    ev(draw_event::Event::Done(Done { duration_s: 0.6, strokes_done: n })),
-                ));
+                // Nothing for 0.45 s: the arm is on its way to the start.
+                events.extend(
+                    finish_from(0)
+                        .into_iter()
+                        .enumerate()
+                        .map(|(i, e)| (if i == 0 { 450 } else { 0 }, e)),
+                );
                 Ok(futures::stream::iter(events)
                     .then(|(ms, e)| async move {
                         tokio::time::sleep(Duration::from_millis(ms)).await;
@@ -202,14 +211,7 @@ impl Agent for FakeAgent {
                     complete: true,
                 });
                 let mut events = vec![planned];
-                for i in req.first_stroke..n {
-                    events.push(ev(draw_event::Event::StrokeFinished(StrokeFinished {
-                        index: i,
-                        total: n,
-                        elapsed_s: 0.0,
-                    })));
-                }
-                events.push(ev(draw_event::Event::Done(Done { duration_s: 0.1, strokes_done: n })));
+                events.extend(finish_from(req.first_stroke));
                 Ok(futures::stream::iter(events).boxed())
             }
             Script::Refuse(code) => Err(AgentError::Status(tonic::Status::new(code, "no"))),
@@ -239,14 +241,7 @@ impl Agent for FakeAgent {
                 *self.drawing.lock().unwrap() =
                     Some(GetDrawingResponse { job_id: req.job_id.clone(), png, complete: true });
                 let mut events = vec![planned];
-                for i in 0..n {
-                    events.push(ev(draw_event::Event::StrokeFinished(StrokeFinished {
-                        index: i,
-                        total: n,
-                        elapsed_s: 0.0,
-                    })));
-                }
-                events.push(ev(draw_event::Event::Done(Done { duration_s: 0.1, strokes_done: n })));
+                events.extend(finish_from(0));
                 Ok(futures::stream::iter(events).boxed())
             }
         }
