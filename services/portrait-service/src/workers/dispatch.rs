@@ -323,17 +323,18 @@ async fn no_robot_fits(
     fits: &(dyn Fn(&crate::fleet::CanvasView) -> bool + Sync),
 ) {
     let views = state.fleet.views();
+    let some_fits = views.iter().any(|v| v.canvas.as_ref().is_none_or(fits));
+    if some_fits || !state.draws.first_unfit(job_id) {
+        return;
+    }
     let known: Vec<String> = views
         .iter()
         .filter_map(|v| v.canvas.as_ref().map(|c| (v, c)))
         .map(|(v, c)| format!("{} {:.0} × {:.0} mm", v.id, c.width_mm, c.height_mm))
         .collect();
-    let some_fits = views.iter().any(|v| v.canvas.as_ref().is_none_or(fits));
-    if some_fits || !state.draws.first_unfit(job_id) {
-        return;
-    }
     let detail = format!(
-        "no robot's canvas holds this {w:.0} × {h:.0} mm drawing ({}); it waits for one that          does (the service's --canvas, or a robot with a larger board)",
+        "no robot's canvas holds this {w:.0} × {h:.0} mm drawing ({}); it waits for one that \
+         does (the service's --canvas, or a robot with a larger board)",
         known.join(", ")
     );
     tracing::warn!(job_id, %detail, "job fits no robot");
